@@ -280,9 +280,12 @@ class _Reader:
         lo_open: bool = False,
         hi_open: bool = False,
     ) -> float:
-        value = self._get(name, default, "a number", _is_number)
-        value = float(value)
-        if not math.isfinite(value):
+        if name in self.table and not _is_number(self.table[name]):
+            self.used.add(name)
+            self.error(name, f"expected a number, got {_describe(self.table[name])}")
+            return default
+        value = float(self._get(name, default, "a number", _is_number))
+        if name in self.table and not math.isfinite(value):
             self.error(name, f"expected a finite number, got {value}")
             return default
         if lo is not None and (value <= lo if lo_open else value < lo):
@@ -655,7 +658,8 @@ def parse_config(text: str, file: str = "<config>") -> Config:
     root = _Reader(ctx, data, "")
     origin = _origin(root.sub("origin"))
     planner = _planner(root.sub("planner"))
-    vehicles = [v for v in (_vehicle(t) for t in root.tables("vehicle")) if v is not None]
+    vehicle_readers = list(root.tables("vehicle"))
+    vehicles = [v for v in (_vehicle(t) for t in vehicle_readers) if v is not None]
     obstacles = [o for o in (_obstacle(t) for t in root.tables("obstacle")) if o is not None]
     sim = _sim(root.sub("sim"))
     daemon = _daemon(root.sub("daemon"))
@@ -664,13 +668,16 @@ def parse_config(text: str, file: str = "<config>") -> Config:
     root.done()
 
     seen: dict[int, int] = {}
-    for i, v in enumerate(vehicles):
-        if v.system_id in seen:
+    for i, vr in enumerate(vehicle_readers):
+        sysid = vr.table.get("system_id")
+        if not _is_int(sysid):
+            continue
+        if sysid in seen:
             ctx.error(
                 f"vehicle[{i}].system_id",
-                f"duplicate system id {v.system_id} (also vehicle[{seen[v.system_id]}])",
+                f"duplicate system id {sysid} (also vehicle[{seen[sysid]}])",
             )
-        seen.setdefault(v.system_id, i)
+        seen.setdefault(sysid, i)
     if "vehicle" not in data:
         ctx.error("vehicle", "at least one [[vehicle]] is required")
     if swarm.enabled and origin is None:

@@ -1,0 +1,17 @@
+"""Placeholder: `companion daemon` (not built yet)."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    """Register the command's arguments."""
+    p.add_argument("rest", nargs="*")
+
+
+def main(args: argparse.Namespace) -> int:
+    """Not available yet."""
+    print("companion daemon: not available in this build", file=sys.stderr)
+    return 1
