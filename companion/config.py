@@ -15,6 +15,7 @@ from companion.errors import ConfigError, ConfigErrors
 T = TypeVar("T")
 
 ObstacleForm = Literal["clearance", "paper"]
+UavRepulsionForm = Literal["corrected", "paper"]
 YieldRule = Literal["shorter-path", "symmetric"]
 SetpointMask = Literal["velocity", "velocity+yaw"]
 ArrivalAction = Literal["hold", "land", "rtl"]
@@ -50,14 +51,17 @@ class PlannerConfig:
     max_speed_mps: float = 10.0  # v_max
     max_accel_mps2: float = 3.0  # a
     max_turn_deg: float = 30.0  # phi, per second of flight
+    brake_angle_deg: float = 60.0  # resultant this far off the heading: v_min released, brake
     attraction_gain_per_s: float = 0.2  # k_a; k_a * r_g = v_max asks for cruise far away
-    uav_repulsion_gain_m2ps: float = 2.0  # k_r of [5]-[6] (corrected form)
-    obstacle_repulsion_gain_m4ps: float = 4000.0  # k_r of [7]-[8]
+    uav_repulsion_gain_m2ps: float = 30.0  # k_r of [5]-[6] (corrected form)
+    obstacle_repulsion_gain_m4ps: float = 20000.0  # k_r of [7]-[8]
     max_repulsion_mps: float = 100.0  # cap inside a danger radius: never NaN or infinite
     obstacle_form: ObstacleForm = "clearance"
+    uav_repulsion_form: UavRepulsionForm = "corrected"  # [5]-[6] as Stipanovic, or as printed
     yield_rule: YieldRule = "shorter-path"
     yield_tie_m: float = 1.0  # |s_i - s_j| below this is a tie: the lower system id yields
     mutual_yield_distance_m: float = 30.0  # below this both UAVs yield (0 disables)
+    mutual_yield_time_s: float = 4.0  # closest approach inside r_u sooner than this: both yield
     escape_enabled: bool = True  # Algorithm 2
     escape_tolerance_deg: float = 20.0  # f_a and f_o opposite within this of 180 deg
     escape_min_resultant_mps: float = 0.5  # a resultant this small is a stall
@@ -105,6 +109,7 @@ class VehicleConfig:
     component_id: int = 1
     name: str = ""
     start: Point | None = None
+    depart_after_s: float = 0.0  # held at its start this long (launch times differ in a swarm)
     signing_key_file: str = ""
     signing_required: bool = False
     faults: FaultConfig = field(default_factory=FaultConfig)
@@ -433,6 +438,7 @@ def _planner(r: _Reader | None) -> PlannerConfig:
         max_speed_mps=r.number("max_speed_mps", d.max_speed_mps, lo=0.0, lo_open=True, hi=100.0),
         max_accel_mps2=r.number("max_accel_mps2", d.max_accel_mps2, lo=0.0, lo_open=True),
         max_turn_deg=r.number("max_turn_deg", d.max_turn_deg, lo=0.0, lo_open=True, hi=180.0),
+        brake_angle_deg=r.number("brake_angle_deg", d.brake_angle_deg, lo=0.0, hi=180.0),
         attraction_gain_per_s=r.number(
             "attraction_gain_per_s", d.attraction_gain_per_s, lo=0.0, lo_open=True
         ),
@@ -444,11 +450,15 @@ def _planner(r: _Reader | None) -> PlannerConfig:
         ),
         max_repulsion_mps=r.number("max_repulsion_mps", d.max_repulsion_mps, lo=0.0, lo_open=True),
         obstacle_form=r.choice("obstacle_form", d.obstacle_form, ("clearance", "paper")),
+        uav_repulsion_form=r.choice(
+            "uav_repulsion_form", d.uav_repulsion_form, ("corrected", "paper")
+        ),
         yield_rule=r.choice("yield_rule", d.yield_rule, ("shorter-path", "symmetric")),
         yield_tie_m=r.number("yield_tie_m", d.yield_tie_m, lo=0.0),
         mutual_yield_distance_m=r.number(
             "mutual_yield_distance_m", d.mutual_yield_distance_m, lo=0.0
         ),
+        mutual_yield_time_s=r.number("mutual_yield_time_s", d.mutual_yield_time_s, lo=0.0),
         escape_enabled=r.boolean("escape_enabled", d.escape_enabled),
         escape_tolerance_deg=r.number("escape_tolerance_deg", d.escape_tolerance_deg, lo=0.0, hi=90.0),
         escape_min_resultant_mps=r.number(
@@ -513,12 +523,13 @@ def _vehicle(r: _Reader) -> VehicleConfig | None:
         component_id=r.integer("component_id", 1, lo=1, hi=255),
         name=r.string("name", ""),
         start=_point(r.sub("start"), horizontal=False),
+        depart_after_s=r.number("depart_after_s", 0.0, lo=0.0, hi=86400.0),
         signing_key_file=r.string("signing_key_file", ""),
         signing_required=r.boolean("signing_required", False),
         faults=_faults(r.sub("faults")),
     )
     if v.link:
-        from companion.links import parse_connection_string  # noqa: PLC0415 - cycle-free lazy import
+        from companion.links import parse_connection_string
 
         try:
             parse_connection_string(v.link)
@@ -669,9 +680,10 @@ def parse_config(text: str, file: str = "<config>") -> Config:
 
     seen: dict[int, int] = {}
     for i, vr in enumerate(vehicle_readers):
-        sysid = vr.table.get("system_id")
-        if not _is_int(sysid):
+        raw = vr.table.get("system_id")
+        if not isinstance(raw, int) or isinstance(raw, bool):
             continue
+        sysid = raw
         if sysid in seen:
             ctx.error(
                 f"vehicle[{i}].system_id",

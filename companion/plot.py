@@ -1,17 +1,135 @@
-"""Placeholder: `companion plot` (not built yet)."""
+"""Trajectory plots in the manner of the paper's figures; `companion plot LOG -o FILE.png`."""
 
 from __future__ import annotations
 
 import argparse
-import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from companion.config import PlannerConfig
+from companion.errors import CompanionError
+from companion.flightlog import read_flight_log
+from companion.planner import Obstacles
+from companion.report import Tracks
+
+
+def plot_tracks(
+    tracks: Tracks,
+    obstacles: Obstacles,
+    cfg: PlannerConfig,
+    out: str | Path,
+    *,
+    title: str = "",
+    yielded: NDArray[np.bool_] | None = None,
+    escaped: NDArray[np.bool_] | None = None,
+) -> None:
+    """Draw trajectories, starts, goals and obstacles (danger disk, warning ring) to a PNG."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.patches import Circle
+
+    fig, ax = plt.subplots(figsize=(8, 8), dpi=110)
+    for k in range(obstacles.m):
+        c, r = obstacles.centers[k], obstacles.radii[k]
+        ax.add_patch(Circle(c, r, color="0.35", alpha=0.85, zorder=1))
+        ax.add_patch(
+            Circle(c, r + cfg.obstacle_warning_band_m, fill=False, ls="--", color="0.5", lw=0.8)
+        )
+    colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    for n in range(tracks.pos.shape[1]):
+        col = colors[n % len(colors)]
+        p = tracks.pos[:, n, :2]
+        ok = ~np.isnan(p[:, 0])
+        label = f"UAV {int(tracks.ids[n])}"
+        if yielded is not None and yielded[n]:
+            label += " (yielded)"
+        if escaped is not None and escaped[n]:
+            label += " (escape)"
+        ax.plot(p[ok, 0], p[ok, 1], color=col, lw=1.6, label=label, zorder=3)
+        s = tracks.starts[n, :2]
+        if not np.all(np.isfinite(s)) and ok.any():
+            s = p[ok][0]
+        ax.plot(*s, "o", color=col, ms=7, zorder=4)
+        ax.plot(*tracks.goals[n, :2], "*", color=col, ms=14, mec="k", zorder=4)
+        if ok.any():
+            end = p[ok][-1]
+            ax.add_patch(
+                Circle(end, cfg.danger_radius_m, fill=False, color=col, lw=0.8, ls=":", zorder=2)
+            )
+    ax.set_aspect("equal")
+    ax.set_xlabel("east (m)")
+    ax.set_ylabel("north (m)")
+    ax.grid(True, alpha=0.3)
+    ax.legend(loc="best", fontsize=8)
+    ax.set_title(title or "trajectories")
+    fig.tight_layout()
+    fig.savefig(out)
+    plt.close(fig)
+
+
+def tracks_from_log(path: str | Path) -> tuple[Tracks, Obstacles, PlannerConfig, dict[str, Any]]:
+    """Rebuild tracks, obstacles and planner config from a flight log."""
+    meta: dict[str, Any] | None = None
+    times: list[float] = []
+    rows: list[dict[int, list[float]]] = []
+    for rec in read_flight_log(path):
+        if rec.get("type") == "meta" and meta is None:
+            meta = rec
+        elif rec.get("type") == "step":
+            times.append(float(rec["t"]))
+            rows.append({int(v["sysid"]): v["pos"] for v in rec.get("vehicles", []) if v.get("pos")})
+    if meta is None:
+        raise CompanionError(f"{path}: not a flight log (no meta record)")
+    ids = [int(v["sysid"]) for v in meta.get("vehicles", [])]
+    for r in rows:
+        for i in r:
+            if i not in ids:
+                ids.append(i)
+    pos = np.full((len(times), len(ids), 3), np.nan)
+    col = {i: k for k, i in enumerate(ids)}
+    for t_i, r in enumerate(rows):
+        for i, p in r.items():
+            pos[t_i, col[i]] = [np.nan if x is None else x for x in p]
+    vmeta = {int(v["sysid"]): v for v in meta.get("vehicles", [])}
+
+    def vec(i: int, key: str) -> list[float]:
+        v = vmeta.get(i, {}).get(key)
+        return [np.nan] * 3 if v is None else [np.nan if x is None else float(x) for x in v]
+
+    starts = np.array([vec(i, "start") for i in ids]).reshape(-1, 3)
+    goals = np.array([vec(i, "goal") for i in ids]).reshape(-1, 3)
+    obs = meta.get("obstacles", [])
+    obstacles = Obstacles(
+        np.array([o["center"][:2] for o in obs]).reshape(-1, 2),
+        np.array([o["danger_radius_m"] for o in obs]),
+    )
+    pmeta = meta.get("planner", {})
+    fields = PlannerConfig.__dataclass_fields__
+    cfg = PlannerConfig(**{k: v for k, v in pmeta.items() if k in fields})
+    tracks = Tracks(np.array(times), pos, np.array(ids, dtype=np.int64), starts, goals)
+    return tracks, obstacles, cfg, meta
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     """Register the command's arguments."""
-    p.add_argument("rest", nargs="*")
+    p.add_argument("log", help="flight log (JSON Lines) from `companion run` or `simulate --log`")
+    p.add_argument("-o", "--output", required=True, metavar="FILE.png")
 
 
 def main(args: argparse.Namespace) -> int:
-    """Not available yet."""
-    print("companion plot: not available in this build", file=sys.stderr)
-    return 1
+    """Draw the log."""
+    try:
+        tracks, obstacles, cfg, meta = tracks_from_log(args.log)
+    except OSError as exc:
+        raise CompanionError(f"{args.log}: cannot read: {exc.strerror}") from None
+    except (KeyError, TypeError, ValueError) as exc:
+        raise CompanionError(f"{args.log}: malformed flight log ({exc})") from None
+    title = f"{Path(args.log).name} ({meta.get('source', '')})"
+    plot_tracks(tracks, obstacles, cfg, args.output, title=title)
+    print(args.output)
+    return 0

@@ -28,7 +28,7 @@ def test_enu_matches_pymap3d_to_1mm_out_to_20km(origin: GeoPoint) -> None:
     lat, lon, alt = frame.to_geodetic(enu)
     e, n, u = pm.geodetic2enu(lat, lon, alt, origin.lat_deg, origin.lon_deg, origin.alt_m)
     assert np.max(np.abs(np.stack([e, n, u], axis=-1) - enu)) < 1e-3
-    lat2, lon2, alt2 = pm.enu2geodetic(
+    lat2, _lon2, alt2 = pm.enu2geodetic(
         enu[:, 0], enu[:, 1], enu[:, 2], origin.lat_deg, origin.lon_deg, origin.alt_m
     )
     assert np.max(np.abs(lat2 - lat)) * 111_320.0 < 1e-3

@@ -1,0 +1,587 @@
+"""The APF planner of docs/apf-spec.md: pure numpy, vectorised over vehicles, SI units, ENU.
+
+Horizontal guidance is the paper's planar APF; altitude is held towards the goal's altitude
+by a separate bounded proportional law (the paper is two-dimensional).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.spatial import cKDTree
+
+from companion.config import PlannerConfig
+
+FloatArray = NDArray[np.float64]
+IntArray = NDArray[np.int64]
+BoolArray = NDArray[np.bool_]
+
+_EPS = 1e-9
+_GOLDEN_ANGLE_RAD = 2.399963229728653  # spreads coincident pairs deterministically by id
+SIDE_LEFT = 1  # counter-clockwise rotation
+SIDE_RIGHT = -1  # clockwise: the fixed side when exactly collinear (as the rules of the air)
+NO_TARGET = -1
+ARRIVAL_HYSTERESIS = 2.0
+UAV_ESCAPE_RADIUS_FACTOR = 2.0  # an arrived vehicle stays arrived within this many tolerances
+
+
+@dataclass(frozen=True)
+class Obstacles:
+    """Circular obstacles: centres (M, 2) in ENU metres and danger radii r_o (M,)."""
+
+    centers: FloatArray
+    radii: FloatArray
+
+    @staticmethod
+    def none() -> Obstacles:
+        """No obstacles."""
+        return Obstacles(np.zeros((0, 2)), np.zeros(0))
+
+    def __post_init__(self) -> None:
+        c = np.asarray(self.centers, dtype=np.float64).reshape(-1, 2)
+        r = np.asarray(self.radii, dtype=np.float64).reshape(-1)
+        if c.shape[0] != r.shape[0]:
+            raise ValueError("obstacle centres and radii differ in length")
+        object.__setattr__(self, "centers", c)
+        object.__setattr__(self, "radii", r)
+
+    @property
+    def m(self) -> int:
+        """Number of obstacles."""
+        return int(self.radii.shape[0])
+
+
+@dataclass(frozen=True)
+class FleetInput:
+    """One tick's view of the fleet (ENU metres and m/s); rows are vehicles."""
+
+    ids: IntArray
+    pos: FloatArray
+    vel: FloatArray
+    goals: FloatArray
+    travelled_m: FloatArray
+    controllable: BoolArray | None = None  # False: no command, never yields, still repels
+    extra_radius_m: FloatArray | None = None  # growth of a stale vehicle's danger radius
+
+    @property
+    def n(self) -> int:
+        """Number of vehicles."""
+        return int(self.ids.shape[0])
+
+
+@dataclass(frozen=True)
+class PlanOutput:
+    """Commanded velocities (N, 3) ENU m/s and the decisions and forces behind them."""
+
+    v_cmd: FloatArray
+    arrived: BoolArray
+    yielding: BoolArray
+    escaping: BoolArray
+    f_attract: FloatArray
+    f_uav: FloatArray
+    f_obstacle: FloatArray
+    escape_target: IntArray  # obstacle index, or -2 - j for UAV row j, or -1
+
+
+@dataclass
+class _Memory:
+    """Per-vehicle state between ticks, rows aligned with ``ids``."""
+
+    ids: IntArray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    prev_cmd: FloatArray = field(default_factory=lambda: np.zeros((0, 3)))
+    had_cmd: BoolArray = field(default_factory=lambda: np.zeros(0, dtype=bool))
+    side: IntArray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    target: IntArray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    arrived: BoolArray = field(default_factory=lambda: np.zeros(0, dtype=bool))
+    window_t0: FloatArray = field(default_factory=lambda: np.zeros(0))
+    window_dist: FloatArray = field(default_factory=lambda: np.zeros(0))
+    goal: FloatArray = field(default_factory=lambda: np.zeros((0, 3)))
+
+    def align(self, ids: IntArray, now: float, goals: FloatArray, d_goal: FloatArray) -> None:
+        """Re-key the memory to ``ids``: known vehicles keep their state, new ones start fresh."""
+        if self.ids.shape == ids.shape and np.array_equal(self.ids, ids):
+            return
+        n = ids.shape[0]
+        new = _Memory(
+            ids=ids.copy(),
+            prev_cmd=np.zeros((n, 3)),
+            had_cmd=np.zeros(n, dtype=bool),
+            side=np.zeros(n, dtype=np.int64),
+            target=np.full(n, NO_TARGET, dtype=np.int64),
+            arrived=np.zeros(n, dtype=bool),
+            window_t0=np.full(n, now),
+            window_dist=d_goal.copy(),
+            goal=goals.copy(),
+        )
+        if self.ids.size:
+            order = np.argsort(self.ids)
+            k = np.searchsorted(self.ids[order], ids)
+            k = np.clip(k, 0, self.ids.size - 1)
+            found = self.ids[order][k] == ids
+            src = order[k[found]]
+            for name in ("prev_cmd", "had_cmd", "side", "target", "arrived", "window_t0",
+                         "window_dist", "goal"):
+                getattr(new, name)[found] = getattr(self, name)[src]
+            # Escape targets that name UAV rows are positional: forget them on re-keying.
+            new.target[new.target <= -2] = NO_TARGET
+        self.__dict__.update(new.__dict__)
+
+
+def _norm(v: FloatArray) -> FloatArray:
+    out: FloatArray = np.sqrt(np.einsum("...i,...i->...", v, v))
+    return out
+
+
+def _rotate(v: FloatArray, ang: FloatArray) -> FloatArray:
+    c, s = np.cos(ang), np.sin(ang)
+    return np.stack([c * v[:, 0] - s * v[:, 1], s * v[:, 0] + c * v[:, 1]], axis=-1)
+
+
+def _cap(f: FloatArray, cap: float) -> FloatArray:
+    n = _norm(f)
+    return f * np.where(n > cap, cap / np.maximum(n, _EPS), 1.0)[:, None]
+
+
+def attraction(cfg: PlannerConfig, p: FloatArray, g: FloatArray) -> FloatArray:
+    """f_a of [4]: k_a (g - p) inside r_g, constant magnitude k_a r_g outside."""
+    dg = g - p
+    d = _norm(dg)
+    far = d > cfg.goal_radius_m
+    scale = np.where(far, cfg.goal_radius_m / np.maximum(d, _EPS), 1.0)
+    return cfg.attraction_gain_per_s * dg * scale[:, None]
+
+
+def uav_repulsion_magnitude(
+    cfg: PlannerConfig, d: FloatArray, r: FloatArray
+) -> FloatArray:
+    """|f_ij| of [6] for centre distances d and danger radii r (R = r + s); capped, finite."""
+    R = r + cfg.warning_band_m
+    D = d * d
+    out = np.zeros_like(d)
+    ring = (d > r) & (d <= R)
+    if cfg.uav_repulsion_form == "corrected":
+        # f_ij = 4 k_r (R^2 - r^2)(R^2 - D) / (D - r^2)^3 * (p_i - p_j): Stipanovic et al.
+        num = 4.0 * cfg.uav_repulsion_gain_m2ps * (R * R - r * r) * (R * R - D) * d
+        den = np.maximum(D - r * r, _EPS) ** 3
+    else:
+        # As printed: k_r (R^2 - r^2) / (d^3 - R^3), infinite at the OUTER edge d = R.
+        num = cfg.uav_repulsion_gain_m2ps * (R * R - r * r)
+        den = np.maximum(np.abs(d**3 - R**3), _EPS)
+    out[ring] = np.minimum(num[ring] / den[ring], cfg.max_repulsion_mps)
+    out[d <= r] = cfg.max_repulsion_mps
+    return out
+
+
+def uav_potential(cfg: PlannerConfig, d: FloatArray, r: FloatArray) -> FloatArray:
+    """U_ij of [5] (corrected form): k_r ((D - R^2)/(D - r^2))^2 inside the ring, else 0."""
+    R = r + cfg.warning_band_m
+    D = d * d
+    ring = (d > r) & (d <= R)
+    u = cfg.uav_repulsion_gain_m2ps * ((D - R * R) / np.maximum(D - r * r, _EPS)) ** 2
+    return np.where(ring, u, 0.0)
+
+
+def obstacle_repulsion_magnitude(
+    cfg: PlannerConfig, d: FloatArray, r_o: FloatArray
+) -> FloatArray:
+    """|f_o| of [8] at centre distance d from obstacles of radius r_o; capped, finite."""
+    t = cfg.obstacle_warning_band_m
+    k = cfg.obstacle_repulsion_gain_m4ps
+    out = np.zeros_like(d)
+    if cfg.obstacle_form == "clearance":
+        # c = d - r_o: f = k (1/c - 1/t) / c^2, infinite as c -> 0 (the default, see spec).
+        c = d - r_o
+        ring = (c > 0.0) & (c <= t)
+        cc = np.maximum(c, _EPS)
+        val = k * (1.0 / cc - 1.0 / t) / (cc * cc)
+        out[ring] = np.minimum(val[ring], cfg.max_repulsion_mps)
+        out[c <= 0.0] = cfg.max_repulsion_mps
+    else:
+        # As printed: rho = r_o + t, f = k (1/d - 1/rho) / d^2, finite at the danger edge.
+        rho = r_o + t
+        ring = d <= rho
+        dd = np.maximum(d, _EPS)
+        val = k * (1.0 / dd - 1.0 / rho) / (dd * dd)
+        out[ring] = np.minimum(val[ring], cfg.max_repulsion_mps)
+    return out
+
+
+def obstacle_potential(cfg: PlannerConfig, d: FloatArray, r_o: FloatArray) -> FloatArray:
+    """U_o of [7]: 1/2 k_r (1/x - 1/b)^2 with x, b = clearance, t (default) or d, rho (paper)."""
+    t = cfg.obstacle_warning_band_m
+    k = cfg.obstacle_repulsion_gain_m4ps
+    if cfg.obstacle_form == "clearance":
+        x, b = d - r_o, np.full_like(d, t)
+        inside = (x > 0.0) & (x <= b)
+    else:
+        x, b = d, r_o + t
+        inside = (x > 0.0) & (x <= b)
+    u = 0.5 * k * (1.0 / np.maximum(x, _EPS) - 1.0 / b) ** 2
+    return np.where(inside, u, 0.0)
+
+
+def _unit_or_spread(delta: FloatArray, dist: FloatArray, ids: IntArray) -> FloatArray:
+    """delta / dist, or for coincident points a direction fixed by the id (deterministic)."""
+    unit = delta / np.maximum(dist, _EPS)[:, None]
+    tiny = dist < 1e-6
+    if np.any(tiny):
+        ang = ids[tiny].astype(np.float64) * _GOLDEN_ANGLE_RAD
+        unit[tiny] = np.stack([np.cos(ang), np.sin(ang)], axis=-1)
+    return unit
+
+
+class Planner:
+    """Computes velocity setpoints for a fleet each tick; deterministic, no I/O, no clock."""
+
+    def __init__(self, cfg: PlannerConfig, obstacles: Obstacles | None = None) -> None:
+        self.cfg = cfg
+        self.obstacles = obstacles or Obstacles.none()
+        self._tree_o = cKDTree(self.obstacles.centers) if self.obstacles.m else None
+        self._mem = _Memory()
+        self._t = 0.0
+
+    def reconfigure(self, cfg: PlannerConfig, obstacles: Obstacles) -> None:
+        """Swap gains and obstacles (SIGHUP) keeping per-vehicle memory."""
+        self.cfg = cfg
+        self.obstacles = obstacles
+        self._tree_o = cKDTree(obstacles.centers) if obstacles.m else None
+        self._mem.target[self._mem.target >= 0] = NO_TARGET
+
+    # -- the tick ---------------------------------------------------------------------------
+
+    def step(self, fleet: FleetInput, dt_s: float) -> PlanOutput:
+        """Return the setpoints for this tick (dt_s is the tick period) and update memory."""
+        cfg = self.cfg
+        n = fleet.n
+        self._t += dt_s
+        ids = np.asarray(fleet.ids, dtype=np.int64)
+        pos = np.asarray(fleet.pos, dtype=np.float64).reshape(n, 3)
+        vel = np.asarray(fleet.vel, dtype=np.float64).reshape(n, 3)
+        goals = np.asarray(fleet.goals, dtype=np.float64).reshape(n, 3)
+        travelled = np.asarray(fleet.travelled_m, dtype=np.float64).reshape(n)
+        ctrl = (
+            np.ones(n, dtype=bool)
+            if fleet.controllable is None
+            else np.asarray(fleet.controllable, dtype=bool)
+        )
+        extra = (
+            np.zeros(n) if fleet.extra_radius_m is None else np.asarray(fleet.extra_radius_m)
+        )
+        p, g = pos[:, :2], goals[:, :2]
+        d_goal = _norm(g - p)
+        mem = self._mem
+        mem.align(ids, self._t, goals, d_goal)
+        moved_goal = _norm(mem.goal - goals) > _EPS
+        mem.arrived[moved_goal] = False
+        mem.side[moved_goal] = 0
+        mem.window_t0[moved_goal] = self._t
+        mem.window_dist[moved_goal] = d_goal[moved_goal]
+        mem.goal = goals.copy()
+
+        tol = cfg.arrival_tolerance_m
+        arrived = ctrl & ((d_goal <= tol) | (mem.arrived & (d_goal <= ARRIVAL_HYSTERESIS * tol)))
+        active = ctrl & ~arrived
+
+        f_a = attraction(cfg, p, g)
+        f_u, yielding, uav_best = self._uav_forces(p, ids, travelled, active, extra, vel[:, :2])
+        f_o, obs_best, obs_best_mag = self._obstacle_forces(p)
+        f = f_a + f_u + f_o
+
+        escaping = np.zeros(n, dtype=bool)
+        target = np.full(n, NO_TARGET, dtype=np.int64)
+        if cfg.escape_enabled and n:
+            f, escaping, target = self._escape(
+                p, g, ids, f_a, f_u, f_o, f, active, uav_best, obs_best, obs_best_mag, extra, d_goal
+            )
+
+        v_h = self._shape(f, d_goal, mem.prev_cmd[:, :2], vel[:, :2], mem.had_cmd, dt_s)
+        v_h[arrived] = self._brake(mem.prev_cmd[arrived, :2], dt_s)
+        vz = np.clip(
+            cfg.vertical_gain_per_s * (goals[:, 2] - pos[:, 2]), -cfg.max_climb_mps, cfg.max_climb_mps
+        )
+        prev_z = np.where(mem.had_cmd, mem.prev_cmd[:, 2], vel[:, 2])
+        dz = cfg.max_accel_mps2 * dt_s
+        vz = np.clip(vz, prev_z - dz, prev_z + dz)
+        v_cmd = np.concatenate([v_h, vz[:, None]], axis=1)
+        v_cmd[~ctrl] = 0.0
+
+        # Stall window for Algorithm 2's third trigger.
+        due = self._t - mem.window_t0 >= cfg.stall_window_s
+        mem.window_t0[due] = self._t
+        mem.window_dist[due] = d_goal[due]
+
+        mem.prev_cmd = np.where(ctrl[:, None], v_cmd, 0.0)
+        mem.had_cmd = ctrl.copy()
+        mem.arrived = arrived
+        zero = ~active
+        yielding &= active
+        escaping &= active
+        f_a[zero] = 0.0
+        return PlanOutput(
+            v_cmd=v_cmd,
+            arrived=arrived,
+            yielding=yielding,
+            escaping=escaping,
+            f_attract=np.concatenate([f_a, np.zeros((n, 1))], axis=1),
+            f_uav=np.concatenate([f_u, np.zeros((n, 1))], axis=1),
+            f_obstacle=np.concatenate([f_o, np.zeros((n, 1))], axis=1),
+            escape_target=target,
+        )
+
+    # -- forces -----------------------------------------------------------------------------
+
+    def _uav_forces(
+        self,
+        p: FloatArray,
+        ids: IntArray,
+        travelled: FloatArray,
+        active: BoolArray,
+        extra: FloatArray,
+        vel: FloatArray | None = None,
+    ) -> tuple[FloatArray, BoolArray, IntArray]:
+        """Sum of f_ij over neighbours per Algorithm 1; also each vehicle's strongest neighbour."""
+        cfg = self.cfg
+        n = p.shape[0]
+        f = np.zeros((n, 2))
+        yielding = np.zeros(n, dtype=bool)
+        best = np.full(n, NO_TARGET, dtype=np.int64)
+        if n < 2:
+            return f, yielding, best
+        reach = cfg.danger_radius_m + cfg.warning_band_m + float(np.max(extra, initial=0.0))
+        reach = min(reach, cfg.communication_range_m)
+        pairs = cKDTree(p).query_pairs(reach, output_type="ndarray")
+        if pairs.size == 0:
+            return f, yielding, best
+        a, b = pairs[:, 0], pairs[:, 1]
+        delta = p[a] - p[b]
+        d = _norm(delta)
+        r = cfg.danger_radius_m + np.maximum(extra[a], extra[b])
+        within = (d <= r + cfg.warning_band_m) & (d <= cfg.communication_range_m)
+        a, b, delta, d, r = a[within], b[within], delta[within], d[within], r[within]
+        mag = uav_repulsion_magnitude(cfg, d, r)
+        unit = _unit_or_spread(delta, d, np.minimum(ids[a], ids[b]))
+
+        # Algorithm 1: the UAV with the shorter travelled distance yields; ties (within
+        # yield_tie_m) go to the lower system id; a vehicle that cannot act never yields.
+        if cfg.yield_rule == "symmetric":
+            a_yields = np.ones(d.shape, dtype=bool)
+            b_yields = np.ones(d.shape, dtype=bool)
+        else:
+            ds = travelled[a] - travelled[b]
+            tie = np.abs(ds) <= cfg.yield_tie_m
+            a_first = np.where(tie, ids[a] < ids[b], ds < 0.0)
+            a_yields = a_first.copy()
+            b_yields = ~a_first
+            # If the chosen one cannot act (arrived, stale, pilot in control), the other must.
+            a_yields |= b_yields & ~active[b]
+            b_yields |= a_yields & ~active[a]
+            if cfg.mutual_yield_distance_m > 0.0:
+                # Mutual yield when it gets tight: too close already, or the closest approach
+                # at current velocities is inside r_u and too soon for one UAV to clear alone.
+                tight = d < cfg.mutual_yield_distance_m
+                if vel is not None and cfg.mutual_yield_time_s > 0.0:
+                    dv = vel[a] - vel[b]
+                    vv = np.einsum("ij,ij->i", dv, dv)
+                    t_cpa = -np.einsum("ij,ij->i", delta, dv) / np.maximum(vv, _EPS)
+                    miss = _norm(delta + dv * np.clip(t_cpa, 0.0, None)[:, None])
+                    tight |= (t_cpa > 0.0) & (t_cpa < cfg.mutual_yield_time_s) & (miss < r)
+                a_yields |= tight
+                b_yields |= tight
+        a_yields &= active[a]
+        b_yields &= active[b]
+        fa = unit * (mag * a_yields)[:, None]
+        fb = -unit * (mag * b_yields)[:, None]
+        for k in range(2):
+            f[:, k] = np.bincount(a, weights=fa[:, k], minlength=n) + np.bincount(
+                b, weights=fb[:, k], minlength=n
+            )
+        yielding[a[a_yields & (mag > 0)]] = True
+        yielding[b[b_yields & (mag > 0)]] = True
+        # Strongest applied neighbour per vehicle (for the head-on escape).
+        wa = np.where(a_yields, mag, -1.0)
+        wb = np.where(b_yields, mag, -1.0)
+        rows = np.concatenate([a, b])
+        cols = np.concatenate([b, a])
+        w = np.concatenate([wa, wb])
+        keep = w > 0
+        rows, cols, w = rows[keep], cols[keep], w[keep]
+        order = np.lexsort((cols, -w, rows))
+        rows, cols = rows[order], cols[order]
+        first = np.ones(rows.shape, dtype=bool)
+        first[1:] = rows[1:] != rows[:-1]
+        best[rows[first]] = cols[first]
+        return f, yielding, best
+
+    def _obstacle_forces(self, p: FloatArray) -> tuple[FloatArray, IntArray, FloatArray]:
+        """Sum of f_o over obstacles in range; also each vehicle's strongest obstacle."""
+        cfg = self.cfg
+        n = p.shape[0]
+        f = np.zeros((n, 2))
+        best = np.full(n, NO_TARGET, dtype=np.int64)
+        best_mag = np.zeros(n)
+        obs = self.obstacles
+        if self._tree_o is None or n == 0:
+            return f, best, best_mag
+        reach = float(np.max(obs.radii)) + cfg.obstacle_warning_band_m
+        sdm = cKDTree(p).sparse_distance_matrix(self._tree_o, reach, output_type="ndarray")
+        if sdm.size == 0:
+            # sparse_distance_matrix omits exact zeros; coincident centres are caught below.
+            pass
+        i = sdm["i"].astype(np.int64)
+        k = sdm["j"].astype(np.int64)
+        # Vehicles exactly on an obstacle centre have distance 0 and are omitted: add them.
+        on_centre = self._tree_o.query(p, distance_upper_bound=1e-9)
+        hit = np.isfinite(on_centre[0])
+        if np.any(hit):
+            i = np.concatenate([i, np.nonzero(hit)[0]])
+            k = np.concatenate([k, on_centre[1][hit].astype(np.int64)])
+        delta = p[i] - obs.centers[k]
+        d = _norm(delta)
+        mag = obstacle_repulsion_magnitude(cfg, d, obs.radii[k])
+        unit = _unit_or_spread(delta, d, k)
+        fv = unit * mag[:, None]
+        for c in range(2):
+            f[:, c] = np.bincount(i, weights=fv[:, c], minlength=n)
+        keep = mag > 0
+        i, k, mag = i[keep], k[keep], mag[keep]
+        order = np.lexsort((k, -mag, i))
+        i, k, mag = i[order], k[order], mag[order]
+        first = np.ones(i.shape, dtype=bool)
+        first[1:] = i[1:] != i[:-1]
+        best[i[first]] = k[first]
+        best_mag[i[first]] = mag[first]
+        return f, best, best_mag
+
+    # -- Algorithm 2 ------------------------------------------------------------------------
+
+    def _escape(
+        self,
+        p: FloatArray,
+        g: FloatArray,
+        ids: IntArray,
+        f_a: FloatArray,
+        f_u: FloatArray,
+        f_o: FloatArray,
+        f: FloatArray,
+        active: BoolArray,
+        uav_best: IntArray,
+        obs_best: IntArray,
+        obs_best_mag: FloatArray,
+        extra: FloatArray,
+        d_goal: FloatArray,
+    ) -> tuple[FloatArray, BoolArray, IntArray]:
+        """Detect local minima and rotate the direction of travel by omega (Algorithm 2)."""
+        cfg = self.cfg
+        mem = self._mem
+        n = p.shape[0]
+        cos_tol = math.cos(math.radians(cfg.escape_tolerance_deg))
+        na = _norm(f_a)
+
+        # Target: the strongest obstacle, else the strongest yielded-to UAV (head-on stall).
+        has_obs = obs_best >= 0
+        has_uav = (uav_best >= 0) & ~has_obs
+        centre = np.zeros((n, 2))
+        radius = np.zeros(n)
+        f_t = np.zeros((n, 2))
+        oi = obs_best[has_obs]
+        centre[has_obs] = self.obstacles.centers[oi]
+        radius[has_obs] = self.obstacles.radii[oi]
+        f_t[has_obs] = f_o[has_obs]
+        ui = uav_best[has_uav]
+        centre[has_uav] = p[ui]
+        # Another UAV: the disk both danger radii span (it moves, so the tangent to its own
+        # danger disk alone would graze it).
+        radius[has_uav] = UAV_ESCAPE_RADIUS_FACTOR * self.cfg.danger_radius_m + extra[ui]
+        f_t[has_uav] = f_u[has_uav]
+        tgt_code = np.where(has_obs, obs_best, np.where(has_uav, -2 - uav_best, NO_TARGET))
+        has_t = (has_obs | has_uav) & active
+        nt = _norm(f_t)
+
+        # Trigger 1: f_a and the target's repulsion (nearly) opposite.
+        cosang = np.einsum("ij,ij->i", f_a, f_t) / np.maximum(na * nt, _EPS)
+        opposite = has_t & (nt > _EPS) & (cosang <= -cos_tol)
+        # Trigger 2: a (nearly) zero resultant away from the goal.
+        weak = has_t & (_norm(f) < cfg.escape_min_resultant_mps) & (d_goal > cfg.goal_radius_m / 5)
+        # Trigger 3: no progress over the stall window while something repels.
+        stalled = (
+            has_t
+            & (self._t - mem.window_t0 >= cfg.stall_window_s)
+            & (mem.window_dist - d_goal < cfg.stall_min_progress_m)
+        )
+        trig = opposite | weak | stalled
+
+        # Sticky side: keep it while the same target has not been passed.
+        to_t = centre - p
+        to_g = g - p
+        passed = np.einsum("ij,ij->i", to_t, to_g) <= 0.0
+        keep = (mem.side != 0) & (mem.target == tgt_code) & ~passed & has_t
+        cross = to_t[:, 0] * to_g[:, 1] - to_t[:, 1] * to_g[:, 0]
+        # Goal left of the line UAV->target: pass the target on its right, i.e. turn left.
+        scale = np.maximum(_norm(to_t) * np.maximum(_norm(to_g), _EPS), _EPS)
+        fresh_side = np.where(cross / scale > 1e-6, SIDE_LEFT,
+                              np.where(cross / scale < -1e-6, SIDE_RIGHT, SIDE_RIGHT))
+        side = np.where(keep, mem.side, fresh_side).astype(np.int64)
+        mem.side = np.where(keep | trig, side, 0)
+        mem.target = np.where(keep | trig, tgt_code, NO_TARGET)
+
+        out = f.copy()
+        idx = np.nonzero(trig)[0]
+        if idx.size:
+            d_t = np.maximum(_norm(to_t[idx]), _EPS)
+            theta = np.arcsin(np.clip(radius[idx] / d_t, 0.0, 1.0))
+            phi = cfg.max_turn_rad
+            omega = np.where(theta <= phi, theta, phi) * side[idx].astype(np.float64)
+            rotated = _rotate(f_a[idx], omega)
+            # theta <= phi: f_i = f_a (rotated); theta > phi: f_i = f_a (rotated) + f_o.
+            out[idx] = np.where((theta <= phi)[:, None], rotated, rotated + f_t[idx])
+            mem.window_t0[idx[stalled[idx]]] = self._t
+            mem.window_dist[idx[stalled[idx]]] = d_goal[idx[stalled[idx]]]
+        return out, trig, np.where(trig, tgt_code, NO_TARGET)
+
+    # -- force -> velocity --------------------------------------------------------------------
+
+    def _shape(
+        self,
+        f: FloatArray,
+        d_goal: FloatArray,
+        prev: FloatArray,
+        vel: FloatArray,
+        had_cmd: BoolArray,
+        dt_s: float,
+    ) -> FloatArray:
+        """Speed clamp, turn-rate limit phi*dt, then acceleration limit a*dt (spec, 1-4)."""
+        cfg = self.cfg
+        # Vehicles we did not command last tick start from what they are doing now.
+        base = np.where(had_cmd[:, None], prev, vel)
+        speed = _norm(f)
+        lo = np.where(d_goal <= cfg.goal_radius_m, 0.0, cfg.min_speed_mps)
+        h_des = np.arctan2(f[:, 1], f[:, 0])
+        s_prev = _norm(base)
+        h_prev = np.arctan2(base[:, 1], base[:, 0])
+        dh = (h_des - h_prev + math.pi) % (2.0 * math.pi) - math.pi
+        max_dh = cfg.max_turn_rad * dt_s
+        moving = s_prev > 0.1
+        h = np.where(moving, h_prev + np.clip(dh, -max_dh, max_dh), h_des)
+        # A multirotor brakes rather than cruising on while it turns towards a resultant far
+        # off its heading: the speed is |f| projected on the new heading, and the floor v_min
+        # is released beyond brake_angle (a departure from the paper's fixed-wing-like range).
+        err = np.abs((h_des - h + math.pi) % (2.0 * math.pi) - math.pi)
+        proj = speed * np.maximum(np.cos(err), 0.0)
+        lo = np.where(err > math.radians(cfg.brake_angle_deg), 0.0, lo)
+        s_des = np.clip(proj, lo, cfg.max_speed_mps)
+        cand = np.stack([np.cos(h), np.sin(h)], axis=-1) * s_des[:, None]
+        dv = cand - base
+        ndv = _norm(dv)
+        lim = cfg.max_accel_mps2 * dt_s
+        out: FloatArray = base + dv * np.where(ndv > lim, lim / np.maximum(ndv, _EPS), 1.0)[:, None]
+        return out
+
+    def _brake(self, prev: FloatArray, dt_s: float) -> FloatArray:
+        """Hold on arrival: decelerate to zero within the acceleration limit."""
+        s = _norm(prev)
+        lim = self.cfg.max_accel_mps2 * dt_s
+        out: FloatArray = prev * np.where(s > lim, 1.0 - lim / np.maximum(s, _EPS), 0.0)[:, None]
+        return out
