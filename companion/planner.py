@@ -223,6 +223,32 @@ def obstacle_potential(cfg: PlannerConfig, d: FloatArray, r_o: FloatArray) -> Fl
     return np.where(inside, u, 0.0)
 
 
+def _tree(p: FloatArray) -> cKDTree:
+    """A KD-tree rebuilt every tick: unbalanced, uncompacted builds twice as fast here."""
+    return cKDTree(p, balanced_tree=False, compact_nodes=False)
+
+
+def _argmax_per_row(
+    rows: IntArray, cols: IntArray, w: FloatArray, n: int
+) -> tuple[IntArray, FloatArray]:
+    """For each row 0..n-1 the col of its largest positive w (ties: the lowest col; else -1)."""
+    best = np.full(n, NO_TARGET, dtype=np.int64)
+    top = np.zeros(n)
+    keep = w > 0.0
+    if not np.any(keep):
+        return best, top
+    rows, cols, w = rows[keep], cols[keep], w[keep]
+    np.maximum.at(top, rows, w)
+    win = w >= top[rows]
+    # Among equal maxima pick the lowest col: deterministic whatever the pair order.
+    big = np.iinfo(np.int64).max
+    choice = np.full(n, big, dtype=np.int64)
+    np.minimum.at(choice, rows[win], cols[win])
+    has = choice != big
+    best[has] = choice[has]
+    return best, top
+
+
 def _unit_or_spread(delta: FloatArray, dist: FloatArray, ids: IntArray) -> FloatArray:
     """delta / dist, or for coincident points a direction fixed by the id (deterministic)."""
     unit = delta / np.maximum(dist, _EPS)[:, None]
@@ -286,8 +312,9 @@ class Planner:
         active = ctrl & ~arrived
 
         f_a = attraction(cfg, p, g)
-        f_u, yielding, uav_best = self._uav_forces(p, ids, travelled, active, extra, vel[:, :2])
-        f_o, obs_best, obs_best_mag = self._obstacle_forces(p)
+        tree = _tree(p) if n else None
+        f_u, yielding, uav_best = self._uav_forces(tree, p, ids, travelled, active, extra, vel[:, :2])
+        f_o, obs_best, obs_best_mag = self._obstacle_forces(tree, p)
         f = f_a + f_u + f_o
 
         escaping = np.zeros(n, dtype=bool)
@@ -335,6 +362,7 @@ class Planner:
 
     def _uav_forces(
         self,
+        tree: cKDTree | None,
         p: FloatArray,
         ids: IntArray,
         travelled: FloatArray,
@@ -348,11 +376,11 @@ class Planner:
         f = np.zeros((n, 2))
         yielding = np.zeros(n, dtype=bool)
         best = np.full(n, NO_TARGET, dtype=np.int64)
-        if n < 2:
+        if n < 2 or tree is None:
             return f, yielding, best
         reach = cfg.danger_radius_m + cfg.warning_band_m + float(np.max(extra, initial=0.0))
         reach = min(reach, cfg.communication_range_m)
-        pairs = cKDTree(p).query_pairs(reach, output_type="ndarray")
+        pairs = tree.query_pairs(reach, output_type="ndarray")
         if pairs.size == 0:
             return f, yielding, best
         a, b = pairs[:, 0], pairs[:, 1]
@@ -401,21 +429,15 @@ class Planner:
         yielding[a[a_yields & (mag > 0)]] = True
         yielding[b[b_yields & (mag > 0)]] = True
         # Strongest applied neighbour per vehicle (for the head-on escape).
-        wa = np.where(a_yields, mag, -1.0)
-        wb = np.where(b_yields, mag, -1.0)
-        rows = np.concatenate([a, b])
-        cols = np.concatenate([b, a])
-        w = np.concatenate([wa, wb])
-        keep = w > 0
-        rows, cols, w = rows[keep], cols[keep], w[keep]
-        order = np.lexsort((cols, -w, rows))
-        rows, cols = rows[order], cols[order]
-        first = np.ones(rows.shape, dtype=bool)
-        first[1:] = rows[1:] != rows[:-1]
-        best[rows[first]] = cols[first]
+        rows = np.concatenate([a[a_yields], b[b_yields]])
+        cols = np.concatenate([b[a_yields], a[b_yields]])
+        w = np.concatenate([mag[a_yields], mag[b_yields]])
+        best, _ = _argmax_per_row(rows, cols, w, n)
         return f, yielding, best
 
-    def _obstacle_forces(self, p: FloatArray) -> tuple[FloatArray, IntArray, FloatArray]:
+    def _obstacle_forces(
+        self, tree: cKDTree | None, p: FloatArray
+    ) -> tuple[FloatArray, IntArray, FloatArray]:
         """Sum of f_o over obstacles in range; also each vehicle's strongest obstacle."""
         cfg = self.cfg
         n = p.shape[0]
@@ -423,36 +445,21 @@ class Planner:
         best = np.full(n, NO_TARGET, dtype=np.int64)
         best_mag = np.zeros(n)
         obs = self.obstacles
-        if self._tree_o is None or n == 0:
+        if self._tree_o is None or tree is None:
             return f, best, best_mag
         reach = float(np.max(obs.radii)) + cfg.obstacle_warning_band_m
-        sdm = cKDTree(p).sparse_distance_matrix(self._tree_o, reach, output_type="ndarray")
-        if sdm.size == 0:
-            # sparse_distance_matrix omits exact zeros; coincident centres are caught below.
-            pass
+        # The ndarray form keeps zero distances, so a vehicle on a centre is not lost.
+        sdm = tree.sparse_distance_matrix(self._tree_o, reach, output_type="ndarray")
         i = sdm["i"].astype(np.int64)
         k = sdm["j"].astype(np.int64)
-        # Vehicles exactly on an obstacle centre have distance 0 and are omitted: add them.
-        on_centre = self._tree_o.query(p, distance_upper_bound=1e-9)
-        hit = np.isfinite(on_centre[0])
-        if np.any(hit):
-            i = np.concatenate([i, np.nonzero(hit)[0]])
-            k = np.concatenate([k, on_centre[1][hit].astype(np.int64)])
+        d = sdm["v"]
         delta = p[i] - obs.centers[k]
-        d = _norm(delta)
         mag = obstacle_repulsion_magnitude(cfg, d, obs.radii[k])
         unit = _unit_or_spread(delta, d, k)
         fv = unit * mag[:, None]
         for c in range(2):
             f[:, c] = np.bincount(i, weights=fv[:, c], minlength=n)
-        keep = mag > 0
-        i, k, mag = i[keep], k[keep], mag[keep]
-        order = np.lexsort((k, -mag, i))
-        i, k, mag = i[order], k[order], mag[order]
-        first = np.ones(i.shape, dtype=bool)
-        first[1:] = i[1:] != i[:-1]
-        best[i[first]] = k[first]
-        best_mag[i[first]] = mag[first]
+        best, best_mag = _argmax_per_row(i, k, mag, n)
         return f, best, best_mag
 
     # -- Algorithm 2 ------------------------------------------------------------------------
