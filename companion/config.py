@@ -693,7 +693,10 @@ def parse_config(text: str, file: str = "<config>") -> Config:
     if "vehicle" not in data:
         ctx.error("vehicle", "at least one [[vehicle]] is required")
     if swarm.enabled and origin is None:
-        ctx.error("origin", "swarm mode needs an explicit origin (lat_deg, lon_deg, alt_m) shared by all")
+        ctx.errors.append(ConfigError(
+            file, "origin", "swarm mode needs an explicit origin (lat_deg, lon_deg, alt_m) shared by all",
+            ctx.lines.line("swarm.enabled"),
+        ))
     geo_used = any(
         p is not None and p.geo is not None
         for v in vehicles

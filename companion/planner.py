@@ -584,7 +584,8 @@ class Planner:
         ndv = _norm(dv)
         lim = cfg.max_accel_mps2 * dt_s
         out: FloatArray = base + dv * np.where(ndv > lim, lim / np.maximum(ndv, _EPS), 1.0)[:, None]
-        return out
+        # Only a measured start above v_max can leave the ball; the bound is absolute.
+        return _cap(out, cfg.max_speed_mps)
 
     def _brake(self, prev: FloatArray, dt_s: float) -> FloatArray:
         """Hold on arrival: decelerate to zero within the acceleration limit."""

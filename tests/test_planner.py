@@ -1,0 +1,358 @@
+"""The planner against the spec: forces are gradients, limits hold, Algorithms 1 and 2 decide."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from hypothesis.extra import numpy as hnp
+
+from companion.config import PlannerConfig
+from companion.planner import (
+    FleetInput,
+    Obstacles,
+    Planner,
+    attraction,
+    obstacle_potential,
+    obstacle_repulsion_magnitude,
+    uav_potential,
+    uav_repulsion_magnitude,
+)
+
+CFG = PlannerConfig()
+
+
+def fleet(pos: list[list[float]], goals: list[list[float]], **kw: object) -> FleetInput:
+    p = np.array(pos, dtype=float)
+    n = p.shape[0]
+    if p.shape[1] == 2:
+        p = np.concatenate([p, np.full((n, 1), 20.0)], axis=1)
+    g = np.array(goals, dtype=float)
+    if g.shape[1] == 2:
+        g = np.concatenate([g, np.full((n, 1), 20.0)], axis=1)
+    args: dict[str, object] = {
+        "ids": np.arange(1, n + 1, dtype=np.int64),
+        "pos": p,
+        "vel": np.zeros((n, 3)),
+        "goals": g,
+        "travelled_m": np.zeros(n),
+    }
+    args.update(kw)
+    return FleetInput(**args)  # type: ignore[arg-type]
+
+
+# -- forces are minus the gradient of their potentials ---------------------------------------
+
+
+@pytest.mark.parametrize("d", [16.0, 20.0, 40.0, 80.0, 110.0, 114.9])
+def test_uav_force_is_minus_gradient_of_potential(d: float) -> None:
+    cfg = dataclasses.replace(CFG, max_repulsion_mps=1e12)
+    r = np.array([cfg.danger_radius_m])
+    h = 1e-5
+    dU = (uav_potential(cfg, np.array([d + h]), r) - uav_potential(cfg, np.array([d - h]), r)) / (2 * h)
+    f = uav_repulsion_magnitude(cfg, np.array([d]), r)
+    assert f[0] == pytest.approx(-dU[0], rel=1e-4)
+    assert f[0] > 0.0
+
+
+@pytest.mark.parametrize("form", ["clearance", "paper"])
+@pytest.mark.parametrize("c", [0.5, 2.0, 10.0, 30.0, 49.0])
+def test_obstacle_force_is_minus_gradient_of_potential(form: str, c: float) -> None:
+    cfg = dataclasses.replace(CFG, max_repulsion_mps=1e12, obstacle_form=form)  # type: ignore[arg-type]
+    r_o = np.array([30.0])
+    d = 30.0 + c
+    h = 1e-6
+    U = obstacle_potential
+    dU = (U(cfg, np.array([d + h]), r_o) - U(cfg, np.array([d - h]), r_o)) / (2 * h)
+    f = obstacle_repulsion_magnitude(cfg, np.array([d]), r_o)
+    assert f[0] == pytest.approx(-dU[0], rel=1e-4)
+
+
+def test_attraction_is_minus_gradient_inside_and_constant_outside() -> None:
+    p = np.array([[0.0, 0.0], [0.0, 0.0]])
+    g = np.array([[30.0, 0.0], [300.0, 400.0]])
+    f = attraction(CFG, p, g)
+    assert np.allclose(f[0], CFG.attraction_gain_per_s * g[0])
+    assert np.linalg.norm(f[1]) == pytest.approx(CFG.attraction_gain_per_s * CFG.goal_radius_m)
+    assert np.allclose(f[1] / np.linalg.norm(f[1]), g[1] / 500.0)
+
+
+def test_forces_vanish_outside_warning_ranges_and_grow_inward() -> None:
+    r = np.full(4, CFG.danger_radius_m)
+    d = np.array([CFG.danger_radius_m + CFG.warning_band_m + 0.01, 200.0, 60.0, 30.0])
+    f = uav_repulsion_magnitude(CFG, d, r)
+    assert f[0] == 0.0 and f[1] == 0.0
+    assert 0.0 < f[2] < f[3]
+    r_o = np.full(3, 30.0)
+    d_o = np.array([30.0 + CFG.obstacle_warning_band_m + 0.01, 60.0, 40.0])
+    fo = obstacle_repulsion_magnitude(CFG, d_o, r_o)
+    assert fo[0] == 0.0 and 0.0 < fo[1] < fo[2]
+
+
+def test_corrected_uav_potential_is_zero_at_outer_edge_and_unbounded_at_danger_edge() -> None:
+    r = np.array([CFG.danger_radius_m])
+    R = CFG.danger_radius_m + CFG.warning_band_m
+    assert uav_potential(CFG, np.array([R]), r)[0] == pytest.approx(0.0, abs=1e-12)
+    assert uav_potential(CFG, np.array([CFG.danger_radius_m + 1e-3]), r)[0] > 1e9
+
+
+def test_clearance_form_is_unbounded_at_danger_edge_but_printed_form_is_finite() -> None:
+    r_o = np.array([30.0])
+    at_edge = np.array([30.0 + 1e-4])
+    assert obstacle_potential(CFG, at_edge, r_o)[0] > 1e9
+    paper = dataclasses.replace(CFG, obstacle_form="paper")
+    assert obstacle_potential(paper, at_edge, r_o)[0] < 1e3
+
+
+# -- finite everywhere ------------------------------------------------------------------------
+
+
+def test_coincident_vehicles_and_vehicle_inside_obstacle_give_finite_capped_commands() -> None:
+    obs = Obstacles(np.array([[0.0, 0.0]]), np.array([30.0]))
+    planner = Planner(CFG, obs)
+    f = fleet([[0.0, 0.0], [0.0, 0.0], [10.0, 0.0], [500.0, 500.0]],
+              [[900.0, 0.0], [-900.0, 0.0], [900.0, 10.0], [500.0, 900.0]])
+    out = planner.step(f, 0.1)
+    for arr in (out.v_cmd, out.f_uav, out.f_obstacle, out.f_attract):
+        assert np.all(np.isfinite(arr))
+    assert np.all(np.linalg.norm(out.f_uav[:, :2], axis=1) <= 2 * CFG.max_repulsion_mps + 1e-9)
+    # Coincident vehicles are pushed apart in opposite, deterministic directions.
+    again = Planner(CFG, obs).step(f, 0.1)
+    assert np.array_equal(out.v_cmd, again.v_cmd)
+
+
+def test_distance_zero_to_obstacle_centre_is_finite() -> None:
+    obs = Obstacles(np.array([[0.0, 0.0]]), np.array([30.0]))
+    out = Planner(CFG, obs).step(fleet([[0.0, 0.0]], [[100.0, 0.0]]), 0.1)
+    assert np.all(np.isfinite(out.v_cmd))
+    assert np.linalg.norm(out.f_obstacle) == pytest.approx(CFG.max_repulsion_mps)
+
+
+# -- Algorithm 1 ------------------------------------------------------------------------------
+
+
+def crossing(travelled: list[float], ids: list[int] | None = None) -> tuple[Planner, FleetInput]:
+    # Two UAVs 60 m apart (inside the warning ring, outside the mutual-yield distance), at
+    # right angles; velocities zero so the closest-approach test stays quiet.
+    f = fleet([[0.0, 0.0], [60.0, 0.0]], [[0.0, 900.0], [60.0, -900.0]],
+              travelled_m=np.array(travelled))
+    if ids is not None:
+        f = dataclasses.replace(f, ids=np.array(ids, dtype=np.int64))
+    return Planner(CFG), f
+
+
+def test_algorithm1_shorter_travelled_distance_yields_the_other_keeps_course() -> None:
+    planner, f = crossing([100.0, 300.0])
+    out = planner.step(f, 0.1)
+    assert out.yielding.tolist() == [True, False]
+    assert np.linalg.norm(out.f_uav[0]) > 0.0
+    assert np.linalg.norm(out.f_uav[1]) == 0.0
+    planner, f = crossing([300.0, 100.0])
+    out = planner.step(f, 0.1)
+    assert out.yielding.tolist() == [False, True]
+
+
+@pytest.mark.parametrize("ids", [[1, 2], [2, 1], [7, 42], [42, 7]])
+def test_algorithm1_tie_goes_to_lower_id_whatever_the_order(ids: list[int]) -> None:
+    planner, f = crossing([200.0, 200.5], ids)
+    out = planner.step(f, 0.1)
+    low = int(np.argmin(ids))
+    assert out.yielding.tolist() == [k == low for k in range(2)]
+
+
+def test_mutual_yield_when_tight_and_symmetric_baseline() -> None:
+    f = fleet([[0.0, 0.0], [25.0, 0.0]], [[0.0, 900.0], [25.0, -900.0]],
+              travelled_m=np.array([100.0, 300.0]))
+    assert Planner(CFG).step(f, 0.1).yielding.tolist() == [True, True]
+    off = dataclasses.replace(CFG, mutual_yield_distance_m=0.0, mutual_yield_time_s=0.0)
+    assert Planner(off).step(f, 0.1).yielding.tolist() == [True, False]
+    _, f2 = crossing([100.0, 300.0])
+    sym = dataclasses.replace(CFG, yield_rule="symmetric")
+    assert Planner(sym).step(f2, 0.1).yielding.tolist() == [True, True]
+
+
+def test_mutual_yield_on_predicted_closest_approach_inside_danger_radius() -> None:
+    # 90 m apart, head-on at 10 m/s each: CPA 0 m in 4.5 s... and at 70 m, 3.5 s < 4 s.
+    vel = np.array([[10.0, 0.0, 0.0], [-10.0, 0.0, 0.0]])
+    far = fleet([[0.0, 0.0], [90.0, 0.0]], [[900.0, 0.0], [-900.0, 0.0]],
+                travelled_m=np.array([100.0, 300.0]), vel=vel)
+    near = fleet([[0.0, 0.0], [70.0, 0.0]], [[900.0, 0.0], [-900.0, 0.0]],
+                 travelled_m=np.array([100.0, 300.0]), vel=vel)
+    assert Planner(CFG).step(far, 0.1).yielding.tolist() == [True, False]
+    assert Planner(CFG).step(near, 0.1).yielding.tolist() == [True, True]
+
+
+def test_vehicle_that_cannot_act_never_yields_and_the_other_does() -> None:
+    planner, f = crossing([100.0, 300.0])
+    f = dataclasses.replace(f, controllable=np.array([False, True]))
+    out = planner.step(f, 0.1)
+    assert out.yielding.tolist() == [False, True]
+    assert np.all(out.v_cmd[0] == 0.0)
+
+
+def test_stale_vehicle_radius_grows_its_repulsion() -> None:
+    f = fleet([[0.0, 0.0], [130.0, 0.0]], [[0.0, 900.0], [130.0, -900.0]],
+              travelled_m=np.array([100.0, 300.0]), controllable=np.array([True, False]))
+    assert np.linalg.norm(Planner(CFG).step(f, 0.1).f_uav[0]) == 0.0
+    grown = dataclasses.replace(f, extra_radius_m=np.array([0.0, 30.0]))
+    assert np.linalg.norm(Planner(CFG).step(grown, 0.1).f_uav[0]) > 0.0
+
+
+def test_communication_range_limits_neighbours() -> None:
+    _, f = crossing([100.0, 300.0])
+    short = dataclasses.replace(CFG, communication_range_m=50.0)
+    assert Planner(short).step(f, 0.1).yielding.tolist() == [False, False]
+
+
+# -- Algorithm 2 ------------------------------------------------------------------------------
+
+
+def collinear(d: float, r_o: float = 30.0) -> tuple[Planner, FleetInput]:
+    obs = Obstacles(np.array([[d, 0.0]]), np.array([r_o]))
+    return Planner(CFG, obs), fleet([[0.0, 0.0]], [[d + 200.0, 0.0]])
+
+
+def heading_deg(v: np.ndarray) -> float:
+    return math.degrees(math.atan2(v[1], v[0]))
+
+
+def test_algorithm2_theta_below_phi_rotates_by_theta_attraction_only() -> None:
+    # d = 70 m, r_o = 30 m: theta = asin(30/70) = 25.4 deg <= phi = 30 deg.
+    planner, f = collinear(70.0)
+    out = planner.step(f, 0.1)
+    assert out.escaping[0]
+    theta = math.degrees(math.asin(30.0 / 70.0))
+    # The first command starts from rest (heading free), so it shows the escape direction.
+    assert abs(heading_deg(out.v_cmd[0])) == pytest.approx(theta, abs=0.01)
+
+
+def test_algorithm2_theta_above_phi_rotates_by_phi_plus_repulsion() -> None:
+    # d = 50 m, r_o = 30 m: theta = 36.9 deg > phi: omega = phi, f = rot(f_a) + f_o.
+    planner, f = collinear(50.0)
+    out = planner.step(f, 0.1)
+    assert out.escaping[0]
+    fa = out.f_attract[0, :2]
+    rot = np.radians(-CFG.max_turn_deg)  # fixed side when exactly collinear: right (clockwise)
+    expect = np.array([fa[0] * math.cos(rot) - fa[1] * math.sin(rot),
+                       fa[0] * math.sin(rot) + fa[1] * math.cos(rot)]) + out.f_obstacle[0, :2]
+    assert heading_deg(out.v_cmd[0]) == pytest.approx(heading_deg(expect), abs=0.01)
+
+
+def test_algorithm2_side_follows_goal_and_is_sticky() -> None:
+    obs = Obstacles(np.array([[70.0, 0.0]]), np.array([30.0]))
+    planner = Planner(CFG, obs)
+    # Goal slightly left of the line UAV -> obstacle: turn left (positive heading).
+    out = planner.step(fleet([[0.0, 0.0]], [[270.0, 5.0]]), 0.1)
+    assert out.escaping[0] and heading_deg(out.v_cmd[0]) > 0.0
+    # Next tick the UAV has drifted so the goal now lies right of the line UAV -> obstacle,
+    # but the side is kept until the obstacle is passed (no dithering).
+    to_t, to_g = np.array([69.5, 2.0]), np.array([269.5, 7.0])
+    assert to_t[0] * to_g[1] - to_t[1] * to_g[0] < 0.0
+    out2 = planner.step(fleet([[0.5, -2.0]], [[270.0, 5.0]]), 0.1)
+    assert out2.escaping[0] and planner._mem.side[0] == 1
+
+
+def test_no_escape_when_disabled_or_not_collinear() -> None:
+    planner, f = collinear(70.0)
+    off = Planner(dataclasses.replace(CFG, escape_enabled=False), planner.obstacles)
+    assert not off.step(f, 0.1).escaping[0]
+    obs = Obstacles(np.array([[70.0, 60.0]]), np.array([30.0]))
+    assert not Planner(CFG, obs).step(fleet([[0.0, 0.0]], [[270.0, 0.0]]), 0.1).escaping[0]
+
+
+def test_head_on_uavs_trigger_escape_for_the_yielder() -> None:
+    f = fleet([[0.0, 0.0], [100.0, 0.0]], [[600.0, 0.0], [-500.0, 0.0]],
+              travelled_m=np.array([0.0, 0.0]))
+    out = Planner(CFG).step(f, 0.1)
+    assert out.yielding.tolist() == [True, False]
+    assert out.escaping.tolist() == [True, False]
+    assert out.escape_target[0] == -2 - 1  # the UAV in row 1
+
+
+# -- output shaping: the limits hold for every output -----------------------------------------
+
+coord = st.floats(-400.0, 400.0, allow_nan=False)
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    pos=hnp.arrays(np.float64, (4, 2), elements=coord),
+    goals=hnp.arrays(np.float64, (4, 2), elements=coord),
+    prev=hnp.arrays(np.float64, (4, 2), elements=st.floats(-10.0, 10.0)),
+    travelled=hnp.arrays(np.float64, (4,), elements=st.floats(0.0, 500.0)),
+)
+def test_every_output_obeys_turn_accel_and_speed_limits(
+    pos: np.ndarray, goals: np.ndarray, prev: np.ndarray, travelled: np.ndarray
+) -> None:
+    obs = Obstacles(np.array([[0.0, 0.0], [150.0, -100.0]]), np.array([30.0, 20.0]))
+    planner = Planner(CFG, obs)
+    dt = 0.1
+    f0 = fleet(pos.tolist(), goals.tolist(), travelled_m=travelled,
+               vel=np.concatenate([prev, np.zeros((4, 1))], axis=1))
+    v_prev = planner.step(f0, dt).v_cmd
+    # Second tick from the first tick's command: limits are relative to it.
+    moved = pos + v_prev[:, :2] * dt
+    f1 = dataclasses.replace(f0, pos=np.concatenate([moved, np.full((4, 1), 20.0)], axis=1))
+    out = planner.step(f1, dt)
+    v = out.v_cmd[:, :2]
+    vp = v_prev[:, :2]
+    dv = np.linalg.norm(v - vp, axis=1)
+    assert np.all(dv <= CFG.max_accel_mps2 * dt + 1e-9)
+    speed = np.linalg.norm(v, axis=1)
+    assert np.all(speed <= CFG.max_speed_mps + 1e-9)
+    sp = np.linalg.norm(vp, axis=1)
+    moving = (sp > 0.1) & (speed > 1e-6)
+    dh = np.abs((np.arctan2(v[:, 1], v[:, 0]) - np.arctan2(vp[:, 1], vp[:, 0]) + np.pi)
+                % (2 * np.pi) - np.pi)
+    assert np.all(dh[moving] <= CFG.max_turn_rad * dt + 1e-9)
+    assert np.all(np.isfinite(out.v_cmd))
+    assert np.all(np.abs(out.v_cmd[:, 2]) <= CFG.max_climb_mps + 1e-9)
+
+
+def test_speed_floor_holds_while_cruising_and_is_released_inside_goal_radius() -> None:
+    planner = Planner(CFG)
+    f = fleet([[0.0, 0.0]], [[1000.0, 0.0]], vel=np.array([[10.0, 0.0, 0.0]]))
+    for _ in range(5):
+        out = planner.step(f, 0.1)
+    assert np.linalg.norm(out.v_cmd[0, :2]) >= CFG.min_speed_mps
+    near = Planner(CFG)
+    g = fleet([[0.0, 0.0]], [[10.0, 0.0]], vel=np.array([[2.0, 0.0, 0.0]]))
+    for _ in range(20):
+        o2 = near.step(g, 0.1)
+    assert np.linalg.norm(o2.v_cmd[0, :2]) == pytest.approx(CFG.attraction_gain_per_s * 10.0, rel=1e-6)
+
+
+def test_arrival_holds_with_zero_velocity() -> None:
+    planner = Planner(CFG)
+    f = fleet([[0.0, 0.0]], [[1.0, 0.0]])
+    out = planner.step(f, 0.1)
+    assert out.arrived[0]
+    assert np.all(out.v_cmd[0, :2] == 0.0)
+
+
+def test_deterministic_same_state_same_setpoints() -> None:
+    rng = np.random.default_rng(3)
+    pos = rng.uniform(0, 300, (30, 2)).tolist()
+    goals = rng.uniform(0, 300, (30, 2)).tolist()
+    obs = Obstacles(rng.uniform(0, 300, (10, 2)), rng.uniform(5, 20, 10))
+    a = Planner(CFG, obs).step(fleet(pos, goals), 0.1)
+    b = Planner(CFG, obs).step(fleet(pos, goals), 0.1)
+    assert np.array_equal(a.v_cmd, b.v_cmd)
+    assert np.array_equal(a.yielding, b.yielding)
+
+
+def test_memory_follows_system_ids_when_vehicles_come_and_go() -> None:
+    planner = Planner(CFG)
+    f = fleet([[0.0, 0.0], [500.0, 0.0]], [[1000.0, 0.0], [500.0, 1000.0]])
+    for _ in range(10):
+        planner.step(f, 0.1)
+    v_second = planner.step(f, 0.1).v_cmd[1].copy()
+    # Vehicle 1 drops out; vehicle 2 keeps its memory (its command continues smoothly).
+    only2 = FleetInput(ids=np.array([2]), pos=f.pos[1:], vel=f.vel[1:], goals=f.goals[1:],
+                       travelled_m=np.zeros(1))
+    out = planner.step(only2, 0.1)
+    assert np.linalg.norm(out.v_cmd[0] - v_second) <= CFG.max_accel_mps2 * 0.1 + 1e-9
