@@ -223,6 +223,19 @@ def obstacle_potential(cfg: PlannerConfig, d: FloatArray, r_o: FloatArray) -> Fl
     return np.where(inside, u, 0.0)
 
 
+def _rows(f: FleetInput, keep: BoolArray) -> FleetInput:
+    """The sub-fleet of rows where ``keep`` is true."""
+    return FleetInput(
+        ids=np.asarray(f.ids)[keep],
+        pos=np.asarray(f.pos).reshape(-1, 3)[keep],
+        vel=np.asarray(f.vel).reshape(-1, 3)[keep],
+        goals=np.asarray(f.goals).reshape(-1, 3)[keep],
+        travelled_m=np.asarray(f.travelled_m)[keep],
+        controllable=None if f.controllable is None else np.asarray(f.controllable)[keep],
+        extra_radius_m=None if f.extra_radius_m is None else np.asarray(f.extra_radius_m)[keep],
+    )
+
+
 def _tree(p: FloatArray) -> cKDTree:
     """A KD-tree rebuilt every tick: unbalanced, uncompacted builds twice as fast here."""
     return cKDTree(p, balanced_tree=False, compact_nodes=False)
@@ -279,7 +292,41 @@ class Planner:
     # -- the tick ---------------------------------------------------------------------------
 
     def step(self, fleet: FleetInput, dt_s: float) -> PlanOutput:
-        """Return the setpoints for this tick (dt_s is the tick period) and update memory."""
+        """Return the setpoints for this tick (dt_s is the tick period) and update memory.
+
+        Rows with a non-finite position, velocity, goal or travelled distance get a zero
+        command and take no part in the tick (they are the caller's bug or a hostile input,
+        and must not poison the neighbours' forces).
+        """
+        n = fleet.n
+        valid = (
+            np.isfinite(np.asarray(fleet.pos, dtype=np.float64).reshape(n, 3)).all(axis=1)
+            & np.isfinite(np.asarray(fleet.vel, dtype=np.float64).reshape(n, 3)).all(axis=1)
+            & np.isfinite(np.asarray(fleet.goals, dtype=np.float64).reshape(n, 3)).all(axis=1)
+            & np.isfinite(np.asarray(fleet.travelled_m, dtype=np.float64).reshape(n))
+        )
+        if fleet.extra_radius_m is not None:
+            valid &= np.isfinite(np.asarray(fleet.extra_radius_m, dtype=np.float64))
+        if valid.all():
+            return self._step(fleet, dt_s)
+        sub = self._step(_rows(fleet, valid), dt_s)
+        z3 = np.zeros((n, 3))
+        out = PlanOutput(
+            v_cmd=z3.copy(),
+            arrived=np.zeros(n, dtype=bool),
+            yielding=np.zeros(n, dtype=bool),
+            escaping=np.zeros(n, dtype=bool),
+            f_attract=z3.copy(),
+            f_uav=z3.copy(),
+            f_obstacle=z3.copy(),
+            escape_target=np.full(n, NO_TARGET, dtype=np.int64),
+        )
+        for name in ("v_cmd", "arrived", "yielding", "escaping", "f_attract", "f_uav", "f_obstacle",
+                     "escape_target"):
+            getattr(out, name)[valid] = getattr(sub, name)
+        return out
+
+    def _step(self, fleet: FleetInput, dt_s: float) -> PlanOutput:
         cfg = self.cfg
         n = fleet.n
         self._t += dt_s

@@ -356,3 +356,19 @@ def test_memory_follows_system_ids_when_vehicles_come_and_go() -> None:
                        travelled_m=np.zeros(1))
     out = planner.step(only2, 0.1)
     assert np.linalg.norm(out.v_cmd[0] - v_second) <= CFG.max_accel_mps2 * 0.1 + 1e-9
+
+
+def test_non_finite_rows_get_zero_commands_and_do_not_poison_neighbours() -> None:
+    pos = [[0.0, 0.0], [60.0, 0.0], [30.0, 30.0]]
+    goals = [[0.0, 900.0], [60.0, -900.0], [900.0, 900.0]]
+    clean = Planner(CFG).step(fleet(pos[:2], goals[:2], travelled_m=np.array([100.0, 300.0])), 0.1)
+    bad = fleet(pos, goals, travelled_m=np.array([100.0, 300.0, 5.0]))
+    p = bad.pos.copy()
+    p[2, 0] = np.nan
+    out = Planner(CFG).step(dataclasses.replace(bad, pos=p), 0.1)
+    assert np.all(np.isfinite(out.v_cmd))
+    assert np.all(out.v_cmd[2] == 0.0)
+    assert np.array_equal(out.v_cmd[:2], clean.v_cmd)
+    inf_goal = dataclasses.replace(bad, goals=np.where(np.arange(3)[:, None] == 0, np.inf, bad.goals))
+    out2 = Planner(CFG).step(inf_goal, 0.1)
+    assert np.all(np.isfinite(out2.v_cmd)) and np.all(out2.v_cmd[0] == 0.0)
