@@ -22,10 +22,15 @@ class VehicleModel:
     # First-order lag of the velocity loop; with the accel cap this gives 90 % of a 5 m/s
     # step after ~2.4 s, as measured on ArduCopter 4.7 SITL.
     velocity_tau_s: float = 0.9
+    # Braking (target speed along the motion below the current speed) is quicker: measured
+    # 5 m/s -> below 0.2 m/s in ~2.6 s once GUID_TIMEOUT zeroes the target.
+    brake_tau_s: float = 0.6
+    # The altitude loop is stiffer than the horizontal one (hover holds within centimetres).
+    vertical_tau_s: float = 0.3
 
 
 class PointMassFleet:
-    """Positions and velocities of N vehicles; ``step`` tracks commanded velocities within limits."""
+    """Positions and velocities of N vehicles; ``step`` tracks commanded velocities, capped."""
 
     def __init__(self, pos_enu: FloatArray, model: VehicleModel | None = None) -> None:
         self.model = model or VehicleModel()
@@ -48,8 +53,12 @@ class PointMassFleet:
         cmd[:, :2] = h * scale[:, None]
         cmd[:, 2] = np.clip(cmd[:, 2], -m.max_descent_mps, m.max_climb_mps)
 
-        gain = min(1.0, dt_s / max(m.velocity_tau_s, 1e-6))
-        dv = (cmd - self.vel) * gain
+        vh = self.vel[:, :2]
+        braking = np.einsum("ij,ij->i", cmd[:, :2], vh) < np.einsum("ij,ij->i", vh, vh) - 1e-9
+        tau = np.where(braking, m.brake_tau_s, m.velocity_tau_s)
+        gain = np.minimum(1.0, dt_s / np.maximum(tau, 1e-6))
+        dv = (cmd - self.vel) * gain[:, None]
+        dv[:, 2] = (cmd[:, 2] - self.vel[:, 2]) * min(1.0, dt_s / max(m.vertical_tau_s, 1e-6))
         dvh = np.hypot(dv[:, 0], dv[:, 1])
         lim = m.max_accel_mps2 * dt_s
         s = np.where(dvh > lim, lim / np.maximum(dvh, 1e-12), 1.0)
