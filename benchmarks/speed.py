@@ -1,0 +1,191 @@
+"""Speed: planner tick against ORCA's doStep on the same positions; MAVLink codec throughput.
+
+The planner and ORCA are timed in the same process, one after the other, on the fleets of
+``bench_planner.make_fleet`` (N vehicles, N obstacles, about four neighbours each), so the
+ratio does not depend on what else the machine is doing between runs.
+"""
+
+from __future__ import annotations
+
+import importlib
+import statistics
+import time
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+from benchmarks import orca
+from benchmarks.bench_planner import WARMUP_TICKS, make_fleet
+from companion.config import PlannerConfig
+from companion.planner import Planner, attraction
+
+# ORCA's obstacle tree build grows about quadratically with vertices (14 s for 1000 16-gons
+# here): the speed run uses squares around the danger disks, the cheapest polygon for ORCA too.
+SPEED_POLYGON_SIDES = 4
+MAV_MESSAGES = 2000
+
+
+def _median_ms(fn: Callable[[], None], ticks: int, before: Callable[[], None] | None = None) -> float:
+    samples = []
+    for k in range(WARMUP_TICKS + ticks):
+        if before is not None:
+            before()
+        t0 = time.perf_counter()
+        fn()
+        dt = time.perf_counter() - t0
+        if k >= WARMUP_TICKS:
+            samples.append(dt * 1e3)
+    return round(statistics.median(samples), 4)
+
+
+def _ticks_for(n: int, ticks: int) -> int:
+    # Fewer repetitions at the large sizes: each takes tens of milliseconds and the median is stable.
+    return max(5, min(ticks, 50_000 // max(n, 1)))
+
+
+def planner_tick_ms(n: int, ticks: int) -> float:
+    """Median wall time of one Planner.step for the N-vehicle, N-obstacle fleet, in ms."""
+    fleet, obstacles = make_fleet(n)
+    planner = Planner(PlannerConfig(), obstacles)
+
+    def tick() -> None:
+        planner.step(fleet, 0.1)
+
+    return _median_ms(tick, _ticks_for(n, ticks))
+
+
+def orca_step_ms(n: int, ticks: int) -> float | None:
+    """Median wall time of RVO2 doStep on the same fleet (positions reset before each step)."""
+    rvo = orca.load_pyrvo()
+    if rvo is None:
+        return None
+    cfg = PlannerConfig()
+    fleet, obstacles = make_fleet(n)
+    params = orca.OrcaParams()
+    sim = rvo.RVOSimulator(0.1, cfg.danger_radius_m + cfg.warning_band_m, params.max_neighbors,
+                           params.time_horizon_s, params.time_horizon_obst_s,
+                           cfg.danger_radius_m / 2 + params.uav_margin_m, cfg.max_speed_mps)
+    p, v = fleet.pos[:, :2], fleet.vel[:, :2]
+    pref = attraction(cfg, p, fleet.goals[:, :2])
+    for i in range(n):
+        sim.add_agent([float(p[i, 0]), float(p[i, 1])])
+        sim.set_agent_pref_velocity(i, [float(pref[i, 0]), float(pref[i, 1])])
+    for c, r in zip(obstacles.centers, obstacles.radii, strict=True):
+        sim.add_obstacle(orca.polygon(c, float(r), SPEED_POLYGON_SIDES))
+    sim.process_obstacles()
+
+    pl = [[float(x), float(y)] for x, y in p]
+    vl = [[float(x), float(y)] for x, y in v]
+
+    def reset() -> None:
+        for i in range(n):
+            sim.set_agent_position(i, pl[i])
+            sim.set_agent_velocity(i, vl[i])
+
+    return _median_ms(sim.do_step, _ticks_for(n, ticks), before=reset)
+
+
+def tick_times(sizes: list[int], ticks: int) -> tuple[dict[str, float], dict[str, float | None]]:
+    """``planner_tick_ms`` and ``orca_step_ms`` keyed by N as a string."""
+    ours: dict[str, float] = {}
+    theirs: dict[str, float | None] = {}
+    for n in sizes:
+        ours[str(n)] = planner_tick_ms(n, ticks)
+        theirs[str(n)] = orca_step_ms(n, ticks)
+    return ours, theirs
+
+
+# -- MAVLink ---------------------------------------------------------------------------------
+
+
+def _pymavlink() -> Any:
+    return importlib.import_module("pymavlink.dialects.v20.common")
+
+
+def _position_stream(mav_mod: Any, count: int) -> bytes:
+    """``count`` GLOBAL_POSITION_INT frames from ten vehicles, as a telemetry link carries them."""
+    rng = np.random.default_rng(7)
+    out = bytearray()
+    senders = [mav_mod.MAVLink(None, srcSystem=s, srcComponent=1) for s in range(1, 11)]
+    for k in range(count):
+        mav = senders[k % 10]
+        msg = mav.global_position_int_encode(
+            k * 100, int(-353632610 + rng.integers(-1000, 1000)), int(1491652300 + rng.integers(-1000, 1000)),
+            604000, 20000, int(rng.integers(-1000, 1000)), int(rng.integers(-1000, 1000)), 0, 9000)
+        out += msg.pack(mav)
+    return bytes(out)
+
+
+def _rate(fn: Callable[[], int], repeat: int = 3) -> float:
+    """Messages per second of ``fn`` (which returns how many it handled): best of ``repeat``."""
+    best = 0.0
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        k = fn()
+        best = max(best, k / max(time.perf_counter() - t0, 1e-12))
+    return round(best, 1)
+
+
+def _ours() -> Any | None:
+    """The project's link-layer codec module when it exists (branch ``daemon``), else None."""
+    try:
+        return importlib.import_module("companion.mavlink")
+    except ImportError:
+        return None
+
+
+def mavlink_throughput(count: int = MAV_MESSAGES) -> dict[str, Any]:
+    """Decode and encode rates (messages/s) of bare pymavlink and of ours, and the overhead ratios."""
+    m = _pymavlink()
+    data = _position_stream(m, count)
+
+    def bare_decode() -> int:
+        mav = m.MAVLink(None)
+        msgs = mav.parse_buffer(data) or []
+        return len(msgs)
+
+    def bare_encode() -> int:
+        mav = m.MAVLink(None, srcSystem=255, srcComponent=190)
+        for k in range(count):
+            # Velocity-only setpoint in LOCAL_NED: type_mask ignores position, accel and yaw.
+            mav.set_position_target_local_ned_encode(
+                k, 1 + k % 10, 1, 1, 0b0000_1101_1100_0111, 0.0, 0.0, 0.0,
+                5.0, -2.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0).pack(mav)
+        return count
+
+    out: dict[str, Any] = {
+        "messages": count,
+        "pymavlink_decode_msgs_per_s": _rate(bare_decode),
+        "pymavlink_encode_msgs_per_s": _rate(bare_encode),
+        "ours_decode_msgs_per_s": None,
+        "ours_encode_msgs_per_s": None,
+        "decode_overhead_ratio": None,
+        "encode_overhead_ratio": None,
+    }
+    ours = _ours()
+    if ours is None:
+        return out
+    try:
+        # Assumed sans-IO API: Codec(system_id, component_id); feed(bytes) -> decoded messages;
+        # velocity_setpoint(target_system, target_component, time_boot_ms, v_ned) -> bytes.
+        codec_cls = ours.Codec
+
+        def our_decode() -> int:
+            return len(codec_cls(255, 190).feed(data))
+
+        def our_encode() -> int:
+            c = codec_cls(255, 190)
+            for k in range(count):
+                c.velocity_setpoint(1 + k % 10, 1, k, (5.0, -2.0, 0.0))
+            return count
+
+        dec, enc = _rate(our_decode), _rate(our_encode)
+    except (AttributeError, TypeError):
+        return out  # the module exists but not (yet) with the assumed API
+    out["ours_decode_msgs_per_s"] = dec
+    out["ours_encode_msgs_per_s"] = enc
+    # Overhead = our time per message over pymavlink's (1.0: no overhead).
+    out["decode_overhead_ratio"] = round(out["pymavlink_decode_msgs_per_s"] / dec, 3) if dec else None
+    out["encode_overhead_ratio"] = round(out["pymavlink_encode_msgs_per_s"] / enc, 3) if enc else None
+    return out
