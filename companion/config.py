@@ -62,6 +62,9 @@ class PlannerConfig:
     yield_tie_m: float = 1.0  # |s_i - s_j| below this is a tie: the lower system id yields
     mutual_yield_distance_m: float = 30.0  # below this both UAVs yield (0 disables)
     mutual_yield_time_s: float = 4.0  # closest approach inside r_u sooner than this: both yield
+    goal_fade: bool = True  # repulsion fades near the own goal (not when tight)
+    obstacle_priority: bool = True  # no UAV push towards the nearest obstacle
+    floor_in_free_flight_only: bool = True  # v_min only while nothing repels
     escape_enabled: bool = True  # Algorithm 2
     escape_tolerance_deg: float = 20.0  # f_a and f_o opposite within this of 180 deg
     escape_min_resultant_mps: float = 0.5  # a resultant this small is a stall
@@ -459,6 +462,9 @@ def _planner(r: _Reader | None) -> PlannerConfig:
             "mutual_yield_distance_m", d.mutual_yield_distance_m, lo=0.0
         ),
         mutual_yield_time_s=r.number("mutual_yield_time_s", d.mutual_yield_time_s, lo=0.0),
+        goal_fade=r.boolean("goal_fade", d.goal_fade),
+        obstacle_priority=r.boolean("obstacle_priority", d.obstacle_priority),
+        floor_in_free_flight_only=r.boolean("floor_in_free_flight_only", d.floor_in_free_flight_only),
         escape_enabled=r.boolean("escape_enabled", d.escape_enabled),
         escape_tolerance_deg=r.number("escape_tolerance_deg", d.escape_tolerance_deg, lo=0.0, hi=90.0),
         escape_min_resultant_mps=r.number(

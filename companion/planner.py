@@ -360,8 +360,19 @@ class Planner:
 
         f_a = attraction(cfg, p, g)
         tree = _tree(p) if n else None
-        f_u, yielding, uav_best = self._uav_forces(tree, p, ids, travelled, active, extra, vel[:, :2])
+        f_u, yielding, uav_best = self._uav_forces(
+            tree, p, ids, travelled, active, extra, vel[:, :2], d_goal
+        )
         f_o, obs_best, obs_best_mag = self._obstacle_forces(tree, p)
+        if cfg.obstacle_priority and self.obstacles.m:
+            # Another UAV's push never drives a UAV towards the obstacle it is closest to:
+            # the component of f_u into that obstacle is removed (a yielder must not be
+            # herded into a danger disk by a non-yielding UAV behind it).
+            has = obs_best >= 0
+            nrm = _unit_or_spread(p[has] - self.obstacles.centers[obs_best[has]],
+                                  _norm(p[has] - self.obstacles.centers[obs_best[has]]), ids[has])
+            into = np.minimum(np.einsum("ij,ij->i", f_u[has], nrm), 0.0)
+            f_u[has] -= into[:, None] * nrm
         f = f_a + f_u + f_o
 
         escaping = np.zeros(n, dtype=bool)
@@ -371,7 +382,8 @@ class Planner:
                 p, g, ids, f_a, f_u, f_o, f, active, uav_best, obs_best, obs_best_mag, extra, d_goal
             )
 
-        v_h = self._shape(f, d_goal, mem.prev_cmd[:, :2], vel[:, :2], mem.had_cmd, dt_s)
+        repelled = (_norm(f_u) + _norm(f_o)) > 0.0
+        v_h = self._shape(f, d_goal, mem.prev_cmd[:, :2], vel[:, :2], mem.had_cmd, dt_s, repelled)
         v_h[arrived] = self._brake(mem.prev_cmd[arrived, :2], dt_s)
         vz = np.clip(
             cfg.vertical_gain_per_s * (goals[:, 2] - pos[:, 2]), -cfg.max_climb_mps, cfg.max_climb_mps
@@ -416,6 +428,7 @@ class Planner:
         active: BoolArray,
         extra: FloatArray,
         vel: FloatArray | None = None,
+        d_goal: FloatArray | None = None,
     ) -> tuple[FloatArray, BoolArray, IntArray]:
         """Sum of f_ij over neighbours per Algorithm 1; also each vehicle's strongest neighbour."""
         cfg = self.cfg
@@ -439,6 +452,16 @@ class Planner:
         mag = uav_repulsion_magnitude(cfg, d, r)
         unit = _unit_or_spread(delta, d, np.minimum(ids[a], ids[b]))
 
+        # Tight: too close already, or the closest approach at current velocities is inside
+        # r_u and too soon for one UAV to clear alone.
+        tight = d < cfg.mutual_yield_distance_m
+        if vel is not None and cfg.mutual_yield_time_s > 0.0:
+            dv = vel[a] - vel[b]
+            vv = np.einsum("ij,ij->i", dv, dv)
+            t_cpa = -np.einsum("ij,ij->i", delta, dv) / np.maximum(vv, _EPS)
+            miss = _norm(delta + dv * np.clip(t_cpa, 0.0, None)[:, None])
+            tight |= (t_cpa > 0.0) & (t_cpa < cfg.mutual_yield_time_s) & (miss < r)
+
         # Algorithm 1: the UAV with the shorter travelled distance yields; ties (within
         # yield_tie_m) go to the lower system id; a vehicle that cannot act never yields.
         if cfg.yield_rule == "symmetric":
@@ -453,32 +476,30 @@ class Planner:
             # If the chosen one cannot act (arrived, stale, pilot in control), the other must.
             a_yields |= b_yields & ~active[b]
             b_yields |= a_yields & ~active[a]
-            if cfg.mutual_yield_distance_m > 0.0:
-                # Mutual yield when it gets tight: too close already, or the closest approach
-                # at current velocities is inside r_u and too soon for one UAV to clear alone.
-                tight = d < cfg.mutual_yield_distance_m
-                if vel is not None and cfg.mutual_yield_time_s > 0.0:
-                    dv = vel[a] - vel[b]
-                    vv = np.einsum("ij,ij->i", dv, dv)
-                    t_cpa = -np.einsum("ij,ij->i", delta, dv) / np.maximum(vv, _EPS)
-                    miss = _norm(delta + dv * np.clip(t_cpa, 0.0, None)[:, None])
-                    tight |= (t_cpa > 0.0) & (t_cpa < cfg.mutual_yield_time_s) & (miss < r)
+            if cfg.mutual_yield_distance_m > 0.0 or cfg.mutual_yield_time_s > 0.0:
                 a_yields |= tight
                 b_yields |= tight
         a_yields &= active[a]
         b_yields &= active[b]
-        fa = unit * (mag * a_yields)[:, None]
-        fb = -unit * (mag * b_yields)[:, None]
+        mag_a = mag_b = mag
+        if cfg.goal_fade and d_goal is not None:
+            # Near its own goal a UAV's repulsion fades (x (d_g / r_g)^2), so it can settle on a
+            # goal beside a holding UAV; never when the pair is tight.
+            fade = np.minimum(1.0, d_goal / cfg.goal_radius_m) ** 2
+            mag_a = np.where(tight, mag, mag * fade[a])
+            mag_b = np.where(tight, mag, mag * fade[b])
+        fa = unit * (mag_a * a_yields)[:, None]
+        fb = -unit * (mag_b * b_yields)[:, None]
         for k in range(2):
             f[:, k] = np.bincount(a, weights=fa[:, k], minlength=n) + np.bincount(
                 b, weights=fb[:, k], minlength=n
             )
-        yielding[a[a_yields & (mag > 0)]] = True
-        yielding[b[b_yields & (mag > 0)]] = True
+        yielding[a[a_yields & (mag_a > 0)]] = True
+        yielding[b[b_yields & (mag_b > 0)]] = True
         # Strongest applied neighbour per vehicle (for the head-on escape).
         rows = np.concatenate([a[a_yields], b[b_yields]])
         cols = np.concatenate([b[a_yields], a[b_yields]])
-        w = np.concatenate([mag[a_yields], mag[b_yields]])
+        w = np.concatenate([mag_a[a_yields], mag_b[b_yields]])
         best, _ = _argmax_per_row(rows, cols, w, n)
         return f, yielding, best
 
@@ -605,6 +626,7 @@ class Planner:
         vel: FloatArray,
         had_cmd: BoolArray,
         dt_s: float,
+        repelled: BoolArray,
     ) -> FloatArray:
         """Speed clamp, turn-rate limit phi*dt, then acceleration limit a*dt (spec, 1-4)."""
         cfg = self.cfg
@@ -612,6 +634,9 @@ class Planner:
         base = np.where(had_cmd[:, None], prev, vel)
         speed = _norm(f)
         lo = np.where(d_goal <= cfg.goal_radius_m, 0.0, cfg.min_speed_mps)
+        if cfg.floor_in_free_flight_only:
+            # Pushed by a neighbour or an obstacle, a multirotor may slow below v_min.
+            lo = np.where(repelled, 0.0, lo)
         h_des = np.arctan2(f[:, 1], f[:, 0])
         s_prev = _norm(base)
         h_prev = np.arctan2(base[:, 1], base[:, 0])

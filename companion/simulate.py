@@ -44,6 +44,9 @@ def apply_variant(cfg: PlannerConfig, variant: str) -> PlannerConfig:
             mutual_yield_distance_m=0.0,
             mutual_yield_time_s=0.0,
             brake_angle_deg=180.0,
+            goal_fade=False,
+            obstacle_priority=False,
+            floor_in_free_flight_only=False,
         )
     raise ValueError(f"unknown variant {variant!r}; expected one of {', '.join(VARIANTS)}")
 
