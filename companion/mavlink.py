@@ -1,0 +1,506 @@
+"""Sans-IO MAVLink core: bytes in, events out; commands in, bytes out. No sockets, no clock.
+
+pymavlink is used as a codec only. A small frame splitter in front of it finds frame
+boundaries, peeks at the message id in the header and drops what the daemon does not use
+before pymavlink spends any time on it. Decoded messages become frozen dataclasses in SI
+units here and nowhere else; hostile values are rejected with a counted reason.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import Counter
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+from enum import IntEnum
+from typing import Any
+
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+# --- Wire format (MAVLink 1 and 2 serialisation) -------------------------------------------
+STX_V1 = 0xFE
+STX_V2 = 0xFD
+HEADER_LEN_V1 = 6  # STX, len, seq, sysid, compid, msgid
+HEADER_LEN_V2 = 10  # STX, len, incompat, compat, seq, sysid, compid, msgid (3 bytes LE)
+CRC_LEN = 2
+SIGNATURE_LEN = 13  # link id, 48-bit timestamp, 48-bit signature
+IFLAG_SIGNED = 0x01
+MAX_BUFFER_BYTES = 64 * 1024  # a peer that sends only partial frames cannot grow us past this
+
+# --- Message ids ----------------------------------------------------------------------------
+MSG_HEARTBEAT = 0
+MSG_GLOBAL_POSITION_INT = 33
+MSG_COMMAND_ACK = 77
+MSG_STATUSTEXT = 253
+WANTED_IDS: frozenset[int] = frozenset(
+    {MSG_HEARTBEAT, MSG_GLOBAL_POSITION_INT, MSG_COMMAND_ACK, MSG_STATUSTEXT}
+)
+KNOWN_IDS: frozenset[int] = frozenset(mavlink.mavlink_map)
+
+# --- Identity of the companion (mavlink-facts.md "Commands") --------------------------------
+MAV_TYPE_ONBOARD_CONTROLLER = 18
+MAV_AUTOPILOT_INVALID = 8
+MAV_AUTOPILOT_ARDUPILOTMEGA = 3
+MAV_AUTOPILOT_PX4 = 12
+MAV_COMP_ID_ONBOARD_COMPUTER = 191
+MAV_STATE_ACTIVE = 4
+DAEMON_SYSTEM_ID = 250  # our own system id: not 255 (ground stations) nor a vehicle's
+
+MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = 1
+MAV_MODE_FLAG_SAFETY_ARMED = 128
+
+# --- SET_POSITION_TARGET_LOCAL_NED (#84) ----------------------------------------------------
+MAV_FRAME_LOCAL_NED = 1
+TYPE_MASK_VELOCITY = 3527  # 0x0DC7: ignore position, accel, force, yaw, yaw rate
+TYPE_MASK_VELOCITY_YAW = 2503  # 0x09C7: velocity + yaw
+
+# --- Commands -------------------------------------------------------------------------------
+MAV_CMD_NAV_RETURN_TO_LAUNCH = 20
+MAV_CMD_NAV_LAND = 21
+MAV_CMD_NAV_TAKEOFF = 22
+MAV_CMD_DO_SET_MODE = 176
+MAV_CMD_COMPONENT_ARM_DISARM = 400
+MAV_CMD_SET_MESSAGE_INTERVAL = 511
+
+
+class MavResult(IntEnum):
+    """MAV_RESULT of a COMMAND_ACK."""
+
+    ACCEPTED = 0
+    TEMPORARILY_REJECTED = 1
+    DENIED = 2
+    UNSUPPORTED = 3
+    FAILED = 4
+    IN_PROGRESS = 5
+    CANCELLED = 6
+
+
+# ArduCopter custom modes (mavlink-facts.md).
+COPTER_MODES: dict[int, str] = {
+    0: "STABILIZE", 1: "ACRO", 2: "ALT_HOLD", 3: "AUTO", 4: "GUIDED", 5: "LOITER",
+    6: "RTL", 7: "CIRCLE", 9: "LAND", 16: "POSHOLD", 17: "BRAKE", 20: "GUIDED_NOGPS",
+}
+COPTER_GUIDED = 4
+COPTER_LOITER = 5
+COPTER_RTL = 6
+COPTER_LAND = 9
+COPTER_BRAKE = 17
+
+# PX4: custom_mode = main << 16 | sub << 24.
+PX4_MAIN_MODES: dict[int, str] = {
+    1: "MANUAL", 2: "ALTCTL", 3: "POSCTL", 4: "AUTO", 5: "ACRO", 6: "OFFBOARD",
+    7: "STABILIZED", 8: "RATTITUDE",
+}
+PX4_AUTO_SUB_MODES: dict[int, str] = {
+    1: "READY", 2: "TAKEOFF", 3: "LOITER", 4: "MISSION", 5: "RTL", 6: "LAND", 8: "FOLLOW",
+    9: "PRECLAND",
+}
+PX4_MAIN_AUTO = 4
+PX4_MAIN_OFFBOARD = 6
+
+
+def px4_custom_mode(main: int, sub: int = 0) -> int:
+    """Return the PX4 custom_mode word for a main and sub mode."""
+    return (main << 16) | (sub << 24)
+
+
+def mode_name(autopilot: int, custom_mode: int) -> str:
+    """Human name of a HEARTBEAT custom mode for ArduPilot or PX4 (``MODE(n)`` if unknown)."""
+    if autopilot == MAV_AUTOPILOT_PX4:
+        main = (custom_mode >> 16) & 0xFF
+        sub = (custom_mode >> 24) & 0xFF
+        name = PX4_MAIN_MODES.get(main, f"MAIN({main})")
+        if main == PX4_MAIN_AUTO:
+            return f"AUTO.{PX4_AUTO_SUB_MODES.get(sub, str(sub))}"
+        return name
+    return COPTER_MODES.get(custom_mode, f"MODE({custom_mode})")
+
+
+def accepts_setpoints(autopilot: int, custom_mode: int) -> bool:
+    """True in the mode where the autopilot obeys velocity targets: GUIDED or OFFBOARD."""
+    if autopilot == MAV_AUTOPILOT_PX4:
+        return ((custom_mode >> 16) & 0xFF) == PX4_MAIN_OFFBOARD
+    return custom_mode == COPTER_GUIDED
+
+
+# --- Events: our own frozen dataclasses, SI units --------------------------------------------
+
+
+@dataclass(frozen=True, slots=True)
+class Heartbeat:
+    """HEARTBEAT (#0) of one component; mode and armed state decoded."""
+
+    sysid: int
+    compid: int
+    autopilot: int
+    type: int
+    base_mode: int
+    custom_mode: int
+    system_status: int
+    armed: bool
+    mode_name: str
+
+    @property
+    def is_autopilot(self) -> bool:
+        """True for a flight controller (not a GCS or another companion)."""
+        return self.autopilot != MAV_AUTOPILOT_INVALID
+
+    @property
+    def accepts_setpoints(self) -> bool:
+        """True when armed and in GUIDED (ArduPilot) or OFFBOARD (PX4)."""
+        return self.armed and accepts_setpoints(self.autopilot, self.custom_mode)
+
+
+@dataclass(frozen=True, slots=True)
+class GlobalPosition:
+    """GLOBAL_POSITION_INT (#33) in degrees, metres and NED m/s."""
+
+    sysid: int
+    compid: int
+    time_boot_ms: int
+    lat_deg: float
+    lon_deg: float
+    alt_m: float  # above MSL
+    rel_alt_m: float  # above home
+    vel_ned_mps: tuple[float, float, float]
+    hdg_rad: float | None
+
+
+@dataclass(frozen=True, slots=True)
+class CommandAck:
+    """COMMAND_ACK (#77)."""
+
+    sysid: int
+    compid: int
+    command: int
+    result: int
+    target_system: int
+    target_component: int
+
+
+@dataclass(frozen=True, slots=True)
+class StatusText:
+    """STATUSTEXT (#253): severity (0 emergency .. 7 debug) and text."""
+
+    sysid: int
+    compid: int
+    severity: int
+    text: str
+
+
+Event = Heartbeat | GlobalPosition | CommandAck | StatusText
+
+# Plausibility limits for telemetry (reject, count, never crash).
+MAX_ABS_ALT_M = 100_000.0
+MAX_ABS_SPEED_MPS = 200.0
+
+
+class RejectedError(ValueError):
+    """A decoded message carried values we refuse to act on; ``reason`` is the counter key."""
+
+    def __init__(self, reason: str) -> None:
+        super().__init__(reason)
+        self.reason = reason
+
+
+def _finite(*values: float) -> bool:
+    return all(math.isfinite(v) for v in values)
+
+
+def convert(msg: Any) -> Event | None:
+    """Turn a decoded pymavlink message into an event; raise RejectedError for hostile values."""
+    mid = msg.get_msgId()
+    sysid = msg.get_srcSystem()
+    compid = msg.get_srcComponent()
+    if mid == MSG_GLOBAL_POSITION_INT:
+        lat = msg.lat * 1e-7
+        lon = msg.lon * 1e-7
+        alt = msg.alt * 1e-3
+        rel = msg.relative_alt * 1e-3
+        if msg.lat == 0 and msg.lon == 0:
+            raise RejectedError("position_no_fix")  # ArduPilot sends 0, 0 before the first fix
+        if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0):
+            raise RejectedError("position_latlon_range")
+        if abs(alt) > MAX_ABS_ALT_M or abs(rel) > MAX_ABS_ALT_M:
+            raise RejectedError("position_alt_range")
+        vel = (msg.vx * 0.01, msg.vy * 0.01, msg.vz * 0.01)  # cm/s NED -> m/s NED
+        if max(abs(v) for v in vel) > MAX_ABS_SPEED_MPS:
+            raise RejectedError("position_speed_range")
+        hdg = None if msg.hdg == 65535 or msg.hdg > 36000 else math.radians(msg.hdg * 0.01)
+        return GlobalPosition(sysid, compid, msg.time_boot_ms, lat, lon, alt, rel, vel, hdg)
+    if mid == MSG_HEARTBEAT:
+        armed = bool(msg.base_mode & MAV_MODE_FLAG_SAFETY_ARMED)
+        return Heartbeat(
+            sysid, compid, msg.autopilot, msg.type, msg.base_mode, msg.custom_mode,
+            msg.system_status, armed, mode_name(msg.autopilot, msg.custom_mode),
+        )
+    if mid == MSG_COMMAND_ACK:
+        return CommandAck(
+            sysid, compid, msg.command, msg.result,
+            getattr(msg, "target_system", 0), getattr(msg, "target_component", 0),
+        )
+    if mid == MSG_STATUSTEXT:
+        raw = msg.text
+        text = raw.decode("utf-8", "replace") if isinstance(raw, bytes | bytearray) else str(raw)
+        return StatusText(sysid, compid, msg.severity, text.rstrip("\x00"))
+    return None
+
+
+# --- Frame splitter --------------------------------------------------------------------------
+
+
+@dataclass
+class LinkCounters:
+    """What a parser saw: frames, drops and rejections by reason (for STATUS= and logs)."""
+
+    bytes_in: int = 0
+    frames: int = 0
+    decoded: int = 0
+    dropped_unwanted: int = 0
+    unknown_id: int = 0
+    bad_crc: int = 0
+    bad_signature: int = 0
+    garbage_bytes: int = 0
+    rejected: Counter[str] = field(default_factory=Counter)
+    frames_out: int = 0
+
+    def merge(self, other: LinkCounters) -> None:
+        """Add another parser's counts to these."""
+        for name in ("bytes_in", "frames", "decoded", "dropped_unwanted", "unknown_id",
+                     "bad_crc", "bad_signature", "garbage_bytes", "frames_out"):
+            setattr(self, name, getattr(self, name) + getattr(other, name))
+        self.rejected.update(other.rejected)
+
+
+@dataclass(frozen=True, slots=True)
+class Frame:
+    """One complete frame as found on the wire (not yet decoded)."""
+
+    msgid: int
+    sysid: int
+    compid: int
+    signed: bool
+    data: bytes
+    offset: int  # where it started in the splitter's buffer (for a rescan after a bad CRC)
+
+
+class FrameSplitter:
+    """Find MAVLink 1/2 frame boundaries in a byte stream; drop unwanted ids without decoding."""
+
+    def __init__(
+        self, wanted: frozenset[int] = WANTED_IDS, counters: LinkCounters | None = None
+    ) -> None:
+        self.wanted = wanted
+        self.counters = counters or LinkCounters()
+        self._buf = bytearray()
+        self._pos = 0
+
+    def feed(self, data: bytes) -> None:
+        """Append received bytes (frames are taken out with ``next_frame``)."""
+        self.counters.bytes_in += len(data)
+        if self._pos:
+            del self._buf[: self._pos]
+            self._pos = 0
+        self._buf += data
+        if len(self._buf) > MAX_BUFFER_BYTES:
+            self.counters.garbage_bytes += len(self._buf)
+            self._buf.clear()
+
+    def next_frame(self) -> Frame | None:
+        """Return the next complete wanted frame, or None until more bytes arrive."""
+        c = self.counters
+        buf = self._buf
+        n = len(buf)
+        i = self._pos
+        try:
+            while i < n:
+                stx = buf[i]
+                if stx != STX_V2 and stx != STX_V1:
+                    # Resync: jump to the next start marker.
+                    j2 = buf.find(STX_V2, i)
+                    j1 = buf.find(STX_V1, i)
+                    j = min(x for x in (j2, j1, n) if x >= 0)
+                    c.garbage_bytes += j - i
+                    i = j
+                    continue
+                if stx == STX_V2:
+                    if n - i < HEADER_LEN_V2:
+                        return None
+                    incompat = buf[i + 2]
+                    if incompat & ~IFLAG_SIGNED:
+                        # Unknown incompatibility flag: we must not parse it; resync past STX.
+                        c.garbage_bytes += 1
+                        i += 1
+                        continue
+                    signed = bool(incompat & IFLAG_SIGNED)
+                    total = HEADER_LEN_V2 + buf[i + 1] + CRC_LEN + (SIGNATURE_LEN if signed else 0)
+                    if n - i < total:
+                        return None
+                    sysid = buf[i + 5]
+                    compid = buf[i + 6]
+                    msgid = buf[i + 7] | (buf[i + 8] << 8) | (buf[i + 9] << 16)
+                else:
+                    if n - i < HEADER_LEN_V1:
+                        return None
+                    signed = False
+                    total = HEADER_LEN_V1 + buf[i + 1] + CRC_LEN
+                    if n - i < total:
+                        return None
+                    sysid = buf[i + 3]
+                    compid = buf[i + 4]
+                    msgid = buf[i + 5]
+                c.frames += 1
+                start = i
+                i += total
+                if msgid not in self.wanted:
+                    if msgid in KNOWN_IDS:
+                        c.dropped_unwanted += 1
+                    else:
+                        c.unknown_id += 1
+                    continue
+                return Frame(msgid, sysid, compid, signed, bytes(buf[start:i]), start)
+            return None
+        finally:
+            self._pos = i
+
+    def reject(self, frame: Frame) -> None:
+        """A wanted frame failed its CRC: rescan from its second byte (it may be garbage)."""
+        self._pos = frame.offset + 1
+
+# --- Signing ----------------------------------------------------------------------------------
+
+SIGNING_EPOCH_UNIX_S = 1420070400  # 2015-01-01 00:00:00 UTC
+SIGNING_TICKS_PER_S = 100_000  # 10 µs units
+
+
+def signing_timestamp(unix_s: float) -> int:
+    """MAVLink 2 signing timestamp (10 µs since 2015-01-01) for a Unix time."""
+    return int((unix_s - SIGNING_EPOCH_UNIX_S) * SIGNING_TICKS_PER_S)
+
+
+@dataclass(frozen=True)
+class Signing:
+    """Per-link signing: a 32-byte key; ``required`` rejects unsigned incoming frames."""
+
+    key: bytes
+    required: bool
+    link_id: int = 0
+
+    def __repr__(self) -> str:  # the key is never logged
+        return f"Signing(required={self.required}, link_id={self.link_id})"
+
+
+# --- One peer ---------------------------------------------------------------------------------
+
+
+class MavlinkPeer:
+    """One MAVLink peer (a link, or one UDP address): parser state, sequence numbers, encoders."""
+
+    def __init__(
+        self,
+        src_system: int = DAEMON_SYSTEM_ID,
+        src_component: int = MAV_COMP_ID_ONBOARD_COMPUTER,
+        *,
+        wanted: frozenset[int] = WANTED_IDS,
+        signing: Signing | None = None,
+        now_unix_s: float = 0.0,
+        counters: LinkCounters | None = None,
+    ) -> None:
+        self.counters = counters or LinkCounters()
+        self.splitter = FrameSplitter(wanted, self.counters)
+        self.mav = mavlink.MAVLink(None, srcSystem=src_system, srcComponent=src_component)
+        self.signing = signing
+        if signing is not None:
+            s = self.mav.signing
+            s.secret_key = signing.key
+            s.sign_outgoing = True
+            s.link_id = signing.link_id
+            s.timestamp = signing_timestamp(now_unix_s)
+            # Not required: unsigned frames are accepted (signed ones are still verified).
+            s.allow_unsigned_callback = None if signing.required else (lambda _m, _i: True)
+
+    # Incoming
+
+    def receive(self, data: bytes) -> list[Event]:
+        """Feed received bytes; return the events decoded from them (rejections are counted)."""
+        events: list[Event] = []
+        c = self.counters
+        sp = self.splitter
+        sp.feed(data)
+        while (fr := sp.next_frame()) is not None:
+            try:
+                msg = self.mav.decode(bytearray(fr.data))
+            except mavlink.MAVError as exc:
+                if "signature" in str(getattr(exc, "message", exc)):
+                    c.bad_signature += 1
+                else:
+                    c.bad_crc += 1
+                    sp.reject(fr)
+                continue
+            try:
+                ev = convert(msg)
+            except RejectedError as r:
+                c.rejected[r.reason] += 1
+                continue
+            if ev is not None:
+                c.decoded += 1
+                events.append(ev)
+        return events
+
+    def set_time(self, unix_s: float) -> None:
+        """Keep the outgoing signing timestamp at least the wall clock (time passed in)."""
+        if self.signing is not None:
+            s = self.mav.signing
+            s.timestamp = max(s.timestamp, signing_timestamp(unix_s))
+
+    # Outgoing
+
+    def _pack(self, msg: Any) -> bytes:
+        data: bytes = msg.pack(self.mav)
+        self.mav.seq = (self.mav.seq + 1) % 256  # pack() does not advance the sequence
+        self.counters.frames_out += 1
+        return data
+
+    def heartbeat(self) -> bytes:
+        """Our HEARTBEAT: onboard controller, no autopilot, active."""
+        return self._pack(
+            self.mav.heartbeat_encode(
+                MAV_TYPE_ONBOARD_CONTROLLER, MAV_AUTOPILOT_INVALID, 0, 0, MAV_STATE_ACTIVE
+            )
+        )
+
+    def velocity_setpoint(
+        self,
+        target_system: int,
+        target_component: int,
+        time_boot_ms: int,
+        vel_ned_mps: tuple[float, float, float],
+        yaw_rad: float | None = None,
+    ) -> bytes:
+        """SET_POSITION_TARGET_LOCAL_NED, frame LOCAL_NED, velocity only (3527) or + yaw (2503)."""
+        mask = TYPE_MASK_VELOCITY if yaw_rad is None else TYPE_MASK_VELOCITY_YAW
+        vn, ve, vd = vel_ned_mps
+        return self._pack(
+            self.mav.set_position_target_local_ned_encode(
+                time_boot_ms & 0xFFFFFFFF, target_system, target_component,
+                MAV_FRAME_LOCAL_NED, mask,
+                0.0, 0.0, 0.0, vn, ve, vd, 0.0, 0.0, 0.0,
+                0.0 if yaw_rad is None else yaw_rad, 0.0,
+            )
+        )
+
+    def command_long(
+        self,
+        target_system: int,
+        target_component: int,
+        command: int,
+        params: Iterable[float] = (),
+        confirmation: int = 0,
+    ) -> bytes:
+        """COMMAND_LONG with up to seven params (missing ones are 0)."""
+        p = [*list(params), 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0][:7]
+        return self._pack(
+            self.mav.command_long_encode(
+                target_system, target_component, command, min(confirmation, 255), *p
+            )
+        )
