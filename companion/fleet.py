@@ -1,0 +1,379 @@
+"""Sans-IO fleet state: per-vehicle link state machines, shared ENU frame, travelled distance.
+
+Events from ``companion.mavlink`` go in with the time they arrived (seconds, monotonic, from
+the caller); planner-ready numpy arrays in local ENU come out. Commands the fleet wants sent
+(message intervals, take-off steps, arrival actions) are returned by ``poll``.
+"""
+
+from __future__ import annotations
+
+import enum
+import json
+import logging
+import math
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import NDArray
+
+from companion import mavlink as mc
+from companion.config import Config, DaemonConfig, GeoPoint, Point, VehicleConfig
+from companion.geodesy import EnuFrame, ned_to_enu
+from companion.takeoff import AutoTakeoff, Command, TakeoffState
+
+log = logging.getLogger(__name__)
+
+FloatArray = NDArray[np.float64]
+
+MSG_INTERVAL_RETRY_S = 1.0  # SET_MESSAGE_INTERVAL resent until a COMMAND_ACK
+ARRIVAL_RETRY_S = 1.0  # LAND / RTL resent until a COMMAND_ACK
+MAX_PLAUSIBLE_SPEED_MPS = 60.0  # a larger apparent speed between fixes is a jump, not travel
+JUMP_SLACK_M = 2.0  # GPS noise allowance on top of that
+STALE_RADIUS_CAP_M = 200.0  # the growing danger radius of a stale vehicle stops here
+TRAVELLED_FILE = "travelled.json"
+
+
+class LinkState(enum.Enum):
+    """Health of one vehicle's data, from HEARTBEAT and GLOBAL_POSITION_INT age."""
+
+    CONNECTING = "connecting"  # no heartbeat and position yet
+    HEALTHY = "healthy"
+    STALE = "stale"  # position older than position_stale_s, or heartbeat timed out
+    LOST = "lost"  # position older than position_lost_s
+
+
+@dataclass(frozen=True)
+class Note:
+    """Something worth one log line and one flight-log event."""
+
+    sysid: int | None
+    event: str
+    detail: str
+
+
+@dataclass(frozen=True)
+class Outgoing:
+    """A command for one vehicle: the link layer encodes it on that vehicle's link."""
+
+    sysid: int
+    compid: int
+    command: Command
+
+
+def resolve_point(p: Point, frame: EnuFrame) -> FloatArray:
+    """ENU (3,) of a configured point in the shared frame."""
+    if p.enu is not None:
+        return np.array(p.enu, dtype=np.float64)
+    assert p.geo is not None
+    return np.asarray(frame.point(p.geo), dtype=np.float64)
+
+
+@dataclass
+class Vehicle:
+    """One configured vehicle: its latest telemetry and its explicit link state."""
+
+    cfg: VehicleConfig
+    slot: int
+    state: LinkState = LinkState.CONNECTING
+    hb: mc.Heartbeat | None = None
+    pos: mc.GlobalPosition | None = None
+    hb_t: float = -math.inf
+    pos_t: float = -math.inf
+    fixes: int = 0  # positions received (a new one since the last tick adds travel)
+    interval_acked: bool = False
+    interval_next_s: float = 0.0
+    takeoff: AutoTakeoff | None = None
+    arrived: bool = False
+    arrival_acked: bool = False
+    arrival_next_s: float = 0.0
+    was_flying: bool = False
+    mode: str = ""
+    armed: bool = False
+    notes: list[Note] = field(default_factory=list)
+
+    @property
+    def sysid(self) -> int:
+        """MAVLink system id."""
+        return self.cfg.system_id
+
+    @property
+    def compid(self) -> int:
+        """The autopilot's component id (the target of our commands)."""
+        return self.cfg.component_id
+
+    def _transition(self, new: LinkState, now: float, why: str) -> None:
+        """The only place the link state changes; each change is noted once."""
+        if new is self.state:
+            return
+        old, self.state = self.state, new
+        self.notes.append(Note(self.sysid, "link", f"{old.value} -> {new.value} ({why})"))
+        if new is LinkState.HEALTHY and old is LinkState.LOST:
+            self.interval_acked = False  # the autopilot may have rebooted: ask again
+            self.interval_next_s = now
+
+    def update(self, now: float, d: DaemonConfig) -> None:
+        """Re-derive the link state from data ages at ``now``."""
+        pos_age = now - self.pos_t
+        hb_age = now - self.hb_t
+        if self.pos is None or self.hb is None:
+            if self.state is not LinkState.CONNECTING and pos_age >= d.position_lost_s:
+                self._transition(LinkState.LOST, now, f"no position for {pos_age:.1f} s")
+            return
+        if pos_age >= d.position_lost_s:
+            self._transition(LinkState.LOST, now, f"no position for {pos_age:.1f} s")
+        elif pos_age >= d.position_stale_s:
+            self._transition(LinkState.STALE, now, f"position {pos_age:.1f} s old")
+        elif hb_age >= d.heartbeat_timeout_s:
+            self._transition(LinkState.STALE, now, f"no heartbeat for {hb_age:.1f} s")
+        else:
+            self._transition(LinkState.HEALTHY, now, "heartbeat and position fresh")
+
+    def on_heartbeat(self, hb: mc.Heartbeat, now: float) -> None:
+        """A HEARTBEAT from this vehicle's autopilot."""
+        self.hb, self.hb_t = hb, now
+        if hb.mode_name != self.mode or hb.armed != self.armed:
+            armed = "armed" if hb.armed else "disarmed"
+            self.notes.append(Note(self.sysid, "mode", f"{hb.mode_name} {armed}"))
+            if self.armed and not hb.armed and self.was_flying and self.takeoff is not None:
+                self.takeoff.landed(now)
+            self.mode, self.armed = hb.mode_name, hb.armed
+
+    def controllable(self) -> bool:
+        """Pilot authority first: healthy, armed, GUIDED/OFFBOARD, not mid take-off."""
+        if self.state is not LinkState.HEALTHY or self.hb is None:
+            return False
+        if self.takeoff is not None and self.takeoff.in_progress:
+            return False
+        return self.hb.accepts_setpoints
+
+    def poll(self, now: float, tick_rate_hz: float) -> list[Command]:
+        """Commands this vehicle needs now (message interval, take-off steps)."""
+        out: list[Command] = []
+        if self.hb is None:
+            return out
+        hb_fresh = now - self.hb_t < MSG_INTERVAL_RETRY_S * 2
+        if not self.interval_acked and now >= self.interval_next_s and hb_fresh:
+            self.interval_next_s = now + MSG_INTERVAL_RETRY_S
+            interval_us = round(1e6 / tick_rate_hz)
+            out.append(Command(mc.MAV_CMD_SET_MESSAGE_INTERVAL,
+                               (float(mc.MSG_GLOBAL_POSITION_INT), float(interval_us))))
+        if self.takeoff is not None and self.state is LinkState.HEALTHY:
+            rel = self.pos.rel_alt_m if self.pos is not None else None
+            out += self.takeoff.step(now, self.hb, rel)
+            for n in self.takeoff.notes:
+                self.notes.append(Note(self.sysid, "takeoff", n))
+            self.takeoff.notes.clear()
+            if self.takeoff.state is TakeoffState.FLYING:
+                self.was_flying = True
+        return out
+
+
+class Fleet:
+    """All configured vehicles; telemetry in, planner arrays (ENU) and commands out."""
+
+    def __init__(self, cfg: Config) -> None:
+        self.cfg = cfg
+        self.d = cfg.daemon
+        self.frame: EnuFrame | None = EnuFrame(cfg.origin) if cfg.origin is not None else None
+        self.vehicles: dict[int, Vehicle] = {}
+        n = len(cfg.vehicles)
+        self._geo = np.zeros((n, 3))  # lat deg, lon deg, alt m (MSL): converted per tick
+        self._vel_ned = np.zeros((n, 3))
+        self._last_enu = np.full((n, 3), np.nan)
+        self._last_fix_t = np.full(n, -np.inf)
+        self._counted_fixes = np.zeros(n, dtype=np.int64)
+        self.travelled = np.zeros(n)
+        self.goals = np.zeros((n, 3))
+        self.unknown_systems: set[int] = set()
+        self.notes: list[Note] = []
+        for i, vc in enumerate(cfg.vehicles):
+            v = Vehicle(vc, i)
+            if self.d.auto_takeoff:
+                v.takeoff = AutoTakeoff(vc.system_id, self.d.takeoff_alt_m)
+            self.vehicles[vc.system_id] = v
+        if self.frame is not None:
+            self._resolve_goals()
+
+    # Config
+
+    def _resolve_goals(self) -> None:
+        assert self.frame is not None
+        for v in self.vehicles.values():
+            self.goals[v.slot] = resolve_point(v.cfg.goal, self.frame)
+
+    def reconfigure(self, cfg: Config) -> None:
+        """Take new goals and daemon settings (SIGHUP); vehicles and links stay as they are."""
+        self.cfg, self.d = cfg, cfg.daemon
+        for vc in cfg.vehicles:
+            v = self.vehicles.get(vc.system_id)
+            if v is not None:
+                v.cfg = vc
+                if v.arrived:
+                    v.arrived = False  # a new goal: fly again
+                    v.arrival_acked = False
+        if self.frame is not None:
+            self._resolve_goals()
+
+    def set_origin(self, origin: GeoPoint) -> None:
+        """Fix the shared ENU origin (the first fix seen when the config gives none)."""
+        self.frame = EnuFrame(origin)
+        self.notes.append(Note(None, "origin",
+                               f"{origin.lat_deg:.7f} {origin.lon_deg:.7f} {origin.alt_m:.2f}"))
+        self._resolve_goals()
+
+    # Telemetry
+
+    def handle(self, ev: mc.Event, now: float) -> None:
+        """Apply one event received at ``now``."""
+        v = self.vehicles.get(ev.sysid)
+        if v is None:
+            if ev.sysid not in self.unknown_systems and isinstance(ev, mc.Heartbeat) \
+                    and ev.is_autopilot:
+                self.unknown_systems.add(ev.sysid)
+                self.notes.append(Note(ev.sysid, "reject", "system id not in the config"))
+            return
+        if ev.compid != v.compid:
+            return  # a camera or gimbal of that system, or our own echo
+        if isinstance(ev, mc.GlobalPosition):
+            if self.frame is None:
+                self.set_origin(GeoPoint(ev.lat_deg, ev.lon_deg, ev.alt_m))
+            v.pos, v.pos_t = ev, now
+            v.fixes += 1
+            s = v.slot
+            self._geo[s] = (ev.lat_deg, ev.lon_deg, ev.alt_m)
+            self._vel_ned[s] = ev.vel_ned_mps
+        elif isinstance(ev, mc.Heartbeat):
+            if ev.is_autopilot:
+                v.on_heartbeat(ev, now)
+        elif isinstance(ev, mc.CommandAck):
+            if ev.target_system not in (0, mc.DAEMON_SYSTEM_ID):
+                return  # an answer to somebody else's command
+            if ev.command == mc.MAV_CMD_SET_MESSAGE_INTERVAL and not v.interval_acked:
+                v.interval_acked = True
+                v.notes.append(Note(v.sysid, "interval", f"result {ev.result}"))
+            elif ev.command in (mc.MAV_CMD_NAV_LAND, mc.MAV_CMD_NAV_RETURN_TO_LAUNCH) \
+                    and ev.result == mc.MavResult.ACCEPTED:
+                v.arrival_acked = True
+            if v.takeoff is not None:
+                v.takeoff.on_ack(ev)
+        elif isinstance(ev, mc.StatusText):
+            v.notes.append(Note(v.sysid, "statustext", ev.text))
+
+    # Tick
+
+    def update(self, now: float) -> None:
+        """Advance every vehicle's link state to ``now``."""
+        for v in self.vehicles.values():
+            v.update(now, self.d)
+
+    def poll(self, now: float) -> list[Outgoing]:
+        """Commands due now, for every vehicle."""
+        out: list[Outgoing] = []
+        rate = self.cfg.planner.tick_rate_hz
+        for v in self.vehicles.values():
+            out += [Outgoing(v.sysid, v.compid, c) for c in v.poll(now, rate)]
+            if v.arrived and not v.arrival_acked and now >= v.arrival_next_s \
+                    and v.state is LinkState.HEALTHY and self.d.on_arrival != "hold":
+                v.arrival_next_s = now + ARRIVAL_RETRY_S
+                cmd = mc.MAV_CMD_NAV_LAND if self.d.on_arrival == "land" \
+                    else mc.MAV_CMD_NAV_RETURN_TO_LAUNCH
+                out.append(Outgoing(v.sysid, v.compid, Command(cmd)))
+        return out
+
+    def drain_notes(self) -> list[Note]:
+        """Every note since the last call (fleet's and vehicles'), oldest first."""
+        notes, self.notes = self.notes, []
+        for v in self.vehicles.values():
+            if v.notes:
+                notes += v.notes
+                v.notes = []
+        return notes
+
+    def snapshot(self, now: float) -> Snapshot:
+        """Planner arrays (ENU) for every vehicle with a position, at ``now``."""
+        vs = [v for v in self.vehicles.values() if v.pos is not None]
+        slots = np.array([v.slot for v in vs], dtype=np.int64)
+        ids = np.array([v.sysid for v in vs], dtype=np.int64)
+        if self.frame is None or not vs:
+            z = np.zeros((0, 3))
+            return Snapshot(ids, z, z.copy(), z.copy(), np.zeros(0), np.zeros(0, bool),
+                            np.zeros(0), [])
+        g = self._geo[slots]
+        pos = self.frame.from_geodetic(g[:, 0], g[:, 1], g[:, 2])
+        vel = ned_to_enu(self._vel_ned[slots])
+        self._accumulate(slots, pos, vs)
+        ctrl = np.array([v.controllable() for v in vs], dtype=bool)
+        age = np.array([now - v.pos_t for v in vs])
+        unhealthy = np.array([v.state is not LinkState.HEALTHY for v in vs], dtype=bool)
+        extra = np.where(unhealthy, np.minimum(self.d.stale_radius_growth_mps * age,
+                                               STALE_RADIUS_CAP_M), 0.0)
+        return Snapshot(ids, pos, vel, self.goals[slots].copy(), self.travelled[slots].copy(),
+                        ctrl, extra, vs)
+
+    def _accumulate(self, slots: NDArray[np.int64], pos: FloatArray, vs: list[Vehicle]) -> None:
+        """Add the distance since the previous counted fix; a jump is not travel."""
+        fixes = np.array([v.fixes for v in vs], dtype=np.int64)
+        fresh = fixes != self._counted_fixes[slots]
+        if not fresh.any():
+            return
+        t = np.array([v.pos_t for v in vs])
+        last = self._last_enu[slots]
+        step = np.linalg.norm(pos - last, axis=1)
+        dt = t - self._last_fix_t[slots]
+        plausible = step <= MAX_PLAUSIBLE_SPEED_MPS * np.maximum(dt, 0.0) + JUMP_SLACK_M
+        add = fresh & np.isfinite(step) & plausible
+        self.travelled[slots[add]] += step[add]
+        self._last_enu[slots[fresh]] = pos[fresh]
+        self._last_fix_t[slots[fresh]] = t[fresh]
+        self._counted_fixes[slots[fresh]] = fixes[fresh]
+
+    # Persistence of travelled distance (DaemonConfig.state_dir)
+
+    def save_travelled(self, state_dir: str) -> None:
+        """Write travelled distances atomically (rename) so a restart keeps them."""
+        if not state_dir:
+            return
+        d = Path(state_dir)
+        d.mkdir(parents=True, exist_ok=True)
+        data = {str(v.sysid): float(self.travelled[v.slot]) for v in self.vehicles.values()}
+        tmp = d / (TRAVELLED_FILE + ".tmp")
+        with tmp.open("w", encoding="utf-8") as f:
+            json.dump(data, f)
+            f.flush()
+            os.fsync(f.fileno())
+        tmp.replace(d / TRAVELLED_FILE)
+
+    def load_travelled(self, state_dir: str) -> None:
+        """Read travelled distances saved by a previous run (missing or bad file: start at 0)."""
+        if not state_dir:
+            return
+        p = Path(state_dir) / TRAVELLED_FILE
+        try:
+            data = json.loads(p.read_text(encoding="utf-8"))
+        except FileNotFoundError:
+            return
+        except (OSError, ValueError) as exc:
+            log.warning("ignoring %s: %s", p, exc)
+            return
+        if not isinstance(data, dict):
+            return
+        for k, val in data.items():
+            v = self.vehicles.get(int(k)) if str(k).isdigit() else None
+            if v is not None and isinstance(val, int | float) and math.isfinite(val) and val >= 0:
+                self.travelled[v.slot] = float(val)
+
+
+@dataclass
+class Snapshot:
+    """What the planner needs this tick (ENU, SI), plus the vehicles in the same order."""
+
+    ids: NDArray[np.int64]
+    pos: FloatArray
+    vel: FloatArray
+    goals: FloatArray
+    travelled_m: FloatArray
+    controllable: NDArray[np.bool_]
+    extra_radius_m: FloatArray
+    vehicles: list[Vehicle]

@@ -1,0 +1,259 @@
+"""Asyncio MAVLink links: move bytes and keep time, nothing else (protocol is companion.mavlink).
+
+One ``MavlinkPeer`` (parser, sequence numbers, signing) per stream, and per remote address
+for UDP. Several vehicles may share a link; replies go to the address a system id was last
+heard from. TCP and serial reconnect with a capped, jittered backoff.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import random
+from collections.abc import Callable
+from typing import Any
+
+from companion import mavlink as mc
+from companion.errors import LinkError
+from companion.links import Endpoint, parse_connection_string
+
+log = logging.getLogger(__name__)
+
+RECONNECT_MIN_S = 0.5
+RECONNECT_MAX_S = 10.0
+RECONNECT_JITTER = 0.25  # +-25 % so a fleet of daemons does not reconnect in lock-step
+CONNECT_TIMEOUT_S = 5.0
+READ_CHUNK_BYTES = 65536
+WRITE_BUFFER_CAP_BYTES = 256 * 1024  # a stuck TCP peer: drop frames rather than grow
+MAX_UDP_PEERS = 4096  # per udpin link: a flood of spoofed sources cannot grow us past this
+
+EventSink = Callable[[list[mc.Event]], None]
+PeerFactory = Callable[[], mc.MavlinkPeer]
+Encoder = Callable[[mc.MavlinkPeer], bytes]
+
+
+def backoff_delays(
+    rng: random.Random, lo: float = RECONNECT_MIN_S, hi: float = RECONNECT_MAX_S
+) -> Any:
+    """Yield capped, jittered exponential delays: lo, 2lo, ... hi (each +-RECONNECT_JITTER)."""
+    d = lo
+    while True:
+        yield d * (1.0 + rng.uniform(-RECONNECT_JITTER, RECONNECT_JITTER))
+        d = min(d * 2.0, hi)
+
+
+class Link:
+    """One configured connection string; ``run`` keeps it open until cancelled."""
+
+    def __init__(self, text: str, sink: EventSink, peer_factory: PeerFactory) -> None:
+        try:
+            self.endpoint: Endpoint = parse_connection_string(text)
+        except ValueError as exc:
+            raise LinkError(text, str(exc)) from None
+        self.name = str(self.endpoint)
+        self._sink = sink
+        self._factory = peer_factory
+        self.counters = mc.LinkCounters()  # totals over every peer this link ever had
+        self.started = asyncio.Event()  # set once the first open attempt has been made
+        self.connected = False
+        self.dropped_writes = 0
+        self._peers: dict[Any, mc.MavlinkPeer] = {}  # key: remote address, or None (stream)
+        self._route: dict[int, Any] = {}  # system id -> peer key
+        self._udp: asyncio.DatagramTransport | None = None
+        self._writer: asyncio.StreamWriter | Any = None
+        self._rng = random.Random()
+
+    # Receiving
+
+    def _peer(self, key: Any) -> mc.MavlinkPeer | None:
+        p = self._peers.get(key)
+        if p is None:
+            if len(self._peers) >= MAX_UDP_PEERS:
+                return None
+            p = self._factory()
+            p.counters = self.counters
+            p.splitter.counters = self.counters
+            self._peers[key] = p
+        return p
+
+    def _received(self, data: bytes, key: Any) -> None:
+        peer = self._peer(key)
+        if peer is None:
+            return
+        events = peer.receive(data)
+        if events:
+            route = self._route
+            for ev in events:
+                route[ev.sysid] = key
+            self._sink(events)
+
+    # Sending
+
+    def systems(self) -> list[int]:
+        """System ids heard on this link."""
+        return list(self._route)
+
+    def send(self, sysid: int, encode: Encoder) -> bool:
+        """Encode with the peer that reaches ``sysid`` and send; False if not reachable now."""
+        key = self._route.get(sysid, self._default_key())
+        if key is _NO_PEER:
+            return False
+        peer = self._peer(key)
+        if peer is None:
+            return False
+        return self._write(encode(peer), key)
+
+    def broadcast(self, encode: Encoder) -> None:
+        """Send to every peer (our HEARTBEAT); udpout and streams always have one."""
+        keys = set(self._peers)
+        d = self._default_key()
+        if d is not _NO_PEER:
+            keys.add(d)
+        for key in keys:
+            peer = self._peer(key)
+            if peer is not None:
+                self._write(encode(peer), key)
+
+    def set_time(self, unix_s: float) -> None:
+        """Pass the wall clock to every peer (signing timestamps)."""
+        for p in self._peers.values():
+            p.set_time(unix_s)
+
+    def _default_key(self) -> Any:
+        k = self.endpoint.kind
+        if k == "udpout":
+            return (self.endpoint.host, self.endpoint.port)
+        if k in ("tcp", "serial", "tcpin"):
+            return None if self.connected else _NO_PEER
+        return _NO_PEER
+
+    def _write(self, data: bytes, key: Any) -> bool:
+        if self._udp is not None:
+            if self.endpoint.kind == "udpout":
+                self._udp.sendto(data)
+            else:
+                self._udp.sendto(data, key)
+            return True
+        w = self._writer
+        if w is None or not self.connected:
+            return False
+        if w.transport.get_write_buffer_size() > WRITE_BUFFER_CAP_BYTES:
+            self.dropped_writes += 1
+            return False
+        w.write(data)
+        return True
+
+    # Lifecycle
+
+    async def run(self) -> None:
+        """Open the link and keep it open (reconnecting streams) until cancelled."""
+        kind = self.endpoint.kind
+        if kind in ("udpin", "udpout"):
+            await self._run_udp()
+        elif kind == "tcp":
+            await self._run_stream(self._open_tcp)
+        elif kind == "serial":
+            await self._run_stream(self._open_serial)
+        else:
+            raise LinkError(self.name, f"{kind} links are not supported by the daemon")
+
+    async def _run_udp(self) -> None:
+        loop = asyncio.get_running_loop()
+        ep = self.endpoint
+        proto = _Udp(self)
+        try:
+            if ep.kind == "udpin":
+                transport, _ = await loop.create_datagram_endpoint(
+                    lambda: proto, local_addr=(ep.host, ep.port))
+            else:
+                transport, _ = await loop.create_datagram_endpoint(
+                    lambda: proto, remote_addr=(ep.host, ep.port))
+        except OSError as exc:
+            raise LinkError(self.name, f"cannot open: {exc.strerror or exc}") from None
+        self._udp = transport
+        self.connected = True
+        self.started.set()
+        log.info("link %s open", self.name)
+        try:
+            await asyncio.Future()  # until cancelled
+        finally:
+            transport.close()
+            self._udp = None
+            self.connected = False
+
+    async def _open_tcp(self) -> tuple[asyncio.StreamReader, asyncio.StreamWriter]:
+        return await asyncio.open_connection(self.endpoint.host, self.endpoint.port)
+
+    async def _open_serial(self) -> tuple[asyncio.StreamReader, Any]:
+        import serial_asyncio  # only serial links need it: imported late
+
+        reader, writer = await serial_asyncio.open_serial_connection(
+            url=self.endpoint.device, baudrate=self.endpoint.baud)
+        return reader, writer
+
+    async def _run_stream(self, opener: Callable[[], Any]) -> None:
+        delays = backoff_delays(self._rng)
+        while True:
+            try:
+                async with asyncio.timeout(CONNECT_TIMEOUT_S):
+                    reader, writer = await opener()
+            except (OSError, TimeoutError) as exc:
+                self.started.set()
+                delay = next(delays)
+                log.warning("link %s: cannot connect (%s); retrying in %.1f s",
+                            self.name, exc or "timeout", delay)
+                await asyncio.sleep(delay)
+                continue
+            except Exception as exc:  # e.g. serial.SerialException (not an OSError)
+                self.started.set()
+                delay = next(delays)
+                log.warning("link %s: cannot open (%s); retrying in %.1f s", self.name, exc, delay)
+                await asyncio.sleep(delay)
+                continue
+            self._peers.pop(None, None)  # fresh parser for a fresh stream
+            self._writer = writer
+            self.connected = True
+            self.started.set()
+            delays = backoff_delays(self._rng)
+            log.info("link %s connected", self.name)
+            try:
+                while True:
+                    data = await reader.read(READ_CHUNK_BYTES)
+                    if not data:
+                        break
+                    self._received(data, None)
+            except OSError as exc:
+                log.warning("link %s: %s", self.name, exc)
+            finally:
+                self.connected = False
+                self._writer = None
+                writer.close()
+                with contextlib.suppress(Exception):
+                    await writer.wait_closed()
+            delay = next(delays)
+            log.warning("link %s closed; reconnecting in %.1f s", self.name, delay)
+            await asyncio.sleep(delay)
+
+
+class _NoPeer:
+    """Marker: nobody to send to yet."""
+
+
+_NO_PEER = _NoPeer()
+
+
+class _Udp(asyncio.DatagramProtocol):
+    """Datagrams in; per-address parsers live in the Link."""
+
+    def __init__(self, link: Link) -> None:
+        self.link = link
+
+    def datagram_received(self, data: bytes, addr: tuple[str | Any, int]) -> None:
+        ep = self.link.endpoint
+        # udpout has exactly one peer (the configured address), whatever source port it uses.
+        self.link._received(data, (ep.host, ep.port) if ep.kind == "udpout" else addr)
+
+    def error_received(self, exc: Exception) -> None:
+        # ICMP port unreachable while the vehicle is not up yet: normal, keep sending.
+        log.debug("link %s: %s", self.link.name, exc)

@@ -1,0 +1,279 @@
+"""Pure tier: fleet link states, ENU conversion, travelled distance and auto-takeoff, no IO."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from companion import mavlink as mc
+from companion.config import Config, parse_config
+from companion.fleet import Fleet, LinkState
+from companion.takeoff import AutoTakeoff, TakeoffState
+
+LAT0, LON0, ALT0 = 47.0, 8.0, 400.0
+M_PER_DEG_LAT = 111_195.0  # near 47 deg; only used with loose tolerances
+
+CFG = f"""
+[origin]
+lat_deg = {LAT0}
+lon_deg = {LON0}
+alt_m = {ALT0}
+
+[daemon]
+heartbeat_timeout_s = 3.0
+position_stale_s = 1.0
+position_lost_s = 5.0
+stale_radius_growth_mps = 10.0
+
+[[vehicle]]
+system_id = 1
+link = "udpin:127.0.0.1:14550"
+goal = {{ east_m = 100.0, north_m = 0.0, up_m = 20.0 }}
+
+[[vehicle]]
+system_id = 2
+link = "udpin:127.0.0.1:14550"
+goal = {{ east_m = 0.0, north_m = 100.0, up_m = 20.0 }}
+"""
+
+
+def cfg(extra: str = "") -> Config:
+    text = CFG
+    if extra:
+        text = text.replace("[daemon]", "[daemon]\n" + extra)
+    return parse_config(text)
+
+
+def hb(sysid: int, custom: int = mc.COPTER_GUIDED, armed: bool = True, ap: int = 3) -> mc.Heartbeat:
+    base = 1 | (128 if armed else 0)
+    return mc.Heartbeat(sysid, 1, ap, 2, base, custom, 4, armed, mc.mode_name(ap, custom))
+
+
+def gp(sysid: int, north_m: float = 0.0, up_m: float = 0.0, t_ms: int = 0,
+       vel: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> mc.GlobalPosition:
+    return mc.GlobalPosition(sysid, 1, t_ms, LAT0 + north_m / M_PER_DEG_LAT, LON0, ALT0 + up_m,
+                             up_m, vel, None)
+
+
+def test_link_states_each_transition_noted_once() -> None:
+    f = Fleet(cfg())
+    v = f.vehicles[1]
+    assert v.state is LinkState.CONNECTING
+    f.handle(hb(1), 0.0)
+    f.handle(gp(1), 0.0)
+    for t in (0.1, 0.2, 0.5):
+        f.update(t)
+    assert v.state is LinkState.HEALTHY
+    f.update(1.5)
+    f.update(1.6)
+    assert v.state is LinkState.STALE
+    f.update(5.5)
+    assert v.state is LinkState.LOST
+    f.handle(hb(1), 6.0)
+    f.handle(gp(1), 6.0)
+    f.update(6.0)
+    assert v.state is LinkState.HEALTHY
+    links = [n.detail for n in f.drain_notes() if n.event == "link"]
+    assert [d.split(" (")[0] for d in links] == [
+        "connecting -> healthy", "healthy -> stale", "stale -> lost", "lost -> healthy"]
+
+
+def test_heartbeat_timeout_makes_stale() -> None:
+    f = Fleet(cfg())
+    f.handle(hb(1), 0.0)
+    for k in range(40):
+        f.handle(gp(1), k * 0.1)
+    f.update(3.5)
+    assert f.vehicles[1].state is LinkState.STALE
+
+
+def test_enu_conversion_and_velocity() -> None:
+    f = Fleet(cfg())
+    f.handle(hb(1), 0.0)
+    f.handle(gp(1, north_m=50.0, up_m=10.0, vel=(1.0, 2.0, -0.5)), 0.0)
+    f.update(0.0)
+    s = f.snapshot(0.0)
+    assert list(s.ids) == [1]
+    assert s.pos[0] == pytest.approx([0.0, 50.0, 10.0], abs=0.5)
+    assert s.vel[0] == pytest.approx([2.0, 1.0, 0.5])  # NED (n, e, d) -> ENU (e, n, -d)
+    assert s.goals[0] == pytest.approx([100.0, 0.0, 20.0])
+    assert bool(s.controllable[0])
+
+
+def test_first_fix_becomes_origin() -> None:
+    text = CFG.split("[daemon]")[0].replace(
+        f"[origin]\nlat_deg = {LAT0}\nlon_deg = {LON0}\nalt_m = {ALT0}\n", "")
+    text += "[daemon]\n" + CFG.split("[daemon]")[1]
+    f = Fleet(parse_config(text))
+    assert f.frame is None
+    f.handle(hb(2), 0.0)
+    f.handle(gp(2, north_m=30.0), 0.0)
+    f.update(0.0)
+    s = f.snapshot(0.0)
+    assert s.pos[0] == pytest.approx([0.0, 0.0, 0.0], abs=1e-6)
+    assert any(n.event == "origin" for n in f.drain_notes())
+
+
+def test_travelled_accumulates_and_ignores_jumps(tmp_path: Path) -> None:
+    f = Fleet(cfg())
+    f.handle(hb(1), 0.0)
+    t = 0.0
+    for k in range(11):  # 10 m in 1 m steps at 10 Hz
+        t = k * 0.1
+        f.handle(gp(1, north_m=float(k)), t)
+        f.snapshot(t)
+        f.snapshot(t)  # a tick without a new fix adds nothing
+    f.handle(gp(1, north_m=1000.0), t + 0.1)  # a 990 m jump in 0.1 s: a glitch
+    f.snapshot(t + 0.1)
+    f.handle(gp(1, north_m=1001.0), t + 0.2)
+    f.snapshot(t + 0.2)
+    assert f.travelled[0] == pytest.approx(11.0, abs=0.3)
+    f.save_travelled(str(tmp_path))
+    g = Fleet(cfg())
+    g.load_travelled(str(tmp_path))
+    assert g.travelled[0] == pytest.approx(f.travelled[0])
+
+
+def test_stale_vehicle_repels_with_growing_radius_and_is_not_controllable() -> None:
+    f = Fleet(cfg())
+    f.handle(hb(1), 0.0)
+    f.handle(gp(1), 0.0)
+    f.update(0.5)
+    assert f.snapshot(0.5).extra_radius_m[0] == 0.0
+    f.update(2.0)
+    s = f.snapshot(2.0)
+    assert not s.controllable[0]
+    assert s.extra_radius_m[0] == pytest.approx(20.0)
+
+
+@pytest.mark.parametrize(
+    ("custom", "armed", "ap", "ok"),
+    [(mc.COPTER_GUIDED, True, 3, True), (mc.COPTER_LOITER, True, 3, False),
+     (mc.COPTER_GUIDED, False, 3, False), (mc.px4_custom_mode(6), True, 12, True),
+     (mc.px4_custom_mode(4, 3), True, 12, False)],
+)
+def test_pilot_authority(custom: int, armed: bool, ap: int, ok: bool) -> None:
+    f = Fleet(cfg())
+    f.handle(hb(1, custom, armed, ap), 0.0)
+    f.handle(gp(1), 0.0)
+    f.update(0.0)
+    assert f.vehicles[1].controllable() is ok
+
+
+def test_message_interval_retried_until_ack() -> None:
+    f = Fleet(cfg())
+    f.handle(hb(1), 0.0)
+    f.handle(gp(1), 0.0)
+    sent = []
+    for k in range(30):
+        t = k * 0.1
+        f.handle(hb(1), t)
+        f.handle(gp(1), t)
+        f.update(t)
+        for o in f.poll(t):
+            if o.sysid == 1 and o.command.command == mc.MAV_CMD_SET_MESSAGE_INTERVAL:
+                sent.append(t)
+                assert o.command.params == (33.0, 100000.0)
+        if k == 25:
+            f.handle(mc.CommandAck(1, 1, 511, 0, 250, 191), t)
+    assert len(sent) == 3  # 0.0, 1.0, 2.0; acked at 2.5
+
+
+def test_unknown_system_noted_once() -> None:
+    f = Fleet(cfg())
+    f.handle(hb(9), 0.0)
+    f.handle(hb(9), 0.1)
+    assert [n.event for n in f.drain_notes()] == ["reject"]
+
+
+# --- Auto-takeoff: the stub's ArduCopter readiness (arming before take-off works) ---------
+
+
+class FakeCopter:
+    """Tiny ArduCopter readiness model: take-off refused before takeoff_ready_s, auto-disarm."""
+
+    def __init__(self, takeoff_ready_s: float, disarm_s: float = 10.0) -> None:
+        self.mode = 0
+        self.armed = False
+        self.alt = 0.0
+        self.armed_at = 0.0
+        self.flying = False
+        self.ready = takeoff_ready_s
+        self.disarm_s = disarm_s
+
+    def command(self, cmd: int, params: tuple[float, ...], now: float) -> int:
+        if cmd == mc.MAV_CMD_DO_SET_MODE:
+            self.mode = int(params[1])
+            return 0
+        if cmd == mc.MAV_CMD_COMPONENT_ARM_DISARM:
+            self.armed, self.armed_at = True, now
+            return 0
+        if cmd == mc.MAV_CMD_NAV_TAKEOFF:
+            if now < self.ready or not self.armed or self.mode != 4:
+                return 4
+            self.flying = True
+            return 0
+        return 3
+
+    def step(self, now: float, dt: float) -> None:
+        if self.armed and not self.flying and now - self.armed_at > self.disarm_s:
+            self.armed = False
+        if self.flying:
+            self.alt = min(self.alt + 2.0 * dt, 20.0)
+
+    def hb(self) -> mc.Heartbeat:
+        return hb(1, self.mode, self.armed)
+
+
+@pytest.mark.parametrize("ready_s", [0.0, 4.0, 15.0])
+def test_takeoff_sequence_retries_and_starts_over(ready_s: float) -> None:
+    sm = AutoTakeoff(1, 20.0)
+    fc = FakeCopter(ready_s)
+    t, dt = 0.0, 0.1
+    seen: set[TakeoffState] = set()
+    while t < 60.0 and sm.state is not TakeoffState.FLYING:
+        for c in sm.step(t, fc.hb(), fc.alt):
+            r = fc.command(c.command, c.params, t)
+            sm.on_ack(mc.CommandAck(1, 1, c.command, r, 250, 191))
+        seen.add(sm.state)
+        fc.step(t, dt)
+        t += dt
+    assert sm.state is TakeoffState.FLYING
+    assert fc.alt >= 18.0
+    notes = " | ".join(sm.notes)
+    if ready_s > 10.0:
+        assert "disarmed by the autopilot; starting over" in notes
+    if ready_s > 0.0:
+        assert "refused" in notes
+
+
+def test_takeoff_hands_off_when_already_flying_in_loiter() -> None:
+    sm = AutoTakeoff(1, 20.0)
+    assert sm.step(0.0, hb(1, mc.COPTER_LOITER, True), 20.0) == []
+    assert sm.state is TakeoffState.HANDS_OFF
+    assert sm.step(1.0, hb(1, mc.COPTER_GUIDED, False), 0.0) == []
+
+
+def test_takeoff_px4_goes_offboard_after_streaming() -> None:
+    sm = AutoTakeoff(1, 10.0)
+    loiter = mc.px4_custom_mode(4, 3)
+    assert [c.command for c in sm.step(0.0, hb(1, loiter, False, 12), 0.0)] == [400]
+    assert [c.command for c in sm.step(0.1, hb(1, loiter, True, 12), 0.0)] == [22]
+    sm.on_ack(mc.CommandAck(1, 1, 22, 0, 250, 191))
+    sm.step(0.2, hb(1, mc.px4_custom_mode(4, 2), True, 12), 1.0)
+    assert sm.state is TakeoffState.CLIMB
+    sm.step(5.0, hb(1, loiter, True, 12), 9.5)
+    assert sm.state is TakeoffState.OFFBOARD and sm.wants_stream
+    assert sm.step(5.5, hb(1, loiter, True, 12), 9.5) == []  # stream first for 1 s
+    cmds = sm.step(6.1, hb(1, loiter, True, 12), 9.5)
+    assert [(c.command, c.params[1]) for c in cmds] == [(176, 6)]
+    sm.step(6.5, hb(1, mc.px4_custom_mode(6), True, 12), 9.5)
+    assert sm.state is TakeoffState.FLYING
+
+
+def test_snapshot_shapes_empty() -> None:
+    f = Fleet(cfg())
+    s = f.snapshot(0.0)
+    assert s.pos.shape == (0, 3) and s.ids.dtype == np.int64
