@@ -1,17 +1,574 @@
-"""Placeholder: `companion daemon` (not built yet)."""
+"""`companion run`: fly the configured vehicles over their MAVLink links (the service).
+
+The asyncio layer only moves bytes and keeps time: one TaskGroup with named tasks (one per
+link, the control loop, our HEARTBEAT, STATUS). Protocol, vehicle state and planning are
+sans-IO modules fed with the loop's clock.
+"""
 
 from __future__ import annotations
 
 import argparse
+import asyncio
+import contextlib
+import dataclasses
+import hashlib
+import logging
+import math
+import os
+import signal
+import stat
 import sys
+import time
+from collections import deque
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any, ClassVar
+
+import numpy as np
+
+from companion import mavlink as mc
+from companion.config import Config, load_config
+from companion.errors import ConfigError, ConfigErrors, LinkError
+from companion.fleet import Fleet, LinkState, Note, Outgoing, Snapshot
+from companion.flightlog import SCHEMA_VERSION, FlightLog
+from companion.geodesy import enu_to_ned
+from companion.links import parse_connection_string
+from companion.planner import FleetInput, Planner, PlanOutput
+from companion.scenario import obstacles_of
+from companion.sdnotify import Notifier
+from companion.transport import Link
+
+log = logging.getLogger("companion.daemon")
+
+HEARTBEAT_PERIOD_S = 1.0  # our own HEARTBEAT (mavlink-facts.md: about 1 Hz)
+CONTROL_HEALTHY_S = 1.0  # no finished tick for this long: stop sending HEARTBEAT
+STATUS_PERIOD_S = 2.0  # STATUS= for systemctl status
+WATCHDOG_DEFAULT_S = 1.0  # ping rate when WATCHDOG_USEC is not given
+STATE_SAVE_PERIOD_S = 5.0  # travelled distance persisted this often
+STOP_BRAKE_REPEATS = 3  # zero setpoints sent this many times on SIGTERM (UDP may drop one)
+STOP_BRAKE_GAP_S = 0.05
+STOP_DRAIN_S = 0.3  # time given to stream links to push the last bytes out
+YAW_MIN_SPEED_MPS = 0.5  # slower than this the track has no direction: keep the last yaw
+LATENCY_SAMPLES = 100_000
+SIGNING_KEY_BYTES = 32
+
+
+def _first_leaf(eg: BaseExceptionGroup[Any]) -> BaseException:
+    e: BaseException = eg
+    while isinstance(e, BaseExceptionGroup):
+        e = e.exceptions[0]
+    return e
+
+
+class _Stop(Exception):
+    """Raised inside the TaskGroup to end every task after a clean shutdown."""
+
+
+# --- Setup helpers ----------------------------------------------------------------------------
+
+
+def setup_logging(level: str, env: dict[str, str] | None = None) -> None:
+    """One line per event; under systemd (JOURNAL_STREAM) no timestamps, syslog level prefixes."""
+    e = os.environ if env is None else env
+    journal = bool(e.get("JOURNAL_STREAM"))
+    handler = logging.StreamHandler(sys.stderr)
+    if journal:
+        handler.setFormatter(_JournalFormatter("%(name)s: %(message)s"))
+    else:
+        handler.setFormatter(
+            logging.Formatter("%(asctime)s %(levelname)-7s %(name)s: %(message)s"))
+    root = logging.getLogger()
+    root.handlers[:] = [handler]
+    root.setLevel(level.upper())
+
+
+class _JournalFormatter(logging.Formatter):
+    """Prefix ``<N>`` (sd-daemon(3) syslog levels) so journald keeps the level."""
+
+    _levels: ClassVar[dict[int, int]] = {
+        logging.DEBUG: 7, logging.INFO: 6, logging.WARNING: 4, logging.ERROR: 3, logging.CRITICAL: 2,
+    }
+
+    def format(self, record: logging.LogRecord) -> str:
+        return f"<{self._levels.get(record.levelno, 6)}>{super().format(record)}"
+
+
+def load_signing_key(path: str, file: str, key_name: str) -> bytes:
+    """Read a signing key: mode 0600 or stricter; 32 raw bytes, 64 hex digits or a passphrase."""
+    p = Path(path)
+    try:
+        st = p.stat()
+        raw = p.read_bytes()
+    except OSError as exc:
+        raise ConfigErrors([ConfigError(file, key_name, f"cannot read key file: {exc.strerror}")]) \
+            from None
+    if st.st_mode & (stat.S_IRWXG | stat.S_IRWXO):
+        raise ConfigErrors([ConfigError(
+            file, key_name,
+            f"key file {path} is readable by others (mode {stat.S_IMODE(st.st_mode):04o}); "
+            "chmod 0600")])
+    if len(raw) == SIGNING_KEY_BYTES:
+        return raw
+    text = raw.decode("utf-8", "replace").strip()
+    if len(text) == 2 * SIGNING_KEY_BYTES and all(c in "0123456789abcdefABCDEF" for c in text):
+        return bytes.fromhex(text)
+    if not text:
+        raise ConfigErrors([ConfigError(file, key_name, "key file is empty")])
+    # MAVProxy's "signing setup PASSPHRASE": the key is SHA-256 of the passphrase.
+    return hashlib.sha256(text.encode()).digest()
+
+
+def plan_links(cfg: Config) -> dict[str, tuple[list[int], mc.Signing | None]]:
+    """Group vehicles by link (normalised string) with that link's signing; ConfigErrors if bad."""
+    errors: list[ConfigError] = []
+    groups: dict[str, list[int]] = {}
+    keys: dict[str, tuple[str, bytes, bool]] = {}
+    for i, v in enumerate(cfg.vehicles):
+        if not v.link:
+            errors.append(ConfigError(cfg.path, f"vehicle[{i}].link", "is required for companion run"))
+            continue
+        name = str(parse_connection_string(v.link))
+        groups.setdefault(name, []).append(v.system_id)
+        if v.signing_key_file:
+            try:
+                key = load_signing_key(v.signing_key_file, cfg.path, f"vehicle[{i}].signing_key_file")
+            except ConfigErrors as exc:
+                errors += exc.errors
+                continue
+            prev = keys.get(name)
+            if prev is not None and prev[1] != key:
+                errors.append(ConfigError(cfg.path, f"vehicle[{i}].signing_key_file",
+                                          f"differs from the key of another vehicle on {name}"))
+            keys[name] = (v.signing_key_file, key, v.signing_required or
+                          (prev[2] if prev else False))
+        elif v.signing_required:
+            errors.append(ConfigError(cfg.path, f"vehicle[{i}].signing_required",
+                                      "needs signing_key_file"))
+    if errors:
+        raise ConfigErrors(errors)
+    out: dict[str, tuple[list[int], mc.Signing | None]] = {}
+    for name, ids in groups.items():
+        k = keys.get(name)
+        out[name] = (ids, mc.Signing(k[1], k[2]) if k else None)
+    return out
+
+
+def _command_encoder(o: Outgoing) -> Callable[[mc.MavlinkPeer], bytes]:
+    def encode(p: mc.MavlinkPeer) -> bytes:
+        return p.command_long(o.sysid, o.compid, o.command.command, o.command.params)
+    return encode
+
+
+# --- The daemon -------------------------------------------------------------------------------
+
+
+class Daemon:
+    """The service: links, fleet, planner and the control loop, run by ``run()``."""
+
+    def __init__(self, cfg: Config, *, notifier: Notifier | None = None) -> None:
+        self.cfg = cfg
+        self.notifier = notifier or Notifier()
+        self.fleet = Fleet(cfg)
+        self.fleet.load_travelled(cfg.daemon.state_dir)
+        self.links: dict[str, Link] = {}
+        self.link_of: dict[int, Link] = {}
+        self.planner: Planner | None = None
+        self.flight_log: FlightLog | None = None
+        self._t0 = 0.0
+        self._wall0 = 0.0
+        self._stop = asyncio.Event()
+        self._reload = False
+        self.exit_code = 0
+        self._last_tick_done = -math.inf
+        self._commanded: dict[int, float] = {}  # sysid -> last setpoint time
+        self._released_at: dict[int, float] = {}  # first controllable time (depart_after_s)
+        self._prev: dict[str, set[int]] = {"yield": set(), "escape": set()}
+        self._yaw: dict[int, float] = {}
+        self._last_watchdog = -math.inf
+        self._last_save = 0.0
+        self.ticks = 0
+        self.overruns = 0
+        self.tick_s: deque[float] = deque(maxlen=LATENCY_SAMPLES)
+        self.latency_s: deque[float] = deque(maxlen=LATENCY_SAMPLES)
+        self.setpoints_sent = 0
+        for name, (ids, signing) in plan_links(cfg).items():
+            link = Link(name, self._on_events, self._peer_factory(signing))
+            self.links[name] = link
+            for sysid in ids:
+                self.link_of[sysid] = link
+
+    def _peer_factory(self, signing: mc.Signing | None) -> Any:
+        def make() -> mc.MavlinkPeer:
+            return mc.MavlinkPeer(signing=signing, now_unix_s=time.time())
+        return make
+
+    def now(self) -> float:
+        """Seconds since the daemon started (monotonic, the loop's clock)."""
+        return asyncio.get_running_loop().time() - self._t0
+
+    # Incoming telemetry (called from the transports, on the loop)
+
+    def _on_events(self, events: list[mc.Event]) -> None:
+        now = self.now()
+        handle = self.fleet.handle
+        for ev in events:
+            handle(ev, now)
+
+    # Lifecycle
+
+    async def run(self) -> int:
+        """Run until SIGTERM/SIGINT (or every vehicle arrived with exit_when_arrived)."""
+        loop = asyncio.get_running_loop()
+        self._t0 = loop.time()
+        self._wall0 = time.time()
+        if self.cfg.daemon.flight_log:
+            self.flight_log = FlightLog(self.cfg.daemon.flight_log)
+            self.flight_log.write(self._meta(), 0.0)
+        for sig in (signal.SIGTERM, signal.SIGINT):
+            loop.add_signal_handler(sig, self._stop.set)
+        loop.add_signal_handler(signal.SIGHUP, self._request_reload)
+        try:
+            async with asyncio.TaskGroup() as tg:
+                for name, link in self.links.items():
+                    tg.create_task(link.run(), name=f"link {name}")
+                tg.create_task(self._supervise(), name="supervisor")
+        except BaseExceptionGroup as eg:
+            _, rest = eg.split(_Stop)
+            if rest is not None:
+                link_errors, _ = rest.split(LinkError)
+                if link_errors is not None:  # e.g. a UDP port in use: one line, exit 1
+                    raise _first_leaf(link_errors) from None
+                raise
+        finally:
+            for sig in (signal.SIGTERM, signal.SIGINT, signal.SIGHUP):
+                loop.remove_signal_handler(sig)
+            self._close()
+        return self.exit_code
+
+    async def _supervise(self) -> None:
+        """Wait for the links, announce READY, run the loops, and stop cleanly."""
+        for link in self.links.values():
+            await link.started.wait()
+        log.info("links open: %s", ", ".join(self.links))
+        self.notifier.notify("READY=1", f"STATUS={self.status_line()}")
+        async with asyncio.TaskGroup() as tg:
+            control = tg.create_task(self._control_loop(), name="control")
+            tg.create_task(self._heartbeat_loop(), name="heartbeat")
+            tg.create_task(self._status_loop(), name="status")
+            await self._stop.wait()
+            control.cancel()
+            await self._shutdown()
+            raise _Stop
+
+    async def _shutdown(self) -> None:
+        """Brake every vehicle we were commanding, then let the bytes out."""
+        self.notifier.notify("STOPPING=1")
+        now = self.now()
+        recent = [s for s, t in self._commanded.items() if now - t < 2.0]
+        log.info("stopping: zero velocity to %d vehicle(s)", len(recent))
+        for k in range(STOP_BRAKE_REPEATS):
+            for sysid in recent:
+                self._send_setpoint(sysid, (0.0, 0.0, 0.0), None, self.now())
+            if k + 1 < STOP_BRAKE_REPEATS:
+                await asyncio.sleep(STOP_BRAKE_GAP_S)
+        self._event(None, "stop", f"braked {sorted(recent)}")
+        await asyncio.sleep(STOP_DRAIN_S if any(
+            ln.endpoint.kind in ("tcp", "serial") for ln in self.links.values()) else 0.0)
+
+    def _close(self) -> None:
+        self.fleet.save_travelled(self.cfg.daemon.state_dir)
+        if self.flight_log is not None:
+            self.flight_log.close()
+        self.notifier.close()
+        for h in logging.getLogger().handlers:
+            h.flush()
+
+    def _request_reload(self) -> None:
+        self._reload = True
+
+    # Loops
+
+    async def _control_loop(self) -> None:
+        loop = asyncio.get_running_loop()
+        next_t = loop.time()
+        while True:
+            period = 1.0 / self.cfg.planner.tick_rate_hz
+            if self._reload:
+                self._reload = False
+                self.reload()
+            t_start = loop.time()
+            self.tick(t_start - self._t0, period)
+            t_end = loop.time()
+            self.tick_s.append(t_end - t_start)
+            self._last_tick_done = t_end - self._t0
+            self._watchdog(t_end - self._t0)
+            if self._stop.is_set():
+                return
+            next_t += period
+            if next_t < t_end:
+                self.overruns += 1
+                next_t = t_end  # do not try to catch up with a burst of ticks
+            await asyncio.sleep(next_t - t_end)
+
+    async def _heartbeat_loop(self) -> None:
+        while True:
+            now = self.now()
+            if now - self._last_tick_done < CONTROL_HEALTHY_S:
+                wall = time.time()
+                for link in self.links.values():
+                    link.set_time(wall)
+                    link.broadcast(lambda p: p.heartbeat())
+            await asyncio.sleep(HEARTBEAT_PERIOD_S)
+
+    async def _status_loop(self) -> None:
+        while True:
+            await asyncio.sleep(STATUS_PERIOD_S)
+            self.notifier.notify(f"STATUS={self.status_line()}")
+
+    def _watchdog(self, now: float) -> None:
+        """WATCHDOG=1 only from here: a hung control loop gets the service restarted."""
+        interval = self.notifier.watchdog_interval_s or WATCHDOG_DEFAULT_S
+        if now - self._last_watchdog >= interval:
+            self._last_watchdog = now
+            self.notifier.notify("WATCHDOG=1")
+
+    # The tick
+
+    def tick(self, now: float, dt_s: float) -> None:
+        """One control tick at ``now`` (s since start): telemetry -> planner -> setpoints."""
+        f = self.fleet
+        d = self.cfg.daemon
+        f.update(now)
+        snap = f.snapshot(now)
+        out: PlanOutput | None = None
+        ctrl = snap.controllable
+        held = np.zeros_like(ctrl)
+        if snap.ids.shape[0]:
+            if self.planner is None:
+                assert f.frame is not None
+                self.planner = Planner(self.cfg.planner, obstacles_of(self.cfg, f.frame))
+            for j, v in enumerate(snap.vehicles):
+                if ctrl[j]:
+                    first = self._released_at.setdefault(v.sysid, now)
+                    held[j] = now - first < v.cfg.depart_after_s
+            plan_ctrl = ctrl & ~held
+            out = self.planner.step(
+                FleetInput(snap.ids, snap.pos, snap.vel, snap.goals, snap.travelled_m,
+                           plan_ctrl, snap.extra_radius_m), dt_s)
+            self._send_all(snap, out, held, now)
+            self._decisions(snap, out, now)
+        for o in f.poll(now):
+            link = self.link_of.get(o.sysid)
+            if link is not None:
+                link.send(o.sysid, _command_encoder(o))
+                log.debug("sysid %d: command %d %s", o.sysid, o.command.command, o.command.params)
+        for n in f.drain_notes():
+            self._note(n)
+        if self.flight_log is not None and snap.ids.shape[0]:
+            self._log_step(snap, out, now)
+        if d.state_dir and now - self._last_save >= STATE_SAVE_PERIOD_S:
+            self._last_save = now
+            f.save_travelled(d.state_dir)
+        if d.exit_when_arrived and f.vehicles and all(v.arrived for v in f.vehicles.values()):
+            log.info("every vehicle has arrived: exiting")
+            self._stop.set()
+        self.ticks += 1
+
+    def _send_all(self, snap: Snapshot, out: PlanOutput, held: np.ndarray[Any, Any],
+                  now: float) -> None:
+        v_ned = enu_to_ned(out.v_cmd)
+        yaw_mode = self.cfg.daemon.setpoint_mask == "velocity+yaw"
+        for j, v in enumerate(snap.vehicles):
+            sysid = v.sysid
+            if out.arrived[j] and not v.arrived:
+                v.arrived = True
+                self._event(sysid, "arrived", f"at {np.round(snap.pos[j], 1).tolist()}")
+            if snap.controllable[j]:
+                if held[j] or (v.arrived and self.cfg.daemon.on_arrival != "hold"):
+                    vel = (0.0, 0.0, 0.0)
+                else:
+                    vel = (float(v_ned[j, 0]), float(v_ned[j, 1]), float(v_ned[j, 2]))
+                yaw = self._yaw_for(sysid, vel, v.pos.hdg_rad if v.pos else None) \
+                    if yaw_mode else None
+                if self._send_setpoint(sysid, vel, yaw, now):
+                    self.latency_s.append(now - v.pos_t)
+            elif v.takeoff is not None and v.takeoff.wants_stream and v.state is LinkState.HEALTHY:
+                self._send_setpoint(sysid, (0.0, 0.0, 0.0), None, now)  # PX4 pre-OFFBOARD stream
+
+    def _yaw_for(self, sysid: int, vel: tuple[float, float, float], hdg: float | None) -> float | None:
+        """Yaw along the track (NED: 0 north, clockwise); slow: keep the last or current heading."""
+        if math.hypot(vel[0], vel[1]) >= YAW_MIN_SPEED_MPS:
+            self._yaw[sysid] = math.atan2(vel[1], vel[0])
+        elif sysid not in self._yaw and hdg is not None:
+            self._yaw[sysid] = hdg
+        return self._yaw.get(sysid)
+
+    def _send_setpoint(self, sysid: int, vel_ned: tuple[float, float, float],
+                       yaw: float | None, now: float) -> bool:
+        link = self.link_of.get(sysid)
+        v = self.fleet.vehicles.get(sysid)
+        if link is None or v is None:
+            return False
+        boot_ms = int(now * 1000.0)  # time_boot_ms: ms since the daemon started
+        ok = link.send(sysid, lambda p: p.velocity_setpoint(sysid, v.compid, boot_ms, vel_ned, yaw))
+        if ok:
+            self._commanded[sysid] = now
+            self.setpoints_sent += 1
+        return ok
+
+    def _decisions(self, snap: Snapshot, out: PlanOutput, now: float) -> None:
+        """Every yield / escape decision, start and end, to the log and the flight log."""
+        for key, arr in (("yield", out.yielding), ("escape", out.escaping)):
+            now_set = {int(i) for i in snap.ids[arr]}
+            prev = self._prev[key]
+            for sysid in sorted(now_set - prev):
+                j = int(np.flatnonzero(snap.ids == sysid)[0])
+                detail = f"f_u {np.round(out.f_uav[j, :2], 2).tolist()}" if key == "yield" else \
+                    f"target {int(out.escape_target[j])}"
+                self._event(sysid, key, detail)
+            for sysid in sorted(prev - now_set):
+                self._event(sysid, f"{key}_end", "")
+            self._prev[key] = now_set
+
+    # Reload
+
+    def reload(self) -> None:
+        """SIGHUP: take new gains, goals, obstacles; a bad file is refused and the old one flies."""
+        path = self.cfg.path
+        try:
+            new = load_config(path)
+            plan_links(new)  # key files and links must still be valid
+        except ConfigErrors as exc:
+            for e in exc.errors:
+                log.error("reload refused: %s", e.one_line())
+            self._event(None, "reload", {"ok": False, "errors": [e.one_line() for e in exc.errors]})
+            return
+        kept = []
+        if {v.system_id: str(parse_connection_string(v.link)) for v in new.vehicles} != \
+                {v.system_id: str(parse_connection_string(v.link)) for v in self.cfg.vehicles}:
+            kept.append("vehicles/links (restart to change)")
+        if new.origin != self.cfg.origin:
+            kept.append("origin (restart to change)")
+        if kept:
+            # Links stay as they are: keep the old vehicle list, take new goals where they match.
+            by_id = {nv.system_id: nv for nv in new.vehicles}
+            vehicles = tuple(
+                dataclasses.replace(by_id[ov.system_id], link=ov.link)
+                if ov.system_id in by_id else ov for ov in self.cfg.vehicles)
+            new = dataclasses.replace(new, vehicles=vehicles)
+        new = dataclasses.replace(new, origin=self.cfg.origin)
+        self.cfg = new
+        self.fleet.reconfigure(new)
+        if self.planner is not None and self.fleet.frame is not None:
+            self.planner.reconfigure(new.planner, obstacles_of(new, self.fleet.frame))
+        msg = "config reloaded" + (f"; unchanged: {', '.join(kept)}" if kept else "")
+        log.info("%s", msg)
+        self._event(None, "reload", {"ok": True, "kept": kept})
+
+    # Logs
+
+    def _note(self, n: Note) -> None:
+        level = logging.INFO
+        if n.event == "link":
+            new_state = n.detail.partition(" -> ")[2].partition(" ")[0]
+            if new_state in (LinkState.STALE.value, LinkState.LOST.value):
+                level = logging.WARNING
+        who = f"sysid {n.sysid}" if n.sysid is not None else "fleet"
+        log.log(level, "%s: %s: %s", who, n.event, n.detail)
+        if self.flight_log is not None:
+            self.flight_log.write({"type": "event", "sysid": n.sysid, "event": n.event,
+                                   "detail": n.detail}, self.now())
+
+    def _event(self, sysid: int | None, event: str, detail: Any) -> None:
+        who = f"sysid {sysid}" if sysid is not None else "fleet"
+        log.info("%s: %s%s", who, event, f": {detail}" if detail else "")
+        if self.flight_log is not None:
+            self.flight_log.write({"type": "event", "sysid": sysid, "event": event,
+                                   "detail": detail}, self.now())
+
+    def _meta(self) -> dict[str, Any]:
+        cfg = self.cfg
+        frame = self.fleet.frame
+
+        def enu(p: Any) -> Any:
+            if p is None:
+                return None
+            if p.enu is not None:
+                return list(p.enu)
+            return frame.point(p.geo).tolist() if frame is not None else None
+
+        return {
+            "type": "meta", "version": SCHEMA_VERSION, "source": "run",
+            "origin": dataclasses.asdict(cfg.origin) if cfg.origin else None,
+            "planner": dataclasses.asdict(cfg.planner),
+            "obstacles": [{"name": o.name, "center": (enu(o.center) or [0, 0])[:2],
+                           "danger_radius_m": o.danger_radius_m} for o in cfg.obstacles],
+            "vehicles": [{"sysid": v.system_id, "start": enu(v.start), "goal": enu(v.goal)}
+                         for v in cfg.vehicles],
+        }
+
+    def _log_step(self, snap: Snapshot, out: PlanOutput | None, now: float) -> None:
+        assert self.flight_log is not None
+        rows = []
+        for j, v in enumerate(snap.vehicles):
+            sent = self._commanded.get(v.sysid) == now
+            rows.append({
+                "sysid": v.sysid, "pos": snap.pos[j], "vel": snap.vel[j],
+                "cmd": out.v_cmd[j] if out is not None and sent else None,
+                "f_a": out.f_attract[j] if out is not None else None,
+                "f_u": out.f_uav[j] if out is not None else None,
+                "f_o": out.f_obstacle[j] if out is not None else None,
+                "yield": bool(out.yielding[j]) if out is not None else False,
+                "escape": bool(out.escaping[j]) if out is not None else False,
+                "arrived": v.arrived, "state": v.state.value,
+                "travelled": snap.travelled_m[j],
+            })
+        self.flight_log.write({"type": "step", "vehicles": rows}, now)
+
+    def status_line(self) -> str:
+        """STATUS= text: vehicle counts by state, flying, counters of rejected input."""
+        counts = {s: 0 for s in LinkState}
+        flying = 0
+        for v in self.fleet.vehicles.values():
+            counts[v.state] += 1
+            flying += v.controllable()
+        c = mc.LinkCounters()
+        for link in self.links.values():
+            c.merge(link.counters)
+        rej = sum(c.rejected.values())
+        return (f"{len(self.fleet.vehicles)} vehicles: "
+                + ", ".join(f"{n} {s.value}" for s, n in counts.items())
+                + f"; {flying} commanded; ticks {self.ticks} overruns {self.overruns}; "
+                f"rejected {rej} bad_crc {c.bad_crc} bad_sig {c.bad_signature} "
+                f"unknown_id {c.unknown_id}")
+
+
+# --- CLI --------------------------------------------------------------------------------------
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     """Register the command's arguments."""
-    p.add_argument("rest", nargs="*")
+    p.add_argument("--config", "-c", required=True, help="config file (TOML)")
+    p.add_argument("--log-level", default=os.environ.get("COMPANION_LOG_LEVEL", "info"),
+                   choices=["debug", "info", "warning", "error"], help="default: info")
 
 
 def main(args: argparse.Namespace) -> int:
-    """Not available yet."""
-    print("companion daemon: not available in this build", file=sys.stderr)
-    return 1
+    """Load the config (ConfigErrors propagate: exit 78) and run until SIGTERM; 0 on a clean stop."""
+    setup_logging(args.log_level)
+    cfg = load_config(args.config)
+    try:
+        return asyncio.run(_amain(cfg))
+    except LinkError:
+        raise
+    except KeyboardInterrupt:  # pragma: no cover - signal handler normally wins
+        return 0
+
+
+async def _amain(cfg: Config) -> int:
+    daemon = Daemon(cfg)
+    code = await daemon.run()
+    log.info("stopped: %s", daemon.status_line())
+    with contextlib.suppress(Exception):
+        sys.stderr.flush()
+    return code
