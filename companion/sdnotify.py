@@ -31,6 +31,8 @@ class Notifier:
         if self._addr is not None:
             try:
                 self._sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM | socket.SOCK_CLOEXEC)
+                # A full receiver queue must never stall the control loop: drop instead.
+                self._sock.setblocking(False)
             except OSError as exc:
                 log.warning("NOTIFY_SOCKET unusable: %s", exc)
 
