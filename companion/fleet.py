@@ -31,7 +31,10 @@ MSG_INTERVAL_RETRY_S = 1.0  # SET_MESSAGE_INTERVAL resent until a COMMAND_ACK
 ARRIVAL_RETRY_S = 1.0  # LAND / RTL resent until a COMMAND_ACK
 MAX_PLAUSIBLE_SPEED_MPS = 60.0  # a larger apparent speed between fixes is a jump, not travel
 JUMP_SLACK_M = 2.0  # GPS noise allowance on top of that
-STALE_RADIUS_CAP_M = 200.0  # the growing danger radius of a stale vehicle stops here
+# A vehicle we stopped commanding stops by itself: ArduCopter holds a velocity target for
+# GUID_TIMEOUT (3 s) then brakes (~2.6 s from 5 m/s, measured), PX4 fails over after 1 s.
+# Its danger radius grows for this long at stale_radius_growth_mps, then stops growing.
+STALE_GROWTH_STOP_S = 6.0
 TRAVELLED_FILE = "travelled.json"
 
 
@@ -307,8 +310,8 @@ class Fleet:
         ctrl = np.array([v.controllable() for v in vs], dtype=bool)
         age = np.array([now - v.pos_t for v in vs])
         unhealthy = np.array([v.state is not LinkState.HEALTHY for v in vs], dtype=bool)
-        extra = np.where(unhealthy, np.minimum(self.d.stale_radius_growth_mps * age,
-                                               STALE_RADIUS_CAP_M), 0.0)
+        extra = np.where(unhealthy, self.d.stale_radius_growth_mps
+                         * np.minimum(age, STALE_GROWTH_STOP_S), 0.0)
         return Snapshot(ids, pos, vel, self.goals[slots].copy(), self.travelled[slots].copy(),
                         ctrl, extra, vs)
 

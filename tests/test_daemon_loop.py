@@ -123,3 +123,50 @@ async def test_loiter_gets_no_setpoints_until_guided(tmp_path: Path) -> None:
         await asyncio.wait_for(run, 2.0)
         for t in tasks:
             t.cancel()
+
+
+async def test_link_cut_others_avoid_last_known_position_and_pickup(tmp_path: Path) -> None:
+    c1 = FakeCopter(1, ORIGIN, (0.0, -60.0, 10.0), mode=GUIDED, armed=True)
+    c2 = FakeCopter(2, ORIGIN, (-80.0, 0.0, 10.0), mode=GUIDED, armed=True)
+    (p1, port1), (p2, port2) = await serve(c1), await serve(c2)
+    text = config([port1, port2], [(0.0, 120.0), (60.0, 0.0)], tmp_path,
+                  "stale_radius_growth_mps = 3.0").replace(
+        "[planner]", "[planner]\nwarning_band_m = 50.0").replace(
+        "auto_takeoff = true", "auto_takeoff = false")
+    d = Daemon(parse_config(text), notifier=Notifier({}))
+    tasks = [asyncio.create_task(p1.run()), asyncio.create_task(p2.run())]
+    run = asyncio.create_task(d.run())
+    min_sep = math.inf
+
+    async def watch() -> None:
+        nonlocal min_sep
+        while True:
+            if c2.silent:
+                min_sep = min(min_sep, math.dist(c1.pos[:2], c2.pos[:2]))
+            await asyncio.sleep(0.05)
+
+    tasks.append(asyncio.create_task(watch()))
+    try:
+        await wait_for(lambda: c2.pos[0] > -45.0, 15.0)
+        c2.silent = True  # link cut mid-flight, heading for c1's track
+        cut_at = d.now()
+        v2 = d.fleet.vehicles[2]
+        await wait_for(lambda: v2.state.value == "lost", 8.0)
+        assert d._commanded[2] <= cut_at + 1.0 + 0.2  # none once stale (position_stale_s 1 s)
+        await asyncio.sleep(3.5)  # GUID_TIMEOUT 3 s after the cut, then braking from 10 m/s
+        stopped = c2.pos.copy()
+        await asyncio.sleep(1.0)
+        assert math.dist(stopped, c2.pos) < 1.0  # the autopilot's own timeout stopped it
+        await wait_for(lambda: d.fleet.vehicles[1].arrived, 25.0)  # c1 kept flying past it
+        c2.silent = False  # the link returns: picked up again
+        await wait_for(lambda: v2.arrived, 25.0)
+    finally:
+        d._stop.set()
+        await asyncio.wait_for(run, 2.0)
+        for t in tasks:
+            t.cancel()
+    assert 15.0 < min_sep < math.inf  # never inside its danger radius while it was cut off
+    notes = [r for r in read_flight_log(tmp_path / "flight.jsonl")
+             if r.get("event") == "link" and r["sysid"] == 2]
+    states = [r["detail"].split(" (")[0] for r in notes]
+    assert states[-3:] == ["healthy -> stale", "stale -> lost", "lost -> healthy"]
