@@ -54,6 +54,8 @@ class AutoTakeoff:
         self._backoff_s = RETRY_FIRST_S
         self._entered_s = 0.0
         self._acks: list[mc.CommandAck] = []
+        self._restarts = 0
+        self._hold_until_s = 0.0  # after a start-over, nothing is sent before this
         self.notes: list[str] = []  # human-readable transitions, drained by the owner
 
     @property
@@ -79,7 +81,7 @@ class AutoTakeoff:
             self._backoff_s = RETRY_FIRST_S
 
     def _due(self, now: float) -> bool:
-        if now < self._next_s:
+        if now < self._next_s or now < self._hold_until_s:
             return False
         self._next_s = now + self._backoff_s
         self._backoff_s = min(self._backoff_s * 2.0, RETRY_MAX_S)
@@ -87,8 +89,9 @@ class AutoTakeoff:
 
     def _restart(self, now: float, why: str) -> None:
         self._go(TakeoffState.SET_MODE, now, f"{why}; starting over")
-        # Give the autopilot a moment before the next try (it was just not ready).
-        self._next_s = now + RETRY_FIRST_S
+        # The autopilot was not ready: wait longer after each start-over (capped).
+        self._hold_until_s = now + min(RETRY_FIRST_S * 2.0**self._restarts, RETRY_MAX_S)
+        self._restarts += 1
 
     def step(self, now: float, hb: mc.Heartbeat | None, rel_alt_m: float | None) -> list[Command]:
         """Advance on the latest HEARTBEAT and altitude above home; return commands to send."""
@@ -110,7 +113,7 @@ class AutoTakeoff:
             s = self.state
         refused = {a.command: a.result for a in acks if a.result != mc.MavResult.IN_PROGRESS}
         if s is TakeoffState.SET_MODE:
-            if px4 or hb.custom_mode == mc.COPTER_GUIDED:
+            if (px4 or hb.custom_mode == mc.COPTER_GUIDED) and now >= self._hold_until_s:
                 self._go(TakeoffState.ARM, now, f"mode {hb.mode_name}")
                 return self.step(now, hb, rel_alt_m)
             if self._due(now):

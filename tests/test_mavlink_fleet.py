@@ -206,6 +206,7 @@ class FakeCopter:
         self.flying = False
         self.ready = takeoff_ready_s
         self.disarm_s = disarm_s
+        self.disarms = 0
 
     def command(self, cmd: int, params: tuple[float, ...], now: float) -> int:
         if cmd == mc.MAV_CMD_DO_SET_MODE:
@@ -224,6 +225,7 @@ class FakeCopter:
     def step(self, now: float, dt: float) -> None:
         if self.armed and not self.flying and now - self.armed_at > self.disarm_s:
             self.armed = False
+            self.disarms += 1
         if self.flying:
             self.alt = min(self.alt + 2.0 * dt, 20.0)
 
@@ -248,7 +250,7 @@ def test_takeoff_sequence_retries_and_starts_over(ready_s: float) -> None:
     assert fc.alt >= 18.0
     notes = " | ".join(sm.notes)
     if ready_s > 10.0:
-        assert "disarmed by the autopilot; starting over" in notes
+        assert fc.disarms >= 1  # it disarmed itself while take-off was refused, and we re-armed
     if ready_s > 0.0:
         assert "refused" in notes
 

@@ -1,0 +1,111 @@
+"""End to end with real processes: `sitl-stub` and `companion run` over loopback UDP.
+
+Judged on the stub's truth log, not on what the daemon believes.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import socket
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from sitl_stub.truth import read_truth_log
+
+pytestmark = pytest.mark.integration
+
+DANGER_M = 15.0
+
+
+def free_udp_ports(n: int) -> list[int]:
+    socks = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(n)]
+    for s in socks:
+        s.bind(("127.0.0.1", 0))
+    ports = [s.getsockname()[1] for s in socks]
+    for s in socks:
+        s.close()
+    return ports
+
+
+def fig5_short(ports: list[int], tmp: Path) -> str:
+    """Fig. 5 shortened: two crossing UAVs, the later one has flown less and yields."""
+    return f"""
+[origin]
+lat_deg = -35.363261
+lon_deg = 149.165230
+alt_m = 584.0
+
+[planner]
+attraction_gain_per_s = 0.5
+goal_radius_m = 20.0
+
+[stub]
+position_estimate_s = 1.0
+takeoff_ready_s = 2.0
+
+[daemon]
+auto_takeoff = true
+takeoff_alt_m = 10.0
+exit_when_arrived = true
+flight_log = "{tmp / 'flight.jsonl'}"
+
+[[vehicle]]
+system_id = 2
+link = "udpout:127.0.0.1:{ports[0]}"
+start = {{ east_m = -110.0, north_m = 0.0, up_m = 0.0 }}
+goal = {{ east_m = 110.0, north_m = 0.0, up_m = 10.0 }}
+
+[[vehicle]]
+system_id = 3
+link = "udpout:127.0.0.1:{ports[1]}"
+depart_after_s = 6.0
+start = {{ east_m = 0.0, north_m = -80.0, up_m = 0.0 }}
+goal = {{ east_m = 0.0, north_m = 110.0, up_m = 10.0 }}
+"""
+
+
+async def test_fig5_short_single_yield_no_danger(tmp_path: Path) -> None:
+    cfg = tmp_path / "fig5.toml"
+    cfg.write_text(fig5_short(free_udp_ports(2), tmp_path))
+    truth = tmp_path / "truth.jsonl"
+    stub = await asyncio.create_subprocess_exec(
+        sys.executable, "-m", "sitl_stub", "--config", str(cfg), "--truth-log", str(truth),
+        stderr=asyncio.subprocess.DEVNULL)
+    daemon = await asyncio.create_subprocess_exec(
+        sys.executable, "-m", "companion", "run", "--config", str(cfg),
+        stderr=asyncio.subprocess.PIPE)
+    try:
+        async with asyncio.timeout(75.0):
+            rc = await daemon.wait()
+        assert rc == 0
+    finally:
+        for p in (daemon, stub):
+            if p.returncode is None:
+                p.kill()
+                await p.wait()
+    tracks = read_truth_log(truth)
+    a, b = tracks[2], tracks[3]
+    for tr, goal in ((a, (110.0, 0.0)), (b, (0.0, 110.0))):
+        assert math.dist(tr.enu[-1, :2], goal) < 5.0
+    t = np.union1d(a.t, b.t)
+    pa = np.stack([np.interp(t, a.t, a.enu[:, k]) for k in range(2)], axis=1)
+    pb = np.stack([np.interp(t, b.t, b.enu[:, k]) for k in range(2)], axis=1)
+    assert np.min(np.linalg.norm(pa - pb, axis=1)) > DANGER_M
+    # Only UAV 3 (shorter travelled distance) changed course: UAV 2 flew its straight line.
+    airborne = a.enu[:, 2] > 5.0
+    assert np.max(np.abs(a.enu[airborne, 1])) < 2.0
+    assert np.max(np.abs(b.enu[b.enu[:, 2] > 5.0, 0])) > 5.0
+    # The first yield decision is UAV 3's (in this short copy UAV 2 may briefly join a mutual
+    # yield at close range, but its true track above stays on its line).
+    assert yielders(tmp_path / "flight.jsonl")[0] == 3
+
+
+def yielders(path: Path) -> list[int]:
+    """System ids of the flight log's yield events, in order."""
+    from companion.flightlog import read_flight_log
+
+    return [int(r["sysid"]) for r in read_flight_log(path) if r.get("event") == "yield"]
