@@ -1,0 +1,144 @@
+"""Benchmark of the whole stack: sitl-stub with N vehicles <-> the daemon over loopback UDP.
+
+The stub runs as its own process; the daemon runs in this process (so its tick times and
+latencies can be read directly). Every vehicle takes off (auto_takeoff) and flies north in
+a grid 40 m apart; once most are flying, ``--seconds`` of ticks are measured:
+tick compute time (p50/p99/max), telemetry-to-setpoint latency (position received ->
+setpoint sent, p50/p99), and the daemon's CPU per vehicle.
+
+    .venv/bin/python benchmarks/bench_stack.py --vehicles 10 100 249 --seconds 10
+
+MAVLink system ids are 8-bit, so one daemon sees at most ~250 distinct vehicles; 1000 would
+need vehicles keyed by (link, system id), which the fleet does not do yet.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import math
+import os
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from companion.config import load_config
+from companion.daemon import Daemon
+from companion.sdnotify import Notifier
+
+SPACING_M = 40.0
+FLYING_FRACTION = 0.95  # measure once this share of the fleet is being commanded
+SETUP_TIMEOUT_S = 90.0
+
+
+def free_port() -> int:
+    """A free loopback UDP port."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+MAX_VEHICLES = 249  # MAVLink system ids are 8-bit; 250 is the daemon's own, 255 a GCS's
+
+
+def make_config(n: int, port: int, tmp: Path) -> Path:
+    """N vehicles sharing one daemon link (udpin), 40 m grid, goals 5 km north."""
+    if n > MAX_VEHICLES:
+        raise SystemExit(f"at most {MAX_VEHICLES} vehicles: system ids are 1..255 per network")
+    cols = math.ceil(math.sqrt(n))
+    lines = [
+        "[origin]", "lat_deg = -35.363261", "lon_deg = 149.165230", "alt_m = 584.0", "",
+        "[stub]", "position_estimate_s = 0.5", "takeoff_ready_s = 1.0", "",
+        "[daemon]", "auto_takeoff = true", "takeoff_alt_m = 5.0", "",
+    ]
+    for k in range(n):
+        e, nn = (k % cols) * SPACING_M, (k // cols) * SPACING_M
+        lines += [
+            "[[vehicle]]", f"system_id = {k + 1}",
+            f'link = "udpin:127.0.0.1:{port}"',
+            f"start = {{ east_m = {e}, north_m = {nn}, up_m = 0.0 }}",
+            f"goal = {{ east_m = {e}, north_m = {nn + 5000.0}, up_m = 5.0 }}", "",
+        ]
+    p = tmp / f"bench-{n}.toml"
+    p.write_text("\n".join(lines))
+    return p
+
+
+async def measure(cfg_path: Path, seconds: float) -> dict[str, float]:
+    """Run the daemon against an already running stub; return the figures."""
+    cfg = load_config(cfg_path)
+    n = len(cfg.vehicles)
+    d = Daemon(cfg, notifier=Notifier({}))
+    run = asyncio.create_task(d.run())
+    t0 = time.monotonic()
+    while sum(v.controllable() for v in d.fleet.vehicles.values()) < FLYING_FRACTION * n:
+        if time.monotonic() - t0 > SETUP_TIMEOUT_S:
+            flying = sum(v.controllable() for v in d.fleet.vehicles.values())
+            d._stop.set()
+            await run
+            raise SystemExit(f"only {flying}/{n} vehicles flying after {SETUP_TIMEOUT_S} s")
+        await asyncio.sleep(0.2)
+    d.tick_s.clear()
+    d.latency_s.clear()
+    ticks0, sent0, over0 = d.ticks, d.setpoints_sent, d.overruns
+    cpu0, wall0 = time.process_time(), time.monotonic()
+    await asyncio.sleep(seconds)
+    cpu, wall = time.process_time() - cpu0, time.monotonic() - wall0
+    ticks, sent, over = d.ticks - ticks0, d.setpoints_sent - sent0, d.overruns - over0
+    tick = np.array(d.tick_s) * 1e3
+    lat = np.array(d.latency_s) * 1e3
+    d._stop.set()
+    await run
+    return {
+        "vehicles": n, "ticks": ticks, "tick_hz": ticks / wall, "overruns": over,
+        "tick_p50_ms": float(np.percentile(tick, 50)), "tick_p99_ms": float(np.percentile(tick, 99)),
+        "tick_max_ms": float(tick.max()),
+        "lat_p50_ms": float(np.percentile(lat, 50)), "lat_p99_ms": float(np.percentile(lat, 99)),
+        "setpoints_per_s": sent / wall, "cpu_pct": 100.0 * cpu / wall,
+        "cpu_us_per_vehicle_s": 1e6 * cpu / wall / n,
+    }
+
+
+def bench(n: int, seconds: float) -> dict[str, float]:
+    """Start a stub for N vehicles, measure, stop it."""
+    with tempfile.TemporaryDirectory() as tmp:
+        port = free_port()
+        cfg = make_config(n, port, Path(tmp))
+        stub = subprocess.Popen([sys.executable, "-m", "sitl_stub", "--config", str(cfg)],
+                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        try:
+            return asyncio.run(measure(cfg, seconds))
+        finally:
+            stub.send_signal(signal.SIGTERM)
+            try:
+                stub.wait(5)
+            except subprocess.TimeoutExpired:
+                stub.kill()
+
+
+def main() -> int:
+    """Print one line of figures per fleet size."""
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--vehicles", type=int, nargs="+", default=[10, 100, 249])
+    ap.add_argument("--seconds", type=float, default=10.0)
+    args = ap.parse_args()
+    os.environ.pop("NOTIFY_SOCKET", None)
+    print(f"{'N':>5} {'tick Hz':>7} {'tick p50':>8} {'p99':>7} {'max':>7} {'lat p50':>8} "
+          f"{'p99':>7} {'sp/s':>7} {'CPU %':>6} {'CPU us/veh/s':>12} overruns")
+    for n in args.vehicles:
+        r = bench(n, args.seconds)
+        print(f"{r['vehicles']:>5.0f} {r['tick_hz']:>7.2f} {r['tick_p50_ms']:>6.2f}ms "
+              f"{r['tick_p99_ms']:>5.2f}ms {r['tick_max_ms']:>5.1f}ms {r['lat_p50_ms']:>6.1f}ms "
+              f"{r['lat_p99_ms']:>5.1f}ms {r['setpoints_per_s']:>7.0f} {r['cpu_pct']:>6.1f} "
+              f"{r['cpu_us_per_vehicle_s']:>12.0f} {r['overruns']:.0f}", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
