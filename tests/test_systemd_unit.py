@@ -28,7 +28,7 @@ def unit_with_real_binary(tmp_path: Path) -> Path:
 
 def test_unit_verifies(tmp_path: Path) -> None:
     r = subprocess.run([analyze(), "verify", str(unit_with_real_binary(tmp_path))],
-                       capture_output=True, text=True, timeout=60)
+                       capture_output=True, text=True, timeout=60, check=False)
     problems = [ln for ln in (r.stdout + r.stderr).splitlines()
                 if "companion.service" in ln]
     assert r.returncode == 0 and not problems, r.stdout + r.stderr
@@ -37,7 +37,7 @@ def test_unit_verifies(tmp_path: Path) -> None:
 def test_unit_exposure_at_most_2(tmp_path: Path) -> None:
     r = subprocess.run([analyze(), "security", "--offline=true",
                         str(unit_with_real_binary(tmp_path))],
-                       capture_output=True, text=True, timeout=60)
+                       capture_output=True, text=True, timeout=60, check=False)
     m = re.search(r"Overall exposure level for companion.service: ([0-9.]+)", r.stdout)
     assert m, r.stdout + r.stderr
     assert float(m.group(1)) <= 2.0
