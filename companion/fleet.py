@@ -316,14 +316,15 @@ class Fleet:
                         ctrl, extra, vs)
 
     def _accumulate(self, slots: NDArray[np.int64], pos: FloatArray, vs: list[Vehicle]) -> None:
-        """Add the distance since the previous counted fix; a jump is not travel."""
+        """Add the horizontal distance since the previous counted fix; a jump is not travel."""
         fixes = np.array([v.fixes for v in vs], dtype=np.int64)
         fresh = fixes != self._counted_fixes[slots]
         if not fresh.any():
             return
         t = np.array([v.pos_t for v in vs])
         last = self._last_enu[slots]
-        step = np.linalg.norm(pos - last, axis=1)
+        # Horizontal, as `companion simulate` counts it (the paper's planar path length).
+        step = np.hypot(pos[:, 0] - last[:, 0], pos[:, 1] - last[:, 1])
         dt = t - self._last_fix_t[slots]
         plausible = step <= MAX_PLAUSIBLE_SPEED_MPS * np.maximum(dt, 0.0) + JUMP_SLACK_M
         add = fresh & np.isfinite(step) & plausible

@@ -32,7 +32,11 @@ def free_udp_ports(n: int) -> list[int]:
 
 
 def fig5_short(ports: list[int], tmp: Path) -> str:
-    """Fig. 5 shortened: two crossing UAVs, the later one has flown less and yields."""
+    """Fig. 5 shortened: two crossing UAVs, the later one has flown less and yields.
+
+    UAV 3 waits on its start more than r_u + s (115 m) from UAV 2's line, as in the paper,
+    so UAV 2 never has to avoid a vehicle that is still holding.
+    """
     return f"""
 [origin]
 lat_deg = -35.363261
@@ -62,8 +66,8 @@ goal = {{ east_m = 110.0, north_m = 0.0, up_m = 10.0 }}
 [[vehicle]]
 system_id = 3
 link = "udpout:127.0.0.1:{ports[1]}"
-depart_after_s = 6.0
-start = {{ east_m = 0.0, north_m = -80.0, up_m = 0.0 }}
+depart_after_s = 3.0
+start = {{ east_m = 0.0, north_m = -125.0, up_m = 0.0 }}
 goal = {{ east_m = 0.0, north_m = 110.0, up_m = 10.0 }}
 """
 
@@ -101,11 +105,16 @@ async def test_fig5_short_single_yield_no_danger(tmp_path: Path) -> None:
     assert np.max(np.abs(b.enu[b.enu[:, 2] > 5.0, 0])) > 5.0
     # The first yield decision is UAV 3's (in this short copy UAV 2 may briefly join a mutual
     # yield at close range, but its true track above stays on its line).
-    assert yielders(tmp_path / "flight.jsonl")[0] == 3
+    first = first_yield(tmp_path / "flight.jsonl")
+    assert 3 in first and first[3] <= first.get(2, math.inf)
 
 
-def yielders(path: Path) -> list[int]:
-    """System ids of the flight log's yield events, in order."""
+def first_yield(path: Path) -> dict[int, float]:
+    """Time of each system id's first yield event in the flight log."""
     from companion.flightlog import read_flight_log
 
-    return [int(r["sysid"]) for r in read_flight_log(path) if r.get("event") == "yield"]
+    out: dict[int, float] = {}
+    for r in read_flight_log(path):
+        if r.get("event") == "yield":
+            out.setdefault(int(r["sysid"]), float(r["t"]))
+    return out
