@@ -1,0 +1,172 @@
+"""Daemon in-process against fake ArduCopters over loopback UDP: setpoints, gating, stop."""
+
+from __future__ import annotations
+
+import asyncio
+import math
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from companion.config import GeoPoint, parse_config
+from companion.daemon import Daemon
+from companion.flightlog import read_flight_log
+from companion.sdnotify import Notifier
+from tests.fakecopter import GUIDED, LOITER, FakeCopter, serve
+
+pytestmark = pytest.mark.integration
+
+ORIGIN = GeoPoint(-35.363261, 149.165230, 584.0)
+
+
+def config(ports: list[int], goals: list[tuple[float, float]], tmp: Path, extra: str = "") -> str:
+    text = f"""
+[origin]
+lat_deg = {ORIGIN.lat_deg}
+lon_deg = {ORIGIN.lon_deg}
+alt_m = {ORIGIN.alt_m}
+
+[planner]
+attraction_gain_per_s = 0.5
+goal_radius_m = 20.0
+
+[daemon]
+auto_takeoff = true
+takeoff_alt_m = 10.0
+flight_log = "{tmp / 'flight.jsonl'}"
+state_dir = "{tmp / 'state'}"
+{extra}
+"""
+    for k, (port, (e, n)) in enumerate(zip(ports, goals, strict=True)):
+        text += f"""
+[[vehicle]]
+system_id = {k + 1}
+link = "udpout:127.0.0.1:{port}"
+goal = {{ east_m = {e}, north_m = {n}, up_m = 10.0 }}
+"""
+    return text
+
+
+async def wait_for(cond: Callable[[], bool], timeout: float) -> None:
+    """Poll ``cond`` every 50 ms; TimeoutError after ``timeout`` s."""
+    for _ in range(int(timeout / 0.05)):
+        if cond():
+            return
+        await asyncio.sleep(0.05)
+    raise TimeoutError(f"condition not met in {timeout} s")
+
+
+async def test_fly_two_copters_then_sigterm_brakes(tmp_path: Path) -> None:
+    c1 = FakeCopter(1, ORIGIN, (0.0, 0.0, 0.0))
+    c2 = FakeCopter(2, ORIGIN, (200.0, 0.0, 0.0))
+    (p1, port1), (p2, port2) = await serve(c1), await serve(c2)
+    text = config([port1, port2], [(0.0, 40.0), (200.0, -40.0)], tmp_path)
+    (tmp_path / "c.toml").write_text(text)
+    cfg = parse_config(text, str(tmp_path / "c.toml"))
+    d = Daemon(cfg, notifier=Notifier({}))
+    tasks = [asyncio.create_task(p1.run()), asyncio.create_task(p2.run())]
+    run = asyncio.create_task(d.run())
+    try:
+        await wait_for(lambda: all(v.arrived for v in d.fleet.vehicles.values()), 30.0)
+        for c, goal in ((c1, (0.0, 40.0)), (c2, (200.0, -40.0))):
+            assert math.dist(c.pos[:2], goal) < 3.0
+            assert abs(c.pos[2] - 10.0) < 1.5
+        d._stop.set()
+        async with asyncio.timeout(2.0):
+            assert await run == 0
+    finally:
+        for t in tasks:
+            t.cancel()
+    # On the wire, as ArduPilot and PX4 read it.
+    sp = c1.setpoints
+    assert len(sp) > 20
+    for m in sp:
+        assert m.coordinate_frame == 1 and m.type_mask == 3527
+        assert (m.target_system, m.target_component) == (1, 1)
+        assert m.get_srcComponent() == 191
+    moving = [m for m in sp if math.hypot(m.vx, m.vy) > 3.0]
+    assert moving and all(m.vx > 0 for m in moving)  # goal due north: +x in NED
+    assert [m.vz for m in sp[-3:]] == [0.0, 0.0, 0.0] and sp[-1].vx == 0.0  # braked
+    boot = [m.time_boot_ms for m in sp]
+    assert boot == sorted(boot) and boot[-1] > 1000
+    hb = c1.heartbeats[-1]
+    assert (hb.type, hb.autopilot) == (18, 8)
+    intervals = [m for m in c1.commands if m.command == 511]
+    assert intervals and (intervals[0].param1, intervals[0].param2) == (33, 100000)
+    recs = list(read_flight_log(tmp_path / "flight.jsonl"))
+    assert recs[0]["type"] == "meta" and recs[0]["source"] == "run"
+    assert any(r["type"] == "step" for r in recs)
+    assert {r["sysid"] for r in recs if r.get("event") == "arrived"} == {1, 2}
+    assert (tmp_path / "state" / "travelled.json").exists()
+
+
+async def test_loiter_gets_no_setpoints_until_guided(tmp_path: Path) -> None:
+    c1 = FakeCopter(1, ORIGIN, (0.0, 0.0, 10.0), mode=LOITER, armed=True)
+    p1, port1 = await serve(c1)
+    text = config([port1], [(0.0, 40.0)], tmp_path).replace("auto_takeoff = true",
+                                                            "auto_takeoff = false")
+    d = Daemon(parse_config(text), notifier=Notifier({}))
+    tasks = [asyncio.create_task(p1.run())]
+    run = asyncio.create_task(d.run())
+    try:
+        await asyncio.sleep(2.0)
+        assert c1.setpoints == []
+        assert not [m for m in c1.commands if m.command in (176, 400, 22)]  # pilot authority
+        assert np.linalg.norm(c1.pos[:2]) < 0.1
+        c1.mode = GUIDED
+        await wait_for(lambda: c1.pos[1] > 5.0, 10.0)
+        assert c1.setpoints
+    finally:
+        d._stop.set()
+        await asyncio.wait_for(run, 2.0)
+        for t in tasks:
+            t.cancel()
+
+
+async def test_link_cut_others_avoid_last_known_position_and_pickup(tmp_path: Path) -> None:
+    c1 = FakeCopter(1, ORIGIN, (0.0, -60.0, 10.0), mode=GUIDED, armed=True)
+    c2 = FakeCopter(2, ORIGIN, (-80.0, 0.0, 10.0), mode=GUIDED, armed=True)
+    (p1, port1), (p2, port2) = await serve(c1), await serve(c2)
+    text = config([port1, port2], [(0.0, 120.0), (60.0, 0.0)], tmp_path,
+                  "stale_radius_growth_mps = 3.0").replace(
+        "[planner]", "[planner]\nwarning_band_m = 50.0").replace(
+        "auto_takeoff = true", "auto_takeoff = false")
+    d = Daemon(parse_config(text), notifier=Notifier({}))
+    tasks = [asyncio.create_task(p1.run()), asyncio.create_task(p2.run())]
+    run = asyncio.create_task(d.run())
+    min_sep = math.inf
+
+    async def watch() -> None:
+        nonlocal min_sep
+        while True:
+            if c2.silent:
+                min_sep = min(min_sep, math.dist(c1.pos[:2], c2.pos[:2]))
+            await asyncio.sleep(0.05)
+
+    tasks.append(asyncio.create_task(watch()))
+    try:
+        await wait_for(lambda: c2.pos[0] > -45.0, 15.0)
+        c2.silent = True  # link cut mid-flight, heading for c1's track
+        cut_at = d.now()
+        v2 = d.fleet.vehicles[2]
+        await wait_for(lambda: v2.state.value == "lost", 8.0)
+        assert d._commanded[2] <= cut_at + 1.0 + 0.2  # none once stale (position_stale_s 1 s)
+        await asyncio.sleep(3.5)  # GUID_TIMEOUT 3 s after the cut, then braking from 10 m/s
+        stopped = c2.pos.copy()
+        await asyncio.sleep(1.0)
+        assert math.dist(stopped, c2.pos) < 1.0  # the autopilot's own timeout stopped it
+        await wait_for(lambda: d.fleet.vehicles[1].arrived, 25.0)  # c1 kept flying past it
+        c2.silent = False  # the link returns: picked up again
+        await wait_for(lambda: v2.arrived, 25.0)
+    finally:
+        d._stop.set()
+        await asyncio.wait_for(run, 2.0)
+        for t in tasks:
+            t.cancel()
+    assert 15.0 < min_sep < math.inf  # never inside its danger radius while it was cut off
+    notes = [r for r in read_flight_log(tmp_path / "flight.jsonl")
+             if r.get("event") == "link" and r["sysid"] == 2]
+    states = [r["detail"].split(" (")[0] for r in notes]
+    assert states[-3:] == ["healthy -> stale", "stale -> lost", "lost -> healthy"]
