@@ -65,6 +65,11 @@ class PlannerConfig:
     goal_fade: bool = True  # repulsion fades near the own goal (not when tight)
     obstacle_priority: bool = True  # no UAV push towards the nearest obstacle
     floor_in_free_flight_only: bool = True  # v_min only while nothing repels
+    predictive_repulsion: bool = True  # push along the predicted miss vector, not the line now
+    safety_filter: bool = True  # speed along the heading capped by the stopping distance
+    safety_decel_mps2: float = 1.5  # braking assumed by the filter (below a: the vehicle lags)
+    safety_margin_m: float = 3.0  # the filter stops this far outside a danger radius
+    safety_lag_s: float = 1.0  # response lag of the vehicle's velocity loop the filter allows for
     escape_enabled: bool = True  # Algorithm 2
     escape_tolerance_deg: float = 20.0  # f_a and f_o opposite within this of 180 deg
     escape_min_resultant_mps: float = 0.5  # a resultant this small is a stall
@@ -465,6 +470,11 @@ def _planner(r: _Reader | None) -> PlannerConfig:
         goal_fade=r.boolean("goal_fade", d.goal_fade),
         obstacle_priority=r.boolean("obstacle_priority", d.obstacle_priority),
         floor_in_free_flight_only=r.boolean("floor_in_free_flight_only", d.floor_in_free_flight_only),
+        predictive_repulsion=r.boolean("predictive_repulsion", d.predictive_repulsion),
+        safety_filter=r.boolean("safety_filter", d.safety_filter),
+        safety_decel_mps2=r.number("safety_decel_mps2", d.safety_decel_mps2, lo=0.0, lo_open=True),
+        safety_margin_m=r.number("safety_margin_m", d.safety_margin_m, lo=0.0),
+        safety_lag_s=r.number("safety_lag_s", d.safety_lag_s, lo=0.0, hi=10.0),
         escape_enabled=r.boolean("escape_enabled", d.escape_enabled),
         escape_tolerance_deg=r.number("escape_tolerance_deg", d.escape_tolerance_deg, lo=0.0, hi=90.0),
         escape_min_resultant_mps=r.number(

@@ -24,8 +24,10 @@ _GOLDEN_ANGLE_RAD = 2.399963229728653  # spreads coincident pairs deterministica
 SIDE_LEFT = 1  # counter-clockwise rotation
 SIDE_RIGHT = -1  # clockwise: the fixed side when exactly collinear (as the rules of the air)
 NO_TARGET = -1
-ARRIVAL_HYSTERESIS = 2.0
-UAV_ESCAPE_RADIUS_FACTOR = 2.0  # an arrived vehicle stays arrived within this many tolerances
+ARRIVAL_HYSTERESIS = 2.0  # an arrived vehicle stays arrived within this many tolerances
+UAV_ESCAPE_RADIUS_FACTOR = 2.0  # a UAV target's disk spans both danger radii (it moves)
+PREDICT_HORIZON_S = 10.0  # closest approaches further ahead than this are taken at 10 s
+PREDICT_MIN_REL_SPEED_MPS = 0.5  # below this relative speed the pair is treated as static
 
 
 @dataclass(frozen=True)
@@ -155,10 +157,10 @@ def attraction(cfg: PlannerConfig, p: FloatArray, g: FloatArray) -> FloatArray:
 
 
 def uav_repulsion_magnitude(
-    cfg: PlannerConfig, d: FloatArray, r: FloatArray
+    cfg: PlannerConfig, d: FloatArray, r: FloatArray, band: FloatArray | None = None
 ) -> FloatArray:
     """|f_ij| of [6] for centre distances d and danger radii r (R = r + s); capped, finite."""
-    R = r + cfg.warning_band_m
+    R = r + (cfg.warning_band_m if band is None else band)
     D = d * d
     out = np.zeros_like(d)
     ring = (d > r) & (d <= R)
@@ -272,6 +274,19 @@ def _unit_or_spread(delta: FloatArray, dist: FloatArray, ids: IntArray) -> Float
     return unit
 
 
+@dataclass(frozen=True)
+class _Pairs:
+    """This tick's neighbour pairs (rows a, b), unit vectors b -> a, and who yields."""
+
+    a: IntArray
+    b: IntArray
+    unit: FloatArray
+    d: FloatArray
+    r: FloatArray
+    a_yields: BoolArray
+    b_yields: BoolArray
+
+
 class Planner:
     """Computes velocity setpoints for a fleet each tick; deterministic, no I/O, no clock."""
 
@@ -281,6 +296,8 @@ class Planner:
         self._tree_o = cKDTree(self.obstacles.centers) if self.obstacles.m else None
         self._mem = _Memory()
         self._t = 0.0
+        self._pairs: _Pairs | None = None
+        self._obs_pairs: tuple[IntArray, IntArray, FloatArray] | None = None
 
     def reconfigure(self, cfg: PlannerConfig, obstacles: Obstacles) -> None:
         """Swap gains and obstacles (SIGHUP) keeping per-vehicle memory."""
@@ -361,7 +378,7 @@ class Planner:
         f_a = attraction(cfg, p, g)
         tree = _tree(p) if n else None
         f_u, yielding, uav_best = self._uav_forces(
-            tree, p, ids, travelled, active, extra, vel[:, :2], d_goal
+            tree, p, ids, travelled, active, extra, vel[:, :2], d_goal, arrived
         )
         f_o, obs_best, obs_best_mag = self._obstacle_forces(tree, p)
         if cfg.obstacle_priority and self.obstacles.m:
@@ -383,7 +400,9 @@ class Planner:
             )
 
         repelled = (_norm(f_u) + _norm(f_o)) > 0.0
-        v_h = self._shape(f, d_goal, mem.prev_cmd[:, :2], vel[:, :2], mem.had_cmd, dt_s, repelled)
+        limit = self._speed_limits(p, vel[:, :2], active, obs_best) if cfg.safety_filter else None
+        v_h = self._shape(f, d_goal, mem.prev_cmd[:, :2], vel[:, :2], mem.had_cmd, dt_s, repelled,
+                          limit)
         v_h[arrived] = self._brake(mem.prev_cmd[arrived, :2], dt_s)
         vz = np.clip(
             cfg.vertical_gain_per_s * (goals[:, 2] - pos[:, 2]), -cfg.max_climb_mps, cfg.max_climb_mps
@@ -429,6 +448,7 @@ class Planner:
         extra: FloatArray,
         vel: FloatArray | None = None,
         d_goal: FloatArray | None = None,
+        holding: BoolArray | None = None,
     ) -> tuple[FloatArray, BoolArray, IntArray]:
         """Sum of f_ij over neighbours per Algorithm 1; also each vehicle's strongest neighbour."""
         cfg = self.cfg
@@ -436,6 +456,7 @@ class Planner:
         f = np.zeros((n, 2))
         yielding = np.zeros(n, dtype=bool)
         best = np.full(n, NO_TARGET, dtype=np.int64)
+        self._pairs = None
         if n < 2 or tree is None:
             return f, yielding, best
         reach = cfg.danger_radius_m + cfg.warning_band_m + float(np.max(extra, initial=0.0))
@@ -464,13 +485,13 @@ class Planner:
 
         # Algorithm 1: the UAV with the shorter travelled distance yields; ties (within
         # yield_tie_m) go to the lower system id; a vehicle that cannot act never yields.
+        ds = travelled[a] - travelled[b]
+        tie = np.abs(ds) <= cfg.yield_tie_m
+        a_first = np.where(tie, ids[a] < ids[b], ds < 0.0)
         if cfg.yield_rule == "symmetric":
             a_yields = np.ones(d.shape, dtype=bool)
             b_yields = np.ones(d.shape, dtype=bool)
         else:
-            ds = travelled[a] - travelled[b]
-            tie = np.abs(ds) <= cfg.yield_tie_m
-            a_first = np.where(tie, ids[a] < ids[b], ds < 0.0)
             a_yields = a_first.copy()
             b_yields = ~a_first
             # If the chosen one cannot act (arrived, stale, pilot in control), the other must.
@@ -481,15 +502,40 @@ class Planner:
                 b_yields |= tight
         a_yields &= active[a]
         b_yields &= active[b]
+        if holding is not None and np.any(holding[a] | holding[b]):
+            # A UAV holding on its goal is a static obstacle: its warning ring is the obstacle
+            # band t, not the band s sized for UAVs closing at speed.
+            t_band = np.full(d.shape, cfg.obstacle_warning_band_m)
+            mag = np.where(holding[a] | holding[b], uav_repulsion_magnitude(cfg, d, r, t_band), mag)
         mag_a = mag_b = mag
         if cfg.goal_fade and d_goal is not None:
             # Near its own goal a UAV's repulsion fades (x (d_g / r_g)^2), so it can settle on a
             # goal beside a holding UAV; never when the pair is tight.
             fade = np.minimum(1.0, d_goal / cfg.goal_radius_m) ** 2
-            mag_a = np.where(tight, mag, mag * fade[a])
-            mag_b = np.where(tight, mag, mag * fade[b])
-        fa = unit * (mag_a * a_yields)[:, None]
-        fb = -unit * (mag_b * b_yields)[:, None]
+            if holding is not None:
+                # A UAV holding on its goal does not move: inside its own goal radius a UAV
+                # only keeps the tight distance from it (the safety filter does the rest).
+                near = d_goal <= cfg.goal_radius_m
+                fade_ab = np.where(holding[b] & near[a], 0.0, fade[a])
+                fade_ba = np.where(holding[a] & near[b], 0.0, fade[b])
+            else:
+                fade_ab, fade_ba = fade[a], fade[b]
+            mag_a = np.where(tight, mag, mag * fade_ab)
+            mag_b = np.where(tight, mag, mag * fade_ba)
+        self._pairs = _Pairs(a, b, unit, d, r, a_yields, b_yields)
+        push_a, push_b = unit, -unit
+        if cfg.predictive_repulsion and vel is not None:
+            # Algorithm 1's choice passes behind the other; when both yield, the other is
+            # pushed the opposite way (ahead), so the two never both brake into an orbit.
+            behind_a = self._predictive_direction(delta, unit, vel[a], vel[b])
+            behind_b = self._predictive_direction(-delta, -unit, vel[b], vel[a])
+            push_a = np.where(a_first[:, None], behind_a, -behind_b)
+            push_b = np.where(a_first[:, None], -behind_a, behind_b)
+            # Once tight, the quickest separation is straight apart.
+            push_a = np.where(tight[:, None], unit, push_a)
+            push_b = np.where(tight[:, None], -unit, push_b)
+        fa = push_a * (mag_a * a_yields)[:, None]
+        fb = push_b * (mag_b * b_yields)[:, None]
         for k in range(2):
             f[:, k] = np.bincount(a, weights=fa[:, k], minlength=n) + np.bincount(
                 b, weights=fb[:, k], minlength=n
@@ -503,6 +549,35 @@ class Planner:
         best, _ = _argmax_per_row(rows, cols, w, n)
         return f, yielding, best
 
+    def _predictive_direction(
+        self, delta: FloatArray, unit: FloatArray, va: FloatArray, vb: FloatArray
+    ) -> FloatArray:
+        """Direction b -> a of the separation at the predicted closest approach (not now).
+
+        A yielder pushed along the line between the pair now is herded along by a crossing
+        neighbour; pushed along the predicted miss vector it opens the miss instead, and on
+        an exact collision course it passes behind the other (or to the right, head-on).
+        """
+        cfg = self.cfg
+        dv = va - vb
+        vv = np.einsum("ij,ij->i", dv, dv)
+        t = -np.einsum("ij,ij->i", delta, dv) / np.maximum(vv, _EPS)
+        closing = (t > 0.0) & (vv > PREDICT_MIN_REL_SPEED_MPS**2)
+        if not np.any(closing):
+            return unit
+        t = np.clip(t, 0.0, PREDICT_HORIZON_S)
+        miss = delta + dv * t[:, None]
+        rel = dv / np.sqrt(np.maximum(vv, _EPS))[:, None]
+        right = np.stack([rel[:, 1], -rel[:, 0]], axis=-1)  # right of a's motion relative to b
+        # Pass behind b: of the two perpendiculars take the one against b's velocity; b, if it
+        # yields too, gets the opposite push and passes ahead. Head-on (no preference) both
+        # go to their right.
+        behind = -np.einsum("ij,ij->i", right, vb)
+        side = np.where(np.abs(behind) > 1e-6, np.sign(behind), 1.0)[:, None] * right
+        blend = miss + side * cfg.danger_radius_m
+        out = np.where(closing[:, None], blend / np.maximum(_norm(blend), _EPS)[:, None], unit)
+        return out
+
     def _obstacle_forces(
         self, tree: cKDTree | None, p: FloatArray
     ) -> tuple[FloatArray, IntArray, FloatArray]:
@@ -513,6 +588,7 @@ class Planner:
         best = np.full(n, NO_TARGET, dtype=np.int64)
         best_mag = np.zeros(n)
         obs = self.obstacles
+        self._obs_pairs = None
         if self._tree_o is None or tree is None:
             return f, best, best_mag
         reach = float(np.max(obs.radii)) + cfg.obstacle_warning_band_m
@@ -528,6 +604,7 @@ class Planner:
         for c in range(2):
             f[:, c] = np.bincount(i, weights=fv[:, c], minlength=n)
         best, best_mag = _argmax_per_row(i, k, mag, n)
+        self._obs_pairs = (i, k, d)
         return f, best, best_mag
 
     # -- Algorithm 2 ------------------------------------------------------------------------
@@ -610,8 +687,10 @@ class Planner:
             phi = cfg.max_turn_rad
             omega = np.where(theta <= phi, theta, phi) * side[idx].astype(np.float64)
             rotated = _rotate(f_a[idx], omega)
-            # theta <= phi: f_i = f_a (rotated); theta > phi: f_i = f_a (rotated) + f_o.
-            out[idx] = np.where((theta <= phi)[:, None], rotated, rotated + f_t[idx])
+            # theta <= phi: f_i = f_a (rotated); theta > phi: f_i = f_a (rotated) + f_o. The
+            # other kind of repulsion (UAVs for an obstacle target, obstacles for a UAV) stays.
+            others = f[idx] - f_a[idx] - f_t[idx]
+            out[idx] = others + np.where((theta <= phi)[:, None], rotated, rotated + f_t[idx])
             mem.window_t0[idx[stalled[idx]]] = self._t
             mem.window_dist[idx[stalled[idx]]] = d_goal[idx[stalled[idx]]]
         return out, trig, np.where(trig, tgt_code, NO_TARGET)
@@ -627,6 +706,7 @@ class Planner:
         had_cmd: BoolArray,
         dt_s: float,
         repelled: BoolArray,
+        limit: tuple[FloatArray, FloatArray] | None = None,
     ) -> FloatArray:
         """Speed clamp, turn-rate limit phi*dt, then acceleration limit a*dt (spec, 1-4)."""
         cfg = self.cfg
@@ -651,13 +731,78 @@ class Planner:
         proj = speed * np.maximum(np.cos(err), 0.0)
         lo = np.where(err > math.radians(cfg.brake_angle_deg), 0.0, lo)
         s_des = np.clip(proj, lo, cfg.max_speed_mps)
-        cand = np.stack([np.cos(h), np.sin(h)], axis=-1) * s_des[:, None]
+        hv = np.stack([np.cos(h), np.sin(h)], axis=-1)
+        if limit is not None:
+            s_des = np.minimum(s_des, self._speed_cap(hv, *limit))
+        cand = hv * s_des[:, None]
         dv = cand - base
         ndv = _norm(dv)
         lim = cfg.max_accel_mps2 * dt_s
         out: FloatArray = base + dv * np.where(ndv > lim, lim / np.maximum(ndv, _EPS), 1.0)[:, None]
         # Only a measured start above v_max can leave the ball; the bound is absolute.
         return _cap(out, cfg.max_speed_mps)
+
+    def _speed_limits(
+        self, p: FloatArray, vel: FloatArray, active: BoolArray, obs_best: IntArray
+    ) -> tuple[FloatArray, FloatArray]:
+        """Constraints (rows, normal, allowance) of the stopping-distance safety filter."""
+        cfg = self.cfg
+        dec = cfg.safety_decel_mps2
+        rows: list[IntArray] = []
+        normals: list[FloatArray] = []
+        allow: list[FloatArray] = []
+        if self._obs_pairs is not None:
+            # Every obstacle in range, not only the strongest: a UAV squeezed between two
+            # obstacles must not be let into the second.
+            i, k, d = self._obs_pairs
+            keep = active[i]
+            i, k, d = i[keep], k[keep], d[keep]
+            delta = p[i] - self.obstacles.centers[k]
+            nrm_o = _unit_or_spread(delta, d, k)
+            # The vehicle lags its command: what it will still fly towards the hazard before
+            # it answers comes off the gap.
+            lag = np.maximum(-np.einsum("ij,ij->i", vel[i], nrm_o), 0.0) * cfg.safety_lag_s
+            clearance = d - self.obstacles.radii[k] - cfg.safety_margin_m - lag
+            rows.append(i)
+            normals.append(nrm_o)
+            allow.append(np.sqrt(2.0 * dec * np.maximum(clearance, 0.0)))
+        pr = self._pairs
+        if pr is not None and pr.a.size:
+            closing = np.maximum(-np.einsum("ij,ij->i", vel[pr.a] - vel[pr.b], pr.unit), 0.0)
+            gap = pr.d - pr.r - cfg.safety_margin_m - closing * cfg.safety_lag_s
+            room = np.sqrt(2.0 * dec * np.maximum(gap, 0.0))
+            sides: tuple[tuple[IntArray, IntArray, float, BoolArray], ...] = (
+                (pr.a, pr.b, 1.0, pr.a_yields),
+                (pr.b, pr.a, -1.0, pr.b_yields),
+            )
+            for me, other, sign, yields in sides:
+                sel = yields & active[me]
+                nrm = sign * pr.unit[sel]  # points from the other towards me
+                # The other's own approach speed uses up part of the allowed closing speed;
+                # when both yield each takes half of the room.
+                share = np.where((pr.a_yields & pr.b_yields)[sel], 0.5, 1.0)
+                other_in = np.einsum("ij,ij->i", vel[other[sel]], nrm)
+                rows.append(me[sel])
+                normals.append(nrm)
+                allow.append(np.maximum(room[sel] * share - np.maximum(other_in, 0.0), 0.0))
+        if not rows:
+            return np.zeros(0), np.zeros((0, 3))
+        r = np.concatenate(rows)
+        packed = np.concatenate([np.concatenate(normals), np.concatenate(allow)[:, None]], axis=1)
+        return r.astype(np.float64), packed
+
+    def _speed_cap(self, heading: FloatArray, rows_f: FloatArray, packed: FloatArray) -> FloatArray:
+        """Largest speed along ``heading`` keeping every approach within its stopping distance."""
+        n = heading.shape[0]
+        cap = np.full(n, np.inf)
+        if rows_f.size == 0:
+            return cap
+        rows = rows_f.astype(np.int64)
+        nrm, allow = packed[:, :2], packed[:, 2]
+        inward = -np.einsum("ij,ij->i", heading[rows], nrm)  # speed fraction towards the hazard
+        closing = inward > 1e-6
+        np.minimum.at(cap, rows[closing], allow[closing] / inward[closing])
+        return cap
 
     def _brake(self, prev: FloatArray, dt_s: float) -> FloatArray:
         """Hold on arrival: decelerate to zero within the acceleration limit."""

@@ -47,6 +47,8 @@ def apply_variant(cfg: PlannerConfig, variant: str) -> PlannerConfig:
             goal_fade=False,
             obstacle_priority=False,
             floor_in_free_flight_only=False,
+            safety_filter=False,
+            predictive_repulsion=False,
         )
     raise ValueError(f"unknown variant {variant!r}; expected one of {', '.join(VARIANTS)}")
 
