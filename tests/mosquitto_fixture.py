@@ -111,6 +111,7 @@ class Mosquitto:
     port: int = 0
     mtls_port: int = 0
     debug_log: bool = False  # Mosquitto logs ACL denials at debug level only
+    nodelay: bool = True  # set_tcp_nodelay: without it Nagle adds ~40 ms to some messages
     proc: subprocess.Popen[bytes] | None = None
 
     def __post_init__(self) -> None:
@@ -134,6 +135,7 @@ class Mosquitto:
             f"password_file {pw}\n"
             f"acl_file {acl}\n"
             "persistence false\n"
+            f"set_tcp_nodelay {'true' if self.nodelay else 'false'}\n"
             f"log_dest file {self.log_path}\n"
             "log_type error\nlog_type warning\nlog_type notice\nlog_type information\n"
             + ("log_type debug\n" if self.debug_log else "") +
