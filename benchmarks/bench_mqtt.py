@@ -141,7 +141,8 @@ def run(vehicles: int, rate_hz: float, seconds: float, subscribers: int,
                 received += 1
     expected = len(sent) * subscribers
     return {
-        "tcp_nodelay": nodelay, "vehicles": vehicles, "rate_hz": rate_hz, "seconds": seconds, "subscribers": subscribers,
+        "tcp_nodelay": nodelay, "vehicles": vehicles, "rate_hz": rate_hz, "seconds": seconds,
+        "subscribers": subscribers,
         "published": len(sent), "publish_rate_msgs": len(sent) / wall,
         "received": received, "delivered_rate_msgs": received / wall,
         "loss_pct": 100.0 * (expected - received) / expected if expected else 0.0,
