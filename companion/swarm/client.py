@@ -12,6 +12,7 @@ import asyncio
 import contextlib
 import logging
 import random
+import socket
 import time
 from collections.abc import Callable, Sequence
 from types import TracebackType
@@ -31,6 +32,9 @@ OFFLINE_PUBLISH_TIMEOUT_S = 1.0  # on a clean stop, time given to the retained "
 STOP_TIMEOUT_S = 2.0
 STATE_QOS = 0  # at the planner rate the next state replaces a lost one
 STATUS_QOS = 1  # presence is retained and must arrive
+
+# States are small and periodic: send each at once rather than let Nagle hold it ~40 ms.
+SOCKET_OPTIONS = ((socket.IPPROTO_TCP, socket.TCP_NODELAY, 1),)
 
 Receiver = Callable[[str, bytes, float], None]  # topic, payload, receive time (UTC s)
 
@@ -194,6 +198,7 @@ class SwarmClient:
             will=aiomqtt.Will(status, OFFLINE, qos=STATUS_QOS, retain=True),
             tls_context=s.tls,
             keepalive=KEEPALIVE_S,
+            socket_options=SOCKET_OPTIONS,
             timeout=CONNECT_TIMEOUT_S,
             logger=logging.getLogger("companion.swarm.mqtt"),
         )
@@ -217,9 +222,14 @@ class SwarmClient:
                 await self._outbound(client, sysid)
                 if inbound is not None:
                     inbound.cancel()
-        except* aiomqtt.MqttError as eg:
-            lost = f"lost: {_describe(eg.exceptions[0])}"
-        except* asyncio.CancelledError:
+        except aiomqtt.MqttError as exc:
+            lost = f"lost: {_describe(exc)}"
+        except BaseExceptionGroup as eg:  # from the inner TaskGroup
+            mqtt, rest = eg.split(aiomqtt.MqttError)
+            if mqtt is None or rest is not None:
+                raise
+            lost = f"lost: {_describe(_first_leaf(mqtt))}"
+        except asyncio.CancelledError:
             await self._say_offline(client, status)
             raise
         if lost is None:
@@ -250,6 +260,12 @@ class SwarmClient:
         with contextlib.suppress(aiomqtt.MqttError, TimeoutError):
             async with asyncio.timeout(OFFLINE_PUBLISH_TIMEOUT_S):
                 await client.publish(status, OFFLINE, qos=STATUS_QOS, retain=True)
+
+
+def _first_leaf(eg: BaseException) -> BaseException:
+    while isinstance(eg, BaseExceptionGroup):
+        eg = eg.exceptions[0]
+    return eg
 
 
 def _describe(exc: BaseException) -> str:
