@@ -6,6 +6,8 @@ from typing import Any
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from companion.config import GeoPoint, PlannerConfig, SwarmConfig
 from companion.geodesy import EnuFrame
@@ -105,3 +107,24 @@ def test_no_brake_for_a_neighbour_that_said_offline_or_when_disabled() -> None:
     t2 = NeighbourTable(PC, SwarmConfig(enabled=True, brake_enabled=False), FRAME, [1], 10.0)
     t2.update(at(50.0, 0.0), NOW)
     assert not t2.brake(OWN, NOW + 10.0)[0]
+
+
+@settings(max_examples=150, deadline=None)
+@given(
+    lat=st.floats(-90, 90), lon=st.floats(-180, 180), alt=st.floats(-1000, 50000),
+    v=st.tuples(*[st.floats(-150, 150)] * 3), age=st.floats(-2.0, 1e6),
+    status=st.sampled_from(["flying", "holding", "braking", "arrived", "manual"]),
+)
+def test_any_valid_state_gives_finite_rows_and_a_bounded_radius(
+    lat: float, lon: float, alt: float, v: tuple[float, float, float], age: float, status: str
+) -> None:
+    t = NeighbourTable(PC, SC, FRAME, [1], 10.0)
+    s = VehicleState(2, int(NOW * 1000), 1, lat, lon, alt, v, 0.0, GeoPoint(lat, lon, alt),
+                     status)  # type: ignore[arg-type]
+    t.update(s, NOW)
+    far_own = np.array([[0.0, 0.0, 20.0]])
+    r = t.rows(far_own, NOW + age)
+    for a in (r.pos, r.vel, r.goals, r.extra_radius_m):
+        assert np.all(np.isfinite(a))
+    assert np.all((r.extra_radius_m >= 0.0) & (r.extra_radius_m <= STALE_RADIUS_CAP_M))
+    assert t.brake(far_own, NOW + age).shape == (1,)
