@@ -36,6 +36,8 @@ from companion.links import parse_connection_string
 from companion.planner import FleetInput, Planner, PlanOutput
 from companion.scenario import obstacles_of
 from companion.sdnotify import Notifier
+from companion.swarm.node import SwarmNode, own_rows
+from companion.swarm.security import broker_settings
 from companion.transport import Link
 
 log = logging.getLogger("companion.daemon")
@@ -173,6 +175,10 @@ class Daemon:
         self.links: dict[str, Link] = {}
         self.link_of: dict[int, Link] = {}
         self.planner: Planner | None = None
+        self.swarm: SwarmNode | None = None
+        if cfg.swarm.enabled:
+            self.swarm = SwarmNode(cfg, broker_settings(cfg))  # ConfigErrors: exit 78
+            self.swarm.on_event = self._event
         self.flight_log: FlightLog | None = None
         self._t0 = 0.0
         self._wall0 = 0.0
@@ -255,6 +261,8 @@ class Daemon:
             control = tg.create_task(self._control_loop(), name="control")
             tg.create_task(self._heartbeat_loop(), name="heartbeat")
             tg.create_task(self._status_loop(), name="status")
+            if self.swarm is not None:
+                tg.create_task(self.swarm.run(), name="swarm")
             await self._stop.wait()
             control.cancel()
             await self._shutdown()
@@ -352,11 +360,16 @@ class Daemon:
                     first = self._released_at.setdefault(v.sysid, now)
                     held[j] = now - first < v.cfg.depart_after_s
             plan_ctrl = ctrl & ~held
-            out = self.planner.step(
-                FleetInput(snap.ids, snap.pos, snap.vel, snap.goals, snap.travelled_m,
-                           plan_ctrl, snap.extra_radius_m), dt_s)
+            inp = FleetInput(snap.ids, snap.pos, snap.vel, snap.goals, snap.travelled_m,
+                             plan_ctrl, snap.extra_radius_m)
+            if self.swarm is not None:  # neighbours appended; own rows braked on silence
+                inp, brake = self.swarm.plan_input(inp, time.time())
+                held |= brake
+            out = own_rows(self.planner.step(inp, dt_s), snap.ids.shape[0])
             self._send_all(snap, out, held, now)
             self._decisions(snap, out, now)
+            if self.swarm is not None:
+                self.swarm.publish_snapshot(snap, held, now)
         for o in f.poll(now):
             link = self.link_of.get(o.sysid)
             if link is not None:
@@ -540,7 +553,8 @@ class Daemon:
                 + ", ".join(f"{n} {s.value}" for s, n in counts.items())
                 + f"; {flying} commanded; ticks {self.ticks} overruns {self.overruns}; "
                 f"rejected {rej} bad_crc {c.bad_crc} bad_sig {c.bad_signature} "
-                f"unknown_id {c.unknown_id}")
+                f"unknown_id {c.unknown_id}"
+                + (f"; {self.swarm.status_line()}" if self.swarm is not None else ""))
 
 
 # --- CLI --------------------------------------------------------------------------------------

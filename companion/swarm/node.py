@@ -16,6 +16,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from companion.config import Config, GeoPoint
+from companion.fleet import LinkState, Snapshot
 from companion.geodesy import EnuFrame, enu_to_ned
 from companion.planner import FleetInput, PlanOutput
 from companion.swarm.client import SwarmClient
@@ -140,6 +141,26 @@ class SwarmNode:
             except ValueError as exc:  # a value peers would refuse (e.g. a wild position)
                 log.warning("sysid %d: state not published: %s", s.sysid, exc)
         return sent
+
+    def publish_snapshot(self, snap: Snapshot, held: BoolArray, now: float) -> int:
+        """Publish the daemon's own vehicles whose position is fresh (now: daemon clock)."""
+        rows: list[int] = []
+        statuses: list[Status] = []
+        for j, v in enumerate(snap.vehicles):
+            if v.state is not LinkState.HEALTHY:
+                continue  # no fresh position: receivers see the last one age instead
+            rows.append(j)
+            statuses.append(
+                "braking" if v.sysid in self.braking else
+                "holding" if held[j] else
+                "arrived" if v.arrived else
+                "flying" if snap.controllable[j] else "manual")
+        if not rows:
+            return 0
+        k = np.array(rows, dtype=np.int64)
+        age = np.array([max(0.0, now - snap.vehicles[j].pos_t) for j in rows])
+        return self.publish([int(i) for i in snap.ids[k]], snap.pos[k], snap.vel[k], snap.goals[k],
+                            snap.travelled_m[k], statuses, age)
 
     def status_line(self) -> str:
         """One line for STATUS= and the log."""
