@@ -62,3 +62,31 @@ def test_tls_needs_a_ca_and_pairs_cert_with_key(tmp_path: Path) -> None:
         tls_context(SwarmConfig(tls=True, ca_file=str(bad)), "c.toml")
     with pytest.raises(ConfigErrors, match="cert_file and key_file go together"):
         tls_context(SwarmConfig(tls=True, ca_file=str(bad), cert_file="x.pem"), "c.toml")
+
+
+def test_companion_run_refuses_a_readable_credentials_file_in_one_line(tmp_path: Path) -> None:
+    import subprocess
+    import sys
+
+    c = cred(tmp_path, "vehicle1:hunter2\n", 0o644)
+    cfg = tmp_path / "c.toml"
+    cfg.write_text(f"""
+[origin]
+lat_deg = -35.363261
+lon_deg = 149.165230
+alt_m = 584.0
+[swarm]
+enabled = true
+ca_file = "{tmp_path / 'ca.crt'}"
+credentials_file = "{c}"
+[[vehicle]]
+system_id = 1
+link = "udpout:127.0.0.1:9"
+goal = {{ east_m = 10.0, north_m = 0.0, up_m = 10.0 }}
+""")
+    r = subprocess.run([sys.executable, "-m", "companion", "run", "--config", str(cfg)],
+                       capture_output=True, text=True, timeout=60, check=False)
+    assert r.returncode == 78
+    assert r.stderr.strip() == (f"{cfg}: swarm.credentials_file: {c} is readable by others "
+                                "(mode 0644); chmod 0600")
+    assert "hunter2" not in r.stderr + r.stdout
