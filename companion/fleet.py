@@ -35,6 +35,11 @@ JUMP_SLACK_M = 2.0  # GPS noise allowance on top of that
 # GUID_TIMEOUT (3 s) then brakes (~2.6 s from 5 m/s, measured), PX4 fails over after 1 s.
 # Its danger radius grows for this long at stale_radius_growth_mps, then stops growing.
 STALE_GROWTH_STOP_S = 6.0
+# A vehicle we no longer hear keeps flying its last velocity target until the autopilot's
+# own timeout (ArduCopter GUID_TIMEOUT, 3 s; PX4 leaves OFFBOARD after 1 s), then brakes at
+# about this deceleration: its last known position is dead-reckoned the same way.
+DEAD_RECKON_HOLD_S = 3.0
+DEAD_RECKON_DECEL_MPS2 = 2.5
 TRAVELLED_FILE = "travelled.json"
 
 
@@ -171,6 +176,22 @@ class Vehicle:
             if self.takeoff.state is TakeoffState.FLYING:
                 self.was_flying = True
         return out
+
+
+def dead_reckon(pos: FloatArray, vel: FloatArray, age: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """Where vehicles silent for ``age`` s are now: last velocity held, then braking to rest."""
+    hold = np.minimum(age, DEAD_RECKON_HOLD_S)
+    speed = np.hypot(vel[:, 0], vel[:, 1])
+    t_stop = speed / DEAD_RECKON_DECEL_MPS2
+    tb = np.clip(age - DEAD_RECKON_HOLD_S, 0.0, t_stop)
+    # Distance while braking linearly from v over tb: v tb - a tb^2 / 2, along the velocity.
+    frac = np.where(t_stop > 0.0, tb - 0.5 * DEAD_RECKON_DECEL_MPS2 * tb * tb / np.maximum(speed, 1e-9),
+                    0.0)
+    shift = vel * (hold + frac)[:, None]
+    shift[:, 2] = 0.0  # altitude: the autopilot holds it
+    left = np.clip(1.0 - tb / np.maximum(t_stop, 1e-9), 0.0, 1.0)
+    v_now = vel * np.where(age > DEAD_RECKON_HOLD_S, left, 1.0)[:, None]
+    return pos + shift, v_now
 
 
 class Fleet:
@@ -312,6 +333,8 @@ class Fleet:
         unhealthy = np.array([v.state is not LinkState.HEALTHY for v in vs], dtype=bool)
         extra = np.where(unhealthy, self.d.stale_radius_growth_mps
                          * np.minimum(age, STALE_GROWTH_STOP_S), 0.0)
+        if unhealthy.any():
+            pos, vel = dead_reckon(pos, vel, np.where(unhealthy, age, 0.0))
         return Snapshot(ids, pos, vel, self.goals[slots].copy(), self.travelled[slots].copy(),
                         ctrl, extra, vs)
 

@@ -101,9 +101,6 @@ def test_default_has_no_danger_entries_on_pairs(results: tuple[dict[str, Any], s
     assert fam["head-on"]["danger_entries"] == 0
 
 
-@pytest.mark.xfail(strict=True, reason="open planner failures: circle-0/-1 and dense-0/-1 have "
-                   "danger entries with the default gains (docs/benchmarks.md, Known failures); "
-                   "strict, so this turns red once the planner is fixed and the marker must go")
 def test_default_has_no_danger_entries_anywhere(results: tuple[dict[str, Any], str]) -> None:
     res, _ = results
     assert res["quality"]["default"]["danger_entries"] == 0

@@ -131,7 +131,7 @@ async def test_link_cut_others_avoid_last_known_position_and_pickup(tmp_path: Pa
     (p1, port1), (p2, port2) = await serve(c1), await serve(c2)
     text = config([port1, port2], [(0.0, 120.0), (60.0, 0.0)], tmp_path,
                   "stale_radius_growth_mps = 3.0").replace(
-        "[planner]", "[planner]\nwarning_band_m = 50.0").replace(
+        "[planner]", "[planner]\nwarning_band_m = 100.0").replace(
         "auto_takeoff = true", "auto_takeoff = false")
     d = Daemon(parse_config(text), notifier=Notifier({}))
     tasks = [asyncio.create_task(p1.run()), asyncio.create_task(p2.run())]
