@@ -12,6 +12,7 @@ import json
 import logging
 import math
 import os
+from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -35,6 +36,9 @@ JUMP_SLACK_M = 2.0  # GPS noise allowance on top of that
 # GUID_TIMEOUT (3 s) then brakes (~2.6 s from 5 m/s, measured), PX4 fails over after 1 s.
 # Its danger radius grows for this long at stale_radius_growth_mps, then stops growing.
 STALE_GROWTH_STOP_S = 6.0
+# A position stamped earlier (time_boot_ms) than the one in use is late (reordered, delayed
+# duplicate, replay) and is dropped; a larger step back is a reboot and is taken.
+REBOOT_BACKSTEP_MS = 10_000
 TRAVELLED_FILE = "travelled.json"
 
 
@@ -190,6 +194,7 @@ class Fleet:
         self.travelled = np.zeros(n)
         self.goals = np.zeros((n, 3))
         self.unknown_systems: set[int] = set()
+        self.rejected: Counter[str] = Counter()  # events refused here, by reason (STATUS=)
         self.notes: list[Note] = []
         for i, vc in enumerate(cfg.vehicles):
             v = Vehicle(vc, i)
@@ -232,6 +237,7 @@ class Fleet:
         """Apply one event received at ``now``."""
         v = self.vehicles.get(ev.sysid)
         if v is None:
+            self.rejected["unknown_sysid"] += 1
             if ev.sysid not in self.unknown_systems and isinstance(ev, mc.Heartbeat) \
                     and ev.is_autopilot:
                 self.unknown_systems.add(ev.sysid)
@@ -240,6 +246,12 @@ class Fleet:
         if ev.compid != v.compid:
             return  # a camera or gimbal of that system, or our own echo
         if isinstance(ev, mc.GlobalPosition):
+            last = v.pos
+            if last is not None and ev.time_boot_ms < last.time_boot_ms \
+                    and last.time_boot_ms - ev.time_boot_ms < REBOOT_BACKSTEP_MS \
+                    and now - v.pos_t < self.d.position_lost_s:
+                self.rejected["position_out_of_order"] += 1
+                return
             if self.frame is None:
                 self.set_origin(GeoPoint(ev.lat_deg, ev.lon_deg, ev.alt_m))
             v.pos, v.pos_t = ev, now
