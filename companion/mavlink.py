@@ -8,6 +8,7 @@ units here and nowhere else; hostile values are rejected with a counted reason.
 
 from __future__ import annotations
 
+import hashlib
 import math
 from collections import Counter
 from collections.abc import Iterable
@@ -262,6 +263,7 @@ class LinkCounters:
     bad_signature: int = 0
     garbage_bytes: int = 0
     rejected: Counter[str] = field(default_factory=Counter)
+    signing: Counter[str] = field(default_factory=Counter)  # bad_signature by reason
     frames_out: int = 0
 
     def merge(self, other: LinkCounters) -> None:
@@ -270,6 +272,7 @@ class LinkCounters:
                      "bad_crc", "bad_signature", "garbage_bytes", "frames_out"):
             setattr(self, name, getattr(self, name) + getattr(other, name))
         self.rejected.update(other.rejected)
+        self.signing.update(other.signing)
 
 
 @dataclass(frozen=True, slots=True)
@@ -390,6 +393,20 @@ class Signing:
         return f"Signing(required={self.required}, link_id={self.link_id})"
 
 
+def _signing_refusal(fr: Frame, key: bytes, required: bool) -> str:
+    """Why a frame fails signing before pymavlink sees it ('' if it may go on).
+
+    pymavlink records a stream's timestamp before it checks the signature, so one forged
+    frame with a far-future timestamp would make it refuse every genuine frame after it;
+    the signature is therefore checked here first.
+    """
+    if not fr.signed:
+        return "unsigned" if required else ""
+    d = fr.data
+    sig = hashlib.sha256(key + d[:-6]).digest()[:6]
+    return "" if sig == d[-6:] else "wrong_key"
+
+
 # --- One peer ---------------------------------------------------------------------------------
 
 
@@ -427,12 +444,21 @@ class MavlinkPeer:
         c = self.counters
         sp = self.splitter
         sp.feed(data)
+        key = self.signing.key if self.signing is not None else None
+        required = self.signing is not None and self.signing.required
         while (fr := sp.next_frame()) is not None:
+            if key is not None and fr.data[0] == STX_V2:
+                why = _signing_refusal(fr, key, required)
+                if why:
+                    c.bad_signature += 1
+                    c.signing[why] += 1
+                    continue
             try:
                 msg = self.mav.decode(bytearray(fr.data))
             except mavlink.MAVError as exc:
                 if "signature" in str(getattr(exc, "message", exc)):
-                    c.bad_signature += 1
+                    c.bad_signature += 1  # authentic key, old timestamp: a replay
+                    c.signing["replayed"] += 1
                 else:
                     c.bad_crc += 1
                     sp.reject(fr)
