@@ -10,7 +10,9 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
+import math
 import random
+import time
 from collections.abc import Callable
 from typing import Any
 
@@ -27,6 +29,14 @@ CONNECT_TIMEOUT_S = 5.0
 READ_CHUNK_BYTES = 65536
 WRITE_BUFFER_CAP_BYTES = 256 * 1024  # a stuck TCP peer: drop frames rather than grow
 MAX_UDP_PEERS = 4096  # per udpin link: a flood of spoofed sources cannot grow us past this
+# Ingress budget per sender, per vehicle on the link: ~5x what a vehicle sends at 10 Hz
+# telemetry (~800 B/s), so a flood is cut before it costs decoding time in the loop.
+INGRESS_BYTES_PER_VEHICLE_S = 4000.0
+INGRESS_BURST_S = 1.0  # bucket depth, in seconds of budget
+INGRESS_MIN_COST_BYTES = 64  # tiny datagrams cost a syscall and a call each: charge at least this
+# A system id stays with the sender it was first heard from until that sender is silent this
+# long (a vehicle that rebooted may come back from another port).
+ROUTE_TAKEOVER_S = 5.0
 
 EventSink = Callable[[list[mc.Event]], None]
 PeerFactory = Callable[[], mc.MavlinkPeer]
@@ -46,7 +56,8 @@ def backoff_delays(
 class Link:
     """One configured connection string; ``run`` keeps it open until cancelled."""
 
-    def __init__(self, text: str, sink: EventSink, peer_factory: PeerFactory) -> None:
+    def __init__(self, text: str, sink: EventSink, peer_factory: PeerFactory,
+                 n_vehicles: int = 1) -> None:
         try:
             self.endpoint: Endpoint = parse_connection_string(text)
         except ValueError as exc:
@@ -60,6 +71,10 @@ class Link:
         self.dropped_writes = 0
         self._peers: dict[Any, mc.MavlinkPeer] = {}  # key: remote address, or None (stream)
         self._route: dict[int, Any] = {}  # system id -> peer key
+        self._heard: dict[Any, float] = {}  # peer key -> last time it delivered an event
+        self._budget_rate = INGRESS_BYTES_PER_VEHICLE_S * max(1, n_vehicles)
+        self._bucket: dict[Any, tuple[float, float]] = {}  # peer key -> (tokens, time)
+        self.ingress_dropped = 0  # datagrams / chunks over budget, not parsed
         self._udp: asyncio.DatagramTransport | None = None
         self._writer: asyncio.StreamWriter | Any = None
         self._rng = random.Random()
@@ -77,16 +92,43 @@ class Link:
             self._peers[key] = p
         return p
 
+    def _admit(self, n: int, key: Any, now: float) -> bool:
+        """Token bucket per sender: False (drop, counted) once it is over its byte budget."""
+        rate = self._budget_rate
+        tokens, t = self._bucket.get(key, (rate * INGRESS_BURST_S, now))
+        tokens = min(rate * INGRESS_BURST_S, tokens + (now - t) * rate)
+        cost = max(n, INGRESS_MIN_COST_BYTES)
+        if tokens < cost:
+            self._bucket[key] = (tokens, now)
+            self.ingress_dropped += 1
+            return False
+        self._bucket[key] = (tokens - cost, now)
+        return True
+
     def _received(self, data: bytes, key: Any) -> None:
         peer = self._peer(key)
         if peer is None:
             return
+        now = time.monotonic()
+        if not self._admit(len(data), key, now):
+            return
         events = peer.receive(data)
         if events:
             route = self._route
+            heard = self._heard
+            kept = []
             for ev in events:
+                owner = route.get(ev.sysid, key)
+                if owner != key and now - heard.get(owner, -math.inf) < ROUTE_TAKEOVER_S:
+                    # Somebody else claims a system id we hear from another sender: refuse.
+                    self.counters.decoded -= 1  # counted as a rejection instead
+                    self.counters.rejected["sysid_conflict"] += 1
+                    continue
                 route[ev.sysid] = key
-            self._sink(events)
+                kept.append(ev)
+            if kept:
+                heard[key] = now
+                self._sink(kept)
 
     # Sending
 
