@@ -43,6 +43,8 @@ log = logging.getLogger("companion.daemon")
 HEARTBEAT_PERIOD_S = 1.0  # our own HEARTBEAT (mavlink-facts.md: about 1 Hz)
 CONTROL_HEALTHY_S = 1.0  # no finished tick for this long: stop sending HEARTBEAT
 STATUS_PERIOD_S = 2.0  # STATUS= for systemctl status
+STATUS_LOG_EVERY = 5  # every 5th STATUS= also goes to the log (counters over time, soak)
+TICK_WINDOW = 100  # tick-time percentiles in STATUS= are over the last this many ticks
 WATCHDOG_DEFAULT_S = 1.0  # ping rate when WATCHDOG_USEC is not given
 STATE_SAVE_PERIOD_S = 5.0  # travelled distance persisted this often
 STOP_BRAKE_REPEATS = 3  # zero setpoints sent this many times on SIGTERM (UDP may drop one)
@@ -192,7 +194,7 @@ class Daemon:
         self.latency_s: deque[float] = deque(maxlen=LATENCY_SAMPLES)
         self.setpoints_sent = 0
         for name, (ids, signing) in plan_links(cfg).items():
-            link = Link(name, self._on_events, self._peer_factory(signing))
+            link = Link(name, self._on_events, self._peer_factory(signing), n_vehicles=len(ids))
             self.links[name] = link
             for sysid in ids:
                 self.link_of[sysid] = link
@@ -321,9 +323,14 @@ class Daemon:
             await asyncio.sleep(HEARTBEAT_PERIOD_S)
 
     async def _status_loop(self) -> None:
+        k = 0
         while True:
             await asyncio.sleep(STATUS_PERIOD_S)
-            self.notifier.notify(f"STATUS={self.status_line()}")
+            line = self.status_line()
+            self.notifier.notify(f"STATUS={line}")
+            k += 1
+            if k % STATUS_LOG_EVERY == 0:
+                log.info("status: %s", line)
 
     def _watchdog(self, now: float) -> None:
         """WATCHDOG=1 only from here: a hung control loop gets the service restarted."""
@@ -533,14 +540,24 @@ class Daemon:
             counts[v.state] += 1
             flying += v.controllable()
         c = mc.LinkCounters()
+        ingress = 0
         for link in self.links.values():
             c.merge(link.counters)
-        rej = sum(c.rejected.values())
+            ingress += link.ingress_dropped
+        reasons = c.rejected + self.fleet.rejected
+        rej = sum(reasons.values())
+        recent = sorted(list(self.tick_s)[-TICK_WINDOW:])
+        p50, p99 = ((recent[len(recent) // 2], recent[min(len(recent) - 1,
+                                                           int(len(recent) * 0.99))])
+                    if recent else (0.0, 0.0))
+        by_reason = ",".join(f"{k}={n}" for k, n in sorted(reasons.items()))
         return (f"{len(self.fleet.vehicles)} vehicles: "
                 + ", ".join(f"{n} {s.value}" for s, n in counts.items())
-                + f"; {flying} commanded; ticks {self.ticks} overruns {self.overruns}; "
+                + f"; {flying} commanded; ticks {self.ticks} overruns {self.overruns} "
+                f"tick_p50_ms {p50 * 1e3:.2f} tick_p99_ms {p99 * 1e3:.2f}; "
                 f"rejected {rej} bad_crc {c.bad_crc} bad_sig {c.bad_signature} "
-                f"unknown_id {c.unknown_id}")
+                f"unknown_id {c.unknown_id} ingress_dropped {ingress}"
+                + (f" [{by_reason}]" if by_reason else ""))
 
 
 # --- CLI --------------------------------------------------------------------------------------
