@@ -656,6 +656,9 @@ class Vehicle:
                 break
             plen = data[pos + 1]
             end = pos + 12 + plen + (13 if data[pos + 2] & 1 else 0)
+            if end > n:  # truncated: the header lies about the length; the parser judges it
+                keep.append(data[pos:])
+                break
             msgid = data[pos + 7] | (data[pos + 8] << 8) | (data[pos + 9] << 16)
             off = HANDLED_TARGET_OFFSET.get(msgid, -1)
             if off == -1:
@@ -733,9 +736,8 @@ class Vehicle:
                 msg.get_srcSystem(), msg.get_srcComponent(), M.MAV_MISSION_UNSUPPORTED,
                 msg.mission_type))
         elif mid == M.MAVLINK_MSG_ID_TIMESYNC and msg.tc1 == 0:
-            self._send(peer, peer.mav.timesync_encode(
-                int((now_s - self.boot_s) * 1e9), msg.ts1, msg.get_srcSystem(),
-                msg.get_srcComponent()))
+            # This pymavlink's TIMESYNC has no target fields: (tc1, ts1) only.
+            self._send(peer, peer.mav.timesync_encode(int((now_s - self.boot_s) * 1e9), msg.ts1))
         else:
             self.counters.skipped += 1
 
@@ -755,7 +757,11 @@ class Vehicle:
         mask = msg.type_mask
         has_pos = not mask & POS_BITS
         has_vel = not mask & VEL_BITS
-        if msg.coordinate_frame not in frames or not (has_pos or has_vel):
+        used = (msg.x, msg.y, msg.z) if has_pos else (msg.vx, msg.vy, msg.vz)
+        angles = (msg.yaw, msg.yaw_rate)
+        if msg.coordinate_frame not in frames or not (has_pos or has_vel) \
+                or not all(math.isfinite(x) for x in (*used, *angles)):
+            # NaN or inf would poison the shared physics state of every vehicle.
             self.counters.setpoints_dropped += 1
             return
         # PX4 judges the stream whatever the mode: OFFBOARD needs it running first.
@@ -813,6 +819,11 @@ class Vehicle:
     ) -> None:
         result = RESULT_UNSUPPORTED
         after: list[int] = []
+        if command != M.MAV_CMD_NAV_TAKEOFF and not all(math.isfinite(x) for x in p[:3]):
+            # The params these commands read become ints, modes or intervals: NaN and inf
+            # would raise or stall streams. (Take-off reads only param7, NaN = PX4 default.)
+            self._ack(peer, msg, command, RESULT_DENIED)
+            return
         if command == M.MAV_CMD_SET_MESSAGE_INTERVAL:
             result = self._set_interval(peer, int(p[0]), p[1], now_s)
         elif command == M.MAV_CMD_REQUEST_MESSAGE:
