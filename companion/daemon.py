@@ -545,6 +545,7 @@ class Daemon:
             c.merge(link.counters)
             ingress += link.ingress_dropped
         reasons = c.rejected + self.fleet.rejected
+        reasons.update({f"sig_{k}": n for k, n in c.signing.items()})
         rej = sum(reasons.values())
         recent = sorted(list(self.tick_s)[-TICK_WINDOW:])
         p50, p99 = ((recent[len(recent) // 2], recent[min(len(recent) - 1,
