@@ -53,6 +53,7 @@ STOP_DRAIN_S = 0.3  # time given to stream links to push the last bytes out
 YAW_MIN_SPEED_MPS = 0.5  # slower than this the track has no direction: keep the last yaw
 LATENCY_SAMPLES = 100_000
 SIGNING_KEY_BYTES = 32
+PREVIOUS_LOG_SUFFIX = ".1"  # the flight log of the run before (kept once, on start)
 
 
 def _first_leaf(eg: BaseExceptionGroup[Any]) -> BaseException:
@@ -224,7 +225,11 @@ class Daemon:
         self._t0 = loop.time()
         self._wall0 = time.time()
         if self.cfg.daemon.flight_log:
-            self.flight_log = FlightLog(self.cfg.daemon.flight_log)
+            path = Path(self.cfg.daemon.flight_log)
+            if path.exists() and path.stat().st_size:
+                # A restart after a crash must not overwrite the crashed run's log.
+                os.replace(path, path.with_name(path.name + PREVIOUS_LOG_SUFFIX))
+            self.flight_log = FlightLog(path)
             self.flight_log.write(self._meta(), 0.0)
         for sig in (signal.SIGTERM, signal.SIGINT):
             loop.add_signal_handler(sig, self._stop.set)
