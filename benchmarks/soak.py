@@ -1,0 +1,183 @@
+"""`scripts/soak`: N stub vehicles flying back and forth for a long time; RSS, fds, tick times.
+
+The daemon runs as a real process under a NOTIFY_SOCKET like systemd's; every
+SAMPLE_PERIOD_S we read its RSS and open descriptors from /proc and its tick-time
+percentiles from the latest STATUS=. The goals swap (config rewritten, SIGHUP) each time
+every vehicle has arrived, so the fleet flies repeated legs for as long as the soak lasts.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import re
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+from benchmarks.faultrun import _start_stub, free_udp_ports
+
+SAMPLE_PERIOD_S = 2.0
+LEG_M = 150.0
+GRID_M = 40.0
+
+
+@dataclass
+class Sample:
+    """One observation of the daemon process."""
+
+    t_s: float
+    rss_kb: int
+    fds: int
+    tick_p50_ms: float
+    tick_p99_ms: float
+    ticks: int
+    overruns: int
+    legs: int
+
+
+def config(n: int, ports: list[int], flip: bool, state: Path) -> str:
+    """Soak scenario: n vehicles on a grid, goals LEG_M north or back home."""
+    lines = ["[origin]", "lat_deg = -35.363261", "lon_deg = 149.165230", "alt_m = 584.0",
+             "[stub]", "position_estimate_s = 1.0", "takeoff_ready_s = 2.0",
+             "[daemon]", "auto_takeoff = true", "takeoff_alt_m = 10.0",
+             f"state_dir = \"{state}\""]
+    for k in range(n):
+        e, no = GRID_M * (k % 5), GRID_M * (k // 5)
+        lines += ["[[vehicle]]", f"system_id = {k + 1}", f"link = \"udpout:127.0.0.1:{ports[k]}\"",
+                  f"start = {{ east_m = {e}, north_m = {no}, up_m = 0.0 }}",
+                  f"goal = {{ east_m = {e}, north_m = {no + (LEG_M if flip else 0.0)}, "
+                  "up_m = 10.0 }"]
+    return "\n".join(lines) + "\n"
+
+
+def read_proc(pid: int) -> tuple[int, int]:
+    """RSS (kB) and open descriptors of a process."""
+    rss = 0
+    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+        if line.startswith("VmRSS:"):
+            rss = int(line.split()[1])
+    return rss, len(os.listdir(f"/proc/{pid}/fd"))
+
+
+STATUS_RE = re.compile(r"ticks (\d+) overruns (\d+) tick_p50_ms ([\d.]+) tick_p99_ms ([\d.]+)")
+
+
+def run_soak(n: int, seconds: float, out: Path) -> list[Sample]:
+    """Fly the soak; return the samples (also written to OUT/soak.json)."""
+    out.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix="soak-", dir=out))
+    ports = free_udp_ports(n)
+    cfg = tmp / "soak.toml"
+    flip = True
+    cfg.write_text(config(n, ports, flip, tmp / "state"))
+    notify_path = tmp / "notify"
+    ns = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+    ns.bind(str(notify_path))
+    ns.setblocking(False)
+    stub = _start_stub(cfg, tmp / "truth.jsonl", [], n)
+    env = dict(os.environ, NOTIFY_SOCKET=str(notify_path), WATCHDOG_USEC="2000000")
+    with (tmp / "daemon.log").open("wb") as dlog:
+        daemon = subprocess.Popen([sys.executable, "-m", "companion", "run", "--config",
+                                   str(cfg)], stderr=dlog, stdout=subprocess.DEVNULL, env=env)
+    samples: list[Sample] = []
+    status = ""
+    legs = 0
+    t0 = time.monotonic()
+    try:
+        while time.monotonic() - t0 < seconds:
+            time.sleep(SAMPLE_PERIOD_S)
+            while True:
+                try:
+                    msg = ns.recv(65536).decode()
+                except BlockingIOError:
+                    break
+                for part in msg.split("\n"):
+                    if part.startswith("STATUS="):
+                        status = part
+            if daemon.poll() is not None:
+                raise RuntimeError(f"daemon exited: {daemon.returncode}")
+            m = STATUS_RE.search(status)
+            rss, fds = read_proc(daemon.pid)
+            samples.append(Sample(round(time.monotonic() - t0, 1), rss, fds,
+                                  float(m.group(3)) if m else 0.0,
+                                  float(m.group(4)) if m else 0.0,
+                                  int(m.group(1)) if m else 0, int(m.group(2)) if m else 0, legs))
+            if arrivals(tmp / "daemon.log") >= n * (legs + 1):
+                legs += 1
+                flip = not flip
+                cfg.write_text(config(n, ports, flip, tmp / "state"))
+                daemon.send_signal(signal.SIGHUP)
+    finally:
+        for p in (daemon, stub):
+            if p.poll() is None:
+                p.send_signal(signal.SIGTERM)
+                try:
+                    p.wait(10)
+                except subprocess.TimeoutExpired:
+                    p.kill()
+                    p.wait()
+        ns.close()
+    (out / "soak.json").write_text(json.dumps([asdict(s) for s in samples]))
+    return samples
+
+
+def arrivals(log: Path) -> int:
+    """'arrived' events in the daemon's log so far."""
+    return sum(": arrived" in ln for ln in log.read_text(errors="replace").splitlines())
+
+
+def plot(samples: list[Sample], png: Path, title: str) -> None:
+    """RSS, descriptors and tick percentiles over time."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    t = [s.t_s / 60.0 for s in samples]
+    fig, ax = plt.subplots(3, 1, figsize=(8, 7), sharex=True)
+    ax[0].plot(t, [s.rss_kb / 1024 for s in samples])
+    ax[0].set_ylabel("RSS (MiB)")
+    ax[1].plot(t, [s.fds for s in samples])
+    ax[1].set_ylabel("open fds")
+    ax[2].plot(t, [s.tick_p50_ms for s in samples], label="p50")
+    ax[2].plot(t, [s.tick_p99_ms for s in samples], label="p99")
+    ax[2].set_ylabel("tick (ms, last 100)")
+    ax[2].set_xlabel("minutes")
+    ax[2].legend()
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(png, dpi=90)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run a soak and plot it."""
+    ap = argparse.ArgumentParser(prog="soak", description=__doc__)
+    ap.add_argument("--vehicles", type=int, default=20)
+    ap.add_argument("--minutes", type=float, default=30.0)
+    ap.add_argument("--out", type=Path, default=Path("out/soak"))
+    ap.add_argument("--png", type=Path, default=None)
+    a = ap.parse_args(argv)
+    s = run_soak(a.vehicles, a.minutes * 60.0, a.out)
+    png = a.png or a.out / "soak.png"
+    plot(s, png, f"soak: {a.vehicles} stub vehicles, {a.minutes:g} min")
+    third = max(1, len(s) // 3)
+    for name, part in (("first third", s[:third]), ("last third", s[-third:])):
+        rss = sorted(x.rss_kb for x in part)[len(part) // 2]
+        fds = sorted(x.fds for x in part)[len(part) // 2]
+        p99 = sorted(x.tick_p99_ms for x in part)[len(part) // 2]
+        print(f"{name}: RSS median {rss / 1024:.1f} MiB, fds median {fds}, "
+              f"tick p99 median {p99:.1f} ms")
+    print(f"legs flown: {s[-1].legs if s else 0}; overruns {s[-1].overruns if s else 0}; "
+          f"plot {png}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
