@@ -78,7 +78,9 @@ class Rig:
         self.cfg = PARSED
         self.fleet = Fleet(self.cfg)
         self.now = 0.0
-        self.link = Link("udpin:127.0.0.1:14550", self._sink, mc.MavlinkPeer)
+        # Fuzzing feeds far faster than real time: an unbounded ingress budget here (the
+        # budget has its own test below), so every datagram reaches the parser.
+        self.link = Link("udpin:127.0.0.1:14550", self._sink, mc.MavlinkPeer, n_vehicles=10**6)
         assert self.fleet.frame is not None
         self.planner = Planner(self.cfg.planner, obstacles_of(self.cfg, self.fleet.frame))
 
@@ -223,3 +225,15 @@ def test_hostile_position_values_are_rejected_by_reason(v: list[int]) -> None:
                                    "position_alt_range", "position_speed_range"}
     else:
         check_event(p)
+
+
+def test_a_flooding_sender_is_cut_at_its_budget_and_others_still_get_through() -> None:
+    rig = Rig()
+    link = Link("udpin:127.0.0.1:14550", rig._sink, mc.MavlinkPeer, n_vehicles=3)
+    flood = fg.frame_v2(0, fg.heartbeat_payload(4), 2, 1) * 60  # ~1.3 kB datagrams
+    for _ in range(200):
+        link._received(flood, ADDR_B)
+    assert link.ingress_dropped > 150
+    assert link.counters.bytes_in < 200 * len(flood) // 4
+    link._received(VALID[0], ADDR_A)  # vehicle 1 from its own address: not starved
+    assert link._route[1] == ADDR_A and link._route[2] == ADDR_B
