@@ -121,6 +121,12 @@ def load_signing_key(path: str, file: str, key_name: str) -> bytes:
     return hashlib.sha256(text.encode()).digest()
 
 
+def keep_previous_log(path: Path) -> None:
+    """Move a non-empty log to ``<name>.1``: a restart after a crash must not overwrite it."""
+    if path.exists() and path.stat().st_size:
+        os.replace(path, path.with_name(path.name + PREVIOUS_LOG_SUFFIX))
+
+
 def plan_links(cfg: Config) -> dict[str, tuple[list[int], mc.Signing | None]]:
     """Group vehicles by link (normalised string) with that link's signing; ConfigErrors if bad."""
     errors: list[ConfigError] = []
@@ -226,9 +232,7 @@ class Daemon:
         self._wall0 = time.time()
         if self.cfg.daemon.flight_log:
             path = Path(self.cfg.daemon.flight_log)
-            if path.exists() and path.stat().st_size:
-                # A restart after a crash must not overwrite the crashed run's log.
-                os.replace(path, path.with_name(path.name + PREVIOUS_LOG_SUFFIX))
+            keep_previous_log(path)
             self.flight_log = FlightLog(path)
             self.flight_log.write(self._meta(), 0.0)
         for sig in (signal.SIGTERM, signal.SIGINT):
