@@ -258,13 +258,30 @@ def fly(src: Path, cell: Cell, out_dir: Path, *, scale: float = 1.0, timeout_s: 
                 except subprocess.TimeoutExpired:
                     p.kill()
                     p.wait()
-    tracks, pcfg, obstacles = tracks_from_truth(truth, cfg)
+    return judge(src.stem, cell, out_dir, cfg, round(time.monotonic() - t0, 1), rcs, notes,
+                 before, after)
+
+
+def judge(scenario: str, cell: Cell, out_dir: Path, cfg: Path, duration_s: float,
+          rcs: list[int], notes: list[str], before: float | None = None,
+          after: float | None = None) -> Result:
+    """Judge a flown cell on its truth log.
+
+    A vehicle has arrived when its true final position is within the arrival tolerance
+    plus twice the GPS noise sigma of its goal: the daemon can only place it as well as the
+    GPS it is given (with no noise this is compute_report's own criterion).
+    """
+    tracks, pcfg, obstacles = tracks_from_truth(out_dir / "truth.jsonl", cfg)
     rep = compute_report(tracks, pcfg, obstacles)
     s = rep["system"]
-    notes += daemon_notes(dlog)
-    return Result(src.stem, cell.name, sum(v["reached_goal"] for v in rep["vehicles"]), n,
-                  int(s["danger_entries"]), s["min_separation_m"], s["min_obstacle_clearance_m"],
-                  round(time.monotonic() - t0, 1), rcs, notes, before, after)
+    tol = pcfg.arrival_tolerance_m + 2.0 * cell.gps_noise_m
+    final = np.hypot(*(tracks.pos[-1, :, :2] - tracks.goals[:, :2]).T)
+    arrived = int(np.count_nonzero(final <= tol))
+    notes = [*notes, *daemon_notes(out_dir / "daemon.log"),
+             f"final distance to goal max {np.nanmax(final):.1f} m"]
+    return Result(scenario, cell.name, arrived, len(tracks.ids), int(s["danger_entries"]),
+                  s["min_separation_m"], s["min_obstacle_clearance_m"], duration_s, rcs, notes,
+                  before, after)
 
 
 def daemon_notes(dlog: Path) -> list[str]:
