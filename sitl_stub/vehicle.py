@@ -231,6 +231,13 @@ class Peer:
     next_due: float = 0.0
 
 
+# Leading params a command turns into ints or intervals (they must be finite).
+INT_PARAMS: dict[int, int] = {
+    M.MAV_CMD_SET_MESSAGE_INTERVAL: 2, M.MAV_CMD_REQUEST_MESSAGE: 1, M.MAV_CMD_DO_SET_MODE: 3,
+    M.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN: 1,
+}
+
+
 @dataclass
 class Counters:
     """What happened to incoming traffic (tests and diagnostics)."""
@@ -819,9 +826,9 @@ class Vehicle:
     ) -> None:
         result = RESULT_UNSUPPORTED
         after: list[int] = []
-        if command != M.MAV_CMD_NAV_TAKEOFF and not all(math.isfinite(x) for x in p[:3]):
-            # The params these commands read become ints, modes or intervals: NaN and inf
-            # would raise or stall streams. (Take-off reads only param7, NaN = PX4 default.)
+        if not all(math.isfinite(x) for x in p[: INT_PARAMS.get(command, 0)]):
+            # Those params become ints, modes or intervals: NaN and inf would raise or stall
+            # streams. Others may be NaN (MAVSDK sends NaN for unused params).
             self._ack(peer, msg, command, RESULT_DENIED)
             return
         if command == M.MAV_CMD_SET_MESSAGE_INTERVAL:
