@@ -76,6 +76,6 @@ async def test_sigkill_loses_at_most_the_last_second_and_a_restart_keeps_it(
     assert len(got) >= int((got[-1] - got[0]) * 10) - 1
     # A restart (systemd Restart=) keeps the killed run's log next to the new one.
     before = log.read_bytes()
-    c2, rc2, _ = await fly_then(signal.SIGTERM, tmp_path)
+    _c2, rc2, _ = await fly_then(signal.SIGTERM, tmp_path)
     assert rc2 == 0
     assert (tmp_path / "flight.jsonl.1").read_bytes() == before
