@@ -45,6 +45,8 @@ log = logging.getLogger("companion.daemon")
 HEARTBEAT_PERIOD_S = 1.0  # our own HEARTBEAT (mavlink-facts.md: about 1 Hz)
 CONTROL_HEALTHY_S = 1.0  # no finished tick for this long: stop sending HEARTBEAT
 STATUS_PERIOD_S = 2.0  # STATUS= for systemctl status
+STATUS_LOG_EVERY = 5  # every 5th STATUS= also goes to the log (counters over time, soak)
+TICK_WINDOW = 100  # tick-time percentiles in STATUS= are over the last this many ticks
 WATCHDOG_DEFAULT_S = 1.0  # ping rate when WATCHDOG_USEC is not given
 STATE_SAVE_PERIOD_S = 5.0  # travelled distance persisted this often
 STOP_BRAKE_REPEATS = 3  # zero setpoints sent this many times on SIGTERM (UDP may drop one)
@@ -53,6 +55,7 @@ STOP_DRAIN_S = 0.3  # time given to stream links to push the last bytes out
 YAW_MIN_SPEED_MPS = 0.5  # slower than this the track has no direction: keep the last yaw
 LATENCY_SAMPLES = 100_000
 SIGNING_KEY_BYTES = 32
+PREVIOUS_LOG_SUFFIX = ".1"  # the flight log of the run before (kept once, on start)
 
 
 def _first_leaf(eg: BaseExceptionGroup[Any]) -> BaseException:
@@ -118,6 +121,12 @@ def load_signing_key(path: str, file: str, key_name: str) -> bytes:
         raise ConfigErrors([ConfigError(file, key_name, "key file is empty")])
     # MAVProxy's "signing setup PASSPHRASE": the key is SHA-256 of the passphrase.
     return hashlib.sha256(text.encode()).digest()
+
+
+def keep_previous_log(path: Path) -> None:
+    """Move a non-empty log to ``<name>.1``: a restart after a crash must not overwrite it."""
+    if path.exists() and path.stat().st_size:
+        os.replace(path, path.with_name(path.name + PREVIOUS_LOG_SUFFIX))
 
 
 def plan_links(cfg: Config) -> dict[str, tuple[list[int], mc.Signing | None]]:
@@ -198,7 +207,7 @@ class Daemon:
         self.latency_s: deque[float] = deque(maxlen=LATENCY_SAMPLES)
         self.setpoints_sent = 0
         for name, (ids, signing) in plan_links(cfg).items():
-            link = Link(name, self._on_events, self._peer_factory(signing))
+            link = Link(name, self._on_events, self._peer_factory(signing), n_vehicles=len(ids))
             self.links[name] = link
             for sysid in ids:
                 self.link_of[sysid] = link
@@ -228,7 +237,9 @@ class Daemon:
         self._t0 = loop.time()
         self._wall0 = time.time()
         if self.cfg.daemon.flight_log:
-            self.flight_log = FlightLog(self.cfg.daemon.flight_log)
+            path = Path(self.cfg.daemon.flight_log)
+            keep_previous_log(path)
+            self.flight_log = FlightLog(path)
             self.flight_log.write(self._meta(), 0.0)
         for sig in (signal.SIGTERM, signal.SIGINT):
             loop.add_signal_handler(sig, self._stop.set)
@@ -329,9 +340,14 @@ class Daemon:
             await asyncio.sleep(HEARTBEAT_PERIOD_S)
 
     async def _status_loop(self) -> None:
+        k = 0
         while True:
             await asyncio.sleep(STATUS_PERIOD_S)
-            self.notifier.notify(f"STATUS={self.status_line()}")
+            line = self.status_line()
+            self.notifier.notify(f"STATUS={line}")
+            k += 1
+            if k % STATUS_LOG_EVERY == 0:
+                log.info("status: %s", line)
 
     def _watchdog(self, now: float) -> None:
         """WATCHDOG=1 only from here: a hung control loop gets the service restarted."""
@@ -546,14 +562,25 @@ class Daemon:
             counts[v.state] += 1
             flying += v.controllable()
         c = mc.LinkCounters()
+        ingress = 0
         for link in self.links.values():
             c.merge(link.counters)
-        rej = sum(c.rejected.values())
+            ingress += link.ingress_dropped
+        reasons = c.rejected + self.fleet.rejected
+        reasons.update({f"sig_{k}": n for k, n in c.signing.items()})
+        rej = sum(reasons.values())
+        recent = sorted(list(self.tick_s)[-TICK_WINDOW:])
+        p50, p99 = ((recent[len(recent) // 2], recent[min(len(recent) - 1,
+                                                           int(len(recent) * 0.99))])
+                    if recent else (0.0, 0.0))
+        by_reason = ",".join(f"{k}={n}" for k, n in sorted(reasons.items()))
         return (f"{len(self.fleet.vehicles)} vehicles: "
                 + ", ".join(f"{n} {s.value}" for s, n in counts.items())
-                + f"; {flying} commanded; ticks {self.ticks} overruns {self.overruns}; "
+                + f"; {flying} commanded; ticks {self.ticks} overruns {self.overruns} "
+                f"tick_p50_ms {p50 * 1e3:.2f} tick_p99_ms {p99 * 1e3:.2f}; "
                 f"rejected {rej} bad_crc {c.bad_crc} bad_sig {c.bad_signature} "
-                f"unknown_id {c.unknown_id}"
+                f"unknown_id {c.unknown_id} ingress_dropped {ingress}"
+                + (f" [{by_reason}]" if by_reason else "")
                 + (f"; {self.swarm.status_line()}" if self.swarm is not None else ""))
 
 
