@@ -269,7 +269,7 @@ class Fleet:
         if isinstance(ev, mc.GlobalPosition):
             last = v.pos
             if last is not None and ev.time_boot_ms < last.time_boot_ms \
-                    and last.time_boot_ms - ev.time_boot_ms < REBOOT_BACKSTEP_MS \
+                    and last.time_boot_ms - ev.time_boot_ms <= REBOOT_BACKSTEP_MS \
                     and now - v.pos_t < self.d.position_lost_s:
                 self.rejected["position_out_of_order"] += 1
                 return

@@ -149,7 +149,7 @@ topic_prefix = "{b.topics.prefix}"
 
     def stderr(self, name: str) -> str:
         p = self.tmp / f"{name}.err"
-        return p.read_text(errors="replace")[-2000:] if p.exists() else ""
+        return p.read_text(errors="replace") if p.exists() else ""
 
     async def stop(self) -> dict[str, int]:
         codes: dict[str, int] = {}
