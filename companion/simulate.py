@@ -77,8 +77,7 @@ def run_simulation(
     if np.isnan(sc.starts).any():
         missing = [int(i) for i, s in zip(sc.ids, sc.starts, strict=True) if np.isnan(s).any()]
         raise CompanionError(f"{cfg.path}: simulate needs a start for every vehicle; missing: {missing}")
-    return simulate_scenario(sc, pc, cfg.sim.duration_s, cfg.sim.step_s, log=log, model=model,
-                             source_cfg=cfg)
+    return simulate_scenario(sc, pc, cfg.sim.duration_s, cfg.sim.step_s, log=log, model=model)
 
 
 def simulate_scenario(
@@ -89,7 +88,6 @@ def simulate_scenario(
     *,
     log: FlightLog | None = None,
     model: VehicleModel | None = None,
-    source_cfg: Config | None = None,
 ) -> SimResult:
     """The simulation loop: planner at its tick rate, kinematics at ``step_s``."""
     n = sc.ids.shape[0]
@@ -149,7 +147,6 @@ def simulate_scenario(
     for v, y, e in zip(report["vehicles"], yielded, escaped, strict=True):
         v["yielded"] = bool(y)
         v["escaped"] = bool(e)
-    del source_cfg
     return SimResult(tracks, report, yielded, escaped)
 
 
