@@ -1,8 +1,9 @@
 """`companion run`: fly the configured vehicles over their MAVLink links (the service).
 
-The asyncio layer only moves bytes and keeps time: one TaskGroup with named tasks (one per
-link, the control loop, our HEARTBEAT, STATUS). Protocol, vehicle state and planning are
-sans-IO modules fed with the loop's clock.
+``DaemonCore`` is everything done per tick, sans-IO (bytes and times in, datagrams out).
+``Daemon``, its asyncio layer, only moves bytes and keeps time: one TaskGroup with named
+tasks (one per link, the control loop, our HEARTBEAT, STATUS) feeding the core the loop's
+clock.
 """
 
 from __future__ import annotations
@@ -36,7 +37,7 @@ from companion.links import parse_connection_string
 from companion.planner import FleetInput, Planner, PlanOutput
 from companion.scenario import obstacles_of
 from companion.sdnotify import Notifier
-from companion.transport import Link
+from companion.transport import Link, LinkCore
 
 log = logging.getLogger("companion.daemon")
 
@@ -159,183 +160,114 @@ def _command_encoder(o: Outgoing) -> Callable[[mc.MavlinkPeer], bytes]:
     return encode
 
 
-# --- The daemon -------------------------------------------------------------------------------
+# --- The sans-IO core -------------------------------------------------------------------------
+
+Datagram = tuple[str, Any, bytes]  # (link name, peer key on that link, bytes to write)
 
 
-class Daemon:
-    """The service: links, fleet, planner and the control loop, run by ``run()``."""
+class DaemonCore:
+    """Everything the daemon does per tick, sans-IO: bytes and times in, datagrams out.
 
-    def __init__(self, cfg: Config, *, notifier: Notifier | None = None) -> None:
+    ``receive`` takes what arrived on a link (with the time it arrived), ``tick`` runs one
+    control tick and returns the datagrams to write; time is whatever the caller says, so a
+    test can run it against simulated vehicles faster than real time.
+    """
+
+    def __init__(self, cfg: Config, *, wall_clock: Callable[[], float] = time.time) -> None:
         self.cfg = cfg
-        self.notifier = notifier or Notifier()
+        self._wall = wall_clock  # only for MAVLink signing timestamps
         self.fleet = Fleet(cfg)
         self.fleet.load_travelled(cfg.daemon.state_dir)
-        self.links: dict[str, Link] = {}
-        self.link_of: dict[int, Link] = {}
+        self.links: dict[str, LinkCore] = {}
+        self.link_of: dict[int, LinkCore] = {}
         self.planner: Planner | None = None
         self.flight_log: FlightLog | None = None
-        self._t0 = 0.0
-        self._wall0 = 0.0
-        self._stop = asyncio.Event()
-        self._reload = False
-        self.exit_code = 0
+        self._now = 0.0  # the latest time passed in (flight-log timestamps)
+        self.finished = False  # exit_when_arrived and every vehicle has arrived
         self._last_tick_done = -math.inf
         self._commanded: dict[int, float] = {}  # sysid -> last setpoint time
         self._released_at: dict[int, float] = {}  # first controllable time (depart_after_s)
         self._prev: dict[str, set[int]] = {"yield": set(), "escape": set()}
         self._yaw: dict[int, float] = {}
-        self._last_watchdog = -math.inf
         self._last_save = 0.0
         self.ticks = 0
-        self.overruns = 0
-        self.tick_s: deque[float] = deque(maxlen=LATENCY_SAMPLES)
+        self.overruns = 0  # counted by the clock owner
         self.latency_s: deque[float] = deque(maxlen=LATENCY_SAMPLES)
         self.setpoints_sent = 0
         for name, (ids, signing) in plan_links(cfg).items():
-            link = Link(name, self._on_events, self._peer_factory(signing))
+            link = self._make_link(name, signing)
             self.links[name] = link
             for sysid in ids:
                 self.link_of[sysid] = link
 
+    def _make_link(self, name: str, signing: mc.Signing | None) -> LinkCore:
+        return LinkCore(name, self._peer_factory(signing))
+
     def _peer_factory(self, signing: mc.Signing | None) -> Any:
         def make() -> mc.MavlinkPeer:
-            return mc.MavlinkPeer(signing=signing, now_unix_s=time.time())
+            return mc.MavlinkPeer(signing=signing, now_unix_s=self._wall())
         return make
 
-    def now(self) -> float:
-        """Seconds since the daemon started (monotonic, the loop's clock)."""
-        return asyncio.get_running_loop().time() - self._t0
-
-    # Incoming telemetry (called from the transports, on the loop)
-
-    def _on_events(self, events: list[mc.Event]) -> None:
-        now = self.now()
-        handle = self.fleet.handle
-        for ev in events:
-            handle(ev, now)
-
-    # Lifecycle
-
-    async def run(self) -> int:
-        """Run until SIGTERM/SIGINT (or every vehicle arrived with exit_when_arrived)."""
-        loop = asyncio.get_running_loop()
-        self._t0 = loop.time()
-        self._wall0 = time.time()
+    def open_flight_log(self) -> None:
+        """Open ``[daemon] flight_log`` (if set) and write its meta record at t = 0."""
         if self.cfg.daemon.flight_log:
             self.flight_log = FlightLog(self.cfg.daemon.flight_log)
             self.flight_log.write(self._meta(), 0.0)
-        for sig in (signal.SIGTERM, signal.SIGINT):
-            loop.add_signal_handler(sig, self._stop.set)
-        loop.add_signal_handler(signal.SIGHUP, self._request_reload)
-        try:
-            async with asyncio.TaskGroup() as tg:
-                for name, link in self.links.items():
-                    tg.create_task(link.run(), name=f"link {name}")
-                tg.create_task(self._supervise(), name="supervisor")
-        except BaseExceptionGroup as eg:
-            _, rest = eg.split(_Stop)
-            if rest is not None:
-                link_errors, _ = rest.split(LinkError)
-                if link_errors is not None:  # e.g. a UDP port in use: one line, exit 1
-                    raise _first_leaf(link_errors) from None
-                raise
-        finally:
-            for sig in (signal.SIGTERM, signal.SIGINT, signal.SIGHUP):
-                loop.remove_signal_handler(sig)
-            self._close()
-        return self.exit_code
 
-    async def _supervise(self) -> None:
-        """Wait for the links, announce READY, run the loops, and stop cleanly."""
-        for link in self.links.values():
-            await link.started.wait()
-        log.info("links open: %s", ", ".join(self.links))
-        self.notifier.notify("READY=1", f"STATUS={self.status_line()}")
-        async with asyncio.TaskGroup() as tg:
-            control = tg.create_task(self._control_loop(), name="control")
-            tg.create_task(self._heartbeat_loop(), name="heartbeat")
-            tg.create_task(self._status_loop(), name="status")
-            await self._stop.wait()
-            control.cancel()
-            await self._shutdown()
-            raise _Stop
-
-    async def _shutdown(self) -> None:
-        """Brake every vehicle we were commanding, then let the bytes out."""
-        self.notifier.notify("STOPPING=1")
-        now = self.now()
-        recent = [s for s, t in self._commanded.items() if now - t < 2.0]
-        log.info("stopping: zero velocity to %d vehicle(s)", len(recent))
-        for k in range(STOP_BRAKE_REPEATS):
-            for sysid in recent:
-                self._send_setpoint(sysid, (0.0, 0.0, 0.0), None, self.now())
-            if k + 1 < STOP_BRAKE_REPEATS:
-                await asyncio.sleep(STOP_BRAKE_GAP_S)
-        self._event(None, "stop", f"braked {sorted(recent)}")
-        await asyncio.sleep(STOP_DRAIN_S if any(
-            ln.endpoint.kind in ("tcp", "serial") for ln in self.links.values()) else 0.0)
-
-    def _close(self) -> None:
+    def close(self) -> None:
+        """Persist travelled distances and close the flight log."""
         self.fleet.save_travelled(self.cfg.daemon.state_dir)
         if self.flight_log is not None:
             self.flight_log.close()
-        self.notifier.close()
-        for h in logging.getLogger().handlers:
-            h.flush()
 
-    def _request_reload(self) -> None:
-        self._reload = True
+    # Bytes in, bytes out
 
-    # Loops
+    def receive(self, link: str, peer: Any, data: bytes, now: float) -> None:
+        """Bytes that arrived at ``now`` (s since start) from ``peer`` on ``link``."""
+        self._now = now
+        handle = self.fleet.handle
+        for ev in self.links[link].receive(data, peer):
+            handle(ev, now)
 
-    async def _control_loop(self) -> None:
-        loop = asyncio.get_running_loop()
-        next_t = loop.time()
-        while True:
-            period = 1.0 / self.cfg.planner.tick_rate_hz
-            if self._reload:
-                self._reload = False
-                self.reload()
-            t_start = loop.time()
-            self.tick(t_start - self._t0, period)
-            t_end = loop.time()
-            self.tick_s.append(t_end - t_start)
-            self._last_tick_done = t_end - self._t0
-            self._watchdog(t_end - self._t0)
-            if self._stop.is_set():
-                return
-            next_t += period
-            if next_t < t_end:
-                self.overruns += 1
-                next_t = t_end  # do not try to catch up with a burst of ticks
-            await asyncio.sleep(next_t - t_end)
+    def tick(self, now: float, dt_s: float | None = None) -> list[Datagram]:
+        """One control tick at ``now`` (s since start); the datagrams to write, oldest first."""
+        self._now = now
+        self._tick(now, dt_s if dt_s is not None else 1.0 / self.cfg.planner.tick_rate_hz)
+        self._last_tick_done = now
+        return self._take()
 
-    async def _heartbeat_loop(self) -> None:
-        while True:
-            now = self.now()
-            if now - self._last_tick_done < CONTROL_HEALTHY_S:
-                wall = time.time()
-                for link in self.links.values():
-                    link.set_time(wall)
-                    link.broadcast(lambda p: p.heartbeat())
-            await asyncio.sleep(HEARTBEAT_PERIOD_S)
+    def heartbeat(self, now: float) -> list[Datagram]:
+        """Our HEARTBEAT on every link, only while the control loop is healthy."""
+        self._now = now
+        if now - self._last_tick_done < CONTROL_HEALTHY_S:
+            wall = self._wall()
+            for link in self.links.values():
+                link.set_time(wall)
+                link.broadcast(lambda p: p.heartbeat())
+        return self._take()
 
-    async def _status_loop(self) -> None:
-        while True:
-            await asyncio.sleep(STATUS_PERIOD_S)
-            self.notifier.notify(f"STATUS={self.status_line()}")
+    def recently_commanded(self, now: float) -> list[int]:
+        """System ids that got a setpoint in the last 2 s (the ones to brake on a stop)."""
+        return [s for s, t in self._commanded.items() if now - t < 2.0]
 
-    def _watchdog(self, now: float) -> None:
-        """WATCHDOG=1 only from here: a hung control loop gets the service restarted."""
-        interval = self.notifier.watchdog_interval_s or WATCHDOG_DEFAULT_S
-        if now - self._last_watchdog >= interval:
-            self._last_watchdog = now
-            self.notifier.notify("WATCHDOG=1")
+    def brake(self, sysids: list[int], now: float) -> list[Datagram]:
+        """One zero-velocity setpoint to each of ``sysids``."""
+        self._now = now
+        for sysid in sysids:
+            self._send_setpoint(sysid, (0.0, 0.0, 0.0), None, now)
+        return self._take()
+
+    def _take(self) -> list[Datagram]:
+        out: list[Datagram] = []
+        for name, link in self.links.items():
+            if link.outbox:
+                out += [(name, key, data) for key, data in link.take()]
+        return out
 
     # The tick
 
-    def tick(self, now: float, dt_s: float) -> None:
-        """One control tick at ``now`` (s since start): telemetry -> planner -> setpoints."""
+    def _tick(self, now: float, dt_s: float) -> None:
+        """Telemetry -> planner -> setpoints (queued on the links)."""
         f = self.fleet
         d = self.cfg.daemon
         f.update(now)
@@ -370,8 +302,9 @@ class Daemon:
             self._last_save = now
             f.save_travelled(d.state_dir)
         if d.exit_when_arrived and f.vehicles and all(v.arrived for v in f.vehicles.values()):
-            log.info("every vehicle has arrived: exiting")
-            self._stop.set()
+            if not self.finished:
+                log.info("every vehicle has arrived: exiting")
+            self.finished = True
         self.ticks += 1
 
     def _send_all(self, snap: Snapshot, out: PlanOutput, held: np.ndarray[Any, Any],
@@ -477,14 +410,14 @@ class Daemon:
         log.log(level, "%s: %s: %s", who, n.event, n.detail)
         if self.flight_log is not None:
             self.flight_log.write({"type": "event", "sysid": n.sysid, "event": n.event,
-                                   "detail": n.detail}, self.now())
+                                   "detail": n.detail}, self._now)
 
     def _event(self, sysid: int | None, event: str, detail: Any) -> None:
         who = f"sysid {sysid}" if sysid is not None else "fleet"
         log.info("%s: %s%s", who, event, f": {detail}" if detail else "")
         if self.flight_log is not None:
             self.flight_log.write({"type": "event", "sysid": sysid, "event": event,
-                                   "detail": detail}, self.now())
+                                   "detail": detail}, self._now)
 
     def _meta(self) -> dict[str, Any]:
         cfg = self.cfg
@@ -541,6 +474,151 @@ class Daemon:
                 + f"; {flying} commanded; ticks {self.ticks} overruns {self.overruns}; "
                 f"rejected {rej} bad_crc {c.bad_crc} bad_sig {c.bad_signature} "
                 f"unknown_id {c.unknown_id}")
+
+
+
+# --- The asyncio service ------------------------------------------------------------------------
+
+
+class Daemon(DaemonCore):
+    """The service: ``run()`` opens the links and drives the core with the loop's clock."""
+
+    def __init__(self, cfg: Config, *, notifier: Notifier | None = None) -> None:
+        self.notifier = notifier or Notifier()
+        self._io: dict[str, Link] = {}
+        super().__init__(cfg)
+        self._t0 = 0.0
+        self._stop = asyncio.Event()
+        self._reload = False
+        self.exit_code = 0
+        self._last_watchdog = -math.inf
+        self.tick_s: deque[float] = deque(maxlen=LATENCY_SAMPLES)
+
+    def _make_link(self, name: str, signing: mc.Signing | None) -> LinkCore:
+        link = Link(name, self._on_bytes, self._peer_factory(signing))
+        self._io[name] = link
+        return link
+
+    def now(self) -> float:
+        """Seconds since the daemon started (monotonic, the loop's clock)."""
+        return asyncio.get_running_loop().time() - self._t0
+
+    def _on_bytes(self, link: Link, key: Any, data: bytes) -> None:
+        """Received bytes (called from the transports, on the loop): to the core, stamped now."""
+        self.receive(link.name, key, data, self.now())
+
+    def _write(self, out: list[Datagram]) -> None:
+        io = self._io
+        for name, key, data in out:
+            io[name].write(data, key)
+
+    # Lifecycle
+
+    async def run(self) -> int:
+        """Run until SIGTERM/SIGINT (or every vehicle arrived with exit_when_arrived)."""
+        loop = asyncio.get_running_loop()
+        self._t0 = loop.time()
+        self.open_flight_log()
+        for sig in (signal.SIGTERM, signal.SIGINT):
+            loop.add_signal_handler(sig, self._stop.set)
+        loop.add_signal_handler(signal.SIGHUP, self._request_reload)
+        try:
+            async with asyncio.TaskGroup() as tg:
+                for name, link in self._io.items():
+                    tg.create_task(link.run(), name=f"link {name}")
+                tg.create_task(self._supervise(), name="supervisor")
+        except BaseExceptionGroup as eg:
+            _, rest = eg.split(_Stop)
+            if rest is not None:
+                link_errors, _ = rest.split(LinkError)
+                if link_errors is not None:  # e.g. a UDP port in use: one line, exit 1
+                    raise _first_leaf(link_errors) from None
+                raise
+        finally:
+            for sig in (signal.SIGTERM, signal.SIGINT, signal.SIGHUP):
+                loop.remove_signal_handler(sig)
+            self._close()
+        return self.exit_code
+
+    async def _supervise(self) -> None:
+        """Wait for the links, announce READY, run the loops, and stop cleanly."""
+        for link in self._io.values():
+            await link.started.wait()
+        log.info("links open: %s", ", ".join(self.links))
+        self.notifier.notify("READY=1", f"STATUS={self.status_line()}")
+        async with asyncio.TaskGroup() as tg:
+            control = tg.create_task(self._control_loop(), name="control")
+            tg.create_task(self._heartbeat_loop(), name="heartbeat")
+            tg.create_task(self._status_loop(), name="status")
+            await self._stop.wait()
+            control.cancel()
+            await self._shutdown()
+            raise _Stop
+
+    async def _shutdown(self) -> None:
+        """Brake every vehicle we were commanding, then let the bytes out."""
+        self.notifier.notify("STOPPING=1")
+        recent = self.recently_commanded(self.now())
+        log.info("stopping: zero velocity to %d vehicle(s)", len(recent))
+        for k in range(STOP_BRAKE_REPEATS):
+            self._write(self.brake(recent, self.now()))
+            if k + 1 < STOP_BRAKE_REPEATS:
+                await asyncio.sleep(STOP_BRAKE_GAP_S)
+        self._event(None, "stop", f"braked {sorted(recent)}")
+        await asyncio.sleep(STOP_DRAIN_S if any(
+            ln.endpoint.kind in ("tcp", "serial") for ln in self._io.values()) else 0.0)
+
+    def _close(self) -> None:
+        self.close()
+        self.notifier.close()
+        for h in logging.getLogger().handlers:
+            h.flush()
+
+    def _request_reload(self) -> None:
+        self._reload = True
+
+    # Loops
+
+    async def _control_loop(self) -> None:
+        loop = asyncio.get_running_loop()
+        next_t = loop.time()
+        while True:
+            period = 1.0 / self.cfg.planner.tick_rate_hz
+            if self._reload:
+                self._reload = False
+                self.reload()
+            t_start = loop.time()
+            self._write(self.tick(t_start - self._t0, period))
+            t_end = loop.time()
+            self.tick_s.append(t_end - t_start)
+            self._last_tick_done = t_end - self._t0
+            self._watchdog(t_end - self._t0)
+            if self.finished:
+                self._stop.set()
+            if self._stop.is_set():
+                return
+            next_t += period
+            if next_t < t_end:
+                self.overruns += 1
+                next_t = t_end  # do not try to catch up with a burst of ticks
+            await asyncio.sleep(next_t - t_end)
+
+    async def _heartbeat_loop(self) -> None:
+        while True:
+            self._write(self.heartbeat(self.now()))
+            await asyncio.sleep(HEARTBEAT_PERIOD_S)
+
+    async def _status_loop(self) -> None:
+        while True:
+            await asyncio.sleep(STATUS_PERIOD_S)
+            self.notifier.notify(f"STATUS={self.status_line()}")
+
+    def _watchdog(self, now: float) -> None:
+        """WATCHDOG=1 only from here: a hung control loop gets the service restarted."""
+        interval = self.notifier.watchdog_interval_s or WATCHDOG_DEFAULT_S
+        if now - self._last_watchdog >= interval:
+            self._last_watchdog = now
+            self.notifier.notify("WATCHDOG=1")
 
 
 # --- CLI --------------------------------------------------------------------------------------

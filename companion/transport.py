@@ -1,4 +1,4 @@
-"""Asyncio MAVLink links: move bytes and keep time, nothing else (protocol is companion.mavlink).
+"""MAVLink links: ``LinkCore`` (sans-IO routing and codecs) and ``Link`` (asyncio, moves bytes).
 
 One ``MavlinkPeer`` (parser, sequence numbers, signing) per stream, and per remote address
 for UDP. Several vehicles may share a link; replies go to the address a system id was last
@@ -28,7 +28,6 @@ READ_CHUNK_BYTES = 65536
 WRITE_BUFFER_CAP_BYTES = 256 * 1024  # a stuck TCP peer: drop frames rather than grow
 MAX_UDP_PEERS = 4096  # per udpin link: a flood of spoofed sources cannot grow us past this
 
-EventSink = Callable[[list[mc.Event]], None]
 PeerFactory = Callable[[], mc.MavlinkPeer]
 Encoder = Callable[[mc.MavlinkPeer], bytes]
 
@@ -43,26 +42,28 @@ def backoff_delays(
         d = min(d * 2.0, hi)
 
 
-class Link:
-    """One configured connection string; ``run`` keeps it open until cancelled."""
+class LinkCore:
+    """Sans-IO half of one link: a codec per peer, routes by system id, an outbox of datagrams.
 
-    def __init__(self, text: str, sink: EventSink, peer_factory: PeerFactory) -> None:
+    Peers are opaque keys chosen by the I/O layer (a remote address, or None for a stream).
+    Nothing here touches a socket: ``send`` and ``broadcast`` queue ``(key, bytes)`` that the
+    owner takes with ``take`` and writes.
+    """
+
+    def __init__(self, text: str, peer_factory: PeerFactory) -> None:
         try:
             self.endpoint: Endpoint = parse_connection_string(text)
         except ValueError as exc:
             raise LinkError(text, str(exc)) from None
         self.name = str(self.endpoint)
-        self._sink = sink
         self._factory = peer_factory
         self.counters = mc.LinkCounters()  # totals over every peer this link ever had
-        self.started = asyncio.Event()  # set once the first open attempt has been made
-        self.connected = False
-        self.dropped_writes = 0
+        # Streams can only be written while connected (the I/O layer keeps this); datagram
+        # links always have their configured peer.
+        self.connected = self.endpoint.kind in ("udpin", "udpout")
         self._peers: dict[Any, mc.MavlinkPeer] = {}  # key: remote address, or None (stream)
         self._route: dict[int, Any] = {}  # system id -> peer key
-        self._udp: asyncio.DatagramTransport | None = None
-        self._writer: asyncio.StreamWriter | Any = None
-        self._rng = random.Random()
+        self.outbox: list[tuple[Any, bytes]] = []
 
     # Receiving
 
@@ -77,16 +78,16 @@ class Link:
             self._peers[key] = p
         return p
 
-    def _received(self, data: bytes, key: Any) -> None:
+    def receive(self, data: bytes, key: Any) -> list[mc.Event]:
+        """Decode bytes from peer ``key``; remember where each system id was heard."""
         peer = self._peer(key)
         if peer is None:
-            return
+            return []
         events = peer.receive(data)
-        if events:
-            route = self._route
-            for ev in events:
-                route[ev.sysid] = key
-            self._sink(events)
+        route = self._route
+        for ev in events:
+            route[ev.sysid] = key
+        return events
 
     # Sending
 
@@ -95,17 +96,18 @@ class Link:
         return list(self._route)
 
     def send(self, sysid: int, encode: Encoder) -> bool:
-        """Encode with the peer that reaches ``sysid`` and send; False if not reachable now."""
+        """Encode with the peer that reaches ``sysid`` and queue it; False if not reachable now."""
         key = self._route.get(sysid, self._default_key())
         if key is _NO_PEER:
             return False
         peer = self._peer(key)
         if peer is None:
             return False
-        return self._write(encode(peer), key)
+        self.outbox.append((key, encode(peer)))
+        return True
 
     def broadcast(self, encode: Encoder) -> None:
-        """Send to every peer (our HEARTBEAT); udpout and streams always have one."""
+        """Queue for every peer (our HEARTBEAT); udpout and streams always have one."""
         keys = set(self._peers)
         d = self._default_key()
         if d is not _NO_PEER:
@@ -113,12 +115,17 @@ class Link:
         for key in keys:
             peer = self._peer(key)
             if peer is not None:
-                self._write(encode(peer), key)
+                self.outbox.append((key, encode(peer)))
 
     def set_time(self, unix_s: float) -> None:
         """Pass the wall clock to every peer (signing timestamps)."""
         for p in self._peers.values():
             p.set_time(unix_s)
+
+    def take(self) -> list[tuple[Any, bytes]]:
+        """The queued ``(peer key, bytes)``, oldest first; the outbox is emptied."""
+        out, self.outbox = self.outbox, []
+        return out
 
     def _default_key(self) -> Any:
         k = self.endpoint.kind
@@ -128,7 +135,32 @@ class Link:
             return None if self.connected else _NO_PEER
         return _NO_PEER
 
-    def _write(self, data: bytes, key: Any) -> bool:
+
+RawSink = Callable[["Link", Any, bytes], None]
+
+
+class Link(LinkCore):
+    """One configured connection string over asyncio; ``run`` keeps it open until cancelled.
+
+    Received bytes go to ``sink(link, peer key, bytes)`` undecoded (the owner's sans-IO core
+    decodes them with this link's codecs); ``write`` puts bytes on the wire.
+    """
+
+    def __init__(self, text: str, sink: RawSink, peer_factory: PeerFactory) -> None:
+        super().__init__(text, peer_factory)
+        self._sink = sink
+        self.connected = False
+        self.started = asyncio.Event()  # set once the first open attempt has been made
+        self.dropped_writes = 0
+        self._udp: asyncio.DatagramTransport | None = None
+        self._writer: asyncio.StreamWriter | Any = None
+        self._rng = random.Random()
+
+    def _received(self, data: bytes, key: Any) -> None:
+        self._sink(self, key, data)
+
+    def write(self, data: bytes, key: Any) -> bool:
+        """Put ``data`` on the wire to peer ``key``; False if it could not be written now."""
         if self._udp is not None:
             if self.endpoint.kind == "udpout":
                 self._udp.sendto(data)
