@@ -1,0 +1,142 @@
+"""The paper's figures on the whole stack in real time: `sitl-stub` and `companion run` processes.
+
+Each test flies a full scenario file from the ground (auto take-off) over loopback UDP on
+free ports and judges the stub's truth log with ``compute_report``. Fig. 6 is flown by the
+demo (`python -m companion.demo --json`), whose default scenario it is.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from companion.config import load_config
+from companion.demo import (
+    decisions_from_flight_log,
+    embedded_scenario,
+    free_udp_ports,
+    stack_config,
+    tracks_from_truth,
+)
+from companion.report import compute_report
+from companion.scenario import scenario_of
+from sitl_stub.truth import read_truth_log
+
+pytestmark = pytest.mark.integration
+
+ROOT = Path(__file__).resolve().parent.parent
+SCEN = ROOT / "config" / "scenarios"
+BIN = Path(sys.executable).parent  # the console scripts of this environment
+READY_TIMEOUT_S = 15.0
+
+
+def _stop(p: subprocess.Popen[bytes]) -> None:
+    if p.poll() is None:
+        p.terminate()
+        try:
+            p.wait(10.0)
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.wait()
+
+
+def fly(name: str, tmp: Path) -> dict[str, Any]:
+    """Fly config/scenarios/NAME on sitl-stub + companion run; the report on the truth log."""
+    src = SCEN / name
+    cfg = load_config(src)
+    run_cfg = tmp / name
+    run_cfg.write_text(stack_config(src.read_text(), free_udp_ports(len(cfg.vehicles)),
+                                    tmp / "flight.jsonl"))
+    truth = tmp / "truth.jsonl"
+    stub_log = (tmp / "stub.log").open("wb")
+    daemon_log = (tmp / "daemon.log").open("wb")
+    procs: list[subprocess.Popen[bytes]] = []
+    try:
+        stub = subprocess.Popen([str(BIN / "sitl-stub"), "--config", str(run_cfg),
+                                 "--truth-log", str(truth)], stderr=stub_log)
+        procs.append(stub)
+        _wait_for_lines(tmp / "stub.log", "vehicle ", len(cfg.vehicles), stub)
+        daemon = subprocess.Popen([str(BIN / "companion"), "run", "--config", str(run_cfg)],
+                                  stderr=daemon_log)
+        procs.append(daemon)
+        rc = daemon.wait(cfg.sim.duration_s + 30.0)  # TimeoutExpired fails the test
+        assert rc == 0, (tmp / "daemon.log").read_text()[-3000:]
+    finally:
+        for p in reversed(procs):
+            _stop(p)
+        stub_log.close()
+        daemon_log.close()
+    sc = scenario_of(cfg)
+    rep = compute_report(tracks_from_truth(read_truth_log(truth), sc), cfg.planner, sc.obstacles)
+    rep["yielded"], rep["escaped"] = decisions_from_flight_log(tmp / "flight.jsonl")
+    return rep
+
+
+def _wait_for_lines(path: Path, prefix: str, n: int, proc: subprocess.Popen[bytes]) -> None:
+    deadline = time.monotonic() + READY_TIMEOUT_S
+    while time.monotonic() < deadline:
+        if sum(ln.startswith(prefix) for ln in path.read_text().splitlines()) >= n:
+            return
+        assert proc.poll() is None, f"exited {proc.returncode}: {path.read_text()}"
+        time.sleep(0.1)
+    raise AssertionError(f"not ready: {path.read_text()}")
+
+
+def by_id(rep: dict[str, Any]) -> dict[int, dict[str, Any]]:
+    return {int(v["id"]): v for v in rep["vehicles"]}
+
+
+def assert_safe(rep: dict[str, Any]) -> None:
+    s = rep["system"]
+    assert s["all_reached"], rep["vehicles"]
+    assert s["danger_entries"] == 0, s
+
+
+def test_fig4_local_minimum_escaped(tmp_path: Path) -> None:
+    rep = fly("fig4-local-minimum.toml", tmp_path)
+    assert_safe(rep)
+    assert rep["escaped"] == [1]
+    assert by_id(rep)[1]["min_obstacle_clearance_m"] > 0.0
+
+
+def test_fig5_single_yield(tmp_path: Path) -> None:
+    rep = fly("fig5-two-uav.toml", tmp_path)
+    assert_safe(rep)
+    v = by_id(rep)
+    assert rep["yielded"] == [3]
+    assert v[2]["max_cross_track_m"] < 1.0
+    assert v[3]["max_cross_track_m"] > 10.0
+    assert rep["system"]["min_separation_m"] > 15.0
+
+
+def test_fig6_demo_json_full_stack(tmp_path: Path) -> None:
+    out = tmp_path / "out"
+    p = subprocess.run([sys.executable, "-m", "companion.demo", "--json", "--out", str(out)],
+                       capture_output=True, text=True, timeout=300, check=False, cwd=tmp_path)
+    assert p.returncode == 0, p.stderr[-3000:]
+    rep = json.loads(p.stdout)  # stdout is the JSON report and nothing else
+    assert_safe(rep)
+    assert rep["daemon_exit"] == 0
+    assert [v["id"] for v in rep["vehicles"]] == [1, 2, 3]
+    for key in ("min_separation_m", "min_obstacle_clearance_m", "energy", "duration_s"):
+        assert key in rep["system"]
+    assert {"yielded", "escaped"} <= rep.keys()
+    for f in ("demo.png", "truth.jsonl", "flight.jsonl", "stub.log", "daemon.log"):
+        assert (out / f).stat().st_size > 0, f
+    # The report is what the truth says: judge the kept truth log independently.
+    cfg = load_config(embedded_scenario())
+    sc = scenario_of(cfg)
+    truth = read_truth_log(out / "truth.jsonl")
+    again = compute_report(tracks_from_truth(truth, sc), cfg.planner, sc.obstacles)
+    assert again["system"]["danger_entries"] == 0
+    for v, goal in zip(again["vehicles"], sc.goals, strict=True):
+        end = truth[v["id"]].enu[-1]
+        assert math.dist(end[:2], goal[:2]) < 2 * cfg.planner.arrival_tolerance_m
+    assert again["system"]["min_separation_m"] == rep["system"]["min_separation_m"]
