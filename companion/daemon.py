@@ -251,10 +251,13 @@ class DaemonCore:
         return [s for s, t in self._commanded.items() if now - t < 2.0]
 
     def brake(self, sysids: list[int], now: float) -> list[Datagram]:
-        """One zero-velocity setpoint to each of ``sysids``."""
+        """One zero-velocity setpoint to each of ``sysids`` (holding the last yaw in yaw mode)."""
         self._now = now
+        yaw_mode = self.cfg.daemon.setpoint_mask == "velocity+yaw"
         for sysid in sysids:
-            self._send_setpoint(sysid, (0.0, 0.0, 0.0), None, now)
+            # Keep the commanded heading: with yaw ignored ArduCopter picks its own.
+            yaw = self._yaw.get(sysid) if yaw_mode else None
+            self._send_setpoint(sysid, (0.0, 0.0, 0.0), yaw, now)
         return self._take()
 
     def _take(self) -> list[Datagram]:
