@@ -3,6 +3,10 @@
 Each test flies a full scenario file from the ground (auto take-off) over loopback UDP on
 free ports and judges the stub's truth log with ``compute_report``. Fig. 6 is flown by the
 demo (`python -m companion.demo --json`), whose default scenario it is.
+
+The three flights start together (a module fixture, one thread each) and each test waits
+for its own: xdist's load scheduler hands consecutive tests of a file to one worker, where
+they would otherwise fly one after the other (measured: 380 s instead of ~130 s).
 """
 
 from __future__ import annotations
@@ -12,6 +16,8 @@ import math
 import subprocess
 import sys
 import time
+from collections.abc import Iterator
+from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
@@ -99,15 +105,33 @@ def assert_safe(rep: dict[str, Any]) -> None:
     assert s["danger_entries"] == 0, s
 
 
-def test_fig4_local_minimum_escaped(tmp_path: Path) -> None:
-    rep = fly("fig4-local-minimum.toml", tmp_path)
+def fly_demo(tmp: Path) -> tuple[subprocess.CompletedProcess[str], Path]:
+    """`python -m companion.demo --json --out TMP/out`, run in TMP."""
+    out = tmp / "out"
+    p = subprocess.run([sys.executable, "-m", "companion.demo", "--json", "--out", str(out)],
+                       capture_output=True, text=True, timeout=300, check=False, cwd=tmp)
+    return p, out
+
+
+@pytest.fixture(scope="module")
+def flights(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, Future[Any]]]:
+    """Every flight of this module, started at once; each cleans up its own processes."""
+    with ThreadPoolExecutor(3) as pool:
+        yield {
+            name: pool.submit(fly, name, tmp_path_factory.mktemp(name.split("-")[0]))
+            for name in ("fig4-local-minimum.toml", "fig5-two-uav.toml")
+        } | {"demo": pool.submit(fly_demo, tmp_path_factory.mktemp("demo"))}
+
+
+def test_fig4_local_minimum_escaped(flights: dict[str, Future[Any]]) -> None:
+    rep = flights["fig4-local-minimum.toml"].result()
     assert_safe(rep)
     assert rep["escaped"] == [1]
     assert by_id(rep)[1]["min_obstacle_clearance_m"] > 0.0
 
 
-def test_fig5_single_yield(tmp_path: Path) -> None:
-    rep = fly("fig5-two-uav.toml", tmp_path)
+def test_fig5_single_yield(flights: dict[str, Future[Any]]) -> None:
+    rep = flights["fig5-two-uav.toml"].result()
     assert_safe(rep)
     v = by_id(rep)
     assert rep["yielded"] == [3]
@@ -116,10 +140,8 @@ def test_fig5_single_yield(tmp_path: Path) -> None:
     assert rep["system"]["min_separation_m"] > 15.0
 
 
-def test_fig6_demo_json_full_stack(tmp_path: Path) -> None:
-    out = tmp_path / "out"
-    p = subprocess.run([sys.executable, "-m", "companion.demo", "--json", "--out", str(out)],
-                       capture_output=True, text=True, timeout=300, check=False, cwd=tmp_path)
+def test_fig6_demo_json_full_stack(flights: dict[str, Future[Any]]) -> None:
+    p, out = flights["demo"].result()
     assert p.returncode == 0, p.stderr[-3000:]
     rep = json.loads(p.stdout)  # stdout is the JSON report and nothing else
     assert_safe(rep)

@@ -1,0 +1,213 @@
+"""The daemon's setpoints on the wire, read by pymavlink's own parser, against what autopilots accept.
+
+`companion run` talks to a UDP relay owned by this test, which forwards both ways to a real
+`sitl-stub`; every datagram from the daemon is decoded with pymavlink's ``MAVLink`` parser
+(not our codec) and each SET_POSITION_TARGET_LOCAL_NED is checked field by field against the
+rules ArduCopter and PX4 apply (mavlink-facts.md), and against the daemon's own flight log.
+Both masks fly at once (module fixture), as in test_e2e_figs.py.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import itertools
+import math
+import sys
+from collections import defaultdict
+from collections.abc import Iterator
+from concurrent.futures import Future, ThreadPoolExecutor
+from pathlib import Path
+from typing import Any, cast
+
+import pytest
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from companion.config import GeoPoint
+from companion.flightlog import read_flight_log
+from tests.stub_process import free_udp_ports
+
+pytestmark = pytest.mark.integration
+
+BIN = Path(sys.executable).parent
+ORIGIN = GeoPoint(-35.363261, 149.165230, 584.0)
+# ENU start -> goal: 1 due north, 2 due east, further apart than the warning ring (115 m) so
+# neither deviates and the direction of each setpoint is known.
+STARTS = {1: (0.0, 0.0), 2: (200.0, 0.0)}
+GOALS = {1: (0.0, 60.0), 2: (260.0, 0.0)}
+MASKS = {"velocity": 3527, "velocity+yaw": 2503}
+ARDUCOPTER_FRAMES = {1, 7, 8, 9}
+PX4_FRAMES = {1, 8}
+VELOCITY_BITS = 0b111000  # set = ignore: must be clear for a velocity target
+
+
+def config(port: int, mask: str, tmp: Path) -> str:
+    text = f"""
+[origin]
+lat_deg = {ORIGIN.lat_deg}
+lon_deg = {ORIGIN.lon_deg}
+alt_m = {ORIGIN.alt_m}
+
+[stub]
+position_estimate_s = 1.0
+takeoff_ready_s = 2.0
+
+[daemon]
+auto_takeoff = true
+takeoff_alt_m = 10.0
+exit_when_arrived = true
+setpoint_mask = "{mask}"
+flight_log = "{tmp / 'flight.jsonl'}"
+"""
+    for sysid, (e, n) in GOALS.items():
+        # Both on one link: each vehicle hears the other's setpoints and must be told apart.
+        text += f"""
+[[vehicle]]
+system_id = {sysid}
+link = "udpout:127.0.0.1:{port}"
+start = {{ east_m = {STARTS[sysid][0]}, north_m = {STARTS[sysid][1]}, up_m = 0.0 }}
+goal = {{ east_m = {e}, north_m = {n}, up_m = 10.0 }}
+"""
+    return text
+
+
+class Relay(asyncio.DatagramProtocol):
+    """daemon <-> relay <-> stub; records each daemon datagram with its arrival time."""
+
+    def __init__(self, stub_addr: tuple[str, int]) -> None:
+        self.stub = stub_addr
+        self.daemon: tuple[str, int] | None = None
+        self.captured: list[tuple[float, bytes]] = []
+        self.transport: asyncio.DatagramTransport | None = None
+
+    def connection_made(self, transport: asyncio.BaseTransport) -> None:
+        self.transport = cast(asyncio.DatagramTransport, transport)
+
+    def datagram_received(self, data: bytes, addr: tuple[str, int]) -> None:
+        assert self.transport is not None
+        if addr[1] == self.stub[1]:
+            if self.daemon is not None:
+                self.transport.sendto(data, self.daemon)
+        else:
+            self.daemon = addr
+            self.captured.append((asyncio.get_running_loop().time(), data))
+            self.transport.sendto(data, self.stub)
+
+
+async def fly(mask: str, tmp: Path) -> tuple[list[tuple[float, Any]], list[bytes]]:
+    relay_port, stub_port = free_udp_ports(2)
+    (tmp / "stub.toml").write_text(config(stub_port, mask, tmp))
+    (tmp / "daemon.toml").write_text(config(relay_port, mask, tmp))
+    loop = asyncio.get_running_loop()
+    transport, relay = await loop.create_datagram_endpoint(
+        lambda: Relay(("127.0.0.1", stub_port)), local_addr=("127.0.0.1", relay_port))
+    procs: list[asyncio.subprocess.Process] = []
+    daemon_log = (tmp / "daemon.log").open("wb")
+    try:
+        stub = await asyncio.create_subprocess_exec(
+            str(BIN / "sitl-stub"), "--config", str(tmp / "stub.toml"),
+            stderr=asyncio.subprocess.PIPE)
+        procs.append(stub)
+        assert stub.stderr is not None
+        for _ in GOALS:  # one ready line per vehicle
+            line = await asyncio.wait_for(stub.stderr.readline(), 15.0)
+            assert line.startswith(b"vehicle "), line
+        daemon = await asyncio.create_subprocess_exec(
+            str(BIN / "companion"), "run", "--config", str(tmp / "daemon.toml"),
+            stderr=daemon_log)
+        procs.append(daemon)
+        assert await asyncio.wait_for(daemon.wait(), 60.0) == 0, (tmp / "daemon.log").read_text()
+    finally:
+        daemon_log.close()
+        for p in procs:
+            if p.returncode is None:
+                p.kill()
+                await p.wait()
+        transport.close()
+    parser = mavlink.MAVLink(None)  # pymavlink's own parser; a bad CRC raises
+    msgs: list[tuple[float, Any]] = []
+    raw: list[bytes] = []
+    for t, data in relay.captured:
+        raw.append(data)
+        for m in parser.parse_buffer(data) or []:
+            msgs.append((t, m))
+    return msgs, raw
+
+
+Flown = tuple[list[tuple[float, Any]], list[bytes], Path]
+
+
+def fly_in_thread(mask: str, tmp: Path) -> Flown:
+    msgs, raw = asyncio.run(fly(mask, tmp))
+    return msgs, raw, tmp
+
+
+@pytest.fixture(scope="module")
+def flights(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, Future[Flown]]]:
+    """Both masks' flights, started at once; each cleans up its own processes."""
+    with ThreadPoolExecutor(len(MASKS)) as pool:
+        yield {m: pool.submit(fly_in_thread, m, tmp_path_factory.mktemp("wire")) for m in MASKS}
+
+
+@pytest.mark.parametrize("mask", list(MASKS))
+def test_setpoints_as_arducopter_and_px4_read_them(
+        mask: str, flights: dict[str, Future[Flown]]) -> None:
+    msgs, raw, tmp_path = flights[mask].result()
+    assert all(d[0] == 0xFD for d in raw)  # MAVLink 2 framing throughout
+    sp: dict[int, list[tuple[float, Any]]] = defaultdict(list)
+    for t, m in msgs:
+        assert (m.get_srcSystem(), m.get_srcComponent()) == (250, 191)
+        if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED":
+            sp[m.target_system].append((t, m))
+    assert set(sp) == set(GOALS)  # nothing addressed to a system that is not ours
+    for sysid, rows in sp.items():
+        assert len(rows) > 50
+        boot = [m.time_boot_ms for _, m in rows]
+        assert all(b2 > b1 for b1, b2 in itertools.pairwise(boot)), "time_boot_ms"
+        for _, m in rows:
+            assert m.target_component == 1
+            assert m.coordinate_frame == 1  # LOCAL_NED
+            assert m.coordinate_frame in ARDUCOPTER_FRAMES & PX4_FRAMES
+            assert m.type_mask == MASKS[mask]
+            assert m.type_mask & VELOCITY_BITS == 0  # velocity used ...
+            assert m.type_mask & 0b111 == 0b111 and m.type_mask & 0b111000000 == 0b111000000
+            v = (m.vx, m.vy, m.vz)
+            assert all(math.isfinite(x) for x in v)
+            assert math.hypot(m.vx, m.vy) <= 10.0 + 1e-3  # max_speed_mps
+            assert abs(m.vz) <= 2.0 + 1e-3  # max_climb_mps
+            if mask == "velocity+yaw":
+                assert math.isfinite(m.yaw) and -math.pi - 1e-6 <= m.yaw <= math.pi + 1e-6
+        # Streamed at the tick rate: PX4 needs > 2 Hz, we promise >= 5 Hz with no long gap.
+        arrivals = [tt for tt, _ in rows]
+        assert len(arrivals) / (arrivals[-1] - arrivals[0]) >= 5.0
+        assert max(b - a for a, b in itertools.pairwise(arrivals)) < 0.5
+        # Heading: vehicle 1 flies due north (+x NED), vehicle 2 due east (+y NED).
+        fast = [m for _, m in rows if math.hypot(m.vx, m.vy) > 5.0]
+        assert fast
+        if sysid == 1:
+            assert all(m.vx > 4.0 and abs(m.vy) < 1.0 for m in fast)
+        else:
+            assert all(m.vy > 4.0 and abs(m.vx) < 1.0 for m in fast)
+        if mask == "velocity+yaw":
+            want = 0.0 if sysid == 1 else math.pi / 2  # NED yaw: 0 north, clockwise
+            assert all(abs(math.remainder(m.yaw - want, 2 * math.pi)) < 0.2 for m in fast[5:])
+        last = rows[-1][1]
+        assert (last.vx, last.vy, last.vz) == (0.0, 0.0, 0.0)  # braked on exit
+    # The numbers are the planner's ENU command, swapped to NED: compare with the flight log.
+    cmd: dict[tuple[int, int], list[float]] = {}
+    for r in read_flight_log(tmp_path / "flight.jsonl"):
+        if r.get("type") == "step":
+            for v in r["vehicles"]:
+                if v.get("cmd") is not None:
+                    cmd[(int(v["sysid"]), int(float(r["t"]) * 1000.0))] = v["cmd"]
+    matched = 0
+    for sysid, rows in sp.items():
+        for _, m in rows:
+            # The log's t is rounded to 0.1 ms, time_boot_ms truncated to 1 ms.
+            c = next((cmd[k] for dt in (0, -1, 1) if (k := (sysid, m.time_boot_ms + dt)) in cmd),
+                     None)
+            if c is None:
+                continue
+            matched += 1
+            e, n, u = c
+            assert (m.vx, m.vy, m.vz) == pytest.approx((n, e, -u), abs=1e-3)
+    assert matched > 0.8 * sum(len(r) for r in sp.values())
