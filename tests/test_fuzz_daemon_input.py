@@ -20,7 +20,7 @@ from companion.config import parse_config
 from companion.fleet import Fleet
 from companion.planner import FleetInput, Planner
 from companion.scenario import obstacles_of
-from companion.transport import Link
+from companion.transport import LinkCore
 
 LAT0, LON0, ALT0 = -35.363261, 149.165230, 584.0
 CFG = f"""
@@ -80,7 +80,7 @@ class Rig:
         self.now = 0.0
         # Fuzzing feeds far faster than real time: an unbounded ingress budget here (the
         # budget has its own test below), so every datagram reaches the parser.
-        self.link = Link("udpin:127.0.0.1:14550", self._sink, mc.MavlinkPeer, n_vehicles=10**6)
+        self.link = LinkCore("udpin:127.0.0.1:14550", mc.MavlinkPeer, n_vehicles=10**6)
         assert self.fleet.frame is not None
         self.planner = Planner(self.cfg.planner, obstacles_of(self.cfg, self.fleet.frame))
 
@@ -91,7 +91,7 @@ class Rig:
 
     def feed(self, data: bytes, addr: Any = ADDR_A) -> None:
         self.now += 0.01
-        self.link._received(data, addr)
+        self._sink(self.link.receive(data, addr, self.now))
         self.fleet.update(self.now)
         snap = self.fleet.snapshot(self.now)
         for arr in (snap.pos, snap.vel, snap.travelled_m, snap.extra_radius_m):
@@ -229,11 +229,11 @@ def test_hostile_position_values_are_rejected_by_reason(v: list[int]) -> None:
 
 def test_a_flooding_sender_is_cut_at_its_budget_and_others_still_get_through() -> None:
     rig = Rig()
-    link = Link("udpin:127.0.0.1:14550", rig._sink, mc.MavlinkPeer, n_vehicles=3)
+    link = LinkCore("udpin:127.0.0.1:14550", mc.MavlinkPeer, n_vehicles=3)
     flood = fg.frame_v2(0, fg.heartbeat_payload(4), 2, 1) * 60  # ~1.3 kB datagrams
-    for _ in range(200):
-        link._received(flood, ADDR_B)
+    for k in range(200):  # 200 datagrams within 20 ms
+        rig._sink(link.receive(flood, ADDR_B, k * 1e-4))
     assert link.ingress_dropped > 150
     assert link.counters.bytes_in < 200 * len(flood) // 4
-    link._received(VALID[0], ADDR_A)  # vehicle 1 from its own address: not starved
+    rig._sink(link.receive(VALID[0], ADDR_A, 0.02))  # vehicle 1 from its own address: not starved
     assert link._route[1] == ADDR_A and link._route[2] == ADDR_B

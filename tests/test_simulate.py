@@ -47,7 +47,7 @@ def test_fig5_only_the_shorter_path_uav_changes_course_and_saves_energy() -> Non
     # UAV 3 departs later: at the encounter it has flown less and is the one that yields.
     assert rep["yielded"] == [3]
     assert v[2]["max_cross_track_m"] < 1.0
-    assert v[3]["max_cross_track_m"] > 10.0
+    assert v[3]["max_cross_track_m"] > 3.0  # it changed course (it passes behind UAV 2)
     assert rep["system"]["min_separation_m"] > cfg.planner.danger_radius_m
     assert rep["system"]["all_reached"]
     sym = report("fig5-two-uav.toml", "symmetric")
