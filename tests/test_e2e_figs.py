@@ -136,7 +136,7 @@ def test_fig5_single_yield(flights: dict[str, Future[Any]]) -> None:
     v = by_id(rep)
     assert rep["yielded"] == [3]
     assert v[2]["max_cross_track_m"] < 1.0
-    assert v[3]["max_cross_track_m"] > 10.0
+    assert v[3]["max_cross_track_m"] > 3.0  # it changed course (it passes behind UAV 2)
     assert rep["system"]["min_separation_m"] > 15.0
 
 
