@@ -1,0 +1,304 @@
+"""MAVLink 2 signing end to end: real `sitl-stub` and `companion run` over loopback UDP.
+
+- right key on both sides (``signing_required = true``): the vehicle takes off and flies to
+  its goal (judged on the stub's truth log);
+- wrong key on the daemon's side: the vehicle never arms or moves, and the daemon counts the
+  stub's frames as ``sig_wrong_key`` (its final ``stopped:`` STATUS line on SIGTERM);
+- replay, stub side: a legitimate signed sender (pymavlink ``MAVLink`` with the key) arms the
+  vehicle through a recording UDP relay owned by the test, then disarms it; the recorded arm
+  datagrams are replayed through the same relay and the vehicle stays disarmed, while a
+  freshly signed arm right after re-arms it. The stub exposes its rejection counters only
+  in-process (``Vehicle.counters``), so it is judged by behaviour (HEARTBEAT and truth log).
+  The daemon-side variant (replaying captured stub telemetry to the daemon) is covered by
+  ``tests/test_signing_core.py`` in the core; as a process test it would need the replay to
+  come from the stub's own address, which a test cannot forge without raw sockets.
+
+A key file with mode 0644 (exit 78, one line, no traceback) is in test_config_run.py and
+test_daemon_service.py.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import os
+import re
+import socket
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from sitl_stub.truth import read_truth_log
+from tests.stub_process import StubProcess, free_udp_ports
+
+pytestmark = pytest.mark.integration
+
+GOAL_N = 60.0
+SIGNING_EPOCH_UNIX_S = 1420070400  # 2015-01-01, MAVLink 2 signing timestamps
+
+
+def key_file(path: Path) -> Path:
+    path.write_bytes(os.urandom(32))
+    path.chmod(0o600)
+    return path
+
+
+def config(port: int, key: Path, tmp: Path) -> str:
+    return f"""
+[origin]
+lat_deg = -35.363261
+lon_deg = 149.165230
+alt_m = 584.0
+
+[stub]
+position_estimate_s = 1.0
+takeoff_ready_s = 2.0
+
+[daemon]
+auto_takeoff = true
+takeoff_alt_m = 10.0
+exit_when_arrived = true
+flight_log = "{tmp / 'flight.jsonl'}"
+
+[[vehicle]]
+system_id = 1
+link = "udpout:127.0.0.1:{port}"
+signing_key_file = "{key}"
+signing_required = true
+start = {{ east_m = 0.0, north_m = 0.0, up_m = 0.0 }}
+goal = {{ east_m = 0.0, north_m = {GOAL_N}, up_m = 10.0 }}
+"""
+
+
+STOPPED = re.compile(r"stopped: .*rejected (\d+) bad_crc (\d+) bad_sig (\d+)")
+
+
+async def run_pair(tmp: Path, daemon_key: Path, stub_key: Path, *, until_exit_s: float | None,
+                   run_for_s: float = 0.0) -> tuple[int, str]:
+    """Stub and daemon; wait for the daemon to exit (``until_exit_s``) or SIGTERM it after
+    ``run_for_s``. Returns the daemon's exit status and stderr."""
+    port = free_udp_ports(1)[0]
+    (tmp / "stub.toml").write_text(config(port, stub_key, tmp))
+    (tmp / "daemon.toml").write_text(config(port, daemon_key, tmp))
+    stub = await asyncio.create_subprocess_exec(
+        sys.executable, "-m", "sitl_stub", "--config", str(tmp / "stub.toml"),
+        "--truth-log", str(tmp / "truth.jsonl"), stderr=asyncio.subprocess.PIPE)
+    procs = [stub]
+    try:
+        assert stub.stderr is not None
+        line = await asyncio.wait_for(stub.stderr.readline(), 15.0)
+        assert line.startswith(b"vehicle 1 "), line
+        daemon = await asyncio.create_subprocess_exec(
+            sys.executable, "-m", "companion", "run", "--config", str(tmp / "daemon.toml"),
+            stderr=asyncio.subprocess.PIPE)
+        procs.append(daemon)
+        if until_exit_s is None:
+            await asyncio.sleep(run_for_s)
+            daemon.terminate()
+            timeout = 5.0
+        else:
+            timeout = until_exit_s
+        _, err = await asyncio.wait_for(daemon.communicate(), timeout)
+        assert daemon.returncode is not None
+        return daemon.returncode, err.decode()
+    finally:
+        for p in procs:
+            if p.returncode is None:
+                p.terminate()
+                try:
+                    await asyncio.wait_for(p.wait(), 5.0)
+                except TimeoutError:
+                    p.kill()
+                    await p.wait()
+
+
+async def test_right_key_takes_off_and_flies(tmp_path: Path) -> None:
+    key = key_file(tmp_path / "key")
+    rc, err = await run_pair(tmp_path, key, key, until_exit_s=45.0)
+    assert rc == 0, err[-2000:]
+    m = STOPPED.search(err)
+    assert m is not None, err[-2000:]
+    assert int(m.group(3)) == 0  # bad_sig: every stub frame verified
+    assert "Traceback" not in err
+    track = read_truth_log(tmp_path / "truth.jsonl")[1]
+    assert track.armed.any()
+    assert track.enu[:, 2].max() > 8.0  # took off
+    assert math.dist(track.enu[-1, :2], (0.0, GOAL_N)) < 5.0  # flew to the goal
+
+
+async def test_wrong_key_on_the_daemon_never_flies_and_is_counted(tmp_path: Path) -> None:
+    rc, err = await run_pair(tmp_path, key_file(tmp_path / "wrong"), key_file(tmp_path / "key"),
+                             until_exit_s=None, run_for_s=6.0)  # readiness is 2 s
+    assert rc == 0, err[-2000:]
+    m = STOPPED.search(err)
+    assert m is not None, err[-2000:]
+    assert int(m.group(3)) > 0  # bad_sig
+    wrong = re.search(r"sig_wrong_key=(\d+)", err)
+    assert wrong is not None and int(wrong.group(1)) > 10, err[-2000:]  # 10 Hz telemetry
+    track = read_truth_log(tmp_path / "truth.jsonl")[1]
+    assert track.t[-1] > 5.0
+    assert not track.armed.any()
+    assert np.abs(track.enu - track.enu[0]).max() < 1e-6
+
+
+# --- replay through a recording relay --------------------------------------------------------
+
+
+class Relay:
+    """client <-> relay <-> stub over UDP; records every client datagram; can replay them."""
+
+    def __init__(self, stub_port: int) -> None:
+        self.stub = ("127.0.0.1", stub_port)
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 0))
+        self.sock.settimeout(0.1)
+        self.addr = self.sock.getsockname()
+        self.client: tuple[str, int] | None = None
+        self.recorded: list[bytes] = []
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            try:
+                data, addr = self.sock.recvfrom(65536)
+            except TimeoutError:
+                continue
+            except OSError:
+                return
+            if addr == self.stub:
+                if self.client is not None:
+                    self.sock.sendto(data, self.client)
+            else:
+                self.client = addr
+                self.recorded.append(data)
+                self.sock.sendto(data, self.stub)
+
+    def replay(self, datagrams: list[bytes]) -> None:
+        """Send recorded datagrams to the stub again, from the relay's own address."""
+        for d in datagrams:
+            self.sock.sendto(d, self.stub)
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(2.0)
+        self.sock.close()
+
+
+class _Out:
+    def __init__(self, sock: socket.socket, to: tuple[str, int]) -> None:
+        self.sock, self.to = sock, to
+
+    def write(self, buf: bytes) -> None:
+        self.sock.sendto(bytes(buf), self.to)
+
+
+class Client:
+    """A legitimate signed ground station: pymavlink's MAVLink with the key, via the relay."""
+
+    def __init__(self, key: bytes, relay: tuple[str, int]) -> None:
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 0))
+        self.sock.settimeout(0.05)
+        self.mav = mavlink.MAVLink(_Out(self.sock, relay), srcSystem=255, srcComponent=190)
+        s = self.mav.signing
+        s.secret_key = key
+        s.sign_outgoing = True
+        s.link_id = 1
+        s.timestamp = int((time.time() - SIGNING_EPOCH_UNIX_S) * 1e5)
+        self.armed: bool | None = None
+        self.heartbeats = 0
+
+    def poll(self, seconds: float) -> None:
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            try:
+                data = self.sock.recv(65536)
+            except TimeoutError:
+                continue
+            for m in self.mav.parse_buffer(data) or []:
+                if m.get_type() == "HEARTBEAT" and m.get_srcSystem() == 1:
+                    self.heartbeats += 1
+                    self.armed = bool(m.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+
+    def arm(self, on: bool) -> None:
+        self.mav.command_long_send(1, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0,
+                                   1.0 if on else 0.0, 0, 0, 0, 0, 0, 0)
+
+    def guided(self) -> None:
+        self.mav.command_long_send(1, 1, mavlink.MAV_CMD_DO_SET_MODE, 0,
+                                   mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 4, 0, 0, 0, 0, 0)
+
+    def until_armed(self, on: bool, timeout_s: float, send: bool = True) -> bool:
+        end = time.monotonic() + timeout_s
+        while time.monotonic() < end:
+            if send:
+                self.arm(on)
+            self.poll(0.3)
+            if self.armed is on:
+                return True
+        return False
+
+
+def arm_commands(datagrams: list[bytes]) -> list[bytes]:
+    """The recorded datagrams that carry COMMAND_LONG arm (param1 = 1)."""
+    parser = mavlink.MAVLink(None)
+    out = []
+    for d in datagrams:
+        for m in parser.parse_buffer(d) or []:
+            if (m.get_type() == "COMMAND_LONG"
+                    and m.command == mavlink.MAV_CMD_COMPONENT_ARM_DISARM and m.param1 == 1.0):
+                assert m.get_msgbuf()[2] & 1  # MAVLINK_IFLAG_SIGNED
+                out.append(d)
+    return out
+
+
+def edges(t: Any, armed: Any) -> tuple[list[float], list[float]]:
+    """Times of the arm (rising) and disarm (falling) edges of a truth track."""
+    a = np.asarray(armed, dtype=bool).astype(int)
+    d = np.diff(a)
+    return t[1:][d > 0].tolist(), t[1:][d < 0].tolist()
+
+
+def test_replayed_arm_through_a_relay_is_refused(tmp_path: Path) -> None:
+    key = key_file(tmp_path / "key")
+    port = free_udp_ports(1)[0]
+    truth = tmp_path / "truth.jsonl"
+    with StubProcess(["--vehicles", "1", "--base-port", str(port),
+                      "--signing-key-file", str(key), "--position-estimate-s", "1.0",
+                      "--takeoff-ready-s", "2.0", "--truth-log", str(truth)]) as stub:
+        relay = Relay(port)
+        try:
+            c = Client(key.read_bytes(), relay.addr)
+            c.mav.heartbeat_send(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+            c.poll(0.5)
+            assert c.heartbeats > 0 and c.armed is False  # signed telemetry, verified
+            c.guided()
+            assert c.until_armed(True, 10.0)  # refused until the position estimate (1 s)
+            assert c.until_armed(False, 5.0)
+            replays = arm_commands(relay.recorded)
+            assert replays
+            for _ in range(3):  # the captured arm commands, replayed three times over 3 s
+                relay.replay(replays)
+                seen = c.heartbeats
+                c.poll(1.3)
+                assert c.heartbeats > seen  # the stub still talks to the relay: state is fresh
+                assert c.armed is False
+            assert c.until_armed(True, 5.0)  # a freshly signed arm is still obeyed
+        finally:
+            relay.close()
+        assert stub.stop() == 0
+    track = read_truth_log(truth)[1]
+    assert not track.armed[0]
+    up, down = edges(track.t, track.armed)
+    # Armed by the first command, disarmed, and armed again only by the fresh command after
+    # the three replays (>= 3.9 s later), not by a replayed one.
+    assert len(up) == 2 and len(down) == 1, (up, down)
+    assert up[0] < down[0] and up[1] - down[0] > 3.5, (up, down)
