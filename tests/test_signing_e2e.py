@@ -6,12 +6,14 @@
   stub's frames as ``sig_wrong_key`` (its final ``stopped:`` STATUS line on SIGTERM);
 - replay, stub side: a legitimate signed sender (pymavlink ``MAVLink`` with the key) arms the
   vehicle through a recording UDP relay owned by the test, then disarms it; the recorded arm
-  datagrams are replayed through the same relay and the vehicle stays disarmed, while a
-  freshly signed arm right after re-arms it. The stub exposes its rejection counters only
-  in-process (``Vehicle.counters``), so it is judged by behaviour (HEARTBEAT and truth log).
-  The daemon-side variant (replaying captured stub telemetry to the daemon) is covered by
-  ``tests/test_signing_core.py`` in the core; as a process test it would need the replay to
-  come from the stub's own address, which a test cannot forge without raw sockets.
+  datagrams are replayed through the same relay (and once from another address) and the
+  vehicle stays disarmed, while a freshly signed arm right after re-arms it. The stub exposes
+  its rejection counters only in-process (``Vehicle.counters``), so it is judged by
+  behaviour (HEARTBEAT and truth log). Without signing on both ends the same replay re-arms
+  the vehicle and this test fails (checked by hand once).
+- replay, daemon side: the daemon talks to the stub through a relay that records the stub's
+  signed telemetry; 3 s of it replayed to the daemon from the relay (the address the daemon
+  hears the vehicle from) is refused as ``sig_replayed``, one per replayed frame it reads.
 
 A key file with mode 0644 (exit 78, one line, no traceback) is in test_config_run.py and
 test_daemon_service.py.
@@ -28,7 +30,7 @@ import sys
 import threading
 import time
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import pytest
@@ -291,6 +293,13 @@ def test_replayed_arm_through_a_relay_is_refused(tmp_path: Path) -> None:
                 c.poll(1.3)
                 assert c.heartbeats > seen  # the stub still talks to the relay: state is fresh
                 assert c.armed is False
+            # And from a new address: the stub keeps one codec per link (a MAVLink channel),
+            # not per sender, so its replay window is the same (it now answers that address,
+            # so this round is judged on the truth log only).
+            with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as other:
+                for d in replays:
+                    other.sendto(d, ("127.0.0.1", port))
+                time.sleep(1.3)
             assert c.until_armed(True, 5.0)  # a freshly signed arm is still obeyed
         finally:
             relay.close()
@@ -299,6 +308,79 @@ def test_replayed_arm_through_a_relay_is_refused(tmp_path: Path) -> None:
     assert not track.armed[0]
     up, down = edges(track.t, track.armed)
     # Armed by the first command, disarmed, and armed again only by the fresh command after
-    # the three replays (>= 3.9 s later), not by a replayed one.
+    # the four replay rounds (>= 5.2 s later), not by a replayed one.
     assert len(up) == 2 and len(down) == 1, (up, down)
-    assert up[0] < down[0] and up[1] - down[0] > 3.5, (up, down)
+    assert up[0] < down[0] and up[1] - down[0] > 5.0, (up, down)
+
+
+class TelemetryRelay(asyncio.DatagramProtocol):
+    """daemon <-> relay <-> stub; records each stub datagram with its arrival time."""
+
+    def __init__(self, stub_addr: tuple[str, int]) -> None:
+        self.stub = stub_addr
+        self.daemon: tuple[str, int] | None = None
+        self.captured: list[tuple[float, bytes]] = []
+        self.transport: asyncio.DatagramTransport | None = None
+
+    def connection_made(self, transport: asyncio.BaseTransport) -> None:
+        self.transport = cast(asyncio.DatagramTransport, transport)
+
+    def datagram_received(self, data: bytes, addr: tuple[str, int]) -> None:
+        assert self.transport is not None
+        if addr == self.stub:
+            self.captured.append((time.monotonic(), data))
+            if self.daemon is not None:
+                self.transport.sendto(data, self.daemon)
+        else:
+            self.daemon = addr
+            self.transport.sendto(data, self.stub)
+
+
+async def test_replayed_telemetry_to_the_daemon_is_refused(tmp_path: Path) -> None:
+    key = key_file(tmp_path / "key")
+    relay_port, stub_port = free_udp_ports(2)
+    (tmp_path / "stub.toml").write_text(config(stub_port, key, tmp_path))
+    (tmp_path / "daemon.toml").write_text(config(relay_port, key, tmp_path))
+    loop = asyncio.get_running_loop()
+    transport, relay = await loop.create_datagram_endpoint(
+        lambda: TelemetryRelay(("127.0.0.1", stub_port)), local_addr=("127.0.0.1", relay_port))
+    procs: list[asyncio.subprocess.Process] = []
+    try:
+        stub = await asyncio.create_subprocess_exec(
+            sys.executable, "-m", "sitl_stub", "--config", str(tmp_path / "stub.toml"),
+            stderr=asyncio.subprocess.PIPE)
+        procs.append(stub)
+        assert stub.stderr is not None
+        line = await asyncio.wait_for(stub.stderr.readline(), 15.0)
+        assert line.startswith(b"vehicle 1 "), line
+        daemon = await asyncio.create_subprocess_exec(
+            sys.executable, "-m", "companion", "run", "--config", str(tmp_path / "daemon.toml"),
+            stderr=asyncio.subprocess.PIPE)
+        procs.append(daemon)
+        await asyncio.sleep(4.0)
+        assert relay.daemon is not None and relay.captured
+        t0 = relay.captured[0][0]
+        old = [d for t, d in relay.captured if t - t0 < 3.0]
+        for d in old:  # from the relay's own socket: the address the daemon knows the stub by
+            transport.sendto(d, relay.daemon)
+            await asyncio.sleep(0.002)
+        await asyncio.sleep(1.0)
+        daemon.terminate()
+        _, err_b = await asyncio.wait_for(daemon.communicate(), 10.0)
+        assert daemon.returncode == 0
+    finally:
+        for p in procs:
+            if p.returncode is None:
+                p.kill()
+                await p.wait()
+        transport.close()
+    err = err_b.decode()
+    parser = mavlink.MAVLink(None)
+    parser.signing.secret_key = key.read_bytes()
+    gpi = sum(m.get_type() == "GLOBAL_POSITION_INT"
+              for d in old for m in parser.parse_buffer(d) or [])
+    assert gpi > 20  # 10 Hz for ~3 s
+    replayed = re.search(r"stopped: .*sig_replayed=(\d+)", err)
+    assert replayed is not None, err[-2000:]
+    assert int(replayed.group(1)) >= gpi
+    assert "sig_wrong_key" not in err and "Traceback" not in err
