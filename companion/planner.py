@@ -192,16 +192,14 @@ def obstacle_repulsion_magnitude(
     """|f_o| of [8] at centre distance d from obstacles of radius r_o; capped, finite."""
     t = cfg.obstacle_warning_band_m
     k = cfg.obstacle_repulsion_gain_m4ps
-    out = np.zeros_like(d)
     if cfg.obstacle_form == "clearance":
         # c = d - r_o: f = k (1/c - 1/t) / c^2, infinite as c -> 0 (the default, see spec).
         c = d - r_o
-        ring = (c > 0.0) & (c <= t)
         cc = np.maximum(c, _EPS)
-        val = k * (1.0 / cc - 1.0 / t) / (cc * cc)
-        out[ring] = np.minimum(val[ring], cfg.max_repulsion_mps)
-        out[c <= 0.0] = cfg.max_repulsion_mps
+        val = np.minimum(k * (1.0 / cc - 1.0 / t) / (cc * cc), cfg.max_repulsion_mps)
+        out: FloatArray = np.where(c > t, 0.0, np.where(c <= 0.0, cfg.max_repulsion_mps, val))
     else:
+        out = np.zeros_like(d)
         # As printed: rho = r_o + t, f = k (1/d - 1/rho) / d^2, finite at the danger edge.
         rho = r_o + t
         ring = d <= rho
@@ -274,6 +272,9 @@ def _unit_or_spread(delta: FloatArray, dist: FloatArray, ids: IntArray) -> Float
     return unit
 
 
+_Constraint = tuple[IntArray, FloatArray, FloatArray]  # rows, unit normal to me, allowed m/s
+
+
 @dataclass(frozen=True)
 class _Pairs:
     """This tick's neighbour pairs (rows a, b), unit vectors b -> a, and who yields."""
@@ -285,6 +286,7 @@ class _Pairs:
     r: FloatArray
     a_yields: BoolArray
     b_yields: BoolArray
+    closing: FloatArray  # closing speed along unit (m/s, >= 0)
 
 
 class Planner:
@@ -297,7 +299,7 @@ class Planner:
         self._mem = _Memory()
         self._t = 0.0
         self._pairs: _Pairs | None = None
-        self._obs_pairs: tuple[IntArray, IntArray, FloatArray] | None = None
+        self._obs_pairs: tuple[IntArray, IntArray, FloatArray, FloatArray] | None = None
 
     def reconfigure(self, cfg: PlannerConfig, obstacles: Obstacles) -> None:
         """Swap gains and obstacles (SIGHUP) keeping per-vehicle memory."""
@@ -377,8 +379,9 @@ class Planner:
 
         f_a = attraction(cfg, p, g)
         tree = _tree(p) if n else None
+        vel_h = np.ascontiguousarray(vel[:, :2])
         f_u, yielding, uav_best = self._uav_forces(
-            tree, p, ids, travelled, active, extra, vel[:, :2], d_goal, arrived
+            tree, p, ids, travelled, active, extra, vel_h, d_goal, arrived
         )
         f_o, obs_best, obs_best_mag = self._obstacle_forces(tree, p)
         if cfg.obstacle_priority and self.obstacles.m:
@@ -400,7 +403,7 @@ class Planner:
             )
 
         repelled = (_norm(f_u) + _norm(f_o)) > 0.0
-        limit = self._speed_limits(p, vel[:, :2], active, obs_best) if cfg.safety_filter else None
+        limit = self._speed_limits(vel_h, active) if cfg.safety_filter else None
         v_h = self._shape(f, d_goal, mem.prev_cmd[:, :2], vel[:, :2], mem.had_cmd, dt_s, repelled,
                           limit)
         v_h[arrived] = self._brake(mem.prev_cmd[arrived, :2], dt_s)
@@ -476,12 +479,13 @@ class Planner:
         # Tight: too close already, or the closest approach at current velocities is inside
         # r_u and too soon for one UAV to clear alone.
         tight = d < cfg.mutual_yield_distance_m
-        if vel is not None and cfg.mutual_yield_time_s > 0.0:
-            dv = vel[a] - vel[b]
-            vv = np.einsum("ij,ij->i", dv, dv)
-            t_cpa = -np.einsum("ij,ij->i", delta, dv) / np.maximum(vv, _EPS)
-            miss = _norm(delta + dv * np.clip(t_cpa, 0.0, None)[:, None])
-            tight |= (t_cpa > 0.0) & (t_cpa < cfg.mutual_yield_time_s) & (miss < r)
+        vel = np.zeros((n, 2)) if vel is None else vel
+        dv = vel[a] - vel[b]
+        vv = np.einsum("ij,ij->i", dv, dv)
+        t_cpa = -np.einsum("ij,ij->i", delta, dv) / np.maximum(vv, _EPS)
+        miss = delta + dv * np.clip(t_cpa, 0.0, PREDICT_HORIZON_S)[:, None]
+        if cfg.mutual_yield_time_s > 0.0:
+            tight |= (t_cpa > 0.0) & (t_cpa < cfg.mutual_yield_time_s) & (_norm(miss) < r)
 
         # Algorithm 1: the UAV with the shorter travelled distance yields; ties (within
         # yield_tie_m) go to the lower system id; a vehicle that cannot act never yields.
@@ -522,20 +526,19 @@ class Planner:
                 fade_ab, fade_ba = fade[a], fade[b]
             mag_a = np.where(tight, mag, mag * fade_ab)
             mag_b = np.where(tight, mag, mag * fade_ba)
-        self._pairs = _Pairs(a, b, unit, d, r, a_yields, b_yields)
-        push_a, push_b = unit, -unit
-        if cfg.predictive_repulsion and vel is not None:
+        closing = np.maximum(-np.einsum("ij,ij->i", dv, unit), 0.0)
+        self._pairs = _Pairs(a, b, unit, d, r, a_yields, b_yields, closing)
+        push_a = unit
+        if cfg.predictive_repulsion:
             # Algorithm 1's choice passes behind the other; when both yield, the other is
             # pushed the opposite way (ahead), so the two never both brake into an orbit.
-            behind_a = self._predictive_direction(delta, unit, vel[a], vel[b])
-            behind_b = self._predictive_direction(-delta, -unit, vel[b], vel[a])
-            push_a = np.where(a_first[:, None], behind_a, -behind_b)
-            push_b = np.where(a_first[:, None], -behind_a, behind_b)
             # Once tight, the quickest separation is straight apart.
-            push_a = np.where(tight[:, None], unit, push_a)
-            push_b = np.where(tight[:, None], -unit, push_b)
+            passer = np.where(a_first, 1.0, -1.0)
+            v_other = vel[np.where(a_first, b, a)]
+            behind = self._predictive_direction(unit, dv, vv, t_cpa, miss, passer, v_other)
+            push_a = np.where(tight[:, None], unit, passer[:, None] * behind)
         fa = push_a * (mag_a * a_yields)[:, None]
-        fb = push_b * (mag_b * b_yields)[:, None]
+        fb = -push_a * (mag_b * b_yields)[:, None]
         for k in range(2):
             f[:, k] = np.bincount(a, weights=fa[:, k], minlength=n) + np.bincount(
                 b, weights=fb[:, k], minlength=n
@@ -550,32 +553,35 @@ class Planner:
         return f, yielding, best
 
     def _predictive_direction(
-        self, delta: FloatArray, unit: FloatArray, va: FloatArray, vb: FloatArray
+        self,
+        unit: FloatArray,
+        dv: FloatArray,
+        vv: FloatArray,
+        t_cpa: FloatArray,
+        miss: FloatArray,
+        passer: FloatArray,
+        v_other: FloatArray,
     ) -> FloatArray:
-        """Direction b -> a of the separation at the predicted closest approach (not now).
+        """Push direction for the passer of each pair: the predicted miss at closest approach.
 
         A yielder pushed along the line between the pair now is herded along by a crossing
         neighbour; pushed along the predicted miss vector it opens the miss instead, and on
         an exact collision course it passes behind the other (or to the right, head-on).
+        ``passer`` is +1 where row a passes (b -> a frame) and -1 where row b does.
         """
-        cfg = self.cfg
-        dv = va - vb
-        vv = np.einsum("ij,ij->i", dv, dv)
-        t = -np.einsum("ij,ij->i", delta, dv) / np.maximum(vv, _EPS)
-        closing = (t > 0.0) & (vv > PREDICT_MIN_REL_SPEED_MPS**2)
+        closing = (t_cpa > 0.0) & (vv > PREDICT_MIN_REL_SPEED_MPS**2)
         if not np.any(closing):
-            return unit
-        t = np.clip(t, 0.0, PREDICT_HORIZON_S)
-        miss = delta + dv * t[:, None]
-        rel = dv / np.sqrt(np.maximum(vv, _EPS))[:, None]
-        right = np.stack([rel[:, 1], -rel[:, 0]], axis=-1)  # right of a's motion relative to b
-        # Pass behind b: of the two perpendiculars take the one against b's velocity; b, if it
-        # yields too, gets the opposite push and passes ahead. Head-on (no preference) both
-        # go to their right.
-        behind = -np.einsum("ij,ij->i", right, vb)
+            out: FloatArray = passer[:, None] * unit
+            return out
+        s = passer[:, None]
+        rel = s * dv / np.sqrt(np.maximum(vv, _EPS))[:, None]
+        right = np.stack([rel[:, 1], -rel[:, 0]], axis=-1)  # right of the passer's relative motion
+        # Of the two perpendiculars take the one against the other's velocity (behind it).
+        behind = -np.einsum("ij,ij->i", right, v_other)
         side = np.where(np.abs(behind) > 1e-6, np.sign(behind), 1.0)[:, None] * right
-        blend = miss + side * cfg.danger_radius_m
-        out = np.where(closing[:, None], blend / np.maximum(_norm(blend), _EPS)[:, None], unit)
+        blend = s * miss + side * self.cfg.danger_radius_m
+        out = np.where(closing[:, None], blend / np.maximum(_norm(blend), _EPS)[:, None],
+                       s * unit)
         return out
 
     def _obstacle_forces(
@@ -604,7 +610,7 @@ class Planner:
         for c in range(2):
             f[:, c] = np.bincount(i, weights=fv[:, c], minlength=n)
         best, best_mag = _argmax_per_row(i, k, mag, n)
-        self._obs_pairs = (i, k, d)
+        self._obs_pairs = (i, k, d, unit)
         return f, best, best_mag
 
     # -- Algorithm 2 ------------------------------------------------------------------------
@@ -706,7 +712,7 @@ class Planner:
         had_cmd: BoolArray,
         dt_s: float,
         repelled: BoolArray,
-        limit: tuple[FloatArray, FloatArray] | None = None,
+        limit: list[_Constraint] | None = None,
     ) -> FloatArray:
         """Speed clamp, turn-rate limit phi*dt, then acceleration limit a*dt (spec, 1-4)."""
         cfg = self.cfg
@@ -733,7 +739,7 @@ class Planner:
         s_des = np.clip(proj, lo, cfg.max_speed_mps)
         hv = np.stack([np.cos(h), np.sin(h)], axis=-1)
         if limit is not None:
-            s_des = np.minimum(s_des, self._speed_cap(hv, *limit))
+            s_des = np.minimum(s_des, self._speed_cap(hv, limit))
         cand = hv * s_des[:, None]
         dv = cand - base
         ndv = _norm(dv)
@@ -742,34 +748,25 @@ class Planner:
         # Only a measured start above v_max can leave the ball; the bound is absolute.
         return _cap(out, cfg.max_speed_mps)
 
-    def _speed_limits(
-        self, p: FloatArray, vel: FloatArray, active: BoolArray, obs_best: IntArray
-    ) -> tuple[FloatArray, FloatArray]:
+    def _speed_limits(self, vel: FloatArray, active: BoolArray) -> list[_Constraint]:
         """Constraints (rows, normal, allowance) of the stopping-distance safety filter."""
         cfg = self.cfg
         dec = cfg.safety_decel_mps2
-        rows: list[IntArray] = []
-        normals: list[FloatArray] = []
-        allow: list[FloatArray] = []
+        out: list[_Constraint] = []
         if self._obs_pairs is not None:
             # Every obstacle in range, not only the strongest: a UAV squeezed between two
             # obstacles must not be let into the second.
-            i, k, d = self._obs_pairs
+            i, k, d, nrm_o = self._obs_pairs
             keep = active[i]
-            i, k, d = i[keep], k[keep], d[keep]
-            delta = p[i] - self.obstacles.centers[k]
-            nrm_o = _unit_or_spread(delta, d, k)
+            i, k, d, nrm_o = i[keep], k[keep], d[keep], nrm_o[keep]
             # The vehicle lags its command: what it will still fly towards the hazard before
             # it answers comes off the gap.
             lag = np.maximum(-np.einsum("ij,ij->i", vel[i], nrm_o), 0.0) * cfg.safety_lag_s
             clearance = d - self.obstacles.radii[k] - cfg.safety_margin_m - lag
-            rows.append(i)
-            normals.append(nrm_o)
-            allow.append(np.sqrt(2.0 * dec * np.maximum(clearance, 0.0)))
+            out.append((i, nrm_o, np.sqrt(2.0 * dec * np.maximum(clearance, 0.0))))
         pr = self._pairs
         if pr is not None and pr.a.size:
-            closing = np.maximum(-np.einsum("ij,ij->i", vel[pr.a] - vel[pr.b], pr.unit), 0.0)
-            gap = pr.d - pr.r - cfg.safety_margin_m - closing * cfg.safety_lag_s
+            gap = pr.d - pr.r - cfg.safety_margin_m - pr.closing * cfg.safety_lag_s
             room = np.sqrt(2.0 * dec * np.maximum(gap, 0.0))
             sides: tuple[tuple[IntArray, IntArray, float, BoolArray], ...] = (
                 (pr.a, pr.b, 1.0, pr.a_yields),
@@ -782,26 +779,17 @@ class Planner:
                 # when both yield each takes half of the room.
                 share = np.where((pr.a_yields & pr.b_yields)[sel], 0.5, 1.0)
                 other_in = np.einsum("ij,ij->i", vel[other[sel]], nrm)
-                rows.append(me[sel])
-                normals.append(nrm)
-                allow.append(np.maximum(room[sel] * share - np.maximum(other_in, 0.0), 0.0))
-        if not rows:
-            return np.zeros(0), np.zeros((0, 3))
-        r = np.concatenate(rows)
-        packed = np.concatenate([np.concatenate(normals), np.concatenate(allow)[:, None]], axis=1)
-        return r.astype(np.float64), packed
+                out.append((me[sel], nrm,
+                            np.maximum(room[sel] * share - np.maximum(other_in, 0.0), 0.0)))
+        return out
 
-    def _speed_cap(self, heading: FloatArray, rows_f: FloatArray, packed: FloatArray) -> FloatArray:
+    def _speed_cap(self, heading: FloatArray, constraints: list[_Constraint]) -> FloatArray:
         """Largest speed along ``heading`` keeping every approach within its stopping distance."""
-        n = heading.shape[0]
-        cap = np.full(n, np.inf)
-        if rows_f.size == 0:
-            return cap
-        rows = rows_f.astype(np.int64)
-        nrm, allow = packed[:, :2], packed[:, 2]
-        inward = -np.einsum("ij,ij->i", heading[rows], nrm)  # speed fraction towards the hazard
-        closing = inward > 1e-6
-        np.minimum.at(cap, rows[closing], allow[closing] / inward[closing])
+        cap = np.full(heading.shape[0], np.inf)
+        for rows, nrm, allow in constraints:
+            inward = -np.einsum("ij,ij->i", heading[rows], nrm)  # speed fraction towards it
+            closing = inward > 1e-6
+            np.minimum.at(cap, rows[closing], allow[closing] / inward[closing])
         return cap
 
     def _brake(self, prev: FloatArray, dt_s: float) -> FloatArray:
