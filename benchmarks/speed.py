@@ -99,6 +99,9 @@ def tick_times(sizes: list[int], ticks: int) -> tuple[dict[str, float], dict[str
 # -- MAVLink ---------------------------------------------------------------------------------
 
 
+DATAGRAM_BYTES = 1200  # a telemetry datagram's size on the link
+
+
 def _pymavlink() -> Any:
     return importlib.import_module("pymavlink.dialects.v20.common")
 
@@ -128,7 +131,7 @@ def _rate(fn: Callable[[], int], repeat: int = 3) -> float:
 
 
 def _ours() -> Any | None:
-    """The project's link-layer codec module when it exists (branch ``daemon``), else None."""
+    """The project's link-layer codec module (``companion.mavlink``), or None if absent."""
     try:
         return importlib.import_module("companion.mavlink")
     except ImportError:
@@ -166,23 +169,23 @@ def mavlink_throughput(count: int = MAV_MESSAGES) -> dict[str, Any]:
     ours = _ours()
     if ours is None:
         return out
-    try:
-        # Assumed sans-IO API: Codec(system_id, component_id); feed(bytes) -> decoded messages;
-        # velocity_setpoint(target_system, target_component, time_boot_ms, v_ned) -> bytes.
-        codec_cls = ours.Codec
+    peer_cls = ours.MavlinkPeer  # the daemon's sans-IO codec: frame splitter + pymavlink
 
-        def our_decode() -> int:
-            return len(codec_cls(255, 190).feed(data))
+    # Fed as datagrams (the splitter caps what it buffers); every frame here is one the daemon
+    # wants, so none is skipped by the header peek.
+    chunks = [data[i : i + DATAGRAM_BYTES] for i in range(0, len(data), DATAGRAM_BYTES)]
 
-        def our_encode() -> int:
-            c = codec_cls(255, 190)
-            for k in range(count):
-                c.velocity_setpoint(1 + k % 10, 1, k, (5.0, -2.0, 0.0))
-            return count
+    def our_decode() -> int:
+        peer = peer_cls(255, 190)
+        return sum(len(peer.receive(c)) for c in chunks)
 
-        dec, enc = _rate(our_decode), _rate(our_encode)
-    except (AttributeError, TypeError):
-        return out  # the module exists but not (yet) with the assumed API
+    def our_encode() -> int:
+        c = peer_cls(255, 190)
+        for k in range(count):
+            c.velocity_setpoint(1 + k % 10, 1, k, (5.0, -2.0, 0.0))
+        return count
+
+    dec, enc = _rate(our_decode), _rate(our_encode)
     out["ours_decode_msgs_per_s"] = dec
     out["ours_encode_msgs_per_s"] = enc
     # Overhead = our time per message over pymavlink's (1.0: no overhead).
