@@ -6,6 +6,7 @@ Run: ``.venv/bin/python -m benchmarks.bench_planner [--sizes 10,100,1000,5000] [
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import platform
@@ -45,10 +46,10 @@ def make_fleet(n: int, seed: int = 1) -> tuple[FleetInput, Obstacles]:
     return fleet, obstacles
 
 
-def time_planner(n: int, ticks: int) -> float:
+def time_planner(n: int, ticks: int, cfg: PlannerConfig | None = None) -> float:
     """Median wall time of one Planner.step in milliseconds."""
     fleet, obstacles = make_fleet(n)
-    planner = Planner(PlannerConfig(), obstacles)
+    planner = Planner(cfg or PlannerConfig(), obstacles)
     samples = []
     for k in range(WARMUP_TICKS + ticks):
         t0 = time.perf_counter()
@@ -65,9 +66,14 @@ def main() -> None:
     ap.add_argument("--sizes", default="10,100,1000,5000")
     ap.add_argument("--ticks", type=int, default=50)
     ap.add_argument("--json", action="store_true")
+    ap.add_argument("--without-safety", action="store_true",
+                    help="safety_filter and predictive_repulsion off (what they cost)")
     args = ap.parse_args()
     sizes = [int(s) for s in args.sizes.split(",")]
-    results = {str(n): round(time_planner(n, args.ticks), 3) for n in sizes}
+    cfg = PlannerConfig()
+    if args.without_safety:
+        cfg = dataclasses.replace(cfg, safety_filter=False, predictive_repulsion=False)
+    results = {str(n): round(time_planner(n, args.ticks, cfg), 3) for n in sizes}
     if args.json:
         print(json.dumps({"planner_tick_ms": results}))
         return
