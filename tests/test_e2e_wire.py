@@ -17,14 +17,16 @@ from collections import defaultdict
 from collections.abc import Iterator
 from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
-from typing import Any, cast
+from typing import Any
 
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from companion.config import GeoPoint
+from companion.daemon import STOP_BRAKE_REPEATS
 from companion.flightlog import read_flight_log
 from tests.stub_process import free_udp_ports
+from tests.udp_relay import UdpRelay
 
 pytestmark = pytest.mark.integration
 
@@ -70,36 +72,13 @@ goal = {{ east_m = {e}, north_m = {n}, up_m = 10.0 }}
     return text
 
 
-class Relay(asyncio.DatagramProtocol):
-    """daemon <-> relay <-> stub; records each daemon datagram with its arrival time."""
-
-    def __init__(self, stub_addr: tuple[str, int]) -> None:
-        self.stub = stub_addr
-        self.daemon: tuple[str, int] | None = None
-        self.captured: list[tuple[float, bytes]] = []
-        self.transport: asyncio.DatagramTransport | None = None
-
-    def connection_made(self, transport: asyncio.BaseTransport) -> None:
-        self.transport = cast(asyncio.DatagramTransport, transport)
-
-    def datagram_received(self, data: bytes, addr: tuple[str, int]) -> None:
-        assert self.transport is not None
-        if addr[1] == self.stub[1]:
-            if self.daemon is not None:
-                self.transport.sendto(data, self.daemon)
-        else:
-            self.daemon = addr
-            self.captured.append((asyncio.get_running_loop().time(), data))
-            self.transport.sendto(data, self.stub)
-
-
 async def fly(mask: str, tmp: Path) -> tuple[list[tuple[float, Any]], list[bytes]]:
     relay_port, stub_port = free_udp_ports(2)
     (tmp / "stub.toml").write_text(config(stub_port, mask, tmp))
     (tmp / "daemon.toml").write_text(config(relay_port, mask, tmp))
     loop = asyncio.get_running_loop()
     transport, relay = await loop.create_datagram_endpoint(
-        lambda: Relay(("127.0.0.1", stub_port)), local_addr=("127.0.0.1", relay_port))
+        lambda: UdpRelay(("127.0.0.1", stub_port)), local_addr=("127.0.0.1", relay_port))
     procs: list[asyncio.subprocess.Process] = []
     daemon_log = (tmp / "daemon.log").open("wb")
     try:
@@ -126,7 +105,7 @@ async def fly(mask: str, tmp: Path) -> tuple[list[tuple[float, Any]], list[bytes
     parser = mavlink.MAVLink(None)  # pymavlink's own parser; a bad CRC raises
     msgs: list[tuple[float, Any]] = []
     raw: list[bytes] = []
-    for t, data in relay.captured:
+    for t, data in relay.to_stub:
         raw.append(data)
         for m in parser.parse_buffer(data) or []:
             msgs.append((t, m))
@@ -201,7 +180,9 @@ def test_setpoints_as_arducopter_and_px4_read_them(
                     cmd[(int(v["sysid"]), int(float(r["t"]) * 1000.0))] = v["cmd"]
     matched = 0
     for sysid, rows in sp.items():
-        for _, m in rows:
+        # The stop's brake setpoints are not in the flight log's steps (and the first one can
+        # share a millisecond with the last tick): leave them out of the match.
+        for _, m in rows[:-STOP_BRAKE_REPEATS]:
             # The log's t is rounded to 0.1 ms, time_boot_ms truncated to 1 ms.
             c = next((cmd[k] for dt in (0, -1, 1) if (k := (sysid, m.time_boot_ms + dt)) in cmd),
                      None)
@@ -210,4 +191,4 @@ def test_setpoints_as_arducopter_and_px4_read_them(
             matched += 1
             e, n, u = c
             assert (m.vx, m.vy, m.vz) == pytest.approx((n, e, -u), abs=1e-3)
-    assert matched > 0.8 * sum(len(r) for r in sp.values())
+    assert matched > 0.8 * sum(len(r) - STOP_BRAKE_REPEATS for r in sp.values())

@@ -30,7 +30,7 @@ import sys
 import threading
 import time
 from pathlib import Path
-from typing import Any, cast
+from typing import Any
 
 import numpy as np
 import pytest
@@ -38,6 +38,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from sitl_stub.truth import read_truth_log
 from tests.stub_process import StubProcess, free_udp_ports
+from tests.udp_relay import UdpRelay
 
 pytestmark = pytest.mark.integration
 
@@ -313,29 +314,6 @@ def test_replayed_arm_through_a_relay_is_refused(tmp_path: Path) -> None:
     assert up[0] < down[0] and up[1] - down[0] > 5.0, (up, down)
 
 
-class TelemetryRelay(asyncio.DatagramProtocol):
-    """daemon <-> relay <-> stub; records each stub datagram with its arrival time."""
-
-    def __init__(self, stub_addr: tuple[str, int]) -> None:
-        self.stub = stub_addr
-        self.daemon: tuple[str, int] | None = None
-        self.captured: list[tuple[float, bytes]] = []
-        self.transport: asyncio.DatagramTransport | None = None
-
-    def connection_made(self, transport: asyncio.BaseTransport) -> None:
-        self.transport = cast(asyncio.DatagramTransport, transport)
-
-    def datagram_received(self, data: bytes, addr: tuple[str, int]) -> None:
-        assert self.transport is not None
-        if addr == self.stub:
-            self.captured.append((time.monotonic(), data))
-            if self.daemon is not None:
-                self.transport.sendto(data, self.daemon)
-        else:
-            self.daemon = addr
-            self.transport.sendto(data, self.stub)
-
-
 async def test_replayed_telemetry_to_the_daemon_is_refused(tmp_path: Path) -> None:
     key = key_file(tmp_path / "key")
     relay_port, stub_port = free_udp_ports(2)
@@ -343,7 +321,7 @@ async def test_replayed_telemetry_to_the_daemon_is_refused(tmp_path: Path) -> No
     (tmp_path / "daemon.toml").write_text(config(relay_port, key, tmp_path))
     loop = asyncio.get_running_loop()
     transport, relay = await loop.create_datagram_endpoint(
-        lambda: TelemetryRelay(("127.0.0.1", stub_port)), local_addr=("127.0.0.1", relay_port))
+        lambda: UdpRelay(("127.0.0.1", stub_port)), local_addr=("127.0.0.1", relay_port))
     procs: list[asyncio.subprocess.Process] = []
     try:
         stub = await asyncio.create_subprocess_exec(
@@ -358,9 +336,9 @@ async def test_replayed_telemetry_to_the_daemon_is_refused(tmp_path: Path) -> No
             stderr=asyncio.subprocess.PIPE)
         procs.append(daemon)
         await asyncio.sleep(4.0)
-        assert relay.daemon is not None and relay.captured
-        t0 = relay.captured[0][0]
-        old = [d for t, d in relay.captured if t - t0 < 3.0]
+        assert relay.daemon is not None and relay.to_daemon
+        t0 = relay.to_daemon[0][0]
+        old = [d for t, d in relay.to_daemon if t - t0 < 3.0]
         for d in old:  # from the relay's own socket: the address the daemon knows the stub by
             transport.sendto(d, relay.daemon)
             await asyncio.sleep(0.002)
