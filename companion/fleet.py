@@ -152,6 +152,14 @@ class Vehicle:
                 self.takeoff.landed(now)
             self.mode, self.armed = hb.mode_name, hb.armed
 
+    def on_reboot(self, now: float) -> None:
+        """The autopilot rebooted: with auto-takeoff, a vehicle short of its goal starts over."""
+        self.notes.append(Note(self.sysid, "reboot", "autopilot boot time went back"))
+        self.interval_acked = False  # its stream rates are back to defaults
+        self.was_flying = False
+        if self.takeoff is not None and not self.arrived:
+            self.takeoff.rebooted(now)
+
     def controllable(self) -> bool:
         """Pilot authority first: healthy, armed, GUIDED/OFFBOARD, not mid take-off."""
         if self.state is not LinkState.HEALTHY or self.hb is None:
@@ -273,6 +281,8 @@ class Fleet:
                     and now - v.pos_t < self.d.position_lost_s:
                 self.rejected["position_out_of_order"] += 1
                 return
+            if last is not None and ev.time_boot_ms < last.time_boot_ms:
+                v.on_reboot(now)  # boot time went back by more than reordering can explain
             if self.frame is None:
                 self.set_origin(GeoPoint(ev.lat_deg, ev.lon_deg, ev.alt_m))
             v.pos, v.pos_t = ev, now

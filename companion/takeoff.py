@@ -170,6 +170,12 @@ class AutoTakeoff:
             return []
         return []
 
+    def rebooted(self, now: float) -> None:
+        """The autopilot rebooted in flight: wait for it and take off again from the start."""
+        self._restarts = 0
+        self._backoff_s = RETRY_FIRST_S
+        self._go(TakeoffState.WAIT, now, "autopilot rebooted")
+
     def landed(self, now: float) -> None:
         """The vehicle disarmed after flying: it stays on the ground (no second take-off)."""
         self._go(TakeoffState.HANDS_OFF, now, "disarmed after flight")

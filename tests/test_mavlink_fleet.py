@@ -283,3 +283,34 @@ def test_snapshot_shapes_empty() -> None:
     f = Fleet(cfg())
     s = f.snapshot(0.0)
     assert s.pos.shape == (0, 3) and s.ids.dtype == np.int64
+
+
+def test_a_reboot_in_flight_starts_the_takeoff_over_a_landing_does_not() -> None:
+    f = Fleet(cfg("auto_takeoff = true\ntakeoff_alt_m = 20.0"))
+    v = f.vehicles[1]
+    assert v.takeoff is not None
+    v.takeoff.state = TakeoffState.FLYING  # taken off earlier
+    f.handle(hb(1), 0.0)
+    f.handle(gp(1, up_m=20.0, t_ms=60_000), 0.0)
+    f.update(0.1)
+    f.poll(0.1)
+    assert v.was_flying
+    # The autopilot reboots: disarmed, boot time back near zero.
+    f.handle(hb(1, 0, False), 1.0)  # STABILIZE, disarmed
+    f.handle(gp(1, up_m=0.0, t_ms=2_000), 1.0)
+    assert v.takeoff.state is TakeoffState.WAIT
+    f.update(1.1)
+    cmds = [o.command.command for o in f.poll(1.1) if o.sysid == 1]
+    assert mc.MAV_CMD_DO_SET_MODE in cmds  # the sequence starts over: GUIDED first
+    # A vehicle that simply lands (disarms, same boot) is left on the ground.
+    g = Fleet(cfg("auto_takeoff = true"))
+    w = g.vehicles[1]
+    assert w.takeoff is not None
+    w.takeoff.state = TakeoffState.FLYING
+    g.handle(hb(1), 0.0)
+    g.handle(gp(1, up_m=20.0, t_ms=60_000), 0.0)
+    g.update(0.1)
+    g.poll(0.1)
+    g.handle(hb(1, mc.COPTER_LAND, False), 5.0)
+    g.handle(gp(1, up_m=0.0, t_ms=65_000), 5.0)
+    assert w.takeoff.state is TakeoffState.HANDS_OFF

@@ -33,6 +33,8 @@ from companion.swarm.codec import (
 from companion.swarm.security import BrokerSettings, Credentials, tls_context
 from tests.mosquitto_fixture import HOST, TOPICS, Mosquitto, make_pki
 
+BROKER_LOSS_NOTICED_S = 10.0  # a killed broker is seen as gone within this
+
 pytestmark = pytest.mark.swarm
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -251,8 +253,12 @@ async def test_reconnects_after_the_broker_comes_back(tmp_path: Path) -> None:
             await asyncio.wait_for(sub.wait_subscribed(), 5)
             await inbox.wait_for(lambda m: m == PresenceChange(1, "online"))
             b.kill()
-            await asyncio.sleep(0.5)
-            assert not pub.connected and not pub.publish(state(1, 1))
+            # The client notices the dead connection when its socket fails; under load that
+            # can take longer than a fixed pause.
+            async with asyncio.timeout(BROKER_LOSS_NOTICED_S):
+                while pub.connected:  # noqa: ASYNC110 - the client has no "disconnected" event
+                    await asyncio.sleep(0.05)
+            assert not pub.publish(state(1, 1))
             b.start()
             await asyncio.wait_for(pub.wait_connected(), 10)
             await asyncio.wait_for(sub.wait_subscribed(), 5)
