@@ -90,6 +90,21 @@ def free_udp_ports(n: int) -> list[int]:
     return ports
 
 
+def stop_processes(*procs: subprocess.Popen[Any]) -> None:
+    """SIGTERM each process still running, and SIGKILL it if it has not exited within 10 s."""
+    for p in procs:
+        if p.poll() is None:
+            p.send_signal(signal.SIGTERM)
+            try:
+                p.wait(STOP_WAIT_S)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
+
+
+STOP_WAIT_S = 10.0  # a process that ignores SIGTERM this long is killed
+
+
 def _fmt(v: Any) -> str:
     if isinstance(v, bool):
         return "true" if v else "false"
@@ -250,14 +265,7 @@ def fly(src: Path, cell: Cell, out_dir: Path, *, scale: float = 1.0, timeout_s: 
         rcs.append(daemon.wait())
         after = _travelled(out_dir / "state")
     finally:
-        for p in (daemon, stub):
-            if p.poll() is None:
-                p.send_signal(signal.SIGTERM)
-                try:
-                    p.wait(10)
-                except subprocess.TimeoutExpired:
-                    p.kill()
-                    p.wait()
+        stop_processes(daemon, stub)
     return judge(src.stem, cell, out_dir, cfg, round(time.monotonic() - t0, 1), rcs, notes,
                  before, after)
 

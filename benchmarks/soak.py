@@ -21,7 +21,7 @@ import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
-from benchmarks.faultrun import _start_stub, free_udp_ports
+from benchmarks.faultrun import _start_stub, free_udp_ports, stop_processes
 
 SAMPLE_PERIOD_S = 2.0
 LEG_M = 150.0
@@ -115,14 +115,7 @@ def run_soak(n: int, seconds: float, out: Path) -> list[Sample]:
                 cfg.write_text(config(n, ports, flip, tmp / "state"))
                 daemon.send_signal(signal.SIGHUP)
     finally:
-        for p in (daemon, stub):
-            if p.poll() is None:
-                p.send_signal(signal.SIGTERM)
-                try:
-                    p.wait(10)
-                except subprocess.TimeoutExpired:
-                    p.kill()
-                    p.wait()
+        stop_processes(daemon, stub)
         ns.close()
     (out / "soak.json").write_text(json.dumps([asdict(s) for s in samples]))
     return samples
