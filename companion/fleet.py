@@ -20,8 +20,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from companion import mavlink as mc
-from companion.config import Config, DaemonConfig, GeoPoint, Point, VehicleConfig
+from companion.config import Config, DaemonConfig, GeoPoint, VehicleConfig
 from companion.geodesy import EnuFrame, ned_to_enu
+from companion.scenario import resolve_point
 from companion.takeoff import AutoTakeoff, Command, TakeoffState
 
 log = logging.getLogger(__name__)
@@ -72,14 +73,6 @@ class Outgoing:
     sysid: int
     compid: int
     command: Command
-
-
-def resolve_point(p: Point, frame: EnuFrame) -> FloatArray:
-    """ENU (3,) of a configured point in the shared frame."""
-    if p.enu is not None:
-        return np.array(p.enu, dtype=np.float64)
-    assert p.geo is not None
-    return np.asarray(frame.point(p.geo), dtype=np.float64)
 
 
 @dataclass
