@@ -46,18 +46,36 @@ def make_fleet(n: int, seed: int = 1) -> tuple[FleetInput, Obstacles]:
     return fleet, obstacles
 
 
-def time_planner(n: int, ticks: int, cfg: PlannerConfig | None = None) -> float:
-    """Median wall time of one Planner.step in milliseconds."""
+TICK_S = 0.1
+
+
+def advance(fleet: FleetInput, k: int) -> FleetInput:
+    """The fleet ``k`` ticks later, every vehicle flying on at its velocity.
+
+    The planner reuses its neighbour search while nobody has moved far, so timing it on a
+    frozen fleet would never pay for a search; the fleet moves as it would in flight.
+    """
+    return dataclasses.replace(fleet, pos=fleet.pos + fleet.vel * (k * TICK_S))
+
+
+def time_planner_samples(n: int, ticks: int, cfg: PlannerConfig | None = None) -> list[float]:
+    """Wall time of each Planner.step in milliseconds, warm-up ticks excluded."""
     fleet, obstacles = make_fleet(n)
     planner = Planner(cfg or PlannerConfig(), obstacles)
     samples = []
     for k in range(WARMUP_TICKS + ticks):
+        moved = advance(fleet, k)
         t0 = time.perf_counter()
-        planner.step(fleet, 0.1)
+        planner.step(moved, TICK_S)
         dt = time.perf_counter() - t0
         if k >= WARMUP_TICKS:
             samples.append(dt * 1e3)
-    return statistics.median(samples)
+    return samples
+
+
+def time_planner(n: int, ticks: int, cfg: PlannerConfig | None = None) -> float:
+    """Median wall time of one Planner.step in milliseconds."""
+    return statistics.median(time_planner_samples(n, ticks, cfg))
 
 
 def main() -> None:
@@ -73,16 +91,19 @@ def main() -> None:
     cfg = PlannerConfig()
     if args.without_safety:
         cfg = dataclasses.replace(cfg, safety_filter=False, predictive_repulsion=False)
-    results = {str(n): round(time_planner(n, args.ticks, cfg), 3) for n in sizes}
+    samples = {str(n): time_planner_samples(n, args.ticks, cfg) for n in sizes}
+    results = {n: round(statistics.median(s), 3) for n, s in samples.items()}
     if args.json:
-        print(json.dumps({"planner_tick_ms": results}))
+        print(json.dumps({"planner_tick_ms": results,
+                          "planner_tick_mean_ms": {n: round(statistics.fmean(s), 3)
+                                                   for n, s in samples.items()}}))
         return
-    print(f"planner tick, median of {args.ticks} ticks, one core "
+    print(f"planner tick over {args.ticks} ticks of a fleet flying at 8 m/s, one core "
           f"({platform.processor() or platform.machine()}, {os.cpu_count()} cpus, "
           f"numpy {np.__version__})")
-    print(f"{'N':>6} {'median ms':>10}")
-    for n, ms in results.items():
-        print(f"{n:>6} {ms:>10.3f}")
+    print(f"{'N':>6} {'median ms':>10} {'mean ms':>10} {'max ms':>10}")
+    for n, s in samples.items():
+        print(f"{n:>6} {statistics.median(s):>10.3f} {statistics.fmean(s):>10.3f} {max(s):>10.3f}")
 
 
 if __name__ == "__main__":

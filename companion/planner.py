@@ -28,6 +28,10 @@ ARRIVAL_HYSTERESIS = 2.0  # an arrived vehicle stays arrived within this many to
 UAV_ESCAPE_RADIUS_FACTOR = 2.0  # a UAV target's disk spans both danger radii (it moves)
 PREDICT_HORIZON_S = 10.0  # closest approaches further ahead than this are taken at 10 s
 PREDICT_MIN_REL_SPEED_MPS = 0.5  # below this relative speed the pair is treated as static
+# Neighbour lists are searched this far beyond the reach and reused until some vehicle has
+# moved far enough to bring a new pair into range (a Verlet list): at 10 m/s and 10 Hz one
+# search serves about five ticks. The pairs in range are the same as a fresh search's.
+NEIGHBOUR_SKIN_M = 10.0
 
 
 @dataclass(frozen=True)
@@ -276,6 +280,28 @@ _Constraint = tuple[IntArray, FloatArray, FloatArray]  # rows, unit normal to me
 
 
 @dataclass(frozen=True)
+class _Candidates:
+    """Neighbour candidates found at ``anchor``: UAV pairs (a < b) and vehicle-obstacle pairs."""
+
+    ids: IntArray
+    anchor: FloatArray  # (N, 2) positions at the search
+    reach_u: float  # UAV pairs within this distance at the anchor are in (a, b)
+    a: IntArray
+    b: IntArray
+    reach_o: float  # vehicle-obstacle pairs within this centre distance are in (i, k)
+    i: IntArray
+    k: IntArray
+
+    def serves(self, ids: IntArray, p: FloatArray, reach_u: float, reach_o: float) -> bool:
+        """True if every pair now within reach_u / reach_o is among the candidates."""
+        if self.ids.shape != ids.shape or not np.array_equal(self.ids, ids):
+            return False
+        moved = float(np.max(_norm(p - self.anchor), initial=0.0))
+        # Two vehicles each moved at most `moved`: their distance shrank by at most twice it.
+        return reach_u + 2.0 * moved <= self.reach_u and reach_o + moved <= self.reach_o
+
+
+@dataclass(frozen=True)
 class _Pairs:
     """This tick's neighbour pairs (rows a, b), unit vectors b -> a, and who yields."""
 
@@ -298,6 +324,7 @@ class Planner:
         self._tree_o = cKDTree(self.obstacles.centers) if self.obstacles.m else None
         self._mem = _Memory()
         self._t = 0.0
+        self._cand: _Candidates | None = None
         self._pairs: _Pairs | None = None
         self._obs_pairs: tuple[IntArray, IntArray, FloatArray, FloatArray] | None = None
 
@@ -306,6 +333,7 @@ class Planner:
         self.cfg = cfg
         self.obstacles = obstacles
         self._tree_o = cKDTree(obstacles.centers) if obstacles.m else None
+        self._cand = None
         self._mem.target[self._mem.target >= 0] = NO_TARGET
 
     # -- the tick ---------------------------------------------------------------------------
@@ -362,7 +390,8 @@ class Planner:
         extra = (
             np.zeros(n) if fleet.extra_radius_m is None else np.asarray(fleet.extra_radius_m)
         )
-        p, g = pos[:, :2], goals[:, :2]
+        # Contiguous copies: numpy on strided (N, 2) views of (N, 3) rows is several times slower.
+        p, g = np.ascontiguousarray(pos[:, :2]), np.ascontiguousarray(goals[:, :2])
         d_goal = _norm(g - p)
         mem = self._mem
         mem.align(ids, self._t, goals, d_goal)
@@ -378,12 +407,12 @@ class Planner:
         active = ctrl & ~arrived
 
         f_a = attraction(cfg, p, g)
-        tree = _tree(p) if n else None
+        cand = self._candidates(ids, p, extra)
         vel_h = np.ascontiguousarray(vel[:, :2])
         f_u, yielding, uav_best = self._uav_forces(
-            tree, p, ids, travelled, active, extra, vel_h, d_goal, arrived
+            cand, p, ids, travelled, active, extra, vel_h, d_goal, arrived
         )
-        f_o, obs_best, obs_best_mag = self._obstacle_forces(tree, p)
+        f_o, obs_best, obs_best_mag = self._obstacle_forces(cand, p)
         if cfg.obstacle_priority and self.obstacles.m:
             # Another UAV's push never drives a UAV towards the obstacle it is closest to:
             # the component of f_u into that obstacle is removed (a yielder must not be
@@ -404,8 +433,8 @@ class Planner:
 
         repelled = (_norm(f_u) + _norm(f_o)) > 0.0
         limit = self._speed_limits(vel_h, active) if cfg.safety_filter else None
-        v_h = self._shape(f, d_goal, mem.prev_cmd[:, :2], vel[:, :2], mem.had_cmd, dt_s, repelled,
-                          limit)
+        prev_h = np.ascontiguousarray(mem.prev_cmd[:, :2])
+        v_h = self._shape(f, d_goal, prev_h, vel_h, mem.had_cmd, dt_s, repelled, limit)
         v_h[arrived] = self._brake(mem.prev_cmd[arrived, :2], dt_s)
         vz = np.clip(
             cfg.vertical_gain_per_s * (goals[:, 2] - pos[:, 2]), -cfg.max_climb_mps, cfg.max_climb_mps
@@ -441,9 +470,43 @@ class Planner:
 
     # -- forces -----------------------------------------------------------------------------
 
+    def _uav_reach(self, extra: FloatArray) -> float:
+        cfg = self.cfg
+        reach = cfg.danger_radius_m + cfg.warning_band_m + float(np.max(extra, initial=0.0))
+        return min(reach, cfg.communication_range_m)
+
+    def _obstacle_reach(self) -> float:
+        if not self.obstacles.m:
+            return 0.0
+        return float(np.max(self.obstacles.radii)) + self.cfg.obstacle_warning_band_m
+
+    def _candidates(self, ids: IntArray, p: FloatArray, extra: FloatArray) -> _Candidates:
+        """This tick's neighbour candidates: last tick's if nobody moved far, else searched anew."""
+        reach_u, reach_o = self._uav_reach(extra), self._obstacle_reach()
+        c = self._cand
+        if c is not None and c.serves(ids, p, reach_u, reach_o):
+            return c
+        z = np.zeros(0, dtype=np.int64)
+        a = b = i = k = z
+        n = p.shape[0]
+        if n:
+            tree = _tree(p)
+            if n >= 2:
+                pairs = tree.query_pairs(reach_u + NEIGHBOUR_SKIN_M, output_type="ndarray")
+                a, b = pairs[:, 0].astype(np.int64), pairs[:, 1].astype(np.int64)
+            if self._tree_o is not None:
+                # The ndarray form keeps zero distances, so a vehicle on a centre is not lost.
+                sdm = tree.sparse_distance_matrix(self._tree_o, reach_o + NEIGHBOUR_SKIN_M,
+                                                  output_type="ndarray")
+                i, k = sdm["i"].astype(np.int64), sdm["j"].astype(np.int64)
+        c = _Candidates(ids.copy(), p.copy(), reach_u + NEIGHBOUR_SKIN_M, a, b,
+                        reach_o + NEIGHBOUR_SKIN_M, i, k)
+        self._cand = c
+        return c
+
     def _uav_forces(
         self,
-        tree: cKDTree | None,
+        cand: _Candidates,
         p: FloatArray,
         ids: IntArray,
         travelled: FloatArray,
@@ -460,14 +523,9 @@ class Planner:
         yielding = np.zeros(n, dtype=bool)
         best = np.full(n, NO_TARGET, dtype=np.int64)
         self._pairs = None
-        if n < 2 or tree is None:
+        if n < 2 or cand.a.size == 0:
             return f, yielding, best
-        reach = cfg.danger_radius_m + cfg.warning_band_m + float(np.max(extra, initial=0.0))
-        reach = min(reach, cfg.communication_range_m)
-        pairs = tree.query_pairs(reach, output_type="ndarray")
-        if pairs.size == 0:
-            return f, yielding, best
-        a, b = pairs[:, 0], pairs[:, 1]
+        a, b = cand.a, cand.b
         delta = p[a] - p[b]
         d = _norm(delta)
         r = cfg.danger_radius_m + np.maximum(extra[a], extra[b])
@@ -585,7 +643,7 @@ class Planner:
         return out
 
     def _obstacle_forces(
-        self, tree: cKDTree | None, p: FloatArray
+        self, cand: _Candidates, p: FloatArray
     ) -> tuple[FloatArray, IntArray, FloatArray]:
         """Sum of f_o over obstacles in range; also each vehicle's strongest obstacle."""
         cfg = self.cfg
@@ -595,15 +653,13 @@ class Planner:
         best_mag = np.zeros(n)
         obs = self.obstacles
         self._obs_pairs = None
-        if self._tree_o is None or tree is None:
+        if cand.i.size == 0:
             return f, best, best_mag
-        reach = float(np.max(obs.radii)) + cfg.obstacle_warning_band_m
-        # The ndarray form keeps zero distances, so a vehicle on a centre is not lost.
-        sdm = tree.sparse_distance_matrix(self._tree_o, reach, output_type="ndarray")
-        i = sdm["i"].astype(np.int64)
-        k = sdm["j"].astype(np.int64)
-        d = sdm["v"]
+        i, k = cand.i, cand.k
         delta = p[i] - obs.centers[k]
+        d = _norm(delta)
+        near = d <= self._obstacle_reach()
+        i, k, delta, d = i[near], k[near], delta[near], d[near]
         mag = obstacle_repulsion_magnitude(cfg, d, obs.radii[k])
         unit = _unit_or_spread(delta, d, k)
         fv = unit * mag[:, None]
@@ -712,7 +768,7 @@ class Planner:
         had_cmd: BoolArray,
         dt_s: float,
         repelled: BoolArray,
-        limit: list[_Constraint] | None = None,
+        limit: _Constraint | None = None,
     ) -> FloatArray:
         """Speed clamp, turn-rate limit phi*dt, then acceleration limit a*dt (spec, 1-4)."""
         cfg = self.cfg
@@ -748,48 +804,64 @@ class Planner:
         # Only a measured start above v_max can leave the ball; the bound is absolute.
         return _cap(out, cfg.max_speed_mps)
 
-    def _speed_limits(self, vel: FloatArray, active: BoolArray) -> list[_Constraint]:
-        """Constraints (rows, normal, allowance) of the stopping-distance safety filter."""
+    def _speed_limits(self, vel: FloatArray, active: BoolArray) -> _Constraint | None:
+        """Constraints (rows, normal, allowance) of the stopping-distance safety filter.
+
+        Only constraints that can bind are kept: an allowance at or above v_max never lowers
+        a speed that is clamped to v_max anyway.
+        """
         cfg = self.cfg
         dec = cfg.safety_decel_mps2
-        out: list[_Constraint] = []
+        rows: list[IntArray] = []
+        nrms: list[FloatArray] = []
+        allows: list[FloatArray] = []
         if self._obs_pairs is not None:
             # Every obstacle in range, not only the strongest: a UAV squeezed between two
             # obstacles must not be let into the second.
             i, k, d, nrm_o = self._obs_pairs
-            keep = active[i]
-            i, k, d, nrm_o = i[keep], k[keep], d[keep], nrm_o[keep]
             # The vehicle lags its command: what it will still fly towards the hazard before
             # it answers comes off the gap.
-            lag = np.maximum(-np.einsum("ij,ij->i", vel[i], nrm_o), 0.0) * cfg.safety_lag_s
-            clearance = d - self.obstacles.radii[k] - cfg.safety_margin_m - lag
-            out.append((i, nrm_o, np.sqrt(2.0 * dec * np.maximum(clearance, 0.0))))
+            vi = vel[i]
+            lag = np.maximum(-(vi[:, 0] * nrm_o[:, 0] + vi[:, 1] * nrm_o[:, 1]), 0.0)
+            clearance = d - self.obstacles.radii[k] - cfg.safety_margin_m - lag * cfg.safety_lag_s
+            allow = np.sqrt(2.0 * dec * np.maximum(clearance, 0.0))
+            sel = np.flatnonzero((allow < cfg.max_speed_mps) & active[i])
+            rows.append(i[sel])
+            nrms.append(nrm_o[sel])
+            allows.append(allow[sel])
         pr = self._pairs
         if pr is not None and pr.a.size:
             gap = pr.d - pr.r - cfg.safety_margin_m - pr.closing * cfg.safety_lag_s
             room = np.sqrt(2.0 * dec * np.maximum(gap, 0.0))
+            # Both yield: each takes half of the room.
+            share = np.where(pr.a_yields & pr.b_yields, 0.5, 1.0) * room
             sides: tuple[tuple[IntArray, IntArray, float, BoolArray], ...] = (
                 (pr.a, pr.b, 1.0, pr.a_yields),
                 (pr.b, pr.a, -1.0, pr.b_yields),
             )
             for me, other, sign, yields in sides:
-                sel = yields & active[me]
+                sel = np.flatnonzero(yields & active[me])
                 nrm = sign * pr.unit[sel]  # points from the other towards me
-                # The other's own approach speed uses up part of the allowed closing speed;
-                # when both yield each takes half of the room.
-                share = np.where((pr.a_yields & pr.b_yields)[sel], 0.5, 1.0)
-                other_in = np.einsum("ij,ij->i", vel[other[sel]], nrm)
-                out.append((me[sel], nrm,
-                            np.maximum(room[sel] * share - np.maximum(other_in, 0.0), 0.0)))
-        return out
+                # The other's own approach speed uses up part of the allowed closing speed.
+                vo = vel[other[sel]]
+                other_in = vo[:, 0] * nrm[:, 0] + vo[:, 1] * nrm[:, 1]
+                allow = np.maximum(share[sel] - np.maximum(other_in, 0.0), 0.0)
+                bind = np.flatnonzero(allow < cfg.max_speed_mps)
+                rows.append(me[sel[bind]])
+                nrms.append(nrm[bind])
+                allows.append(allow[bind])
+        if not rows:
+            return None
+        return np.concatenate(rows), np.concatenate(nrms), np.concatenate(allows)
 
-    def _speed_cap(self, heading: FloatArray, constraints: list[_Constraint]) -> FloatArray:
+    def _speed_cap(self, heading: FloatArray, constraint: _Constraint) -> FloatArray:
         """Largest speed along ``heading`` keeping every approach within its stopping distance."""
+        rows, nrm, allow = constraint
         cap = np.full(heading.shape[0], np.inf)
-        for rows, nrm, allow in constraints:
-            inward = -np.einsum("ij,ij->i", heading[rows], nrm)  # speed fraction towards it
-            closing = inward > 1e-6
-            np.minimum.at(cap, rows[closing], allow[closing] / inward[closing])
+        h = heading[rows]
+        inward = -(h[:, 0] * nrm[:, 0] + h[:, 1] * nrm[:, 1])  # speed fraction towards it
+        closing = np.flatnonzero(inward > 1e-6)
+        np.minimum.at(cap, rows[closing], allow[closing] / inward[closing])
         return cap
 
     def _brake(self, prev: FloatArray, dt_s: float) -> FloatArray:
