@@ -136,6 +136,12 @@ class _Memory:
         self.__dict__.update(new.__dict__)
 
 
+def _take(v: FloatArray, rows: IntArray) -> FloatArray:
+    """Rows of a 2-D array: np.take is several times faster than fancy indexing here."""
+    out: FloatArray = np.take(v, rows, axis=0)
+    return out
+
+
 def _norm(v: FloatArray) -> FloatArray:
     out: FloatArray = np.sqrt(np.einsum("...i,...i->...", v, v))
     return out
@@ -166,8 +172,7 @@ def uav_repulsion_magnitude(
     """|f_ij| of [6] for centre distances d and danger radii r (R = r + s); capped, finite."""
     R = r + (cfg.warning_band_m if band is None else band)
     D = d * d
-    out = np.zeros_like(d)
-    ring = (d > r) & (d <= R)
+    cap = cfg.max_repulsion_mps
     if cfg.uav_repulsion_form == "corrected":
         # f_ij = 4 k_r (R^2 - r^2)(R^2 - D) / (D - r^2)^3 * (p_i - p_j): Stipanovic et al.
         num = 4.0 * cfg.uav_repulsion_gain_m2ps * (R * R - r * r) * (R * R - D) * d
@@ -176,8 +181,7 @@ def uav_repulsion_magnitude(
         # As printed: k_r (R^2 - r^2) / (d^3 - R^3), infinite at the OUTER edge d = R.
         num = cfg.uav_repulsion_gain_m2ps * (R * R - r * r)
         den = np.maximum(np.abs(d**3 - R**3), _EPS)
-    out[ring] = np.minimum(num[ring] / den[ring], cfg.max_repulsion_mps)
-    out[d <= r] = cfg.max_repulsion_mps
+    out: FloatArray = np.where(d <= r, cap, np.where(d <= R, np.minimum(num / den, cap), 0.0))
     return out
 
 
@@ -256,11 +260,15 @@ def _argmax_per_row(
         return best, top
     rows, cols, w = rows[keep], cols[keep], w[keep]
     np.maximum.at(top, rows, w)
-    win = w >= top[rows]
+    win = np.flatnonzero(w >= top[rows])
+    r_win, c_win = rows[win], cols[win]
+    if np.bincount(r_win, minlength=n).max(initial=0) <= 1:
+        best[r_win] = c_win
+        return best, top
     # Among equal maxima pick the lowest col: deterministic whatever the pair order.
     big = np.iinfo(np.int64).max
     choice = np.full(n, big, dtype=np.int64)
-    np.minimum.at(choice, rows[win], cols[win])
+    np.minimum.at(choice, r_win, c_win)
     has = choice != big
     best[has] = choice[has]
     return best, top
@@ -417,10 +425,10 @@ class Planner:
             # Another UAV's push never drives a UAV towards the obstacle it is closest to:
             # the component of f_u into that obstacle is removed (a yielder must not be
             # herded into a danger disk by a non-yielding UAV behind it).
-            has = obs_best >= 0
-            nrm = _unit_or_spread(p[has] - self.obstacles.centers[obs_best[has]],
-                                  _norm(p[has] - self.obstacles.centers[obs_best[has]]), ids[has])
-            into = np.minimum(np.einsum("ij,ij->i", f_u[has], nrm), 0.0)
+            has = np.flatnonzero(obs_best >= 0)
+            away = _take(p, has) - _take(self.obstacles.centers, obs_best[has])
+            nrm = _unit_or_spread(away, _norm(away), ids[has])
+            into = np.minimum(np.einsum("ij,ij->i", _take(f_u, has), nrm), 0.0)
             f_u[has] -= into[:, None] * nrm
         f = f_a + f_u + f_o
 
@@ -435,7 +443,7 @@ class Planner:
         limit = self._speed_limits(vel_h, active) if cfg.safety_filter else None
         prev_h = np.ascontiguousarray(mem.prev_cmd[:, :2])
         v_h = self._shape(f, d_goal, prev_h, vel_h, mem.had_cmd, dt_s, repelled, limit)
-        v_h[arrived] = self._brake(mem.prev_cmd[arrived, :2], dt_s)
+        v_h = np.where(arrived[:, None], self._brake(prev_h, dt_s), v_h)
         vz = np.clip(
             cfg.vertical_gain_per_s * (goals[:, 2] - pos[:, 2]), -cfg.max_climb_mps, cfg.max_climb_mps
         )
@@ -443,20 +451,20 @@ class Planner:
         dz = cfg.max_accel_mps2 * dt_s
         vz = np.clip(vz, prev_z - dz, prev_z + dz)
         v_cmd = np.concatenate([v_h, vz[:, None]], axis=1)
-        v_cmd[~ctrl] = 0.0
+        v_cmd = np.where(ctrl[:, None], v_cmd, 0.0)
 
         # Stall window for Algorithm 2's third trigger.
         due = self._t - mem.window_t0 >= cfg.stall_window_s
         mem.window_t0[due] = self._t
         mem.window_dist[due] = d_goal[due]
 
-        mem.prev_cmd = np.where(ctrl[:, None], v_cmd, 0.0)
+        mem.prev_cmd = v_cmd.copy()
         mem.had_cmd = ctrl.copy()
         mem.arrived = arrived
         zero = ~active
         yielding &= active
         escaping &= active
-        f_a[zero] = 0.0
+        f_a = np.where(zero[:, None], 0.0, f_a)
         return PlanOutput(
             v_cmd=v_cmd,
             arrived=arrived,
@@ -526,11 +534,18 @@ class Planner:
         if n < 2 or cand.a.size == 0:
             return f, yielding, best
         a, b = cand.a, cand.b
-        delta = p[a] - p[b]
-        d = _norm(delta)
-        r = cfg.danger_radius_m + np.maximum(extra[a], extra[b])
-        within = (d <= r + cfg.warning_band_m) & (d <= cfg.communication_range_m)
-        a, b, delta, d, r = a[within], b[within], delta[within], d[within], r[within]
+        delta = _take(p, a) - _take(p, b)
+        d2 = delta[:, 0] * delta[:, 0] + delta[:, 1] * delta[:, 1]
+        if np.any(extra):
+            r = cfg.danger_radius_m + np.maximum(extra[a], extra[b])
+            lim = np.minimum(r + cfg.warning_band_m, cfg.communication_range_m)
+            sel = np.flatnonzero(d2 <= lim * lim)
+            r = r[sel]
+        else:
+            lim_s = min(cfg.danger_radius_m + cfg.warning_band_m, cfg.communication_range_m)
+            sel = np.flatnonzero(d2 <= lim_s * lim_s)
+            r = np.full(sel.shape[0], cfg.danger_radius_m)
+        a, b, delta, d = a[sel], b[sel], _take(delta, sel), np.sqrt(d2[sel])
         mag = uav_repulsion_magnitude(cfg, d, r)
         unit = _unit_or_spread(delta, d, np.minimum(ids[a], ids[b]))
 
@@ -538,7 +553,7 @@ class Planner:
         # r_u and too soon for one UAV to clear alone.
         tight = d < cfg.mutual_yield_distance_m
         vel = np.zeros((n, 2)) if vel is None else vel
-        dv = vel[a] - vel[b]
+        dv = _take(vel, a) - _take(vel, b)
         vv = np.einsum("ij,ij->i", dv, dv)
         t_cpa = -np.einsum("ij,ij->i", delta, dv) / np.maximum(vv, _EPS)
         miss = delta + dv * np.clip(t_cpa, 0.0, PREDICT_HORIZON_S)[:, None]
@@ -592,7 +607,7 @@ class Planner:
             # pushed the opposite way (ahead), so the two never both brake into an orbit.
             # Once tight, the quickest separation is straight apart.
             passer = np.where(a_first, 1.0, -1.0)
-            v_other = vel[np.where(a_first, b, a)]
+            v_other = _take(vel, np.where(a_first, b, a))
             behind = self._predictive_direction(unit, dv, vv, t_cpa, miss, passer, v_other)
             push_a = np.where(tight[:, None], unit, passer[:, None] * behind)
         fa = push_a * (mag_a * a_yields)[:, None]
@@ -656,10 +671,10 @@ class Planner:
         if cand.i.size == 0:
             return f, best, best_mag
         i, k = cand.i, cand.k
-        delta = p[i] - obs.centers[k]
+        delta = _take(p, i) - _take(obs.centers, k)
         d = _norm(delta)
-        near = d <= self._obstacle_reach()
-        i, k, delta, d = i[near], k[near], delta[near], d[near]
+        near = np.flatnonzero(d <= self._obstacle_reach())
+        i, k, delta, d = i[near], k[near], _take(delta, near), d[near]
         mag = obstacle_repulsion_magnitude(cfg, d, obs.radii[k])
         unit = _unit_or_spread(delta, d, k)
         fv = unit * mag[:, None]
@@ -690,26 +705,23 @@ class Planner:
         """Detect local minima and rotate the direction of travel by omega (Algorithm 2)."""
         cfg = self.cfg
         mem = self._mem
-        n = p.shape[0]
         cos_tol = math.cos(math.radians(cfg.escape_tolerance_deg))
         na = _norm(f_a)
 
         # Target: the strongest obstacle, else the strongest yielded-to UAV (head-on stall).
         has_obs = obs_best >= 0
         has_uav = (uav_best >= 0) & ~has_obs
-        centre = np.zeros((n, 2))
-        radius = np.zeros(n)
-        f_t = np.zeros((n, 2))
-        oi = obs_best[has_obs]
-        centre[has_obs] = self.obstacles.centers[oi]
-        radius[has_obs] = self.obstacles.radii[oi]
-        f_t[has_obs] = f_o[has_obs]
-        ui = uav_best[has_uav]
-        centre[has_uav] = p[ui]
+        ui = np.maximum(uav_best, 0)
         # Another UAV: the disk both danger radii span (it moves, so the tangent to its own
         # danger disk alone would graze it).
-        radius[has_uav] = UAV_ESCAPE_RADIUS_FACTOR * self.cfg.danger_radius_m + extra[ui]
-        f_t[has_uav] = f_u[has_uav]
+        centre = np.where(has_uav[:, None], _take(p, ui), 0.0)
+        radius = np.where(has_uav, UAV_ESCAPE_RADIUS_FACTOR * self.cfg.danger_radius_m + extra[ui],
+                          0.0)
+        if self.obstacles.m:
+            oi = np.maximum(obs_best, 0)
+            centre = np.where(has_obs[:, None], _take(self.obstacles.centers, oi), centre)
+            radius = np.where(has_obs, self.obstacles.radii[oi], radius)
+        f_t = np.where(has_obs[:, None], f_o, np.where(has_uav[:, None], f_u, 0.0))
         tgt_code = np.where(has_obs, obs_best, np.where(has_uav, -2 - uav_best, NO_TARGET))
         has_t = (has_obs | has_uav) & active
         nt = _norm(f_t)
@@ -744,15 +756,16 @@ class Planner:
         out = f.copy()
         idx = np.nonzero(trig)[0]
         if idx.size:
-            d_t = np.maximum(_norm(to_t[idx]), _EPS)
+            d_t = np.maximum(_norm(_take(to_t, idx)), _EPS)
             theta = np.arcsin(np.clip(radius[idx] / d_t, 0.0, 1.0))
             phi = cfg.max_turn_rad
             omega = np.where(theta <= phi, theta, phi) * side[idx].astype(np.float64)
-            rotated = _rotate(f_a[idx], omega)
+            fa_i, ft_i = _take(f_a, idx), _take(f_t, idx)
+            rotated = _rotate(fa_i, omega)
             # theta <= phi: f_i = f_a (rotated); theta > phi: f_i = f_a (rotated) + f_o. The
             # other kind of repulsion (UAVs for an obstacle target, obstacles for a UAV) stays.
-            others = f[idx] - f_a[idx] - f_t[idx]
-            out[idx] = others + np.where((theta <= phi)[:, None], rotated, rotated + f_t[idx])
+            others = _take(f, idx) - fa_i - ft_i
+            out[idx] = others + np.where((theta <= phi)[:, None], rotated, rotated + ft_i)
             mem.window_t0[idx[stalled[idx]]] = self._t
             mem.window_dist[idx[stalled[idx]]] = d_goal[idx[stalled[idx]]]
         return out, trig, np.where(trig, tgt_code, NO_TARGET)
@@ -821,13 +834,13 @@ class Planner:
             i, k, d, nrm_o = self._obs_pairs
             # The vehicle lags its command: what it will still fly towards the hazard before
             # it answers comes off the gap.
-            vi = vel[i]
+            vi = _take(vel, i)
             lag = np.maximum(-(vi[:, 0] * nrm_o[:, 0] + vi[:, 1] * nrm_o[:, 1]), 0.0)
             clearance = d - self.obstacles.radii[k] - cfg.safety_margin_m - lag * cfg.safety_lag_s
             allow = np.sqrt(2.0 * dec * np.maximum(clearance, 0.0))
             sel = np.flatnonzero((allow < cfg.max_speed_mps) & active[i])
             rows.append(i[sel])
-            nrms.append(nrm_o[sel])
+            nrms.append(_take(nrm_o, sel))
             allows.append(allow[sel])
         pr = self._pairs
         if pr is not None and pr.a.size:
@@ -841,9 +854,9 @@ class Planner:
             )
             for me, other, sign, yields in sides:
                 sel = np.flatnonzero(yields & active[me])
-                nrm = sign * pr.unit[sel]  # points from the other towards me
+                nrm = sign * _take(pr.unit, sel)  # points from the other towards me
                 # The other's own approach speed uses up part of the allowed closing speed.
-                vo = vel[other[sel]]
+                vo = _take(vel, other[sel])
                 other_in = vo[:, 0] * nrm[:, 0] + vo[:, 1] * nrm[:, 1]
                 allow = np.maximum(share[sel] - np.maximum(other_in, 0.0), 0.0)
                 bind = np.flatnonzero(allow < cfg.max_speed_mps)
@@ -858,7 +871,7 @@ class Planner:
         """Largest speed along ``heading`` keeping every approach within its stopping distance."""
         rows, nrm, allow = constraint
         cap = np.full(heading.shape[0], np.inf)
-        h = heading[rows]
+        h = _take(heading, rows)
         inward = -(h[:, 0] * nrm[:, 0] + h[:, 1] * nrm[:, 1])  # speed fraction towards it
         closing = np.flatnonzero(inward > 1e-6)
         np.minimum.at(cap, rows[closing], allow[closing] / inward[closing])
