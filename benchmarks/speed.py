@@ -8,6 +8,7 @@ ratio does not depend on what else the machine is doing between runs.
 from __future__ import annotations
 
 import importlib
+import itertools
 import statistics
 import time
 from collections.abc import Callable
@@ -16,7 +17,7 @@ from typing import Any
 import numpy as np
 
 from benchmarks import orca
-from benchmarks.bench_planner import WARMUP_TICKS, make_fleet
+from benchmarks.bench_planner import TICK_S, WARMUP_TICKS, advance, make_fleet
 from companion.config import PlannerConfig
 from companion.planner import Planner, attraction
 
@@ -48,11 +49,17 @@ def planner_tick_ms(n: int, ticks: int) -> float:
     """Median wall time of one Planner.step for the N-vehicle, N-obstacle fleet, in ms."""
     fleet, obstacles = make_fleet(n)
     planner = Planner(PlannerConfig(), obstacles)
+    # The fleet flies on between ticks, so the planner pays for its neighbour searches.
+    frames = (advance(fleet, k) for k in itertools.count())
+    current = [fleet]
+
+    def move() -> None:
+        current[0] = next(frames)
 
     def tick() -> None:
-        planner.step(fleet, 0.1)
+        planner.step(current[0], TICK_S)
 
-    return _median_ms(tick, _ticks_for(n, ticks))
+    return _median_ms(tick, _ticks_for(n, ticks), before=move)
 
 
 def orca_step_ms(n: int, ticks: int) -> float | None:

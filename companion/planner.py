@@ -354,6 +354,12 @@ class Planner:
         and must not poison the neighbours' forces).
         """
         n = fleet.n
+        total = float(np.sum(fleet.pos) + np.sum(fleet.vel) + np.sum(fleet.goals)
+                      + np.sum(fleet.travelled_m))
+        if fleet.extra_radius_m is not None:
+            total += float(np.sum(fleet.extra_radius_m))
+        if math.isfinite(total):  # every value finite (an overflow only takes the slow path)
+            return self._step(fleet, dt_s)
         valid = (
             np.isfinite(np.asarray(fleet.pos, dtype=np.float64).reshape(n, 3)).all(axis=1)
             & np.isfinite(np.asarray(fleet.vel, dtype=np.float64).reshape(n, 3)).all(axis=1)
@@ -404,11 +410,12 @@ class Planner:
         mem = self._mem
         mem.align(ids, self._t, goals, d_goal)
         moved_goal = _norm(mem.goal - goals) > _EPS
-        mem.arrived[moved_goal] = False
-        mem.side[moved_goal] = 0
-        mem.window_t0[moved_goal] = self._t
-        mem.window_dist[moved_goal] = d_goal[moved_goal]
-        mem.goal = goals.copy()
+        if np.any(moved_goal):
+            mem.arrived[moved_goal] = False
+            mem.side[moved_goal] = 0
+            mem.window_t0[moved_goal] = self._t
+            mem.window_dist[moved_goal] = d_goal[moved_goal]
+            mem.goal = goals.copy()
 
         tol = cfg.arrival_tolerance_m
         arrived = ctrl & ((d_goal <= tol) | (mem.arrived & (d_goal <= ARRIVAL_HYSTERESIS * tol)))
@@ -444,19 +451,20 @@ class Planner:
         prev_h = np.ascontiguousarray(mem.prev_cmd[:, :2])
         v_h = self._shape(f, d_goal, prev_h, vel_h, mem.had_cmd, dt_s, repelled, limit)
         v_h = np.where(arrived[:, None], self._brake(prev_h, dt_s), v_h)
-        vz = np.clip(
-            cfg.vertical_gain_per_s * (goals[:, 2] - pos[:, 2]), -cfg.max_climb_mps, cfg.max_climb_mps
-        )
+        # np.minimum/np.maximum rather than np.clip: the same values at a fraction of the cost.
+        vz = np.minimum(np.maximum(cfg.vertical_gain_per_s * (goals[:, 2] - pos[:, 2]),
+                                   -cfg.max_climb_mps), cfg.max_climb_mps)
         prev_z = np.where(mem.had_cmd, mem.prev_cmd[:, 2], vel[:, 2])
         dz = cfg.max_accel_mps2 * dt_s
-        vz = np.clip(vz, prev_z - dz, prev_z + dz)
+        vz = np.minimum(np.maximum(vz, prev_z - dz), prev_z + dz)
         v_cmd = np.concatenate([v_h, vz[:, None]], axis=1)
         v_cmd = np.where(ctrl[:, None], v_cmd, 0.0)
 
         # Stall window for Algorithm 2's third trigger.
         due = self._t - mem.window_t0 >= cfg.stall_window_s
-        mem.window_t0[due] = self._t
-        mem.window_dist[due] = d_goal[due]
+        if np.any(due):
+            mem.window_t0[due] = self._t
+            mem.window_dist[due] = d_goal[due]
 
         mem.prev_cmd = v_cmd.copy()
         mem.had_cmd = ctrl.copy()
@@ -556,7 +564,7 @@ class Planner:
         dv = _take(vel, a) - _take(vel, b)
         vv = np.einsum("ij,ij->i", dv, dv)
         t_cpa = -np.einsum("ij,ij->i", delta, dv) / np.maximum(vv, _EPS)
-        miss = delta + dv * np.clip(t_cpa, 0.0, PREDICT_HORIZON_S)[:, None]
+        miss = delta + dv * np.minimum(np.maximum(t_cpa, 0.0), PREDICT_HORIZON_S)[:, None]
         if cfg.mutual_yield_time_s > 0.0:
             tight |= (t_cpa > 0.0) & (t_cpa < cfg.mutual_yield_time_s) & (_norm(miss) < r)
 
@@ -605,47 +613,49 @@ class Planner:
         if cfg.predictive_repulsion:
             # Algorithm 1's choice passes behind the other; when both yield, the other is
             # pushed the opposite way (ahead), so the two never both brake into an orbit.
-            # Once tight, the quickest separation is straight apart.
-            passer = np.where(a_first, 1.0, -1.0)
-            v_other = _take(vel, np.where(a_first, b, a))
-            behind = self._predictive_direction(unit, dv, vv, t_cpa, miss, passer, v_other)
-            push_a = np.where(tight[:, None], unit, passer[:, None] * behind)
-        fa = push_a * (mag_a * a_yields)[:, None]
-        fb = -push_a * (mag_b * b_yields)[:, None]
-        for k in range(2):
-            f[:, k] = np.bincount(a, weights=fa[:, k], minlength=n) + np.bincount(
-                b, weights=fb[:, k], minlength=n
-            )
-        yielding[a[a_yields & (mag_a > 0)]] = True
-        yielding[b[b_yields & (mag_b > 0)]] = True
+            # Once tight, the quickest separation is straight apart; a pair that is not
+            # closing keeps the push along the line between them.
+            sel = np.flatnonzero(
+                ~tight & (t_cpa > 0.0) & (vv > PREDICT_MIN_REL_SPEED_MPS**2))
+            if sel.size:
+                first = a_first[sel]
+                passer = np.where(first, 1.0, -1.0)
+                v_other = _take(vel, np.where(first, b[sel], a[sel]))
+                behind = self._predictive_direction(_take(dv, sel), vv[sel], _take(miss, sel),
+                                                    passer, v_other)
+                push_a = unit.copy()
+                push_a[sel] = passer[:, None] * behind
+        # Each pair acts on both rows: a pushed along push_a, b the opposite way, each with
+        # its own magnitude and only if it yields.
+        wa = mag_a * a_yields
+        wb = mag_b * b_yields
+        rows = np.concatenate([a, b])
+        cols = np.concatenate([b, a])
+        w = np.concatenate([wa, wb])
+        ux = np.ascontiguousarray(push_a[:, 0])
+        uy = np.ascontiguousarray(push_a[:, 1])
+        f[:, 0] = np.bincount(rows, weights=np.concatenate([ux * wa, -ux * wb]), minlength=n)
+        f[:, 1] = np.bincount(rows, weights=np.concatenate([uy * wa, -uy * wb]), minlength=n)
+        yielding[rows[w > 0.0]] = True
         # Strongest applied neighbour per vehicle (for the head-on escape).
-        rows = np.concatenate([a[a_yields], b[b_yields]])
-        cols = np.concatenate([b[a_yields], a[b_yields]])
-        w = np.concatenate([mag_a[a_yields], mag_b[b_yields]])
         best, _ = _argmax_per_row(rows, cols, w, n)
         return f, yielding, best
 
     def _predictive_direction(
         self,
-        unit: FloatArray,
         dv: FloatArray,
         vv: FloatArray,
-        t_cpa: FloatArray,
         miss: FloatArray,
         passer: FloatArray,
         v_other: FloatArray,
     ) -> FloatArray:
-        """Push direction for the passer of each pair: the predicted miss at closest approach.
+        """Push direction for the passer of each closing pair: the predicted miss at closest approach.
 
         A yielder pushed along the line between the pair now is herded along by a crossing
         neighbour; pushed along the predicted miss vector it opens the miss instead, and on
         an exact collision course it passes behind the other (or to the right, head-on).
         ``passer`` is +1 where row a passes (b -> a frame) and -1 where row b does.
         """
-        closing = (t_cpa > 0.0) & (vv > PREDICT_MIN_REL_SPEED_MPS**2)
-        if not np.any(closing):
-            out: FloatArray = passer[:, None] * unit
-            return out
         s = passer[:, None]
         rel = s * dv / np.sqrt(np.maximum(vv, _EPS))[:, None]
         right = np.stack([rel[:, 1], -rel[:, 0]], axis=-1)  # right of the passer's relative motion
@@ -653,8 +663,7 @@ class Planner:
         behind = -np.einsum("ij,ij->i", right, v_other)
         side = np.where(np.abs(behind) > 1e-6, np.sign(behind), 1.0)[:, None] * right
         blend = s * miss + side * self.cfg.danger_radius_m
-        out = np.where(closing[:, None], blend / np.maximum(_norm(blend), _EPS)[:, None],
-                       s * unit)
+        out: FloatArray = blend / np.maximum(_norm(blend), _EPS)[:, None]
         return out
 
     def _obstacle_forces(
@@ -757,7 +766,7 @@ class Planner:
         idx = np.nonzero(trig)[0]
         if idx.size:
             d_t = np.maximum(_norm(_take(to_t, idx)), _EPS)
-            theta = np.arcsin(np.clip(radius[idx] / d_t, 0.0, 1.0))
+            theta = np.arcsin(np.minimum(np.maximum(radius[idx] / d_t, 0.0), 1.0))
             phi = cfg.max_turn_rad
             omega = np.where(theta <= phi, theta, phi) * side[idx].astype(np.float64)
             fa_i, ft_i = _take(f_a, idx), _take(f_t, idx)
@@ -798,14 +807,14 @@ class Planner:
         dh = (h_des - h_prev + math.pi) % (2.0 * math.pi) - math.pi
         max_dh = cfg.max_turn_rad * dt_s
         moving = s_prev > 0.1
-        h = np.where(moving, h_prev + np.clip(dh, -max_dh, max_dh), h_des)
+        h = np.where(moving, h_prev + np.minimum(np.maximum(dh, -max_dh), max_dh), h_des)
         # A multirotor brakes rather than cruising on while it turns towards a resultant far
         # off its heading: the speed is |f| projected on the new heading, and the floor v_min
         # is released beyond brake_angle (a departure from the paper's fixed-wing-like range).
         err = np.abs((h_des - h + math.pi) % (2.0 * math.pi) - math.pi)
         proj = speed * np.maximum(np.cos(err), 0.0)
         lo = np.where(err > math.radians(cfg.brake_angle_deg), 0.0, lo)
-        s_des = np.clip(proj, lo, cfg.max_speed_mps)
+        s_des = np.minimum(np.maximum(proj, lo), cfg.max_speed_mps)
         hv = np.stack([np.cos(h), np.sin(h)], axis=-1)
         if limit is not None:
             s_des = np.minimum(s_des, self._speed_cap(hv, limit))
