@@ -755,9 +755,9 @@ class Planner:
         keep = (mem.side != 0) & (mem.target == tgt_code) & ~passed & has_t
         cross = to_t[:, 0] * to_g[:, 1] - to_t[:, 1] * to_g[:, 0]
         # Goal left of the line UAV->target: pass the target on its right, i.e. turn left.
+        # Exactly collinear (|sin| <= 1e-6): the fixed right side.
         scale = np.maximum(_norm(to_t) * np.maximum(_norm(to_g), _EPS), _EPS)
-        fresh_side = np.where(cross / scale > 1e-6, SIDE_LEFT,
-                              np.where(cross / scale < -1e-6, SIDE_RIGHT, SIDE_RIGHT))
+        fresh_side = np.where(cross > 1e-6 * scale, SIDE_LEFT, SIDE_RIGHT)
         side = np.where(keep, mem.side, fresh_side).astype(np.int64)
         mem.side = np.where(keep | trig, side, 0)
         mem.target = np.where(keep | trig, tgt_code, NO_TARGET)
@@ -872,6 +872,17 @@ class Planner:
                 rows.append(me[sel[bind]])
                 nrms.append(nrm[bind])
                 allows.append(allow[bind])
+                if cfg.safety_non_yielders:
+                    # Algorithm 1 lets the non-yielder fly on as if the other were not there;
+                    # as a last resort it is still held to the whole stopping room, so that a
+                    # yielder that cannot get away (boxed in, slower) is not run into.
+                    sel = np.flatnonzero(~yields & active[me])
+                    nrm = sign * _take(pr.unit, sel)
+                    allow = room[sel]
+                    bind = np.flatnonzero(allow < cfg.max_speed_mps)
+                    rows.append(me[sel[bind]])
+                    nrms.append(nrm[bind])
+                    allows.append(allow[bind])
         if not rows:
             return None
         return np.concatenate(rows), np.concatenate(nrms), np.concatenate(allows)

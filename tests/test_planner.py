@@ -372,3 +372,43 @@ def test_non_finite_rows_get_zero_commands_and_do_not_poison_neighbours() -> Non
     inf_goal = dataclasses.replace(bad, goals=np.where(np.arange(3)[:, None] == 0, np.inf, bad.goals))
     out2 = Planner(CFG).step(inf_goal, 0.1)
     assert np.all(np.isfinite(out2.v_cmd)) and np.all(out2.v_cmd[0] == 0.0)
+
+
+# -- the stopping-distance safety filter -------------------------------------------------------
+
+
+def _closing_pair(**cfg_kw: object) -> tuple[FleetInput, Planner]:
+    # UAV 2 (the longer path: it does not yield) flies west at v_max straight at UAV 1,
+    # which hovers 50 m ahead: the predicted closest approach is 5 s away (not tight yet),
+    # and the gap beyond r_u, margin and one second of lag is 22 m: room sqrt(2 * 1.5 * 22)
+    # = 8.1 m/s, below v_max.
+    f = fleet([[0.0, 0.0], [50.0, 0.0]], [[0.0, 900.0], [-900.0, 0.0]],
+              travelled_m=np.array([100.0, 300.0]),
+              vel=np.array([[0.0, 0.0, 0.0], [-10.0, 0.0, 0.0]]))
+    return f, Planner(dataclasses.replace(CFG, **cfg_kw))  # type: ignore[arg-type]
+
+
+def test_safety_filter_holds_the_non_yielder_to_its_stopping_room() -> None:
+    f, planner = _closing_pair()
+    out = planner.step(f, 0.1)
+    assert out.yielding.tolist() == [True, False]
+    west = -out.v_cmd[1, 0]
+    # It brakes at the acceleration limit towards the 8.1 m/s it may still close at.
+    assert west == pytest.approx(10.0 - CFG.max_accel_mps2 * 0.1, abs=1e-6)
+    f, planner = _closing_pair(safety_non_yielders=False)
+    out = planner.step(f, 0.1)
+    assert out.yielding.tolist() == [True, False]
+    assert -out.v_cmd[1, 0] == pytest.approx(10.0, abs=1e-6)
+
+
+def test_safety_filter_caps_the_speed_into_an_obstacle_by_its_stopping_distance() -> None:
+    # Flying east at v_max towards a 20 m obstacle whose danger edge is 30 m ahead, goal beyond.
+    obstacles = Obstacles(np.array([[50.0, 0.0]]), np.array([20.0]))
+    f = fleet([[0.0, 0.0]], [[900.0, 0.0]], vel=np.array([[10.0, 0.0, 0.0]]))
+    v = []
+    for on in (True, False):
+        planner = Planner(dataclasses.replace(CFG, safety_filter=on, escape_enabled=False),
+                          obstacles)
+        v.append(float(planner.step(f, 0.1).v_cmd[0, 0]))
+    assert v[0] == pytest.approx(10.0 - CFG.max_accel_mps2 * 0.1, abs=1e-6)
+    assert v[1] > v[0]
