@@ -412,3 +412,31 @@ def test_safety_filter_caps_the_speed_into_an_obstacle_by_its_stopping_distance(
         v.append(float(planner.step(f, 0.1).v_cmd[0, 0]))
     assert v[0] == pytest.approx(10.0 - CFG.max_accel_mps2 * 0.1, abs=1e-6)
     assert v[1] > v[0]
+
+
+def test_reused_neighbour_search_gives_the_setpoints_of_a_fresh_one() -> None:
+    # 200 vehicles flying through 50 obstacles: one planner reuses its neighbour lists while
+    # nobody has moved far, the other searches every tick; every output must match.
+    rng = np.random.default_rng(3)
+    n = 200
+    pos = np.concatenate([rng.uniform(0.0, 1500.0, (n, 2)), np.full((n, 1), 20.0)], axis=1)
+    ang = rng.uniform(0.0, 2.0 * np.pi, n)
+    vel = np.stack([np.cos(ang), np.sin(ang), np.zeros(n)], axis=-1) * 9.0
+    f = FleetInput(ids=np.arange(1, n + 1, dtype=np.int64), pos=pos, vel=vel,
+                   goals=pos + vel * 60.0, travelled_m=rng.uniform(0.0, 500.0, n))
+    obstacles = Obstacles(rng.uniform(0.0, 1500.0, (50, 2)), rng.uniform(5.0, 30.0, 50))
+    reuse, fresh = Planner(CFG, obstacles), Planner(CFG, obstacles)
+    searches = 0
+    for _ in range(30):
+        before = reuse._cand
+        a = reuse.step(f, 0.1)
+        searches += reuse._cand is not before
+        fresh._cand = None
+        b = fresh.step(f, 0.1)
+        # The same pairs, summed in another order: equal to rounding.
+        for name in ("v_cmd", "f_uav", "f_obstacle"):
+            assert np.allclose(getattr(a, name), getattr(b, name), rtol=0.0, atol=1e-9), name
+        for name in ("yielding", "escaping", "escape_target"):
+            assert np.array_equal(getattr(a, name), getattr(b, name)), name
+        f = dataclasses.replace(f, pos=f.pos + a.v_cmd * 0.1, vel=a.v_cmd)
+    assert 1 < searches < 30  # the lists were reused, and renewed as the fleet moved
