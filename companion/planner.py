@@ -142,8 +142,17 @@ def _take(v: FloatArray, rows: IntArray) -> FloatArray:
     return out
 
 
+def _dot(u: FloatArray, v: FloatArray) -> FloatArray:
+    """Row-wise dot product of two (M, 2) arrays (several times faster than einsum here)."""
+    out: FloatArray = u[:, 0] * v[:, 0] + u[:, 1] * v[:, 1]
+    return out
+
+
 def _norm(v: FloatArray) -> FloatArray:
-    out: FloatArray = np.sqrt(np.einsum("...i,...i->...", v, v))
+    if v.ndim == 2 and v.shape[1] == 2:
+        out: FloatArray = np.sqrt(_dot(v, v))
+    else:
+        out = np.sqrt(np.einsum("...i,...i->...", v, v))
     return out
 
 
@@ -435,7 +444,7 @@ class Planner:
             has = np.flatnonzero(obs_best >= 0)
             away = _take(p, has) - _take(self.obstacles.centers, obs_best[has])
             nrm = _unit_or_spread(away, _norm(away), ids[has])
-            into = np.minimum(np.einsum("ij,ij->i", _take(f_u, has), nrm), 0.0)
+            into = np.minimum(_dot(_take(f_u, has), nrm), 0.0)
             f_u[has] -= into[:, None] * nrm
         f = f_a + f_u + f_o
 
@@ -562,8 +571,8 @@ class Planner:
         tight = d < cfg.mutual_yield_distance_m
         vel = np.zeros((n, 2)) if vel is None else vel
         dv = _take(vel, a) - _take(vel, b)
-        vv = np.einsum("ij,ij->i", dv, dv)
-        t_cpa = -np.einsum("ij,ij->i", delta, dv) / np.maximum(vv, _EPS)
+        vv = _dot(dv, dv)
+        t_cpa = -_dot(delta, dv) / np.maximum(vv, _EPS)
         miss = delta + dv * np.minimum(np.maximum(t_cpa, 0.0), PREDICT_HORIZON_S)[:, None]
         if cfg.mutual_yield_time_s > 0.0:
             tight |= (t_cpa > 0.0) & (t_cpa < cfg.mutual_yield_time_s) & (_norm(miss) < r)
@@ -607,7 +616,7 @@ class Planner:
                 fade_ab, fade_ba = fade[a], fade[b]
             mag_a = np.where(tight, mag, mag * fade_ab)
             mag_b = np.where(tight, mag, mag * fade_ba)
-        closing = np.maximum(-np.einsum("ij,ij->i", dv, unit), 0.0)
+        closing = np.maximum(-_dot(dv, unit), 0.0)
         self._pairs = _Pairs(a, b, unit, d, r, a_yields, b_yields, closing)
         push_a = unit
         if cfg.predictive_repulsion:
@@ -660,7 +669,7 @@ class Planner:
         rel = s * dv / np.sqrt(np.maximum(vv, _EPS))[:, None]
         right = np.stack([rel[:, 1], -rel[:, 0]], axis=-1)  # right of the passer's relative motion
         # Of the two perpendiculars take the one against the other's velocity (behind it).
-        behind = -np.einsum("ij,ij->i", right, v_other)
+        behind = -_dot(right, v_other)
         side = np.where(np.abs(behind) > 1e-6, np.sign(behind), 1.0)[:, None] * right
         blend = s * miss + side * self.cfg.danger_radius_m
         out: FloatArray = blend / np.maximum(_norm(blend), _EPS)[:, None]
@@ -736,7 +745,7 @@ class Planner:
         nt = _norm(f_t)
 
         # Trigger 1: f_a and the target's repulsion (nearly) opposite.
-        cosang = np.einsum("ij,ij->i", f_a, f_t) / np.maximum(na * nt, _EPS)
+        cosang = _dot(f_a, f_t) / np.maximum(na * nt, _EPS)
         opposite = has_t & (nt > _EPS) & (cosang <= -cos_tol)
         # Trigger 2: a (nearly) zero resultant away from the goal.
         weak = has_t & (_norm(f) < cfg.escape_min_resultant_mps) & (d_goal > cfg.goal_radius_m / 5)
@@ -751,7 +760,7 @@ class Planner:
         # Sticky side: keep it while the same target has not been passed.
         to_t = centre - p
         to_g = g - p
-        passed = np.einsum("ij,ij->i", to_t, to_g) <= 0.0
+        passed = _dot(to_t, to_g) <= 0.0
         keep = (mem.side != 0) & (mem.target == tgt_code) & ~passed & has_t
         cross = to_t[:, 0] * to_g[:, 1] - to_t[:, 1] * to_g[:, 0]
         # Goal left of the line UAV->target: pass the target on its right, i.e. turn left.
