@@ -136,9 +136,27 @@ class _Memory:
         self.__dict__.update(new.__dict__)
 
 
+# The small helpers below call ndarray methods directly: at the planner's array sizes the
+# Python-level wrappers of np.take / np.flatnonzero / np.stack cost as much as the work.
+
+
 def _take(v: FloatArray, rows: IntArray) -> FloatArray:
-    """Rows of a 2-D array: np.take is several times faster than fancy indexing here."""
-    out: FloatArray = np.take(v, rows, axis=0)
+    """Rows of a 2-D array: take is several times faster than fancy indexing here."""
+    out: FloatArray = v.take(rows, axis=0)
+    return out
+
+
+def _true(mask: BoolArray) -> IntArray:
+    """Indices where a 1-D boolean array is true."""
+    out: IntArray = mask.nonzero()[0]
+    return out
+
+
+def _pair(x: FloatArray, y: FloatArray) -> FloatArray:
+    """Stack two (M,) arrays into an (M, 2) array of rows (x, y)."""
+    out: FloatArray = np.empty((x.shape[0], 2))
+    out[:, 0] = x
+    out[:, 1] = y
     return out
 
 
@@ -158,7 +176,7 @@ def _norm(v: FloatArray) -> FloatArray:
 
 def _rotate(v: FloatArray, ang: FloatArray) -> FloatArray:
     c, s = np.cos(ang), np.sin(ang)
-    return np.stack([c * v[:, 0] - s * v[:, 1], s * v[:, 0] + c * v[:, 1]], axis=-1)
+    return _pair(c * v[:, 0] - s * v[:, 1], s * v[:, 0] + c * v[:, 1])
 
 
 def _cap(f: FloatArray, cap: float) -> FloatArray:
@@ -265,11 +283,11 @@ def _argmax_per_row(
     best = np.full(n, NO_TARGET, dtype=np.int64)
     top = np.zeros(n)
     keep = w > 0.0
-    if not np.any(keep):
+    if not keep.any():
         return best, top
     rows, cols, w = rows[keep], cols[keep], w[keep]
     np.maximum.at(top, rows, w)
-    win = np.flatnonzero(w >= top[rows])
+    win = _true(w >= top[rows])
     r_win, c_win = rows[win], cols[win]
     if np.bincount(r_win, minlength=n).max(initial=0) <= 1:
         best[r_win] = c_win
@@ -287,7 +305,7 @@ def _unit_or_spread(delta: FloatArray, dist: FloatArray, ids: IntArray) -> Float
     """delta / dist, or for coincident points a direction fixed by the id (deterministic)."""
     unit = delta / np.maximum(dist, _EPS)[:, None]
     tiny = dist < 1e-6
-    if np.any(tiny):
+    if tiny.any():
         ang = ids[tiny].astype(np.float64) * _GOLDEN_ANGLE_RAD
         unit[tiny] = np.stack([np.cos(ang), np.sin(ang)], axis=-1)
     return unit
@@ -313,7 +331,8 @@ class _Candidates:
         """True if every pair now within reach_u / reach_o is among the candidates."""
         if self.ids.shape != ids.shape or not np.array_equal(self.ids, ids):
             return False
-        moved = float(np.max(_norm(p - self.anchor), initial=0.0))
+        step = _norm(p - self.anchor)
+        moved = float(step.max()) if step.size else 0.0
         # Two vehicles each moved at most `moved`: their distance shrank by at most twice it.
         return reach_u + 2.0 * moved <= self.reach_u and reach_o + moved <= self.reach_o
 
@@ -342,6 +361,7 @@ class Planner:
         self._mem = _Memory()
         self._t = 0.0
         self._cand: _Candidates | None = None
+        self._reach_o = self._max_obstacle_reach()
         self._pairs: _Pairs | None = None
         self._obs_pairs: tuple[IntArray, IntArray, FloatArray, FloatArray] | None = None
 
@@ -351,7 +371,14 @@ class Planner:
         self.obstacles = obstacles
         self._tree_o = cKDTree(obstacles.centers) if obstacles.m else None
         self._cand = None
+        self._reach_o = self._max_obstacle_reach()
         self._mem.target[self._mem.target >= 0] = NO_TARGET
+
+    def _max_obstacle_reach(self) -> float:
+        """Centre distance within which some obstacle repels: the largest r_o + t."""
+        if not self.obstacles.m:
+            return 0.0
+        return float(np.max(self.obstacles.radii)) + self.cfg.obstacle_warning_band_m
 
     # -- the tick ---------------------------------------------------------------------------
 
@@ -419,7 +446,7 @@ class Planner:
         mem = self._mem
         mem.align(ids, self._t, goals, d_goal)
         moved_goal = _norm(mem.goal - goals) > _EPS
-        if np.any(moved_goal):
+        if moved_goal.any():
             mem.arrived[moved_goal] = False
             mem.side[moved_goal] = 0
             mem.window_t0[moved_goal] = self._t
@@ -441,7 +468,7 @@ class Planner:
             # Another UAV's push never drives a UAV towards the obstacle it is closest to:
             # the component of f_u into that obstacle is removed (a yielder must not be
             # herded into a danger disk by a non-yielding UAV behind it).
-            has = np.flatnonzero(obs_best >= 0)
+            has = _true(obs_best >= 0)
             away = _take(p, has) - _take(self.obstacles.centers, obs_best[has])
             nrm = _unit_or_spread(away, _norm(away), ids[has])
             into = np.minimum(_dot(_take(f_u, has), nrm), 0.0)
@@ -471,7 +498,7 @@ class Planner:
 
         # Stall window for Algorithm 2's third trigger.
         due = self._t - mem.window_t0 >= cfg.stall_window_s
-        if np.any(due):
+        if due.any():
             mem.window_t0[due] = self._t
             mem.window_dist[due] = d_goal[due]
 
@@ -497,13 +524,11 @@ class Planner:
 
     def _uav_reach(self, extra: FloatArray) -> float:
         cfg = self.cfg
-        reach = cfg.danger_radius_m + cfg.warning_band_m + float(np.max(extra, initial=0.0))
+        reach = cfg.danger_radius_m + cfg.warning_band_m + (float(extra.max()) if extra.size else 0.0)
         return min(reach, cfg.communication_range_m)
 
     def _obstacle_reach(self) -> float:
-        if not self.obstacles.m:
-            return 0.0
-        return float(np.max(self.obstacles.radii)) + self.cfg.obstacle_warning_band_m
+        return self._reach_o
 
     def _candidates(self, ids: IntArray, p: FloatArray, extra: FloatArray) -> _Candidates:
         """This tick's neighbour candidates: last tick's if nobody moved far, else searched anew."""
@@ -553,14 +578,14 @@ class Planner:
         a, b = cand.a, cand.b
         delta = _take(p, a) - _take(p, b)
         d2 = delta[:, 0] * delta[:, 0] + delta[:, 1] * delta[:, 1]
-        if np.any(extra):
+        if extra.any():
             r = cfg.danger_radius_m + np.maximum(extra[a], extra[b])
             lim = np.minimum(r + cfg.warning_band_m, cfg.communication_range_m)
-            sel = np.flatnonzero(d2 <= lim * lim)
+            sel = _true(d2 <= lim * lim)
             r = r[sel]
         else:
             lim_s = min(cfg.danger_radius_m + cfg.warning_band_m, cfg.communication_range_m)
-            sel = np.flatnonzero(d2 <= lim_s * lim_s)
+            sel = _true(d2 <= lim_s * lim_s)
             r = np.full(sel.shape[0], cfg.danger_radius_m)
         a, b, delta, d = a[sel], b[sel], _take(delta, sel), np.sqrt(d2[sel])
         mag = uav_repulsion_magnitude(cfg, d, r)
@@ -596,7 +621,7 @@ class Planner:
                 b_yields |= tight
         a_yields &= active[a]
         b_yields &= active[b]
-        if holding is not None and np.any(holding[a] | holding[b]):
+        if holding is not None and (holding[a] | holding[b]).any():
             # A UAV holding on its goal is a static obstacle: its warning ring is the obstacle
             # band t, not the band s sized for UAVs closing at speed.
             t_band = np.full(d.shape, cfg.obstacle_warning_band_m)
@@ -624,7 +649,7 @@ class Planner:
             # pushed the opposite way (ahead), so the two never both brake into an orbit.
             # Once tight, the quickest separation is straight apart; a pair that is not
             # closing keeps the push along the line between them.
-            sel = np.flatnonzero(
+            sel = _true(
                 ~tight & (t_cpa > 0.0) & (vv > PREDICT_MIN_REL_SPEED_MPS**2))
             if sel.size:
                 first = a_first[sel]
@@ -667,7 +692,7 @@ class Planner:
         """
         s = passer[:, None]
         rel = s * dv / np.sqrt(np.maximum(vv, _EPS))[:, None]
-        right = np.stack([rel[:, 1], -rel[:, 0]], axis=-1)  # right of the passer's relative motion
+        right = _pair(rel[:, 1], -rel[:, 0])  # right of the passer's relative motion
         # Of the two perpendiculars take the one against the other's velocity (behind it).
         behind = -_dot(right, v_other)
         side = np.where(np.abs(behind) > 1e-6, np.sign(behind), 1.0)[:, None] * right
@@ -691,7 +716,7 @@ class Planner:
         i, k = cand.i, cand.k
         delta = _take(p, i) - _take(obs.centers, k)
         d = _norm(delta)
-        near = np.flatnonzero(d <= self._obstacle_reach())
+        near = _true(d <= self._obstacle_reach())
         i, k, delta, d = i[near], k[near], _take(delta, near), d[near]
         mag = obstacle_repulsion_magnitude(cfg, d, obs.radii[k])
         unit = _unit_or_spread(delta, d, k)
@@ -824,7 +849,7 @@ class Planner:
         proj = speed * np.maximum(np.cos(err), 0.0)
         lo = np.where(err > math.radians(cfg.brake_angle_deg), 0.0, lo)
         s_des = np.minimum(np.maximum(proj, lo), cfg.max_speed_mps)
-        hv = np.stack([np.cos(h), np.sin(h)], axis=-1)
+        hv = _pair(np.cos(h), np.sin(h))
         if limit is not None:
             s_des = np.minimum(s_des, self._speed_cap(hv, limit))
         cand = hv * s_des[:, None]
@@ -856,7 +881,7 @@ class Planner:
             lag = np.maximum(-(vi[:, 0] * nrm_o[:, 0] + vi[:, 1] * nrm_o[:, 1]), 0.0)
             clearance = d - self.obstacles.radii[k] - cfg.safety_margin_m - lag * cfg.safety_lag_s
             allow = np.sqrt(2.0 * dec * np.maximum(clearance, 0.0))
-            sel = np.flatnonzero((allow < cfg.max_speed_mps) & active[i])
+            sel = _true((allow < cfg.max_speed_mps) & active[i])
             rows.append(i[sel])
             nrms.append(_take(nrm_o, sel))
             allows.append(allow[sel])
@@ -871,13 +896,13 @@ class Planner:
                 (pr.b, pr.a, -1.0, pr.b_yields),
             )
             for me, other, sign, yields in sides:
-                sel = np.flatnonzero(yields & active[me])
+                sel = _true(yields & active[me])
                 nrm = sign * _take(pr.unit, sel)  # points from the other towards me
                 # The other's own approach speed uses up part of the allowed closing speed.
                 vo = _take(vel, other[sel])
                 other_in = vo[:, 0] * nrm[:, 0] + vo[:, 1] * nrm[:, 1]
                 allow = np.maximum(share[sel] - np.maximum(other_in, 0.0), 0.0)
-                bind = np.flatnonzero(allow < cfg.max_speed_mps)
+                bind = _true(allow < cfg.max_speed_mps)
                 rows.append(me[sel[bind]])
                 nrms.append(nrm[bind])
                 allows.append(allow[bind])
@@ -885,10 +910,10 @@ class Planner:
                     # Algorithm 1 lets the non-yielder fly on as if the other were not there;
                     # as a last resort it is still held to the whole stopping room, so that a
                     # yielder that cannot get away (boxed in, slower) is not run into.
-                    sel = np.flatnonzero(~yields & active[me])
+                    sel = _true(~yields & active[me])
                     nrm = sign * _take(pr.unit, sel)
                     allow = room[sel]
-                    bind = np.flatnonzero(allow < cfg.max_speed_mps)
+                    bind = _true(allow < cfg.max_speed_mps)
                     rows.append(me[sel[bind]])
                     nrms.append(nrm[bind])
                     allows.append(allow[bind])
@@ -902,7 +927,7 @@ class Planner:
         cap = np.full(heading.shape[0], np.inf)
         h = _take(heading, rows)
         inward = -(h[:, 0] * nrm[:, 0] + h[:, 1] * nrm[:, 1])  # speed fraction towards it
-        closing = np.flatnonzero(inward > 1e-6)
+        closing = _true(inward > 1e-6)
         np.minimum.at(cap, rows[closing], allow[closing] / inward[closing])
         return cap
 
