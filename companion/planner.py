@@ -24,6 +24,7 @@ _GOLDEN_ANGLE_RAD = 2.399963229728653  # spreads coincident pairs deterministica
 SIDE_LEFT = 1  # counter-clockwise rotation
 SIDE_RIGHT = -1  # clockwise: the fixed side when exactly collinear (as the rules of the air)
 NO_TARGET = -1
+_NO_COL = np.iinfo(np.int64).max
 ARRIVAL_HYSTERESIS = 2.0  # an arrived vehicle stays arrived within this many tolerances
 UAV_ESCAPE_RADIUS_FACTOR = 2.0  # a UAV target's disk spans both danger radii (it moves)
 PREDICT_HORIZON_S = 10.0  # closest approaches further ahead than this are taken at 10 s
@@ -280,33 +281,32 @@ def _argmax_per_row(
     rows: IntArray, cols: IntArray, w: FloatArray, n: int
 ) -> tuple[IntArray, FloatArray]:
     """For each row 0..n-1 the col of its largest positive w (ties: the lowest col; else -1)."""
-    best = np.full(n, NO_TARGET, dtype=np.int64)
     top = np.zeros(n)
-    keep = w > 0.0
-    if not keep.any():
-        return best, top
+    keep = _true(w > 0.0)
+    if not keep.size:
+        return np.full(n, NO_TARGET, dtype=np.int64), top
     rows, cols, w = rows[keep], cols[keep], w[keep]
     np.maximum.at(top, rows, w)
     win = _true(w >= top[rows])
-    r_win, c_win = rows[win], cols[win]
-    if np.bincount(r_win, minlength=n).max(initial=0) <= 1:
-        best[r_win] = c_win
-        return best, top
     # Among equal maxima pick the lowest col: deterministic whatever the pair order.
-    big = np.iinfo(np.int64).max
-    choice = np.full(n, big, dtype=np.int64)
-    np.minimum.at(choice, r_win, c_win)
-    has = choice != big
-    best[has] = choice[has]
+    choice = np.full(n, _NO_COL, dtype=np.int64)
+    np.minimum.at(choice, rows[win], cols[win])
+    best: IntArray = np.where(choice == _NO_COL, NO_TARGET, choice)
     return best, top
 
 
-def _unit_or_spread(delta: FloatArray, dist: FloatArray, ids: IntArray) -> FloatArray:
-    """delta / dist, or for coincident points a direction fixed by the id (deterministic)."""
+def _unit_or_spread(
+    delta: FloatArray, dist: FloatArray, ids: IntArray | tuple[IntArray, IntArray]
+) -> FloatArray:
+    """delta / dist, or for coincident points a direction fixed by the id (deterministic).
+
+    ``ids`` may be a pair of id arrays: the lower of the two is used (a UAV pair's spread).
+    """
     unit = delta / np.maximum(dist, _EPS)[:, None]
     tiny = dist < 1e-6
     if tiny.any():
-        ang = ids[tiny].astype(np.float64) * _GOLDEN_ANGLE_RAD
+        tid = np.minimum(ids[0][tiny], ids[1][tiny]) if isinstance(ids, tuple) else ids[tiny]
+        ang = tid.astype(np.float64) * _GOLDEN_ANGLE_RAD
         unit[tiny] = np.stack([np.cos(ang), np.sin(ang)], axis=-1)
     return unit
 
@@ -589,7 +589,7 @@ class Planner:
             r = np.full(sel.shape[0], cfg.danger_radius_m)
         a, b, delta, d = a[sel], b[sel], _take(delta, sel), np.sqrt(d2[sel])
         mag = uav_repulsion_magnitude(cfg, d, r)
-        unit = _unit_or_spread(delta, d, np.minimum(ids[a], ids[b]))
+        unit = _unit_or_spread(delta, d, (ids[a], ids[b]))
 
         # Tight: too close already, or the closest approach at current velocities is inside
         # r_u and too soon for one UAV to clear alone.
