@@ -115,7 +115,9 @@ async def test_neighbours_feed_the_planner_and_brake_on_broker_loss(broker: Mosq
                 if brake.all() and i == 2 and braked_at is None:
                     braked_at = time.monotonic() - t_kill
             await asyncio.sleep(0.1)
-        assert braked_at is not None and 0.9 <= braked_at <= 1.6
+        # brake_after_s = 1 s counts from the last state heard, which left up to one publish
+        # period and one tick (0.1 s each) before the kill.
+        assert braked_at is not None and 0.75 <= braked_at <= 1.6
         inp, brake = nodes[1].plan_input(own(1), time.time())
         assert brake[0] and not inp.controllable[0]  # type: ignore[index]
         assert inp.extra_radius_m[1] > 0.0  # type: ignore[index]  # stale neighbour grows
