@@ -188,7 +188,11 @@ def _cap(f: FloatArray, cap: float) -> FloatArray:
 def attraction(cfg: PlannerConfig, p: FloatArray, g: FloatArray) -> FloatArray:
     """f_a of [4]: k_a (g - p) inside r_g, constant magnitude k_a r_g outside."""
     dg = g - p
-    d = _norm(dg)
+    return _attraction(cfg, dg, _norm(dg))
+
+
+def _attraction(cfg: PlannerConfig, dg: FloatArray, d: FloatArray) -> FloatArray:
+    """f_a of [4] from the vectors to the goals and their lengths."""
     far = d > cfg.goal_radius_m
     scale = np.where(far, cfg.goal_radius_m / np.maximum(d, _EPS), 1.0)
     return cfg.attraction_gain_per_s * dg * scale[:, None]
@@ -442,10 +446,13 @@ class Planner:
         )
         # Contiguous copies: numpy on strided (N, 2) views of (N, 3) rows is several times slower.
         p, g = np.ascontiguousarray(pos[:, :2]), np.ascontiguousarray(goals[:, :2])
-        d_goal = _norm(g - p)
+        to_g = g - p
+        d_goal = _norm(to_g)
         mem = self._mem
         mem.align(ids, self._t, goals, d_goal)
-        moved_goal = _norm(mem.goal - goals) > _EPS
+        moved_goal = np.zeros(n, dtype=bool)
+        if not np.array_equal(mem.goal, goals):
+            moved_goal = _norm(mem.goal - goals) > _EPS
         if moved_goal.any():
             mem.arrived[moved_goal] = False
             mem.side[moved_goal] = 0
@@ -457,7 +464,7 @@ class Planner:
         arrived = ctrl & ((d_goal <= tol) | (mem.arrived & (d_goal <= ARRIVAL_HYSTERESIS * tol)))
         active = ctrl & ~arrived
 
-        f_a = attraction(cfg, p, g)
+        f_a = _attraction(cfg, to_g, d_goal)
         cand = self._candidates(ids, p, extra)
         vel_h = np.ascontiguousarray(vel[:, :2])
         f_u, yielding, uav_best = self._uav_forces(
@@ -479,7 +486,8 @@ class Planner:
         target = np.full(n, NO_TARGET, dtype=np.int64)
         if cfg.escape_enabled and n:
             f, escaping, target = self._escape(
-                p, g, ids, f_a, f_u, f_o, f, active, uav_best, obs_best, obs_best_mag, extra, d_goal
+                p, to_g, ids, f_a, f_u, f_o, f, active, uav_best, obs_best, obs_best_mag, extra,
+                d_goal,
             )
 
         repelled = (_norm(f_u) + _norm(f_o)) > 0.0
@@ -732,7 +740,7 @@ class Planner:
     def _escape(
         self,
         p: FloatArray,
-        g: FloatArray,
+        to_g: FloatArray,
         ids: IntArray,
         f_a: FloatArray,
         f_u: FloatArray,
@@ -784,13 +792,12 @@ class Planner:
 
         # Sticky side: keep it while the same target has not been passed.
         to_t = centre - p
-        to_g = g - p
         passed = _dot(to_t, to_g) <= 0.0
         keep = (mem.side != 0) & (mem.target == tgt_code) & ~passed & has_t
         cross = to_t[:, 0] * to_g[:, 1] - to_t[:, 1] * to_g[:, 0]
         # Goal left of the line UAV->target: pass the target on its right, i.e. turn left.
         # Exactly collinear (|sin| <= 1e-6): the fixed right side.
-        scale = np.maximum(_norm(to_t) * np.maximum(_norm(to_g), _EPS), _EPS)
+        scale = np.maximum(_norm(to_t) * np.maximum(d_goal, _EPS), _EPS)
         fresh_side = np.where(cross > 1e-6 * scale, SIDE_LEFT, SIDE_RIGHT)
         side = np.where(keep, mem.side, fresh_side).astype(np.int64)
         mem.side = np.where(keep | trig, side, 0)
