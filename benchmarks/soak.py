@@ -25,7 +25,11 @@ from benchmarks.faultrun import _start_stub, free_udp_ports, stop_processes
 
 SAMPLE_PERIOD_S = 2.0
 LEG_M = 150.0
-GRID_M = 40.0
+# Goals must be more than r_u + t (65 m at the defaults) apart, or a vehicle holding on its
+# goal walls in a neighbour's (docs/tuning.md, rule 6); 80 m keeps the neighbours inside
+# each other's 100 m warning band, so the planner is busy the whole time.
+GRID_M = 80.0
+LEG_TIMEOUT_S = 180.0  # a leg not finished by then is swapped anyway (and counted)
 
 
 @dataclass
@@ -40,6 +44,7 @@ class Sample:
     ticks: int
     overruns: int
     legs: int
+    legs_timed_out: int
 
 
 def config(n: int, ports: list[int], flip: bool, state: Path) -> str:
@@ -88,8 +93,9 @@ def run_soak(n: int, seconds: float, out: Path) -> list[Sample]:
                                    str(cfg)], stderr=dlog, stdout=subprocess.DEVNULL, env=env)
     samples: list[Sample] = []
     status = ""
-    legs = 0
-    t0 = time.monotonic()
+    legs = timed_out = 0
+    arrived_at_swap = 0
+    t0 = leg_t0 = time.monotonic()
     try:
         while time.monotonic() - t0 < seconds:
             time.sleep(SAMPLE_PERIOD_S)
@@ -108,9 +114,15 @@ def run_soak(n: int, seconds: float, out: Path) -> list[Sample]:
             samples.append(Sample(round(time.monotonic() - t0, 1), rss, fds,
                                   float(m.group(3)) if m else 0.0,
                                   float(m.group(4)) if m else 0.0,
-                                  int(m.group(1)) if m else 0, int(m.group(2)) if m else 0, legs))
-            if arrivals(tmp / "daemon.log") >= n * (legs + 1):
+                                  int(m.group(1)) if m else 0, int(m.group(2)) if m else 0, legs,
+                                  timed_out))
+            done = arrivals(tmp / "daemon.log")
+            late = time.monotonic() - leg_t0 > LEG_TIMEOUT_S
+            if done - arrived_at_swap >= n or late:
                 legs += 1
+                timed_out += done - arrived_at_swap < n
+                arrived_at_swap = done
+                leg_t0 = time.monotonic()
                 flip = not flip
                 cfg.write_text(config(n, ports, flip, tmp / "state"))
                 daemon.send_signal(signal.SIGHUP)
@@ -167,7 +179,8 @@ def main(argv: list[str] | None = None) -> int:
         p99 = sorted(x.tick_p99_ms for x in part)[len(part) // 2]
         print(f"{name}: RSS median {rss / 1024:.1f} MiB, fds median {fds}, "
               f"tick p99 median {p99:.1f} ms")
-    print(f"legs flown: {s[-1].legs if s else 0}; overruns {s[-1].overruns if s else 0}; "
+    print(f"legs flown: {s[-1].legs if s else 0} ({s[-1].legs_timed_out if s else 0} swapped "
+          f"at the {LEG_TIMEOUT_S:g} s timeout); overruns {s[-1].overruns if s else 0}; "
           f"plot {png}")
     return 0
 
