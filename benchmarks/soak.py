@@ -14,6 +14,7 @@ import os
 import re
 import signal
 import socket
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -161,15 +162,42 @@ def plot(samples: list[Sample], png: Path, title: str) -> None:
     fig.savefig(png, dpi=90)
 
 
+def window_table(samples: list[Sample], window_s: float) -> str:
+    """Markdown table: medians of RSS, fds and tick percentiles (max p99) per time window."""
+    rows = ["| minutes | RSS median (MiB) | fds median | tick p50 median (ms) | "
+            "tick p99 median / max (ms) | legs at end | overruns at end |",
+            "|---|---|---|---|---|---|---|"]
+    k = 0
+    while True:
+        part = [x for x in samples if k * window_s <= x.t_s < (k + 1) * window_s]
+        if not part:
+            break
+        rows.append(
+            f"| {k * window_s / 60:g}-{(k + 1) * window_s / 60:g} | "
+            f"{statistics.median(x.rss_kb for x in part) / 1024:.1f} | "
+            f"{statistics.median(x.fds for x in part):g} | "
+            f"{statistics.median(x.tick_p50_ms for x in part):.2f} | "
+            f"{statistics.median(x.tick_p99_ms for x in part):.1f} / "
+            f"{max(x.tick_p99_ms for x in part):.1f} | {part[-1].legs} | {part[-1].overruns} |")
+        k += 1
+    return "\n".join(rows)
+
+
 def main(argv: list[str] | None = None) -> int:
-    """Run a soak and plot it."""
+    """Run a soak (or read one back with --from-json), plot it and summarise it."""
     ap = argparse.ArgumentParser(prog="soak", description=__doc__)
     ap.add_argument("--vehicles", type=int, default=20)
     ap.add_argument("--minutes", type=float, default=30.0)
     ap.add_argument("--out", type=Path, default=Path("out/soak"))
     ap.add_argument("--png", type=Path, default=None)
+    ap.add_argument("--window-min", type=float, default=5.0, help="summary table window")
+    ap.add_argument("--from-json", type=Path, default=None,
+                    help="plot and summarise a soak.json written earlier instead of flying")
     a = ap.parse_args(argv)
-    s = run_soak(a.vehicles, a.minutes * 60.0, a.out)
+    if a.from_json:
+        s = [Sample(**x) for x in json.loads(a.from_json.read_text())]
+    else:
+        s = run_soak(a.vehicles, a.minutes * 60.0, a.out)
     png = a.png or a.out / "soak.png"
     plot(s, png, f"soak: {a.vehicles} stub vehicles, {a.minutes:g} min")
     third = max(1, len(s) // 3)
@@ -182,6 +210,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"legs flown: {s[-1].legs if s else 0} ({s[-1].legs_timed_out if s else 0} swapped "
           f"at the {LEG_TIMEOUT_S:g} s timeout); overruns {s[-1].overruns if s else 0}; "
           f"plot {png}")
+    print(window_table(s, a.window_min * 60.0))
     return 0
 
 
