@@ -31,6 +31,7 @@ LEG_M = 150.0
 # each other's 100 m warning band, so the planner is busy the whole time.
 GRID_M = 80.0
 LEG_TIMEOUT_S = 180.0  # a leg not finished by then is swapped anyway (and counted)
+STATUS_TIMEOUT_S = 30.0  # the daemon sends STATUS= every few seconds once it runs
 
 
 @dataclass
@@ -78,7 +79,8 @@ STATUS_RE = re.compile(r"ticks (\d+) overruns (\d+) tick_p50_ms ([\d.]+) tick_p9
 def run_soak(n: int, seconds: float, out: Path) -> list[Sample]:
     """Fly the soak; return the samples (also written to OUT/soak.json)."""
     out.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix="soak-", dir=out))
+    # Absolute: sd_notify ignores a relative NOTIFY_SOCKET, as systemd's does.
+    tmp = Path(tempfile.mkdtemp(prefix="soak-", dir=out)).resolve()
     ports = free_udp_ports(n)
     cfg = tmp / "soak.toml"
     flip = True
@@ -111,6 +113,9 @@ def run_soak(n: int, seconds: float, out: Path) -> list[Sample]:
             if daemon.poll() is not None:
                 raise RuntimeError(f"daemon exited: {daemon.returncode}")
             m = STATUS_RE.search(status)
+            if m is None and time.monotonic() - t0 > STATUS_TIMEOUT_S:
+                raise RuntimeError(f"no STATUS= with tick times from the daemon in "
+                                   f"{STATUS_TIMEOUT_S:g} s")
             rss, fds = read_proc(daemon.pid)
             samples.append(Sample(round(time.monotonic() - t0, 1), rss, fds,
                                   float(m.group(3)) if m else 0.0,
@@ -162,6 +167,39 @@ def plot(samples: list[Sample], png: Path, title: str) -> None:
     fig.savefig(png, dpi=90)
 
 
+def ticks_from_log(samples: list[Sample], log: Path) -> list[Sample]:
+    """Samples with their tick fields taken from the daemon log's status lines instead.
+
+    The daemon logs every STATUS_LOG_EVERY-th STATUS= (every 10 s); each sample gets the
+    latest one logged at or before it, timed from the log's first line (the daemon's start).
+    """
+    import dataclasses
+    from datetime import datetime
+
+    stamped: list[tuple[float, re.Match[str]]] = []
+    t_first: datetime | None = None
+    for ln in log.read_text(errors="replace").splitlines():
+        try:
+            t = datetime.strptime(ln[:23], "%Y-%m-%d %H:%M:%S,%f")
+        except ValueError:
+            continue
+        t_first = t_first or t
+        m = STATUS_RE.search(ln)
+        if m:
+            stamped.append(((t - t_first).total_seconds(), m))
+    out = []
+    for x in samples:
+        before = [m for t, m in stamped if t <= x.t_s]
+        if not before:
+            out.append(x)
+            continue
+        m = before[-1]
+        out.append(dataclasses.replace(x, ticks=int(m.group(1)), overruns=int(m.group(2)),
+                                       tick_p50_ms=float(m.group(3)),
+                                       tick_p99_ms=float(m.group(4))))
+    return out
+
+
 def window_table(samples: list[Sample], window_s: float) -> str:
     """Markdown table: medians of RSS, fds and tick percentiles (max p99) per time window."""
     rows = ["| minutes | RSS median (MiB) | fds median | tick p50 median (ms) | "
@@ -193,9 +231,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--window-min", type=float, default=5.0, help="summary table window")
     ap.add_argument("--from-json", type=Path, default=None,
                     help="plot and summarise a soak.json written earlier instead of flying")
+    ap.add_argument("--ticks-from-log", type=Path, default=None,
+                    help="with --from-json: tick times from this daemon.log's status lines")
     a = ap.parse_args(argv)
     if a.from_json:
         s = [Sample(**x) for x in json.loads(a.from_json.read_text())]
+        if a.ticks_from_log:
+            s = ticks_from_log(s, a.ticks_from_log)
     else:
         s = run_soak(a.vehicles, a.minutes * 60.0, a.out)
     png = a.png or a.out / "soak.png"
