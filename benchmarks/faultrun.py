@@ -301,9 +301,12 @@ def daemon_notes(dlog: Path) -> list[str]:
     lost = sum("-> lost" in ln for ln in lines)
     if stale or lost:
         out.append(f"{stale} stale / {lost} lost transitions")
-    restarts = sum("takeoff" in ln and ("start over" in ln or "restart" in ln) for ln in lines)
+    reboots = sum("reboot: autopilot boot time went back" in ln for ln in lines)
+    if reboots:
+        out.append(f"{reboots} autopilot reboots noticed")
+    restarts = sum("takeoff" in ln and "-> wait: autopilot rebooted" in ln for ln in lines)
     if restarts:
-        out.append(f"{restarts} take-off restarts")
+        out.append(f"{restarts} take-off sequences started over")
     last = [ln for ln in lines if "stopped:" in ln]
     if last:
         tail = last[-1].split("stopped:", 1)[1].strip()
