@@ -11,6 +11,7 @@ from pathlib import Path
 from typing import Any, Literal, TypeVar
 
 from companion.errors import ConfigError, ConfigErrors
+from companion.links import parse_connection_string
 
 T = TypeVar("T")
 
@@ -207,11 +208,41 @@ class Config:
     swarm: SwarmConfig
 
     def vehicle(self, system_id: int) -> VehicleConfig:
-        """Return the vehicle with this system id (KeyError if none)."""
+        """Return the first vehicle with this system id (KeyError if none)."""
         for v in self.vehicles:
             if v.system_id == system_id:
                 return v
         raise KeyError(system_id)
+
+    def vehicle_ids(self) -> tuple[int, ...]:
+        """Each vehicle's id, in config order: unique and stable for the life of the config.
+
+        The system id when no system id repeats (every single-link fleet, swarm mode);
+        otherwise ``LINK_ID_STRIDE * link index + system id``, the link index counting the
+        distinct links in the order they first appear.
+        """
+        sysids = [v.system_id for v in self.vehicles]
+        if len(set(sysids)) == len(sysids):
+            return tuple(sysids)
+        index: dict[str, int] = {}
+        out = []
+        for v in self.vehicles:
+            k = index.setdefault(link_key(v.link), len(index))
+            out.append(LINK_ID_STRIDE * k + v.system_id)
+        return tuple(out)
+
+
+LINK_ID_STRIDE = 256  # vehicle id = stride * link index + system id (system ids are 8-bit)
+
+
+def link_key(text: str) -> str:
+    """A link string normalised (``udpin:0.0.0.0:14550`` form); the text itself if not valid."""
+    if not text:
+        return ""
+    try:
+        return str(parse_connection_string(text))
+    except ValueError:
+        return text
 
 
 # ---------------------------------------------------------------------------
@@ -545,8 +576,6 @@ def _vehicle(r: _Reader) -> VehicleConfig | None:
         faults=_faults(r.sub("faults")),
     )
     if v.link:
-        from companion.links import parse_connection_string
-
         try:
             parse_connection_string(v.link)
         except ValueError as exc:
@@ -694,18 +723,30 @@ def parse_config(text: str, file: str = "<config>") -> Config:
     swarm = _swarm(root.sub("swarm"))
     root.done()
 
-    seen: dict[int, int] = {}
+    # A vehicle is (link, system id): the same system id on two links is two vehicles.
+    seen: dict[tuple[str, int], int] = {}
+    by_sysid: dict[int, int] = {}
     for i, vr in enumerate(vehicle_readers):
         raw = vr.table.get("system_id")
         if not isinstance(raw, int) or isinstance(raw, bool):
             continue
         sysid = raw
-        if sysid in seen:
+        link = vr.table.get("link", "")
+        key = (link_key(link) if isinstance(link, str) else repr(link), sysid)
+        if key in seen:
+            on = f" on {key[0]}" if key[0] else ""
             ctx.error(
                 f"vehicle[{i}].system_id",
-                f"duplicate system id {sysid} (also vehicle[{seen[sysid]}])",
+                f"duplicate system id {sysid}{on} (also vehicle[{seen[key]}])",
             )
-        seen.setdefault(sysid, i)
+        elif swarm.enabled and sysid in by_sysid:
+            ctx.error(
+                f"vehicle[{i}].system_id",
+                f"duplicate system id {sysid} (also vehicle[{by_sysid[sysid]}]): swarm mode "
+                "names vehicles by system id, so they must differ across links too",
+            )
+        seen.setdefault(key, i)
+        by_sysid.setdefault(sysid, i)
     if "vehicle" not in data:
         ctx.error("vehicle", "at least one [[vehicle]] is required")
     if swarm.enabled and origin is None:

@@ -28,12 +28,11 @@ from typing import Any, ClassVar
 import numpy as np
 
 from companion import mavlink as mc
-from companion.config import Config, load_config
+from companion.config import Config, link_key, load_config
 from companion.errors import ConfigError, ConfigErrors, LinkError
 from companion.fleet import Fleet, LinkState, Note, Outgoing, Snapshot
 from companion.flightlog import SCHEMA_VERSION, FlightLog
 from companion.geodesy import enu_to_ned
-from companion.links import parse_connection_string
 from companion.planner import FleetInput, Planner, PlanOutput
 from companion.scenario import obstacles_of
 from companion.sdnotify import Notifier
@@ -131,16 +130,16 @@ def keep_previous_log(path: Path) -> None:
 
 
 def plan_links(cfg: Config) -> dict[str, tuple[list[int], mc.Signing | None]]:
-    """Group vehicles by link (normalised string) with that link's signing; ConfigErrors if bad."""
+    """Group vehicle ids by link (normalised string) with that link's signing; ConfigErrors if bad."""
     errors: list[ConfigError] = []
     groups: dict[str, list[int]] = {}
     keys: dict[str, tuple[str, bytes, bool]] = {}
-    for i, v in enumerate(cfg.vehicles):
+    for i, (v, vid) in enumerate(zip(cfg.vehicles, cfg.vehicle_ids(), strict=True)):
         if not v.link:
             errors.append(ConfigError(cfg.path, f"vehicle[{i}].link", "is required for companion run"))
             continue
-        name = str(parse_connection_string(v.link))
-        groups.setdefault(name, []).append(v.system_id)
+        name = link_key(v.link)
+        groups.setdefault(name, []).append(vid)
         if v.signing_key_file:
             try:
                 key = load_signing_key(v.signing_key_file, cfg.path, f"vehicle[{i}].signing_key_file")
@@ -166,6 +165,7 @@ def plan_links(cfg: Config) -> dict[str, tuple[list[int], mc.Signing | None]]:
 
 
 def _command_encoder(o: Outgoing) -> Callable[[mc.MavlinkPeer], bytes]:
+    """Encode ``o`` as a COMMAND_LONG with the peer that reaches its vehicle."""
     def encode(p: mc.MavlinkPeer) -> bytes:
         return p.command_long(o.sysid, o.compid, o.command.command, o.command.params)
     return encode
@@ -190,7 +190,7 @@ class DaemonCore:
         self.fleet = Fleet(cfg)
         self.fleet.load_travelled(cfg.daemon.state_dir)
         self.links: dict[str, LinkCore] = {}
-        self.link_of: dict[int, LinkCore] = {}
+        self.link_of: dict[int, LinkCore] = {}  # vehicle id -> its link
         self.planner: Planner | None = None
         self.swarm: SwarmNode | None = None
         if cfg.swarm.enabled:
@@ -200,7 +200,7 @@ class DaemonCore:
         self._now = 0.0  # the latest time passed in (flight-log timestamps)
         self.finished = False  # exit_when_arrived and every vehicle has arrived
         self._last_tick_done = -math.inf
-        self._commanded: dict[int, float] = {}  # sysid -> last setpoint time
+        self._commanded: dict[int, float] = {}  # vehicle id -> last setpoint time
         self._released_at: dict[int, float] = {}  # first controllable time (depart_after_s)
         self._prev: dict[str, set[int]] = {"yield": set(), "escape": set()}
         self._yaw: dict[int, float] = {}
@@ -210,11 +210,11 @@ class DaemonCore:
         self.latency_s: deque[float] = deque(maxlen=LATENCY_SAMPLES)
         self.tick_s: deque[float] = deque(maxlen=LATENCY_SAMPLES)  # compute time, by the clock owner
         self.setpoints_sent = 0
-        for name, (ids, signing) in plan_links(cfg).items():
-            link = self._make_link(name, signing, len(ids))
+        for name, (vids, signing) in plan_links(cfg).items():
+            link = self._make_link(name, signing, len(vids))
             self.links[name] = link
-            for sysid in ids:
-                self.link_of[sysid] = link
+            for vid in vids:
+                self.link_of[vid] = link
 
     def _make_link(self, name: str, signing: mc.Signing | None, n_vehicles: int) -> LinkCore:
         return LinkCore(name, self._peer_factory(signing), n_vehicles)
@@ -245,7 +245,7 @@ class DaemonCore:
         self._now = now
         handle = self.fleet.handle
         for ev in self.links[link].receive(data, peer, now):
-            handle(ev, now)
+            handle(ev, now, link)
 
     def tick(self, now: float, dt_s: float | None = None) -> list[Datagram]:
         """One control tick at ``now`` (s since start); the datagrams to write, oldest first."""
@@ -265,17 +265,17 @@ class DaemonCore:
         return self._take()
 
     def recently_commanded(self, now: float) -> list[int]:
-        """System ids that got a setpoint in the last 2 s (the ones to brake on a stop)."""
+        """Vehicle ids that got a setpoint in the last 2 s (the ones to brake on a stop)."""
         return [s for s, t in self._commanded.items() if now - t < 2.0]
 
-    def brake(self, sysids: list[int], now: float) -> list[Datagram]:
-        """One zero-velocity setpoint to each of ``sysids`` (holding the last yaw in yaw mode)."""
+    def brake(self, vids: list[int], now: float) -> list[Datagram]:
+        """One zero-velocity setpoint to each of ``vids`` (holding the last yaw in yaw mode)."""
         self._now = now
         yaw_mode = self.cfg.daemon.setpoint_mask == "velocity+yaw"
-        for sysid in sysids:
+        for vid in vids:
             # Keep the commanded heading: with yaw ignored ArduCopter picks its own.
-            yaw = self._yaw.get(sysid) if yaw_mode else None
-            self._send_setpoint(sysid, (0.0, 0.0, 0.0), yaw, now)
+            yaw = self._yaw.get(vid) if yaw_mode else None
+            self._send_setpoint(vid, (0.0, 0.0, 0.0), yaw, now)
         return self._take()
 
     def _take(self) -> list[Datagram]:
@@ -302,7 +302,7 @@ class DaemonCore:
                 self.planner = Planner(self.cfg.planner, obstacles_of(self.cfg, f.frame))
             for j, v in enumerate(snap.vehicles):
                 if ctrl[j]:
-                    first = self._released_at.setdefault(v.sysid, now)
+                    first = self._released_at.setdefault(v.vid, now)
                     held[j] = now - first < v.cfg.depart_after_s
             plan_ctrl = ctrl & ~held
             inp = FleetInput(snap.ids, snap.pos, snap.vel, snap.goals, snap.travelled_m,
@@ -316,10 +316,10 @@ class DaemonCore:
             if self.swarm is not None:
                 self.swarm.publish_snapshot(snap, held, now)
         for o in f.poll(now):
-            link = self.link_of.get(o.sysid)
+            link = self.link_of.get(o.vid)
             if link is not None:
                 link.send(o.sysid, _command_encoder(o))
-                log.debug("sysid %d: command %d %s", o.sysid, o.command.command, o.command.params)
+                log.debug("%s: command %d %s", f.label(o.vid), o.command.command, o.command.params)
         for n in f.drain_notes():
             self._note(n)
         if self.flight_log is not None and snap.ids.shape[0]:
@@ -338,40 +338,41 @@ class DaemonCore:
         v_ned = enu_to_ned(out.v_cmd)
         yaw_mode = self.cfg.daemon.setpoint_mask == "velocity+yaw"
         for j, v in enumerate(snap.vehicles):
-            sysid = v.sysid
+            vid = v.vid
             if out.arrived[j] and not v.arrived:
                 v.arrived = True
-                self._event(sysid, "arrived", f"at {np.round(snap.pos[j], 1).tolist()}")
+                self._event(vid, "arrived", f"at {np.round(snap.pos[j], 1).tolist()}")
             if snap.controllable[j]:
                 if held[j] or (v.arrived and self.cfg.daemon.on_arrival != "hold"):
                     vel = (0.0, 0.0, 0.0)
                 else:
                     vel = (float(v_ned[j, 0]), float(v_ned[j, 1]), float(v_ned[j, 2]))
-                yaw = self._yaw_for(sysid, vel, v.pos.hdg_rad if v.pos else None) \
+                yaw = self._yaw_for(vid, vel, v.pos.hdg_rad if v.pos else None) \
                     if yaw_mode else None
-                if self._send_setpoint(sysid, vel, yaw, now):
+                if self._send_setpoint(vid, vel, yaw, now):
                     self.latency_s.append(now - v.pos_t)
             elif v.takeoff is not None and v.takeoff.wants_stream and v.state is LinkState.HEALTHY:
-                self._send_setpoint(sysid, (0.0, 0.0, 0.0), None, now)  # PX4 pre-OFFBOARD stream
+                self._send_setpoint(vid, (0.0, 0.0, 0.0), None, now)  # PX4 pre-OFFBOARD stream
 
-    def _yaw_for(self, sysid: int, vel: tuple[float, float, float], hdg: float | None) -> float | None:
+    def _yaw_for(self, vid: int, vel: tuple[float, float, float], hdg: float | None) -> float | None:
         """Yaw along the track (NED: 0 north, clockwise); slow: keep the last or current heading."""
         if math.hypot(vel[0], vel[1]) >= YAW_MIN_SPEED_MPS:
-            self._yaw[sysid] = math.atan2(vel[1], vel[0])
-        elif sysid not in self._yaw and hdg is not None:
-            self._yaw[sysid] = hdg
-        return self._yaw.get(sysid)
+            self._yaw[vid] = math.atan2(vel[1], vel[0])
+        elif vid not in self._yaw and hdg is not None:
+            self._yaw[vid] = hdg
+        return self._yaw.get(vid)
 
-    def _send_setpoint(self, sysid: int, vel_ned: tuple[float, float, float],
+    def _send_setpoint(self, vid: int, vel_ned: tuple[float, float, float],
                        yaw: float | None, now: float) -> bool:
-        link = self.link_of.get(sysid)
-        v = self.fleet.vehicles.get(sysid)
+        link = self.link_of.get(vid)
+        v = self.fleet.vehicles.get(vid)
         if link is None or v is None:
             return False
         boot_ms = int(now * 1000.0)  # time_boot_ms: ms since the daemon started
+        sysid = v.sysid
         ok = link.send(sysid, lambda p: p.velocity_setpoint(sysid, v.compid, boot_ms, vel_ned, yaw))
         if ok:
-            self._commanded[sysid] = now
+            self._commanded[vid] = now
             self.setpoints_sent += 1
         return ok
 
@@ -380,13 +381,13 @@ class DaemonCore:
         for key, arr in (("yield", out.yielding), ("escape", out.escaping)):
             now_set = {int(i) for i in snap.ids[arr]}
             prev = self._prev[key]
-            for sysid in sorted(now_set - prev):
-                j = int(np.flatnonzero(snap.ids == sysid)[0])
+            for vid in sorted(now_set - prev):
+                j = int(np.flatnonzero(snap.ids == vid)[0])
                 detail = f"f_u {np.round(out.f_uav[j, :2], 2).tolist()}" if key == "yield" else \
                     f"target {int(out.escape_target[j])}"
-                self._event(sysid, key, detail)
-            for sysid in sorted(prev - now_set):
-                self._event(sysid, f"{key}_end", "")
+                self._event(vid, key, detail)
+            for vid in sorted(prev - now_set):
+                self._event(vid, f"{key}_end", "")
             self._prev[key] = now_set
 
     # Reload
@@ -403,17 +404,20 @@ class DaemonCore:
             self._event(None, "reload", {"ok": False, "errors": [e.one_line() for e in exc.errors]})
             return
         kept = []
-        if {v.system_id: str(parse_connection_string(v.link)) for v in new.vehicles} != \
-                {v.system_id: str(parse_connection_string(v.link)) for v in self.cfg.vehicles}:
+
+        def who(cfg: Config) -> list[tuple[str, int]]:
+            return [(link_key(v.link), v.system_id) for v in cfg.vehicles]
+
+        if who(new) != who(self.cfg):
             kept.append("vehicles/links (restart to change)")
         if new.origin != self.cfg.origin:
             kept.append("origin (restart to change)")
         if kept:
             # Links stay as they are: keep the old vehicle list, take new goals where they match.
-            by_id = {nv.system_id: nv for nv in new.vehicles}
+            by_key = dict(zip(who(new), new.vehicles, strict=True))
             vehicles = tuple(
-                dataclasses.replace(by_id[ov.system_id], link=ov.link)
-                if ov.system_id in by_id else ov for ov in self.cfg.vehicles)
+                dataclasses.replace(by_key[k], link=ov.link) if k in by_key else ov
+                for k, ov in zip(who(self.cfg), self.cfg.vehicles, strict=True))
             new = dataclasses.replace(new, vehicles=vehicles)
         new = dataclasses.replace(new, origin=self.cfg.origin)
         self.cfg = new
@@ -432,18 +436,18 @@ class DaemonCore:
             new_state = n.detail.partition(" -> ")[2].partition(" ")[0]
             if new_state in (LinkState.STALE.value, LinkState.LOST.value):
                 level = logging.WARNING
-        who = f"sysid {n.sysid}" if n.sysid is not None else "fleet"
-        log.log(level, "%s: %s: %s", who, n.event, n.detail)
-        if self.flight_log is not None:
-            self.flight_log.write({"type": "event", "sysid": n.sysid, "event": n.event,
-                                   "detail": n.detail}, self._now)
+        log.log(level, "%s: %s: %s", self.fleet.label(n.vid), n.event, n.detail)
+        self._log_event(n.vid, n.event, n.detail)
 
-    def _event(self, sysid: int | None, event: str, detail: Any) -> None:
-        who = f"sysid {sysid}" if sysid is not None else "fleet"
-        log.info("%s: %s%s", who, event, f": {detail}" if detail else "")
+    def _event(self, vid: int | None, event: str, detail: Any) -> None:
+        log.info("%s: %s%s", self.fleet.label(vid), event, f": {detail}" if detail else "")
+        self._log_event(vid, event, detail)
+
+    def _log_event(self, vid: int | None, event: str, detail: Any) -> None:
         if self.flight_log is not None:
-            self.flight_log.write({"type": "event", "sysid": sysid, "event": event,
-                                   "detail": detail}, self._now)
+            v = self.fleet.vehicles.get(vid) if vid is not None else None
+            self.flight_log.write({"type": "event", "sysid": v.sysid if v else None,
+                                   "id": vid, "event": event, "detail": detail}, self._now)
 
     def _meta(self) -> dict[str, Any]:
         cfg = self.cfg
@@ -462,17 +466,18 @@ class DaemonCore:
             "planner": dataclasses.asdict(cfg.planner),
             "obstacles": [{"name": o.name, "center": (enu(o.center) or [0, 0])[:2],
                            "danger_radius_m": o.danger_radius_m} for o in cfg.obstacles],
-            "vehicles": [{"sysid": v.system_id, "start": enu(v.start), "goal": enu(v.goal)}
-                         for v in cfg.vehicles],
+            "vehicles": [{"sysid": v.system_id, "id": vid, "link": link_key(v.link),
+                          "start": enu(v.start), "goal": enu(v.goal)}
+                         for v, vid in zip(cfg.vehicles, cfg.vehicle_ids(), strict=True)],
         }
 
     def _log_step(self, snap: Snapshot, out: PlanOutput | None, now: float) -> None:
         assert self.flight_log is not None
         rows = []
         for j, v in enumerate(snap.vehicles):
-            sent = self._commanded.get(v.sysid) == now
+            sent = self._commanded.get(v.vid) == now
             rows.append({
-                "sysid": v.sysid, "pos": snap.pos[j], "vel": snap.vel[j],
+                "sysid": v.sysid, "id": v.vid, "pos": snap.pos[j], "vel": snap.vel[j],
                 "cmd": out.v_cmd[j] if out is not None and sent else None,
                 "f_a": out.f_attract[j] if out is not None else None,
                 "f_u": out.f_uav[j] if out is not None else None,

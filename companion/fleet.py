@@ -20,7 +20,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from companion import mavlink as mc
-from companion.config import Config, DaemonConfig, GeoPoint, VehicleConfig
+from companion.config import Config, DaemonConfig, GeoPoint, VehicleConfig, link_key
 from companion.geodesy import EnuFrame, ned_to_enu
 from companion.scenario import resolve_point
 from companion.takeoff import AutoTakeoff, Command, TakeoffState
@@ -59,9 +59,9 @@ class LinkState(enum.Enum):
 
 @dataclass(frozen=True)
 class Note:
-    """Something worth one log line and one flight-log event."""
+    """Something worth one log line and one flight-log event (``vid``: the vehicle's id)."""
 
-    sysid: int | None
+    vid: int | None
     event: str
     detail: str
 
@@ -70,6 +70,7 @@ class Note:
 class Outgoing:
     """A command for one vehicle: the link layer encodes it on that vehicle's link."""
 
+    vid: int
     sysid: int
     compid: int
     command: Command
@@ -81,6 +82,8 @@ class Vehicle:
 
     cfg: VehicleConfig
     slot: int
+    vid: int  # unique in the fleet (Config.vehicle_ids): the planner's id and every log's key
+    link: str  # the link, normalised (config.link_key)
     state: LinkState = LinkState.CONNECTING
     hb: mc.Heartbeat | None = None
     pos: mc.GlobalPosition | None = None
@@ -104,6 +107,11 @@ class Vehicle:
         return self.cfg.system_id
 
     @property
+    def key(self) -> str:
+        """Stable name of this vehicle across restarts: ``SYSID@LINK`` (state directory)."""
+        return f"{self.sysid}@{self.link}"
+
+    @property
     def compid(self) -> int:
         """The autopilot's component id (the target of our commands)."""
         return self.cfg.component_id
@@ -113,7 +121,7 @@ class Vehicle:
         if new is self.state:
             return
         old, self.state = self.state, new
-        self.notes.append(Note(self.sysid, "link", f"{old.value} -> {new.value} ({why})"))
+        self.notes.append(Note(self.vid, "link", f"{old.value} -> {new.value} ({why})"))
         if new is LinkState.HEALTHY and old is LinkState.LOST:
             self.interval_acked = False  # the autopilot may have rebooted: ask again
             self.interval_next_s = now
@@ -140,14 +148,14 @@ class Vehicle:
         self.hb, self.hb_t = hb, now
         if hb.mode_name != self.mode or hb.armed != self.armed:
             armed = "armed" if hb.armed else "disarmed"
-            self.notes.append(Note(self.sysid, "mode", f"{hb.mode_name} {armed}"))
+            self.notes.append(Note(self.vid, "mode", f"{hb.mode_name} {armed}"))
             if self.armed and not hb.armed and self.was_flying and self.takeoff is not None:
                 self.takeoff.landed(now)
             self.mode, self.armed = hb.mode_name, hb.armed
 
     def on_reboot(self, now: float) -> None:
         """The autopilot rebooted: with auto-takeoff, a vehicle short of its goal starts over."""
-        self.notes.append(Note(self.sysid, "reboot", "autopilot boot time went back"))
+        self.notes.append(Note(self.vid, "reboot", "autopilot boot time went back"))
         self.interval_acked = False  # its stream rates are back to defaults
         self.was_flying = False
         if self.takeoff is not None and not self.arrived:
@@ -176,7 +184,7 @@ class Vehicle:
             rel = self.pos.rel_alt_m if self.pos is not None else None
             out += self.takeoff.step(now, self.hb, rel)
             for n in self.takeoff.notes:
-                self.notes.append(Note(self.sysid, "takeoff", n))
+                self.notes.append(Note(self.vid, "takeoff", n))
             self.takeoff.notes.clear()
             if self.takeoff.state is TakeoffState.FLYING:
                 self.was_flying = True
@@ -206,7 +214,9 @@ class Fleet:
         self.cfg = cfg
         self.d = cfg.daemon
         self.frame: EnuFrame | None = EnuFrame(cfg.origin) if cfg.origin is not None else None
-        self.vehicles: dict[int, Vehicle] = {}
+        self.vehicles: dict[int, Vehicle] = {}  # by vehicle id
+        self.by_link: dict[tuple[str, int], Vehicle] = {}  # by (link_key, system id)
+        self._by_sysid: dict[int, list[Vehicle]] = {}
         n = len(cfg.vehicles)
         self._geo = np.zeros((n, 3))  # lat deg, lon deg, alt m (MSL): converted per tick
         self._vel_ned = np.zeros((n, 3))
@@ -215,14 +225,17 @@ class Fleet:
         self._counted_fixes = np.zeros(n, dtype=np.int64)
         self.travelled = np.zeros(n)
         self.goals = np.zeros((n, 3))
-        self.unknown_systems: set[int] = set()
+        self.unknown_systems: set[tuple[str, int]] = set()  # (link, sysid) already noted
         self.rejected: Counter[str] = Counter()  # events refused here, by reason (STATUS=)
         self.notes: list[Note] = []
-        for i, vc in enumerate(cfg.vehicles):
-            v = Vehicle(vc, i)
+        for i, (vc, vid) in enumerate(zip(cfg.vehicles, cfg.vehicle_ids(), strict=True)):
+            v = Vehicle(vc, i, vid, link_key(vc.link))
             if self.d.auto_takeoff:
                 v.takeoff = AutoTakeoff(vc.system_id, self.d.takeoff_alt_m)
-            self.vehicles[vc.system_id] = v
+            self.vehicles[vid] = v
+            self.by_link[(v.link, vc.system_id)] = v
+            self._by_sysid.setdefault(vc.system_id, []).append(v)
+        self._unique_sysids = all(len(vs) == 1 for vs in self._by_sysid.values())
         if self.frame is not None:
             self._resolve_goals()
 
@@ -237,7 +250,7 @@ class Fleet:
         """Take new goals and daemon settings (SIGHUP); vehicles and links stay as they are."""
         self.cfg, self.d = cfg, cfg.daemon
         for vc in cfg.vehicles:
-            v = self.vehicles.get(vc.system_id)
+            v = self.by_link.get((link_key(vc.link), vc.system_id))
             if v is not None:
                 v.cfg = vc
                 if v.arrived:
@@ -255,15 +268,34 @@ class Fleet:
 
     # Telemetry
 
-    def handle(self, ev: mc.Event, now: float) -> None:
-        """Apply one event received at ``now``."""
-        v = self.vehicles.get(ev.sysid)
+    def find(self, link: str | None, sysid: int) -> Vehicle | None:
+        """The vehicle ``sysid`` on ``link`` (link_key form); link None: the only one with it."""
+        if link is not None:
+            return self.by_link.get((link, sysid))
+        vs = self._by_sysid.get(sysid)
+        return vs[0] if vs is not None and len(vs) == 1 else None
+
+    def label(self, vid: int | None) -> str:
+        """How logs name a vehicle: ``sysid N`` (plus ``on LINK`` when N repeats in the fleet)."""
+        if vid is None:
+            return "fleet"
+        v = self.vehicles.get(vid)
+        if v is None:
+            return f"vehicle {vid}"
+        return f"sysid {v.sysid}" if self._unique_sysids else f"sysid {v.sysid} on {v.link}"
+
+    def handle(self, ev: mc.Event, now: float, link: str | None = None) -> None:
+        """Apply one event received at ``now`` on ``link`` (link_key form; see ``find``)."""
+        v = self.find(link, ev.sysid)
         if v is None:
             self.rejected["unknown_sysid"] += 1
-            if ev.sysid not in self.unknown_systems and isinstance(ev, mc.Heartbeat) \
+            who = (link or "", ev.sysid)
+            if who not in self.unknown_systems and isinstance(ev, mc.Heartbeat) \
                     and ev.is_autopilot:
-                self.unknown_systems.add(ev.sysid)
-                self.notes.append(Note(ev.sysid, "reject", "system id not in the config"))
+                self.unknown_systems.add(who)
+                where = f" on {link}" if link else ""
+                self.notes.append(Note(None, "reject",
+                                       f"system id {ev.sysid}{where} not in the config"))
             return
         if ev.compid != v.compid:
             return  # a camera or gimbal of that system, or our own echo
@@ -291,14 +323,14 @@ class Fleet:
                 return  # an answer to somebody else's command
             if ev.command == mc.MAV_CMD_SET_MESSAGE_INTERVAL and not v.interval_acked:
                 v.interval_acked = True
-                v.notes.append(Note(v.sysid, "interval", f"result {ev.result}"))
+                v.notes.append(Note(v.vid, "interval", f"result {ev.result}"))
             elif ev.command in (mc.MAV_CMD_NAV_LAND, mc.MAV_CMD_NAV_RETURN_TO_LAUNCH) \
                     and ev.result == mc.MavResult.ACCEPTED:
                 v.arrival_acked = True
             if v.takeoff is not None:
                 v.takeoff.on_ack(ev)
         elif isinstance(ev, mc.StatusText):
-            v.notes.append(Note(v.sysid, "statustext", ev.text))
+            v.notes.append(Note(v.vid, "statustext", ev.text))
 
     # Tick
 
@@ -312,13 +344,13 @@ class Fleet:
         out: list[Outgoing] = []
         rate = self.cfg.planner.tick_rate_hz
         for v in self.vehicles.values():
-            out += [Outgoing(v.sysid, v.compid, c) for c in v.poll(now, rate)]
+            out += [Outgoing(v.vid, v.sysid, v.compid, c) for c in v.poll(now, rate)]
             if v.arrived and not v.arrival_acked and now >= v.arrival_next_s \
                     and v.state is LinkState.HEALTHY and self.d.on_arrival != "hold":
                 v.arrival_next_s = now + ARRIVAL_RETRY_S
                 cmd = mc.MAV_CMD_NAV_LAND if self.d.on_arrival == "land" \
                     else mc.MAV_CMD_NAV_RETURN_TO_LAUNCH
-                out.append(Outgoing(v.sysid, v.compid, Command(cmd)))
+                out.append(Outgoing(v.vid, v.sysid, v.compid, Command(cmd)))
         return out
 
     def drain_notes(self) -> list[Note]:
@@ -334,7 +366,7 @@ class Fleet:
         """Planner arrays (ENU) for every vehicle with a position, at ``now``."""
         vs = [v for v in self.vehicles.values() if v.pos is not None]
         slots = np.array([v.slot for v in vs], dtype=np.int64)
-        ids = np.array([v.sysid for v in vs], dtype=np.int64)
+        ids = np.array([v.vid for v in vs], dtype=np.int64)
         if self.frame is None or not vs:
             z = np.zeros((0, 3))
             return Snapshot(ids, z, z.copy(), z.copy(), np.zeros(0), np.zeros(0, bool),
@@ -379,7 +411,7 @@ class Fleet:
             return
         d = Path(state_dir)
         d.mkdir(parents=True, exist_ok=True)
-        data = {str(v.sysid): float(self.travelled[v.slot]) for v in self.vehicles.values()}
+        data = {v.key: float(self.travelled[v.slot]) for v in self.vehicles.values()}
         tmp = d / (TRAVELLED_FILE + ".tmp")
         with tmp.open("w", encoding="utf-8") as f:
             json.dump(data, f)
@@ -401,8 +433,11 @@ class Fleet:
             return
         if not isinstance(data, dict):
             return
+        by_key = {v.key: v for v in self.vehicles.values()}
         for k, val in data.items():
-            v = self.vehicles.get(int(k)) if str(k).isdigit() else None
+            # "SYSID@LINK"; a bare "SYSID" (older files) names the only vehicle with that id.
+            k = str(k)
+            v = by_key.get(k) or (self.find(None, int(k)) if k.isdigit() else None)
             if v is not None and isinstance(val, int | float) and math.isfinite(val) and val >= 0:
                 self.travelled[v.slot] = float(val)
 

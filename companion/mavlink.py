@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import hashlib
 import math
+import struct
 from collections import Counter
 from collections.abc import Iterable
 from dataclasses import dataclass, field
@@ -27,6 +28,10 @@ CRC_LEN = 2
 SIGNATURE_LEN = 13  # link id, 48-bit timestamp, 48-bit signature
 IFLAG_SIGNED = 0x01
 MAX_BUFFER_BYTES = 64 * 1024  # a peer that sends only partial frames cannot grow us past this
+
+HEADER_V2 = struct.Struct("<BBBBBBBHB")  # STX, len, incompat, compat, seq, sysid, compid, msgid
+CRC = struct.Struct("<H")
+SIGN_LINK_TS = struct.Struct("<BQ")  # link id + timestamp; the top two bytes are cut off
 
 # --- Message ids ----------------------------------------------------------------------------
 MSG_HEARTBEAT = 0
@@ -54,6 +59,11 @@ MAV_MODE_FLAG_SAFETY_ARMED = 128
 MAV_FRAME_LOCAL_NED = 1
 TYPE_MASK_VELOCITY = 3527  # 0x0DC7: ignore position, accel, force, yaw, yaw rate
 TYPE_MASK_VELOCITY_YAW = 2503  # 0x09C7: velocity + yaw
+
+MSG_SET_POSITION_TARGET_LOCAL_NED = 84
+_SETPOINT_MSG = mavlink.MAVLink_set_position_target_local_ned_message
+SETPOINT_PAYLOAD = struct.Struct(_SETPOINT_MSG.native_format.decode())  # wire order
+SETPOINT_CRC_EXTRA: int = _SETPOINT_MSG.crc_extra
 
 # --- Commands -------------------------------------------------------------------------------
 MAV_CMD_NAV_RETURN_TO_LAUNCH = 20
@@ -376,6 +386,16 @@ SIGNING_EPOCH_UNIX_S = 1420070400  # 2015-01-01 00:00:00 UTC
 SIGNING_TICKS_PER_S = 100_000  # 10 µs units
 
 
+_MCRF4XX = getattr(mavlink, "mcrf4xx", None)  # fastcrc's, when pymavlink found it
+
+
+def crc_x25(data: bytes) -> int:
+    """CRC-16/MCRF4XX of ``data``, the MAVLink checksum (compiled when fastcrc is there)."""
+    if _MCRF4XX is not None:
+        return int(_MCRF4XX(data, 0xFFFF))
+    return int(mavlink.x25crc(data).crc)
+
+
 def signing_timestamp(unix_s: float) -> int:
     """MAVLink 2 signing timestamp (10 µs since 2015-01-01) for a Unix time."""
     return int((unix_s - SIGNING_EPOCH_UNIX_S) * SIGNING_TICKS_PER_S)
@@ -487,6 +507,32 @@ class MavlinkPeer:
         self.counters.frames_out += 1
         return data
 
+    def _frame(self, msgid: int, crc_extra: int, payload: bytes) -> bytes:
+        """A MAVLink 2 frame of ``payload``, byte for byte what pymavlink's pack() makes.
+
+        The hot path (a setpoint per vehicle per tick): pymavlink builds a message object,
+        a header object and several buffers per frame; this is one header, CRC and signature.
+        """
+        mav = self.mav
+        n = len(payload)
+        while n > 1 and payload[n - 1] == 0:  # MAVLink 2 drops trailing zero bytes
+            n -= 1
+        if n != len(payload):
+            payload = payload[:n]
+        sign = mav.signing.sign_outgoing
+        head = HEADER_V2.pack(STX_V2, n, IFLAG_SIGNED if sign else 0, 0, mav.seq,
+                              mav.srcSystem, mav.srcComponent, msgid & 0xFFFF, msgid >> 16)
+        body = head + payload
+        frame = body + CRC.pack(crc_x25(body[1:] + bytes((crc_extra,))))
+        if sign:
+            sg = mav.signing
+            frame += SIGN_LINK_TS.pack(sg.link_id, sg.timestamp)[:7]
+            frame += hashlib.sha256(sg.secret_key + frame).digest()[:6]
+            sg.timestamp += 1
+        mav.seq = (mav.seq + 1) % 256
+        self.counters.frames_out += 1
+        return frame
+
     def heartbeat(self) -> bytes:
         """Our HEARTBEAT: onboard controller, no autopilot, active."""
         return self._pack(
@@ -506,14 +552,11 @@ class MavlinkPeer:
         """SET_POSITION_TARGET_LOCAL_NED, frame LOCAL_NED, velocity only (3527) or + yaw (2503)."""
         mask = TYPE_MASK_VELOCITY if yaw_rad is None else TYPE_MASK_VELOCITY_YAW
         vn, ve, vd = vel_ned_mps
-        return self._pack(
-            self.mav.set_position_target_local_ned_encode(
-                time_boot_ms & 0xFFFFFFFF, target_system, target_component,
-                MAV_FRAME_LOCAL_NED, mask,
-                0.0, 0.0, 0.0, vn, ve, vd, 0.0, 0.0, 0.0,
-                0.0 if yaw_rad is None else yaw_rad, 0.0,
-            )
-        )
+        payload = SETPOINT_PAYLOAD.pack(
+            time_boot_ms & 0xFFFFFFFF, 0.0, 0.0, 0.0, vn, ve, vd, 0.0, 0.0, 0.0,
+            0.0 if yaw_rad is None else yaw_rad, 0.0, mask, target_system, target_component,
+            MAV_FRAME_LOCAL_NED)
+        return self._frame(MSG_SET_POSITION_TARGET_LOCAL_NED, SETPOINT_CRC_EXTRA, payload)
 
     def command_long(
         self,

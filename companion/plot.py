@@ -72,6 +72,11 @@ def plot_tracks(
     plt.close(fig)
 
 
+def _vid(rec: dict[str, Any]) -> int:
+    """A vehicle's id in a log record: ``id`` (unique), else ``sysid`` (older logs, simulate)."""
+    return int(rec["id"] if rec.get("id") is not None else rec["sysid"])
+
+
 def tracks_from_log(path: str | Path) -> tuple[Tracks, Obstacles, PlannerConfig, dict[str, Any]]:
     """Rebuild tracks, obstacles and planner config from a flight log."""
     meta: dict[str, Any] | None = None
@@ -82,10 +87,10 @@ def tracks_from_log(path: str | Path) -> tuple[Tracks, Obstacles, PlannerConfig,
             meta = rec
         elif rec.get("type") == "step":
             times.append(float(rec["t"]))
-            rows.append({int(v["sysid"]): v["pos"] for v in rec.get("vehicles", []) if v.get("pos")})
+            rows.append({_vid(v): v["pos"] for v in rec.get("vehicles", []) if v.get("pos")})
     if meta is None:
         raise CompanionError(f"{path}: not a flight log (no meta record)")
-    ids = [int(v["sysid"]) for v in meta.get("vehicles", [])]
+    ids = [_vid(v) for v in meta.get("vehicles", [])]
     for r in rows:
         for i in r:
             if i not in ids:
@@ -95,7 +100,7 @@ def tracks_from_log(path: str | Path) -> tuple[Tracks, Obstacles, PlannerConfig,
     for t_i, r in enumerate(rows):
         for i, p in r.items():
             pos[t_i, col[i]] = [np.nan if x is None else x for x in p]
-    vmeta = {int(v["sysid"]): v for v in meta.get("vehicles", [])}
+    vmeta = {_vid(v): v for v in meta.get("vehicles", [])}
 
     def vec(i: int, key: str) -> list[float]:
         v = vmeta.get(i, {}).get(key)

@@ -36,6 +36,10 @@ INGRESS_MIN_COST_BYTES = 64  # tiny datagrams cost a syscall and a call each: ch
 # A system id stays with the sender it was first heard from until that sender is silent this
 # long (a vehicle that rebooted may come back from another port).
 ROUTE_TAKEOVER_S = 5.0
+# Frames queued for one peer in the same tick go out together, up to this many bytes a write
+# (under a typical 1500-byte MTU): a fleet on one link costs tens of sendto calls, not one per
+# vehicle. Autopilots, routers and pymavlink parse a datagram as a byte stream of frames.
+MAX_DATAGRAM_BYTES = 1400
 
 PeerFactory = Callable[[], mc.MavlinkPeer]
 Encoder = Callable[[mc.MavlinkPeer], bytes]
@@ -164,9 +168,21 @@ class LinkCore:
             p.set_time(unix_s)
 
     def take(self) -> list[tuple[Any, bytes]]:
-        """The queued ``(peer key, bytes)``, oldest first; the outbox is emptied."""
+        """Empty the outbox: ``(peer key, bytes)`` oldest first, a peer's run of frames joined."""
         out, self.outbox = self.outbox, []
-        return out
+        if len(out) < 2:
+            return out
+        merged: list[tuple[Any, bytes]] = []
+        key, parts, size = out[0][0], [out[0][1]], len(out[0][1])
+        for k, data in out[1:]:
+            if k == key and size + len(data) <= MAX_DATAGRAM_BYTES:
+                parts.append(data)
+                size += len(data)
+                continue
+            merged.append((key, b"".join(parts)))
+            key, parts, size = k, [data], len(data)
+        merged.append((key, b"".join(parts)))
+        return merged
 
     def _default_key(self) -> Any:
         k = self.endpoint.kind

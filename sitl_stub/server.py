@@ -23,7 +23,7 @@ from companion.config import FaultConfig, StubConfig
 from companion.geodesy import EnuFrame
 from companion.links import Endpoint
 from sitl_stub.truth import TruthWriter, format_records
-from sitl_stub.vehicle import PeerKey, Personality, Vehicle
+from sitl_stub.vehicle import HANDLED_TARGET_OFFSET, PeerKey, Personality, Vehicle
 from sitl_stub.world import World
 
 FloatArray = NDArray[np.float64]
@@ -44,6 +44,34 @@ class VehicleSpec:
     signing_key: bytes | None = None
 
 
+def split_by_target(data: bytes) -> dict[int, list[bytes]] | None:
+    """Whole MAVLink 2 frames of a datagram grouped by target system; None: give it to all.
+
+    A frame the vehicles do not act on is dropped; anything that is not a clean run of whole
+    v2 frames, or a frame for every system (target 0), makes the whole datagram go to every
+    vehicle on the link (each one's own filter and parser judge it, as before).
+    """
+    out: dict[int, list[bytes]] = {}
+    n = len(data)
+    pos = 0
+    while pos < n:
+        if data[pos] != 0xFD or pos + 10 > n:
+            return None
+        plen = data[pos + 1]
+        end = pos + 12 + plen + (13 if data[pos + 2] & 1 else 0)
+        if end > n:
+            return None
+        msgid = data[pos + 7] | (data[pos + 8] << 8) | (data[pos + 9] << 16)
+        off = HANDLED_TARGET_OFFSET.get(msgid, -1)
+        if off != -1:
+            tgt = data[pos + 10 + off] if off is not None and off < plen else 0
+            if tgt == 0:
+                return None
+            out.setdefault(tgt, []).append(data[pos:end])
+        pos = end
+    return out
+
+
 def reply_host(host: str) -> str:
     """Where to send for a daemon listening on ``host`` (0.0.0.0 means this machine)."""
     return "127.0.0.1" if host in ("0.0.0.0", "") else ("::1" if host == "::" else host)
@@ -56,6 +84,7 @@ class _UdpLink(asyncio.DatagramProtocol):
         self.server = server
         self.key = key
         self.vehicles: list[Vehicle] = []
+        self.by_sysid: dict[int, Vehicle] = {}
         self.fixed = fixed_remote is not None
         self.remote: tuple[str, int] | None = fixed_remote
         self.transport: asyncio.DatagramTransport | None = None
@@ -67,9 +96,21 @@ class _UdpLink(asyncio.DatagramProtocol):
         if not self.fixed:
             self.remote = (str(addr[0]), int(addr[1]))  # answer whoever spoke last
         now = self.server.loop_time()
-        for v in self.vehicles:
-            v.receive_bytes(data, now, self.key)
-        self.server.flush(self.vehicles)
+        # A daemon flying hundreds of vehicles on one link sends each its own frames: hand
+        # every vehicle only its own instead of making all of them scan every datagram.
+        routed = split_by_target(data)
+        if routed is None:
+            targets = self.vehicles
+            for v in targets:
+                v.receive_bytes(data, now, self.key)
+        else:
+            targets = []
+            for sysid, frames in routed.items():
+                tv = self.by_sysid.get(sysid)
+                if tv is not None:
+                    tv.receive_bytes(b"".join(frames), now, self.key)
+                    targets.append(tv)
+        self.server.flush(targets)
 
     def error_received(self, exc: Exception) -> None:
         # ICMP port unreachable while nobody listens yet: normal for a simulator, keep going.
@@ -172,6 +213,7 @@ class StubServer:
                 self._udp[key] = link = new
                 self._senders[key] = link.send
             link.vehicles.append(v)
+            link.by_sysid[v.system_id] = v
             if link.fixed:
                 v.add_peer(key)
                 assert link.remote is not None

@@ -84,10 +84,46 @@ def test_invalid_values_name_file_key_and_line(snippet: str, key: str, fragment:
 
 
 def test_duplicate_system_ids_and_bad_link_are_errors() -> None:
-    text = MINIMAL + MINIMAL.replace("system_id = 1", 'system_id = 1\nlink = "udp-nowhere"')
+    text = MINIMAL + MINIMAL + MINIMAL.replace("system_id = 1", 'system_id = 1\nlink = "udp-nowhere"')
     lines = errors_of(text)
-    assert any("vehicle[1].system_id: duplicate system id 1" in line for line in lines)
-    assert any("vehicle[1].link: expected udpin:HOST:PORT" in line for line in lines)
+    assert [line for line in lines if "duplicate" in line] == [
+        "f.toml:7: vehicle[1].system_id: duplicate system id 1 (also vehicle[0])"]
+    assert any("vehicle[2].link: expected udpin:HOST:PORT" in line for line in lines)
+
+
+def link_vehicle(sysid: int, link: str) -> str:
+    return (f'[[vehicle]]\nsystem_id = {sysid}\nlink = "{link}"\n'
+            "goal = { east_m = 100.0, north_m = 0.0 }\n")
+
+
+def test_same_system_id_on_two_links_is_two_vehicles() -> None:
+    text = link_vehicle(1, "udpin:127.0.0.1:14550") + link_vehicle(1, "udpin:127.0.0.1:14551") \
+        + link_vehicle(2, "udpin:127.0.0.1:14550")
+    cfg = cfgmod.parse_config(text, "f.toml")
+    assert len(cfg.vehicles) == 3
+    assert cfg.vehicle_ids() == (1, 257, 2)  # 256 * link index + system id: unique, stable
+
+
+def test_same_system_id_on_one_link_is_one_line_error() -> None:
+    # The same link written two ways (udp: is udpin:) is still one link.
+    text = link_vehicle(1, "udpin:0.0.0.0:14550") + link_vehicle(2, "udpin:0.0.0.0:14551") \
+        + link_vehicle(1, "udp:0.0.0.0:14550")
+    lines = errors_of(text)
+    assert lines == ["f.toml:10: vehicle[2].system_id: duplicate system id 1 on "
+                     "udpin:0.0.0.0:14550 (also vehicle[0])"]
+
+
+def test_unique_system_ids_keep_their_own_id() -> None:
+    text = link_vehicle(7, "udpin:127.0.0.1:14550") + link_vehicle(3, "udpout:127.0.0.1:14551")
+    assert cfgmod.parse_config(text, "f.toml").vehicle_ids() == (7, 3)
+
+
+def test_swarm_mode_needs_system_ids_unique_across_links() -> None:
+    text = ("[origin]\nlat_deg = 47.0\nlon_deg = 8.0\nalt_m = 400.0\n[swarm]\nenabled = true\n"
+            "tls = false\n" + link_vehicle(1, "udpin:127.0.0.1:14550")
+            + link_vehicle(1, "udpin:127.0.0.1:14551"))
+    lines = [line for line in errors_of(text) if "duplicate" in line]
+    assert len(lines) == 1 and "vehicle[1].system_id" in lines[0] and "swarm" in lines[0]
 
 
 def test_line_numbers_point_at_the_key() -> None:

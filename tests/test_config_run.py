@@ -41,17 +41,17 @@ def cases(tmp: Path) -> dict[str, tuple[Path, list[str]]]:
         "unknown_key": ("[planner]\nwarning_band_mm = 1\n" + vehicle(),
                         ["planner.warning_band_mm"]),
         "wrong_type": ("[daemon]\nauto_takeoff = 1\n" + vehicle(), ["daemon.auto_takeoff"]),
-        "duplicate_sysid": (vehicle(1) + vehicle(1, "udpout:127.0.0.1:14551"),
-                            ["vehicle[1].system_id"]),
+        "duplicate_sysid": (vehicle(1) + vehicle(1, "udpout:127.0.0.1:14551") + vehicle(1),
+                            ["vehicle[2].system_id"]),
         "bad_link": (vehicle(link="udp-nowhere"), ["vehicle[0].link"]),
         "no_link": (VEHICLE.replace('link = "{link}"\n', "").format(sysid=1),
                     ["vehicle[0].link"]),
         "loose_key_file": (vehicle(extra=f'signing_key_file = "{key}"\nsigning_required = true\n'),
                            ["vehicle[0].signing_key_file"]),
         "several": ("[planner]\nwarning_band_mm = 1\n[daemon]\nauto_takeoff = 1\n"
-                    + vehicle(1, "udp-nowhere") + vehicle(1),
+                    + vehicle(1, "udp-nowhere") + vehicle(2) + vehicle(2),
                     ["planner.warning_band_mm", "daemon.auto_takeoff", "vehicle[0].link",
-                     "vehicle[1].system_id"]),
+                     "vehicle[2].system_id"]),
     }
     out: dict[str, tuple[Path, list[str]]] = {}
     for name, (text, keys) in texts.items():
