@@ -6,10 +6,11 @@ a grid 40 m apart; once most are flying, ``--seconds`` of ticks are measured:
 tick compute time (p50/p99/max), telemetry-to-setpoint latency (position received ->
 setpoint sent, p50/p99), and the daemon's CPU per vehicle.
 
-    .venv/bin/python benchmarks/bench_stack.py --vehicles 10 100 249 --seconds 10
+    .venv/bin/python benchmarks/bench_stack.py --vehicles 10 100 1000 --seconds 10
 
-MAVLink system ids are 8-bit, so one daemon sees at most ~250 distinct vehicles; 1000 would
-need vehicles keyed by (link, system id), which the fleet does not do yet.
+MAVLink system ids are 8-bit, so one link carries at most MAX_PER_LINK vehicles; larger
+fleets are spread evenly over several links (UDP ports), each with system ids from 1, as
+vehicles are told apart by (link, system id).
 """
 
 from __future__ import annotations
@@ -37,20 +38,26 @@ FLYING_FRACTION = 0.95  # measure once this share of the fleet is being commande
 SETUP_TIMEOUT_S = 90.0
 
 
-def free_port() -> int:
-    """A free loopback UDP port."""
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
+def free_ports(n: int) -> list[int]:
+    """N distinct free loopback UDP ports."""
+    socks = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(n)]
+    try:
+        for s in socks:
+            s.bind(("127.0.0.1", 0))
+        return [int(s.getsockname()[1]) for s in socks]
+    finally:
+        for s in socks:
+            s.close()
 
 
-MAX_VEHICLES = 249  # MAVLink system ids are 8-bit; 250 is the daemon's own, 255 a GCS's
+MAX_PER_LINK = 249  # MAVLink system ids are 8-bit; 250 is the daemon's own, 255 a GCS's
 
 
-def make_config(n: int, port: int, tmp: Path) -> Path:
-    """N vehicles sharing one daemon link (udpin), 40 m grid, goals 5 km north."""
-    if n > MAX_VEHICLES:
-        raise SystemExit(f"at most {MAX_VEHICLES} vehicles: system ids are 1..255 per network")
+def make_config(n: int, ports: list[int], tmp: Path) -> Path:
+    """N vehicles spread evenly over the daemon links (udpin), 40 m grid, goals 5 km north."""
+    per_link = math.ceil(n / len(ports))
+    if per_link > MAX_PER_LINK:
+        raise SystemExit(f"at most {MAX_PER_LINK} vehicles per link: give more ports")
     cols = math.ceil(math.sqrt(n))
     lines = [
         "[origin]", "lat_deg = -35.363261", "lon_deg = 149.165230", "alt_m = 584.0", "",
@@ -59,9 +66,10 @@ def make_config(n: int, port: int, tmp: Path) -> Path:
     ]
     for k in range(n):
         e, nn = (k % cols) * SPACING_M, (k // cols) * SPACING_M
+        link, sysid = divmod(k, per_link)
         lines += [
-            "[[vehicle]]", f"system_id = {k + 1}",
-            f'link = "udpin:127.0.0.1:{port}"',
+            "[[vehicle]]", f"system_id = {sysid + 1}",
+            f'link = "udpin:127.0.0.1:{ports[link]}"',
             f"start = {{ east_m = {e}, north_m = {nn}, up_m = 0.0 }}",
             f"goal = {{ east_m = {e}, north_m = {nn + 5000.0}, up_m = 5.0 }}", "",
         ]
@@ -70,7 +78,14 @@ def make_config(n: int, port: int, tmp: Path) -> Path:
     return p
 
 
-async def measure(cfg_path: Path, seconds: float) -> dict[str, float]:
+def cpu_seconds(pid: int) -> float:
+    """utime + stime of a process, from /proc (Linux)."""
+    with open(f"/proc/{pid}/stat", encoding="ascii") as f:
+        fields = f.read().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+async def measure(cfg_path: Path, seconds: float, stub_pid: int) -> dict[str, float]:
     """Run the daemon against an already running stub; return the figures."""
     cfg = load_config(cfg_path)
     n = len(cfg.vehicles)
@@ -87,9 +102,10 @@ async def measure(cfg_path: Path, seconds: float) -> dict[str, float]:
     d.tick_s.clear()
     d.latency_s.clear()
     ticks0, sent0, over0 = d.ticks, d.setpoints_sent, d.overruns
-    cpu0, wall0 = time.process_time(), time.monotonic()
+    cpu0, wall0, stub0 = time.process_time(), time.monotonic(), cpu_seconds(stub_pid)
     await asyncio.sleep(seconds)
     cpu, wall = time.process_time() - cpu0, time.monotonic() - wall0
+    stub_cpu = cpu_seconds(stub_pid) - stub0
     ticks, sent, over = d.ticks - ticks0, d.setpoints_sent - sent0, d.overruns - over0
     tick = np.array(d.tick_s) * 1e3
     lat = np.array(d.latency_s) * 1e3
@@ -101,19 +117,19 @@ async def measure(cfg_path: Path, seconds: float) -> dict[str, float]:
         "tick_max_ms": float(tick.max()),
         "lat_p50_ms": float(np.percentile(lat, 50)), "lat_p99_ms": float(np.percentile(lat, 99)),
         "setpoints_per_s": sent / wall, "cpu_pct": 100.0 * cpu / wall,
-        "cpu_us_per_vehicle_s": 1e6 * cpu / wall / n,
+        "cpu_us_per_vehicle_s": 1e6 * cpu / wall / n, "stub_cpu_pct": 100.0 * stub_cpu / wall,
     }
 
 
 def bench(n: int, seconds: float) -> dict[str, float]:
     """Start a stub for N vehicles, measure, stop it."""
     with tempfile.TemporaryDirectory() as tmp:
-        port = free_port()
-        cfg = make_config(n, port, Path(tmp))
+        ports = free_ports(math.ceil(n / MAX_PER_LINK))
+        cfg = make_config(n, ports, Path(tmp))
         stub = subprocess.Popen([sys.executable, "-m", "sitl_stub", "--config", str(cfg)],
                                 stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         try:
-            return asyncio.run(measure(cfg, seconds))
+            return asyncio.run(measure(cfg, seconds, stub.pid))
         finally:
             stub.send_signal(signal.SIGTERM)
             try:
@@ -125,18 +141,19 @@ def bench(n: int, seconds: float) -> dict[str, float]:
 def main() -> int:
     """Print one line of figures per fleet size."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--vehicles", type=int, nargs="+", default=[10, 100, 249])
+    ap.add_argument("--vehicles", type=int, nargs="+", default=[10, 100, 1000])
     ap.add_argument("--seconds", type=float, default=10.0)
     args = ap.parse_args()
     os.environ.pop("NOTIFY_SOCKET", None)
     print(f"{'N':>5} {'tick Hz':>7} {'tick p50':>8} {'p99':>7} {'max':>7} {'lat p50':>8} "
-          f"{'p99':>7} {'sp/s':>7} {'CPU %':>6} {'CPU us/veh/s':>12} overruns")
+          f"{'p99':>7} {'sp/s':>7} {'CPU %':>6} {'CPU us/veh/s':>12} overruns stub CPU %")
     for n in args.vehicles:
         r = bench(n, args.seconds)
         print(f"{r['vehicles']:>5.0f} {r['tick_hz']:>7.2f} {r['tick_p50_ms']:>6.2f}ms "
               f"{r['tick_p99_ms']:>5.2f}ms {r['tick_max_ms']:>5.1f}ms {r['lat_p50_ms']:>6.1f}ms "
               f"{r['lat_p99_ms']:>5.1f}ms {r['setpoints_per_s']:>7.0f} {r['cpu_pct']:>6.1f} "
-              f"{r['cpu_us_per_vehicle_s']:>12.0f} {r['overruns']:.0f}", flush=True)
+              f"{r['cpu_us_per_vehicle_s']:>12.0f} {r['overruns']:>8.0f} {r['stub_cpu_pct']:>10.1f}",
+              flush=True)
     return 0
 
 

@@ -12,6 +12,7 @@ import argparse
 import asyncio
 import contextlib
 import dataclasses
+import gc
 import hashlib
 import logging
 import math
@@ -30,7 +31,7 @@ import numpy as np
 from companion import mavlink as mc
 from companion.config import Config, link_key, load_config
 from companion.errors import ConfigError, ConfigErrors, LinkError
-from companion.fleet import Fleet, LinkState, Note, Outgoing, Snapshot
+from companion.fleet import Fleet, LinkState, Note, Outgoing, Snapshot, Vehicle
 from companion.flightlog import SCHEMA_VERSION, FlightLog
 from companion.geodesy import enu_to_ned
 from companion.planner import FleetInput, Planner, PlanOutput
@@ -335,26 +336,29 @@ class DaemonCore:
 
     def _send_all(self, snap: Snapshot, out: PlanOutput, held: np.ndarray[Any, Any],
                   now: float) -> None:
-        v_ned = enu_to_ned(out.v_cmd)
+        # Python lists, not numpy scalars: this loop runs once per vehicle per tick.
+        v_ned = enu_to_ned(out.v_cmd).tolist()
+        arrived = out.arrived.tolist()
+        ctrl = snap.controllable.tolist()
+        hold = held.tolist()
         yaw_mode = self.cfg.daemon.setpoint_mask == "velocity+yaw"
+        stop_arrived = self.cfg.daemon.on_arrival != "hold"
+        zero = (0.0, 0.0, 0.0)
+        latency = self.latency_s
         for j, v in enumerate(snap.vehicles):
-            vid = v.vid
-            if out.arrived[j] and not v.arrived:
+            if arrived[j] and not v.arrived:
                 v.arrived = True
-                self._event(vid, "arrived", f"at {np.round(snap.pos[j], 1).tolist()}")
-            if snap.controllable[j]:
-                if held[j] or (v.arrived and self.cfg.daemon.on_arrival != "hold"):
-                    vel = (0.0, 0.0, 0.0)
-                else:
-                    vel = (float(v_ned[j, 0]), float(v_ned[j, 1]), float(v_ned[j, 2]))
-                yaw = self._yaw_for(vid, vel, v.pos.hdg_rad if v.pos else None) \
+                self._event(v.vid, "arrived", f"at {np.round(snap.pos[j], 1).tolist()}")
+            if ctrl[j]:
+                vel = zero if hold[j] or (v.arrived and stop_arrived) else tuple(v_ned[j])
+                yaw = self._yaw_for(v.vid, vel, v.pos.hdg_rad if v.pos else None) \
                     if yaw_mode else None
-                if self._send_setpoint(vid, vel, yaw, now):
-                    self.latency_s.append(now - v.pos_t)
+                if self._setpoint(v, vel, yaw, now):
+                    latency.append(now - v.pos_t)
             elif v.takeoff is not None and v.takeoff.wants_stream and v.state is LinkState.HEALTHY:
-                self._send_setpoint(vid, (0.0, 0.0, 0.0), None, now)  # PX4 pre-OFFBOARD stream
+                self._setpoint(v, zero, None, now)  # PX4 pre-OFFBOARD stream
 
-    def _yaw_for(self, vid: int, vel: tuple[float, float, float], hdg: float | None) -> float | None:
+    def _yaw_for(self, vid: int, vel: tuple[float, ...], hdg: float | None) -> float | None:
         """Yaw along the track (NED: 0 north, clockwise); slow: keep the last or current heading."""
         if math.hypot(vel[0], vel[1]) >= YAW_MIN_SPEED_MPS:
             self._yaw[vid] = math.atan2(vel[1], vel[0])
@@ -362,19 +366,25 @@ class DaemonCore:
             self._yaw[vid] = hdg
         return self._yaw.get(vid)
 
-    def _send_setpoint(self, vid: int, vel_ned: tuple[float, float, float],
-                       yaw: float | None, now: float) -> bool:
-        link = self.link_of.get(vid)
+    def _send_setpoint(self, vid: int, vel_ned: tuple[float, ...], yaw: float | None,
+                       now: float) -> bool:
         v = self.fleet.vehicles.get(vid)
-        if link is None or v is None:
+        return v is not None and self._setpoint(v, vel_ned, yaw, now)
+
+    def _setpoint(self, v: Vehicle, vel_ned: tuple[float, ...], yaw: float | None,
+                  now: float) -> bool:
+        """Queue one velocity setpoint for ``v`` on its link; False if it cannot be reached now."""
+        link = self.link_of.get(v.vid)
+        if link is None:
             return False
         boot_ms = int(now * 1000.0)  # time_boot_ms: ms since the daemon started
-        sysid = v.sysid
-        ok = link.send(sysid, lambda p: p.velocity_setpoint(sysid, v.compid, boot_ms, vel_ned, yaw))
-        if ok:
-            self._commanded[vid] = now
-            self.setpoints_sent += 1
-        return ok
+        sysid = v.cfg.system_id
+        if not link.send(sysid, mc.MavlinkPeer.velocity_setpoint, sysid, v.cfg.component_id,
+                         boot_ms, vel_ned, yaw):
+            return False
+        self._commanded[v.vid] = now
+        self.setpoints_sent += 1
+        return True
 
     def _decisions(self, snap: Snapshot, out: PlanOutput, now: float) -> None:
         """Every yield / escape decision, start and end, to the log and the flight log."""
@@ -473,21 +483,24 @@ class DaemonCore:
 
     def _log_step(self, snap: Snapshot, out: PlanOutput | None, now: float) -> None:
         assert self.flight_log is not None
-        rows = []
-        for j, v in enumerate(snap.vehicles):
-            sent = self._commanded.get(v.vid) == now
-            rows.append({
-                "sysid": v.sysid, "id": v.vid, "pos": snap.pos[j], "vel": snap.vel[j],
-                "cmd": out.v_cmd[j] if out is not None and sent else None,
-                "f_a": out.f_attract[j] if out is not None else None,
-                "f_u": out.f_uav[j] if out is not None else None,
-                "f_o": out.f_obstacle[j] if out is not None else None,
-                "yield": bool(out.yielding[j]) if out is not None else False,
-                "escape": bool(out.escaping[j]) if out is not None else False,
-                "arrived": v.arrived, "state": v.state.value,
-                "travelled": snap.travelled_m[j],
-            })
-        self.flight_log.write({"type": "step", "vehicles": rows}, now)
+        vs = snap.vehicles
+        n = len(vs)
+        commanded = self._commanded
+        sent = [commanded.get(v.vid) == now for v in vs]
+        if out is None:
+            z = np.full((n, 3), np.nan)
+            forces, yielding, escaping = (z, z, z), [False] * n, [False] * n
+            sent = [False] * n
+            cmd = z
+        else:
+            forces = (out.f_attract, out.f_uav, out.f_obstacle)
+            yielding, escaping = out.yielding.tolist(), out.escaping.tolist()
+            cmd = out.v_cmd
+        floats = np.hstack([snap.pos, snap.vel, cmd, *forces, snap.travelled_m[:, None]])
+        self.flight_log.write_step(
+            now, [v.sysid for v in vs], [v.vid for v in vs], floats, sent,
+            [(yielding[j], escaping[j], v.arrived) for j, v in enumerate(vs)],
+            [v.state.value for v in vs])
 
     def status_line(self) -> str:
         """STATUS= text: vehicle counts by state, flying, counters of rejected input."""
@@ -535,6 +548,7 @@ class Daemon(DaemonCore):
         self._reload = False
         self.exit_code = 0
         self._last_watchdog = -math.inf
+        self._frozen_heard = -1  # vehicles heard when the heap was last frozen
 
     def _make_link(self, name: str, signing: mc.Signing | None, n_vehicles: int) -> LinkCore:
         link = Link(name, self._on_bytes, self._peer_factory(signing), n_vehicles)
@@ -637,6 +651,7 @@ class Daemon(DaemonCore):
             self.tick_s.append(t_end - t_start)
             self._last_tick_done = t_end - self._t0
             self._watchdog(t_end - self._t0)
+            self._freeze_heap()
             if self.finished:
                 self._stop.set()
             if self._stop.is_set():
@@ -661,6 +676,18 @@ class Daemon(DaemonCore):
             k += 1
             if k % STATUS_LOG_EVERY == 0:
                 log.info("status: %s", line)
+
+    def _freeze_heap(self) -> None:
+        """Exempt long-lived state from the cyclic GC each time more vehicles have been heard.
+
+        Parsers, routes and planner memory appear when a vehicle is first heard and live as
+        long as the daemon; a full collection walking them at 1000 vehicles takes 10-20 ms,
+        a tick's whole budget, while what a tick allocates is freed by reference counting.
+        """
+        heard = sum(1 for v in self.fleet.vehicles.values() if v.pos is not None)
+        if heard > self._frozen_heard:
+            self._frozen_heard = heard
+            gc.freeze()
 
     def _watchdog(self, now: float) -> None:
         """WATCHDOG=1 only from here: a hung control loop gets the service restarted."""

@@ -546,7 +546,7 @@ class MavlinkPeer:
         target_system: int,
         target_component: int,
         time_boot_ms: int,
-        vel_ned_mps: tuple[float, float, float],
+        vel_ned_mps: tuple[float, ...],
         yaw_rad: float | None = None,
     ) -> bytes:
         """SET_POSITION_TARGET_LOCAL_NED, frame LOCAL_NED, velocity only (3527) or + yaw (2503)."""

@@ -13,7 +13,7 @@ import logging
 import math
 import random
 from collections.abc import Callable
-from typing import Any
+from typing import Any, Concatenate, ParamSpec
 
 from companion import mavlink as mc
 from companion.errors import LinkError
@@ -41,6 +41,7 @@ ROUTE_TAKEOVER_S = 5.0
 # vehicle. Autopilots, routers and pymavlink parse a datagram as a byte stream of frames.
 MAX_DATAGRAM_BYTES = 1400
 
+P = ParamSpec("P")
 PeerFactory = Callable[[], mc.MavlinkPeer]
 Encoder = Callable[[mc.MavlinkPeer], bytes]
 
@@ -140,15 +141,18 @@ class LinkCore:
         """System ids heard on this link."""
         return list(self._route)
 
-    def send(self, sysid: int, encode: Encoder) -> bool:
-        """Encode with the peer that reaches ``sysid`` and queue it; False if not reachable now."""
-        key = self._route.get(sysid, self._default_key())
+    def send(self, sysid: int, encode: Callable[Concatenate[mc.MavlinkPeer, P], bytes],
+             *args: P.args, **kwargs: P.kwargs) -> bool:
+        """Queue ``encode(peer, *args)`` by the peer that reaches ``sysid``; False if none now."""
+        key = self._route.get(sysid, _NO_PEER)
         if key is _NO_PEER:
-            return False
-        peer = self._peer(key)
+            key = self._default_key()
+            if key is _NO_PEER:
+                return False
+        peer = self._peers.get(key) or self._peer(key)
         if peer is None:
             return False
-        self.outbox.append((key, encode(peer)))
+        self.outbox.append((key, encode(peer, *args, **kwargs)))
         return True
 
     def broadcast(self, encode: Encoder) -> None:
