@@ -4,7 +4,8 @@ The stub runs as its own process; the daemon runs in this process (so its tick t
 latencies can be read directly). Every vehicle takes off (auto_takeoff) and flies north in
 a grid 40 m apart; once most are flying, ``--seconds`` of ticks are measured:
 tick compute time (p50/p99/max), telemetry-to-setpoint latency (position received ->
-setpoint sent, p50/p99), and the daemon's CPU per vehicle.
+setpoint sent, p50/p99), the daemon's CPU per vehicle, the CPU time of the tick itself
+(without the time the process waited for a core) and the stub's CPU.
 
     .venv/bin/python benchmarks/bench_stack.py --vehicles 10 100 1000 --seconds 10
 
@@ -100,6 +101,7 @@ async def measure(cfg_path: Path, seconds: float, stub_pid: int) -> dict[str, fl
             raise SystemExit(f"only {flying}/{n} vehicles flying after {SETUP_TIMEOUT_S} s")
         await asyncio.sleep(0.2)
     d.tick_s.clear()
+    d.tick_cpu_s.clear()
     d.latency_s.clear()
     ticks0, sent0, over0 = d.ticks, d.setpoints_sent, d.overruns
     cpu0, wall0, stub0 = time.process_time(), time.monotonic(), cpu_seconds(stub_pid)
@@ -108,6 +110,7 @@ async def measure(cfg_path: Path, seconds: float, stub_pid: int) -> dict[str, fl
     stub_cpu = cpu_seconds(stub_pid) - stub0
     ticks, sent, over = d.ticks - ticks0, d.setpoints_sent - sent0, d.overruns - over0
     tick = np.array(d.tick_s) * 1e3
+    tick_cpu = np.array(d.tick_cpu_s) * 1e3
     lat = np.array(d.latency_s) * 1e3
     d._stop.set()
     await run
@@ -115,6 +118,8 @@ async def measure(cfg_path: Path, seconds: float, stub_pid: int) -> dict[str, fl
         "vehicles": n, "ticks": ticks, "tick_hz": ticks / wall, "overruns": over,
         "tick_p50_ms": float(np.percentile(tick, 50)), "tick_p99_ms": float(np.percentile(tick, 99)),
         "tick_max_ms": float(tick.max()),
+        "tick_cpu_p50_ms": float(np.percentile(tick_cpu, 50)),
+        "tick_cpu_p99_ms": float(np.percentile(tick_cpu, 99)),
         "lat_p50_ms": float(np.percentile(lat, 50)), "lat_p99_ms": float(np.percentile(lat, 99)),
         "setpoints_per_s": sent / wall, "cpu_pct": 100.0 * cpu / wall,
         "cpu_us_per_vehicle_s": 1e6 * cpu / wall / n, "stub_cpu_pct": 100.0 * stub_cpu / wall,
@@ -146,13 +151,14 @@ def main() -> int:
     args = ap.parse_args()
     os.environ.pop("NOTIFY_SOCKET", None)
     print(f"{'N':>5} {'tick Hz':>7} {'tick p50':>8} {'p99':>7} {'max':>7} {'lat p50':>8} "
-          f"{'p99':>7} {'sp/s':>7} {'CPU %':>6} {'CPU us/veh/s':>12} overruns stub CPU %")
+          f"{'p99':>7} {'sp/s':>7} {'CPU %':>6} {'CPU us/veh/s':>12} overruns stub CPU %  tick CPU p50 / p99")
     for n in args.vehicles:
         r = bench(n, args.seconds)
         print(f"{r['vehicles']:>5.0f} {r['tick_hz']:>7.2f} {r['tick_p50_ms']:>6.2f}ms "
               f"{r['tick_p99_ms']:>5.2f}ms {r['tick_max_ms']:>5.1f}ms {r['lat_p50_ms']:>6.1f}ms "
               f"{r['lat_p99_ms']:>5.1f}ms {r['setpoints_per_s']:>7.0f} {r['cpu_pct']:>6.1f} "
-              f"{r['cpu_us_per_vehicle_s']:>12.0f} {r['overruns']:>8.0f} {r['stub_cpu_pct']:>10.1f}",
+              f"{r['cpu_us_per_vehicle_s']:>12.0f} {r['overruns']:>8.0f} {r['stub_cpu_pct']:>10.1f}  "
+              f"{r['tick_cpu_p50_ms']:.2f}ms / {r['tick_cpu_p99_ms']:.2f}ms",
               flush=True)
     return 0
 

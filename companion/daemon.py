@@ -210,6 +210,7 @@ class DaemonCore:
         self.overruns = 0  # counted by the clock owner
         self.latency_s: deque[float] = deque(maxlen=LATENCY_SAMPLES)
         self.tick_s: deque[float] = deque(maxlen=LATENCY_SAMPLES)  # compute time, by the clock owner
+        self.tick_cpu_s: deque[float] = deque(maxlen=LATENCY_SAMPLES)  # its CPU time (no waits)
         self.setpoints_sent = 0
         for name, (vids, signing) in plan_links(cfg).items():
             link = self._make_link(name, signing, len(vids))
@@ -645,10 +646,11 @@ class Daemon(DaemonCore):
             if self._reload:
                 self._reload = False
                 self.reload()
-            t_start = loop.time()
+            t_start, cpu_start = loop.time(), time.thread_time()
             self._write(self.tick(t_start - self._t0, period))
             t_end = loop.time()
             self.tick_s.append(t_end - t_start)
+            self.tick_cpu_s.append(time.thread_time() - cpu_start)
             self._last_tick_done = t_end - self._t0
             self._watchdog(t_end - self._t0)
             self._freeze_heap()
