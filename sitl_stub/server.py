@@ -47,9 +47,9 @@ class VehicleSpec:
 def split_by_target(data: bytes) -> dict[int, list[bytes]] | None:
     """Whole MAVLink 2 frames of a datagram grouped by target system; None: give it to all.
 
-    A frame the vehicles do not act on is dropped; anything that is not a clean run of whole
-    v2 frames, or a frame for every system (target 0), makes the whole datagram go to every
-    vehicle on the link (each one's own filter and parser judge it, as before).
+    Anything that is not a clean run of whole v2 frames each naming one target system (a
+    HEARTBEAT, a command for every system) makes the whole datagram go to every vehicle on
+    the link: each one's own filter and parser judge it, and a vehicle learns a new peer so.
     """
     out: dict[int, list[bytes]] = {}
     n = len(data)
@@ -62,12 +62,11 @@ def split_by_target(data: bytes) -> dict[int, list[bytes]] | None:
         if end > n:
             return None
         msgid = data[pos + 7] | (data[pos + 8] << 8) | (data[pos + 9] << 16)
-        off = HANDLED_TARGET_OFFSET.get(msgid, -1)
-        if off != -1:
-            tgt = data[pos + 10 + off] if off is not None and off < plen else 0
-            if tgt == 0:
-                return None
-            out.setdefault(tgt, []).append(data[pos:end])
+        off = HANDLED_TARGET_OFFSET.get(msgid)
+        tgt = data[pos + 10 + off] if off is not None and off < plen else 0
+        if tgt == 0:
+            return None
+        out.setdefault(tgt, []).append(data[pos:end])
         pos = end
     return out
 

@@ -105,6 +105,6 @@ def test_stub_link_hands_each_vehicle_only_its_frames() -> None:
     s2 = p.velocity_setpoint(2, 1, 0, (2.0, 0.0, 0.0))
     s1b = p.velocity_setpoint(1, 1, 0, (3.0, 0.0, 0.0))
     assert split_by_target(s1 + s2 + s1b) == {1: [s1, s1b], 2: [s2]}
-    assert split_by_target(p.heartbeat()) == {}  # nobody acts on a companion's heartbeat
+    assert split_by_target(p.heartbeat()) is None  # no target: every vehicle hears it
     assert split_by_target(s1 + p.command_long(0, 0, 511)) is None  # for all: everyone judges
     assert split_by_target(s1[:-3]) is None  # torn frame: the parsers judge it
