@@ -28,6 +28,10 @@ ARRIVAL_HYSTERESIS = 2.0  # an arrived vehicle stays arrived within this many to
 UAV_ESCAPE_RADIUS_FACTOR = 2.0  # a UAV target's disk spans both danger radii (it moves)
 PREDICT_HORIZON_S = 10.0  # closest approaches further ahead than this are taken at 10 s
 PREDICT_MIN_REL_SPEED_MPS = 0.5  # below this relative speed the pair is treated as static
+# Neighbour lists are searched this far beyond the reach and reused until some vehicle has
+# moved far enough to bring a new pair into range (a Verlet list): at 10 m/s and 10 Hz one
+# search serves about five ticks. The pairs in range are the same as a fresh search's.
+NEIGHBOUR_SKIN_M = 10.0
 
 
 @dataclass(frozen=True)
@@ -132,6 +136,12 @@ class _Memory:
         self.__dict__.update(new.__dict__)
 
 
+def _take(v: FloatArray, rows: IntArray) -> FloatArray:
+    """Rows of a 2-D array: np.take is several times faster than fancy indexing here."""
+    out: FloatArray = np.take(v, rows, axis=0)
+    return out
+
+
 def _norm(v: FloatArray) -> FloatArray:
     out: FloatArray = np.sqrt(np.einsum("...i,...i->...", v, v))
     return out
@@ -162,8 +172,7 @@ def uav_repulsion_magnitude(
     """|f_ij| of [6] for centre distances d and danger radii r (R = r + s); capped, finite."""
     R = r + (cfg.warning_band_m if band is None else band)
     D = d * d
-    out = np.zeros_like(d)
-    ring = (d > r) & (d <= R)
+    cap = cfg.max_repulsion_mps
     if cfg.uav_repulsion_form == "corrected":
         # f_ij = 4 k_r (R^2 - r^2)(R^2 - D) / (D - r^2)^3 * (p_i - p_j): Stipanovic et al.
         num = 4.0 * cfg.uav_repulsion_gain_m2ps * (R * R - r * r) * (R * R - D) * d
@@ -172,8 +181,7 @@ def uav_repulsion_magnitude(
         # As printed: k_r (R^2 - r^2) / (d^3 - R^3), infinite at the OUTER edge d = R.
         num = cfg.uav_repulsion_gain_m2ps * (R * R - r * r)
         den = np.maximum(np.abs(d**3 - R**3), _EPS)
-    out[ring] = np.minimum(num[ring] / den[ring], cfg.max_repulsion_mps)
-    out[d <= r] = cfg.max_repulsion_mps
+    out: FloatArray = np.where(d <= r, cap, np.where(d <= R, np.minimum(num / den, cap), 0.0))
     return out
 
 
@@ -252,11 +260,15 @@ def _argmax_per_row(
         return best, top
     rows, cols, w = rows[keep], cols[keep], w[keep]
     np.maximum.at(top, rows, w)
-    win = w >= top[rows]
+    win = np.flatnonzero(w >= top[rows])
+    r_win, c_win = rows[win], cols[win]
+    if np.bincount(r_win, minlength=n).max(initial=0) <= 1:
+        best[r_win] = c_win
+        return best, top
     # Among equal maxima pick the lowest col: deterministic whatever the pair order.
     big = np.iinfo(np.int64).max
     choice = np.full(n, big, dtype=np.int64)
-    np.minimum.at(choice, rows[win], cols[win])
+    np.minimum.at(choice, r_win, c_win)
     has = choice != big
     best[has] = choice[has]
     return best, top
@@ -273,6 +285,28 @@ def _unit_or_spread(delta: FloatArray, dist: FloatArray, ids: IntArray) -> Float
 
 
 _Constraint = tuple[IntArray, FloatArray, FloatArray]  # rows, unit normal to me, allowed m/s
+
+
+@dataclass(frozen=True)
+class _Candidates:
+    """Neighbour candidates found at ``anchor``: UAV pairs (a < b) and vehicle-obstacle pairs."""
+
+    ids: IntArray
+    anchor: FloatArray  # (N, 2) positions at the search
+    reach_u: float  # UAV pairs within this distance at the anchor are in (a, b)
+    a: IntArray
+    b: IntArray
+    reach_o: float  # vehicle-obstacle pairs within this centre distance are in (i, k)
+    i: IntArray
+    k: IntArray
+
+    def serves(self, ids: IntArray, p: FloatArray, reach_u: float, reach_o: float) -> bool:
+        """True if every pair now within reach_u / reach_o is among the candidates."""
+        if self.ids.shape != ids.shape or not np.array_equal(self.ids, ids):
+            return False
+        moved = float(np.max(_norm(p - self.anchor), initial=0.0))
+        # Two vehicles each moved at most `moved`: their distance shrank by at most twice it.
+        return reach_u + 2.0 * moved <= self.reach_u and reach_o + moved <= self.reach_o
 
 
 @dataclass(frozen=True)
@@ -298,6 +332,7 @@ class Planner:
         self._tree_o = cKDTree(self.obstacles.centers) if self.obstacles.m else None
         self._mem = _Memory()
         self._t = 0.0
+        self._cand: _Candidates | None = None
         self._pairs: _Pairs | None = None
         self._obs_pairs: tuple[IntArray, IntArray, FloatArray, FloatArray] | None = None
 
@@ -306,6 +341,7 @@ class Planner:
         self.cfg = cfg
         self.obstacles = obstacles
         self._tree_o = cKDTree(obstacles.centers) if obstacles.m else None
+        self._cand = None
         self._mem.target[self._mem.target >= 0] = NO_TARGET
 
     # -- the tick ---------------------------------------------------------------------------
@@ -318,6 +354,12 @@ class Planner:
         and must not poison the neighbours' forces).
         """
         n = fleet.n
+        total = float(np.sum(fleet.pos) + np.sum(fleet.vel) + np.sum(fleet.goals)
+                      + np.sum(fleet.travelled_m))
+        if fleet.extra_radius_m is not None:
+            total += float(np.sum(fleet.extra_radius_m))
+        if math.isfinite(total):  # every value finite (an overflow only takes the slow path)
+            return self._step(fleet, dt_s)
         valid = (
             np.isfinite(np.asarray(fleet.pos, dtype=np.float64).reshape(n, 3)).all(axis=1)
             & np.isfinite(np.asarray(fleet.vel, dtype=np.float64).reshape(n, 3)).all(axis=1)
@@ -362,36 +404,38 @@ class Planner:
         extra = (
             np.zeros(n) if fleet.extra_radius_m is None else np.asarray(fleet.extra_radius_m)
         )
-        p, g = pos[:, :2], goals[:, :2]
+        # Contiguous copies: numpy on strided (N, 2) views of (N, 3) rows is several times slower.
+        p, g = np.ascontiguousarray(pos[:, :2]), np.ascontiguousarray(goals[:, :2])
         d_goal = _norm(g - p)
         mem = self._mem
         mem.align(ids, self._t, goals, d_goal)
         moved_goal = _norm(mem.goal - goals) > _EPS
-        mem.arrived[moved_goal] = False
-        mem.side[moved_goal] = 0
-        mem.window_t0[moved_goal] = self._t
-        mem.window_dist[moved_goal] = d_goal[moved_goal]
-        mem.goal = goals.copy()
+        if np.any(moved_goal):
+            mem.arrived[moved_goal] = False
+            mem.side[moved_goal] = 0
+            mem.window_t0[moved_goal] = self._t
+            mem.window_dist[moved_goal] = d_goal[moved_goal]
+            mem.goal = goals.copy()
 
         tol = cfg.arrival_tolerance_m
         arrived = ctrl & ((d_goal <= tol) | (mem.arrived & (d_goal <= ARRIVAL_HYSTERESIS * tol)))
         active = ctrl & ~arrived
 
         f_a = attraction(cfg, p, g)
-        tree = _tree(p) if n else None
+        cand = self._candidates(ids, p, extra)
         vel_h = np.ascontiguousarray(vel[:, :2])
         f_u, yielding, uav_best = self._uav_forces(
-            tree, p, ids, travelled, active, extra, vel_h, d_goal, arrived
+            cand, p, ids, travelled, active, extra, vel_h, d_goal, arrived
         )
-        f_o, obs_best, obs_best_mag = self._obstacle_forces(tree, p)
+        f_o, obs_best, obs_best_mag = self._obstacle_forces(cand, p)
         if cfg.obstacle_priority and self.obstacles.m:
             # Another UAV's push never drives a UAV towards the obstacle it is closest to:
             # the component of f_u into that obstacle is removed (a yielder must not be
             # herded into a danger disk by a non-yielding UAV behind it).
-            has = obs_best >= 0
-            nrm = _unit_or_spread(p[has] - self.obstacles.centers[obs_best[has]],
-                                  _norm(p[has] - self.obstacles.centers[obs_best[has]]), ids[has])
-            into = np.minimum(np.einsum("ij,ij->i", f_u[has], nrm), 0.0)
+            has = np.flatnonzero(obs_best >= 0)
+            away = _take(p, has) - _take(self.obstacles.centers, obs_best[has])
+            nrm = _unit_or_spread(away, _norm(away), ids[has])
+            into = np.minimum(np.einsum("ij,ij->i", _take(f_u, has), nrm), 0.0)
             f_u[has] -= into[:, None] * nrm
         f = f_a + f_u + f_o
 
@@ -404,30 +448,31 @@ class Planner:
 
         repelled = (_norm(f_u) + _norm(f_o)) > 0.0
         limit = self._speed_limits(vel_h, active) if cfg.safety_filter else None
-        v_h = self._shape(f, d_goal, mem.prev_cmd[:, :2], vel[:, :2], mem.had_cmd, dt_s, repelled,
-                          limit)
-        v_h[arrived] = self._brake(mem.prev_cmd[arrived, :2], dt_s)
-        vz = np.clip(
-            cfg.vertical_gain_per_s * (goals[:, 2] - pos[:, 2]), -cfg.max_climb_mps, cfg.max_climb_mps
-        )
+        prev_h = np.ascontiguousarray(mem.prev_cmd[:, :2])
+        v_h = self._shape(f, d_goal, prev_h, vel_h, mem.had_cmd, dt_s, repelled, limit)
+        v_h = np.where(arrived[:, None], self._brake(prev_h, dt_s), v_h)
+        # np.minimum/np.maximum rather than np.clip: the same values at a fraction of the cost.
+        vz = np.minimum(np.maximum(cfg.vertical_gain_per_s * (goals[:, 2] - pos[:, 2]),
+                                   -cfg.max_climb_mps), cfg.max_climb_mps)
         prev_z = np.where(mem.had_cmd, mem.prev_cmd[:, 2], vel[:, 2])
         dz = cfg.max_accel_mps2 * dt_s
-        vz = np.clip(vz, prev_z - dz, prev_z + dz)
+        vz = np.minimum(np.maximum(vz, prev_z - dz), prev_z + dz)
         v_cmd = np.concatenate([v_h, vz[:, None]], axis=1)
-        v_cmd[~ctrl] = 0.0
+        v_cmd = np.where(ctrl[:, None], v_cmd, 0.0)
 
         # Stall window for Algorithm 2's third trigger.
         due = self._t - mem.window_t0 >= cfg.stall_window_s
-        mem.window_t0[due] = self._t
-        mem.window_dist[due] = d_goal[due]
+        if np.any(due):
+            mem.window_t0[due] = self._t
+            mem.window_dist[due] = d_goal[due]
 
-        mem.prev_cmd = np.where(ctrl[:, None], v_cmd, 0.0)
+        mem.prev_cmd = v_cmd.copy()
         mem.had_cmd = ctrl.copy()
         mem.arrived = arrived
         zero = ~active
         yielding &= active
         escaping &= active
-        f_a[zero] = 0.0
+        f_a = np.where(zero[:, None], 0.0, f_a)
         return PlanOutput(
             v_cmd=v_cmd,
             arrived=arrived,
@@ -441,9 +486,43 @@ class Planner:
 
     # -- forces -----------------------------------------------------------------------------
 
+    def _uav_reach(self, extra: FloatArray) -> float:
+        cfg = self.cfg
+        reach = cfg.danger_radius_m + cfg.warning_band_m + float(np.max(extra, initial=0.0))
+        return min(reach, cfg.communication_range_m)
+
+    def _obstacle_reach(self) -> float:
+        if not self.obstacles.m:
+            return 0.0
+        return float(np.max(self.obstacles.radii)) + self.cfg.obstacle_warning_band_m
+
+    def _candidates(self, ids: IntArray, p: FloatArray, extra: FloatArray) -> _Candidates:
+        """This tick's neighbour candidates: last tick's if nobody moved far, else searched anew."""
+        reach_u, reach_o = self._uav_reach(extra), self._obstacle_reach()
+        c = self._cand
+        if c is not None and c.serves(ids, p, reach_u, reach_o):
+            return c
+        z = np.zeros(0, dtype=np.int64)
+        a = b = i = k = z
+        n = p.shape[0]
+        if n:
+            tree = _tree(p)
+            if n >= 2:
+                pairs = tree.query_pairs(reach_u + NEIGHBOUR_SKIN_M, output_type="ndarray")
+                a, b = pairs[:, 0].astype(np.int64), pairs[:, 1].astype(np.int64)
+            if self._tree_o is not None:
+                # The ndarray form keeps zero distances, so a vehicle on a centre is not lost.
+                sdm = tree.sparse_distance_matrix(self._tree_o, reach_o + NEIGHBOUR_SKIN_M,
+                                                  output_type="ndarray")
+                i, k = sdm["i"].astype(np.int64), sdm["j"].astype(np.int64)
+        c = _Candidates(ids.copy(), p.copy(), reach_u + NEIGHBOUR_SKIN_M, a, b,
+                        reach_o + NEIGHBOUR_SKIN_M, i, k)
+        self._cand = c
+        return c
+
     def _uav_forces(
         self,
-        tree: cKDTree | None,
+        cand: _Candidates,
         p: FloatArray,
         ids: IntArray,
         travelled: FloatArray,
@@ -460,19 +539,21 @@ class Planner:
         yielding = np.zeros(n, dtype=bool)
         best = np.full(n, NO_TARGET, dtype=np.int64)
         self._pairs = None
-        if n < 2 or tree is None:
+        if n < 2 or cand.a.size == 0:
             return f, yielding, best
-        reach = cfg.danger_radius_m + cfg.warning_band_m + float(np.max(extra, initial=0.0))
-        reach = min(reach, cfg.communication_range_m)
-        pairs = tree.query_pairs(reach, output_type="ndarray")
-        if pairs.size == 0:
-            return f, yielding, best
-        a, b = pairs[:, 0], pairs[:, 1]
-        delta = p[a] - p[b]
-        d = _norm(delta)
-        r = cfg.danger_radius_m + np.maximum(extra[a], extra[b])
-        within = (d <= r + cfg.warning_band_m) & (d <= cfg.communication_range_m)
-        a, b, delta, d, r = a[within], b[within], delta[within], d[within], r[within]
+        a, b = cand.a, cand.b
+        delta = _take(p, a) - _take(p, b)
+        d2 = delta[:, 0] * delta[:, 0] + delta[:, 1] * delta[:, 1]
+        if np.any(extra):
+            r = cfg.danger_radius_m + np.maximum(extra[a], extra[b])
+            lim = np.minimum(r + cfg.warning_band_m, cfg.communication_range_m)
+            sel = np.flatnonzero(d2 <= lim * lim)
+            r = r[sel]
+        else:
+            lim_s = min(cfg.danger_radius_m + cfg.warning_band_m, cfg.communication_range_m)
+            sel = np.flatnonzero(d2 <= lim_s * lim_s)
+            r = np.full(sel.shape[0], cfg.danger_radius_m)
+        a, b, delta, d = a[sel], b[sel], _take(delta, sel), np.sqrt(d2[sel])
         mag = uav_repulsion_magnitude(cfg, d, r)
         unit = _unit_or_spread(delta, d, np.minimum(ids[a], ids[b]))
 
@@ -480,10 +561,10 @@ class Planner:
         # r_u and too soon for one UAV to clear alone.
         tight = d < cfg.mutual_yield_distance_m
         vel = np.zeros((n, 2)) if vel is None else vel
-        dv = vel[a] - vel[b]
+        dv = _take(vel, a) - _take(vel, b)
         vv = np.einsum("ij,ij->i", dv, dv)
         t_cpa = -np.einsum("ij,ij->i", delta, dv) / np.maximum(vv, _EPS)
-        miss = delta + dv * np.clip(t_cpa, 0.0, PREDICT_HORIZON_S)[:, None]
+        miss = delta + dv * np.minimum(np.maximum(t_cpa, 0.0), PREDICT_HORIZON_S)[:, None]
         if cfg.mutual_yield_time_s > 0.0:
             tight |= (t_cpa > 0.0) & (t_cpa < cfg.mutual_yield_time_s) & (_norm(miss) < r)
 
@@ -532,47 +613,49 @@ class Planner:
         if cfg.predictive_repulsion:
             # Algorithm 1's choice passes behind the other; when both yield, the other is
             # pushed the opposite way (ahead), so the two never both brake into an orbit.
-            # Once tight, the quickest separation is straight apart.
-            passer = np.where(a_first, 1.0, -1.0)
-            v_other = vel[np.where(a_first, b, a)]
-            behind = self._predictive_direction(unit, dv, vv, t_cpa, miss, passer, v_other)
-            push_a = np.where(tight[:, None], unit, passer[:, None] * behind)
-        fa = push_a * (mag_a * a_yields)[:, None]
-        fb = -push_a * (mag_b * b_yields)[:, None]
-        for k in range(2):
-            f[:, k] = np.bincount(a, weights=fa[:, k], minlength=n) + np.bincount(
-                b, weights=fb[:, k], minlength=n
-            )
-        yielding[a[a_yields & (mag_a > 0)]] = True
-        yielding[b[b_yields & (mag_b > 0)]] = True
+            # Once tight, the quickest separation is straight apart; a pair that is not
+            # closing keeps the push along the line between them.
+            sel = np.flatnonzero(
+                ~tight & (t_cpa > 0.0) & (vv > PREDICT_MIN_REL_SPEED_MPS**2))
+            if sel.size:
+                first = a_first[sel]
+                passer = np.where(first, 1.0, -1.0)
+                v_other = _take(vel, np.where(first, b[sel], a[sel]))
+                behind = self._predictive_direction(_take(dv, sel), vv[sel], _take(miss, sel),
+                                                    passer, v_other)
+                push_a = unit.copy()
+                push_a[sel] = passer[:, None] * behind
+        # Each pair acts on both rows: a pushed along push_a, b the opposite way, each with
+        # its own magnitude and only if it yields.
+        wa = mag_a * a_yields
+        wb = mag_b * b_yields
+        rows = np.concatenate([a, b])
+        cols = np.concatenate([b, a])
+        w = np.concatenate([wa, wb])
+        ux = np.ascontiguousarray(push_a[:, 0])
+        uy = np.ascontiguousarray(push_a[:, 1])
+        f[:, 0] = np.bincount(rows, weights=np.concatenate([ux * wa, -ux * wb]), minlength=n)
+        f[:, 1] = np.bincount(rows, weights=np.concatenate([uy * wa, -uy * wb]), minlength=n)
+        yielding[rows[w > 0.0]] = True
         # Strongest applied neighbour per vehicle (for the head-on escape).
-        rows = np.concatenate([a[a_yields], b[b_yields]])
-        cols = np.concatenate([b[a_yields], a[b_yields]])
-        w = np.concatenate([mag_a[a_yields], mag_b[b_yields]])
         best, _ = _argmax_per_row(rows, cols, w, n)
         return f, yielding, best
 
     def _predictive_direction(
         self,
-        unit: FloatArray,
         dv: FloatArray,
         vv: FloatArray,
-        t_cpa: FloatArray,
         miss: FloatArray,
         passer: FloatArray,
         v_other: FloatArray,
     ) -> FloatArray:
-        """Push direction for the passer of each pair: the predicted miss at closest approach.
+        """Push direction for the passer of each closing pair: the predicted miss at closest approach.
 
         A yielder pushed along the line between the pair now is herded along by a crossing
         neighbour; pushed along the predicted miss vector it opens the miss instead, and on
         an exact collision course it passes behind the other (or to the right, head-on).
         ``passer`` is +1 where row a passes (b -> a frame) and -1 where row b does.
         """
-        closing = (t_cpa > 0.0) & (vv > PREDICT_MIN_REL_SPEED_MPS**2)
-        if not np.any(closing):
-            out: FloatArray = passer[:, None] * unit
-            return out
         s = passer[:, None]
         rel = s * dv / np.sqrt(np.maximum(vv, _EPS))[:, None]
         right = np.stack([rel[:, 1], -rel[:, 0]], axis=-1)  # right of the passer's relative motion
@@ -580,12 +663,11 @@ class Planner:
         behind = -np.einsum("ij,ij->i", right, v_other)
         side = np.where(np.abs(behind) > 1e-6, np.sign(behind), 1.0)[:, None] * right
         blend = s * miss + side * self.cfg.danger_radius_m
-        out = np.where(closing[:, None], blend / np.maximum(_norm(blend), _EPS)[:, None],
-                       s * unit)
+        out: FloatArray = blend / np.maximum(_norm(blend), _EPS)[:, None]
         return out
 
     def _obstacle_forces(
-        self, tree: cKDTree | None, p: FloatArray
+        self, cand: _Candidates, p: FloatArray
     ) -> tuple[FloatArray, IntArray, FloatArray]:
         """Sum of f_o over obstacles in range; also each vehicle's strongest obstacle."""
         cfg = self.cfg
@@ -595,15 +677,13 @@ class Planner:
         best_mag = np.zeros(n)
         obs = self.obstacles
         self._obs_pairs = None
-        if self._tree_o is None or tree is None:
+        if cand.i.size == 0:
             return f, best, best_mag
-        reach = float(np.max(obs.radii)) + cfg.obstacle_warning_band_m
-        # The ndarray form keeps zero distances, so a vehicle on a centre is not lost.
-        sdm = tree.sparse_distance_matrix(self._tree_o, reach, output_type="ndarray")
-        i = sdm["i"].astype(np.int64)
-        k = sdm["j"].astype(np.int64)
-        d = sdm["v"]
-        delta = p[i] - obs.centers[k]
+        i, k = cand.i, cand.k
+        delta = _take(p, i) - _take(obs.centers, k)
+        d = _norm(delta)
+        near = np.flatnonzero(d <= self._obstacle_reach())
+        i, k, delta, d = i[near], k[near], _take(delta, near), d[near]
         mag = obstacle_repulsion_magnitude(cfg, d, obs.radii[k])
         unit = _unit_or_spread(delta, d, k)
         fv = unit * mag[:, None]
@@ -634,26 +714,23 @@ class Planner:
         """Detect local minima and rotate the direction of travel by omega (Algorithm 2)."""
         cfg = self.cfg
         mem = self._mem
-        n = p.shape[0]
         cos_tol = math.cos(math.radians(cfg.escape_tolerance_deg))
         na = _norm(f_a)
 
         # Target: the strongest obstacle, else the strongest yielded-to UAV (head-on stall).
         has_obs = obs_best >= 0
         has_uav = (uav_best >= 0) & ~has_obs
-        centre = np.zeros((n, 2))
-        radius = np.zeros(n)
-        f_t = np.zeros((n, 2))
-        oi = obs_best[has_obs]
-        centre[has_obs] = self.obstacles.centers[oi]
-        radius[has_obs] = self.obstacles.radii[oi]
-        f_t[has_obs] = f_o[has_obs]
-        ui = uav_best[has_uav]
-        centre[has_uav] = p[ui]
+        ui = np.maximum(uav_best, 0)
         # Another UAV: the disk both danger radii span (it moves, so the tangent to its own
         # danger disk alone would graze it).
-        radius[has_uav] = UAV_ESCAPE_RADIUS_FACTOR * self.cfg.danger_radius_m + extra[ui]
-        f_t[has_uav] = f_u[has_uav]
+        centre = np.where(has_uav[:, None], _take(p, ui), 0.0)
+        radius = np.where(has_uav, UAV_ESCAPE_RADIUS_FACTOR * self.cfg.danger_radius_m + extra[ui],
+                          0.0)
+        if self.obstacles.m:
+            oi = np.maximum(obs_best, 0)
+            centre = np.where(has_obs[:, None], _take(self.obstacles.centers, oi), centre)
+            radius = np.where(has_obs, self.obstacles.radii[oi], radius)
+        f_t = np.where(has_obs[:, None], f_o, np.where(has_uav[:, None], f_u, 0.0))
         tgt_code = np.where(has_obs, obs_best, np.where(has_uav, -2 - uav_best, NO_TARGET))
         has_t = (has_obs | has_uav) & active
         nt = _norm(f_t)
@@ -678,9 +755,9 @@ class Planner:
         keep = (mem.side != 0) & (mem.target == tgt_code) & ~passed & has_t
         cross = to_t[:, 0] * to_g[:, 1] - to_t[:, 1] * to_g[:, 0]
         # Goal left of the line UAV->target: pass the target on its right, i.e. turn left.
+        # Exactly collinear (|sin| <= 1e-6): the fixed right side.
         scale = np.maximum(_norm(to_t) * np.maximum(_norm(to_g), _EPS), _EPS)
-        fresh_side = np.where(cross / scale > 1e-6, SIDE_LEFT,
-                              np.where(cross / scale < -1e-6, SIDE_RIGHT, SIDE_RIGHT))
+        fresh_side = np.where(cross > 1e-6 * scale, SIDE_LEFT, SIDE_RIGHT)
         side = np.where(keep, mem.side, fresh_side).astype(np.int64)
         mem.side = np.where(keep | trig, side, 0)
         mem.target = np.where(keep | trig, tgt_code, NO_TARGET)
@@ -688,15 +765,16 @@ class Planner:
         out = f.copy()
         idx = np.nonzero(trig)[0]
         if idx.size:
-            d_t = np.maximum(_norm(to_t[idx]), _EPS)
-            theta = np.arcsin(np.clip(radius[idx] / d_t, 0.0, 1.0))
+            d_t = np.maximum(_norm(_take(to_t, idx)), _EPS)
+            theta = np.arcsin(np.minimum(np.maximum(radius[idx] / d_t, 0.0), 1.0))
             phi = cfg.max_turn_rad
             omega = np.where(theta <= phi, theta, phi) * side[idx].astype(np.float64)
-            rotated = _rotate(f_a[idx], omega)
+            fa_i, ft_i = _take(f_a, idx), _take(f_t, idx)
+            rotated = _rotate(fa_i, omega)
             # theta <= phi: f_i = f_a (rotated); theta > phi: f_i = f_a (rotated) + f_o. The
             # other kind of repulsion (UAVs for an obstacle target, obstacles for a UAV) stays.
-            others = f[idx] - f_a[idx] - f_t[idx]
-            out[idx] = others + np.where((theta <= phi)[:, None], rotated, rotated + f_t[idx])
+            others = _take(f, idx) - fa_i - ft_i
+            out[idx] = others + np.where((theta <= phi)[:, None], rotated, rotated + ft_i)
             mem.window_t0[idx[stalled[idx]]] = self._t
             mem.window_dist[idx[stalled[idx]]] = d_goal[idx[stalled[idx]]]
         return out, trig, np.where(trig, tgt_code, NO_TARGET)
@@ -712,7 +790,7 @@ class Planner:
         had_cmd: BoolArray,
         dt_s: float,
         repelled: BoolArray,
-        limit: list[_Constraint] | None = None,
+        limit: _Constraint | None = None,
     ) -> FloatArray:
         """Speed clamp, turn-rate limit phi*dt, then acceleration limit a*dt (spec, 1-4)."""
         cfg = self.cfg
@@ -729,14 +807,14 @@ class Planner:
         dh = (h_des - h_prev + math.pi) % (2.0 * math.pi) - math.pi
         max_dh = cfg.max_turn_rad * dt_s
         moving = s_prev > 0.1
-        h = np.where(moving, h_prev + np.clip(dh, -max_dh, max_dh), h_des)
+        h = np.where(moving, h_prev + np.minimum(np.maximum(dh, -max_dh), max_dh), h_des)
         # A multirotor brakes rather than cruising on while it turns towards a resultant far
         # off its heading: the speed is |f| projected on the new heading, and the floor v_min
         # is released beyond brake_angle (a departure from the paper's fixed-wing-like range).
         err = np.abs((h_des - h + math.pi) % (2.0 * math.pi) - math.pi)
         proj = speed * np.maximum(np.cos(err), 0.0)
         lo = np.where(err > math.radians(cfg.brake_angle_deg), 0.0, lo)
-        s_des = np.clip(proj, lo, cfg.max_speed_mps)
+        s_des = np.minimum(np.maximum(proj, lo), cfg.max_speed_mps)
         hv = np.stack([np.cos(h), np.sin(h)], axis=-1)
         if limit is not None:
             s_des = np.minimum(s_des, self._speed_cap(hv, limit))
@@ -748,48 +826,75 @@ class Planner:
         # Only a measured start above v_max can leave the ball; the bound is absolute.
         return _cap(out, cfg.max_speed_mps)
 
-    def _speed_limits(self, vel: FloatArray, active: BoolArray) -> list[_Constraint]:
-        """Constraints (rows, normal, allowance) of the stopping-distance safety filter."""
+    def _speed_limits(self, vel: FloatArray, active: BoolArray) -> _Constraint | None:
+        """Constraints (rows, normal, allowance) of the stopping-distance safety filter.
+
+        Only constraints that can bind are kept: an allowance at or above v_max never lowers
+        a speed that is clamped to v_max anyway.
+        """
         cfg = self.cfg
         dec = cfg.safety_decel_mps2
-        out: list[_Constraint] = []
+        rows: list[IntArray] = []
+        nrms: list[FloatArray] = []
+        allows: list[FloatArray] = []
         if self._obs_pairs is not None:
             # Every obstacle in range, not only the strongest: a UAV squeezed between two
             # obstacles must not be let into the second.
             i, k, d, nrm_o = self._obs_pairs
-            keep = active[i]
-            i, k, d, nrm_o = i[keep], k[keep], d[keep], nrm_o[keep]
             # The vehicle lags its command: what it will still fly towards the hazard before
             # it answers comes off the gap.
-            lag = np.maximum(-np.einsum("ij,ij->i", vel[i], nrm_o), 0.0) * cfg.safety_lag_s
-            clearance = d - self.obstacles.radii[k] - cfg.safety_margin_m - lag
-            out.append((i, nrm_o, np.sqrt(2.0 * dec * np.maximum(clearance, 0.0))))
+            vi = _take(vel, i)
+            lag = np.maximum(-(vi[:, 0] * nrm_o[:, 0] + vi[:, 1] * nrm_o[:, 1]), 0.0)
+            clearance = d - self.obstacles.radii[k] - cfg.safety_margin_m - lag * cfg.safety_lag_s
+            allow = np.sqrt(2.0 * dec * np.maximum(clearance, 0.0))
+            sel = np.flatnonzero((allow < cfg.max_speed_mps) & active[i])
+            rows.append(i[sel])
+            nrms.append(_take(nrm_o, sel))
+            allows.append(allow[sel])
         pr = self._pairs
         if pr is not None and pr.a.size:
             gap = pr.d - pr.r - cfg.safety_margin_m - pr.closing * cfg.safety_lag_s
             room = np.sqrt(2.0 * dec * np.maximum(gap, 0.0))
+            # Both yield: each takes half of the room.
+            share = np.where(pr.a_yields & pr.b_yields, 0.5, 1.0) * room
             sides: tuple[tuple[IntArray, IntArray, float, BoolArray], ...] = (
                 (pr.a, pr.b, 1.0, pr.a_yields),
                 (pr.b, pr.a, -1.0, pr.b_yields),
             )
             for me, other, sign, yields in sides:
-                sel = yields & active[me]
-                nrm = sign * pr.unit[sel]  # points from the other towards me
-                # The other's own approach speed uses up part of the allowed closing speed;
-                # when both yield each takes half of the room.
-                share = np.where((pr.a_yields & pr.b_yields)[sel], 0.5, 1.0)
-                other_in = np.einsum("ij,ij->i", vel[other[sel]], nrm)
-                out.append((me[sel], nrm,
-                            np.maximum(room[sel] * share - np.maximum(other_in, 0.0), 0.0)))
-        return out
+                sel = np.flatnonzero(yields & active[me])
+                nrm = sign * _take(pr.unit, sel)  # points from the other towards me
+                # The other's own approach speed uses up part of the allowed closing speed.
+                vo = _take(vel, other[sel])
+                other_in = vo[:, 0] * nrm[:, 0] + vo[:, 1] * nrm[:, 1]
+                allow = np.maximum(share[sel] - np.maximum(other_in, 0.0), 0.0)
+                bind = np.flatnonzero(allow < cfg.max_speed_mps)
+                rows.append(me[sel[bind]])
+                nrms.append(nrm[bind])
+                allows.append(allow[bind])
+                if cfg.safety_non_yielders:
+                    # Algorithm 1 lets the non-yielder fly on as if the other were not there;
+                    # as a last resort it is still held to the whole stopping room, so that a
+                    # yielder that cannot get away (boxed in, slower) is not run into.
+                    sel = np.flatnonzero(~yields & active[me])
+                    nrm = sign * _take(pr.unit, sel)
+                    allow = room[sel]
+                    bind = np.flatnonzero(allow < cfg.max_speed_mps)
+                    rows.append(me[sel[bind]])
+                    nrms.append(nrm[bind])
+                    allows.append(allow[bind])
+        if not rows:
+            return None
+        return np.concatenate(rows), np.concatenate(nrms), np.concatenate(allows)
 
-    def _speed_cap(self, heading: FloatArray, constraints: list[_Constraint]) -> FloatArray:
+    def _speed_cap(self, heading: FloatArray, constraint: _Constraint) -> FloatArray:
         """Largest speed along ``heading`` keeping every approach within its stopping distance."""
+        rows, nrm, allow = constraint
         cap = np.full(heading.shape[0], np.inf)
-        for rows, nrm, allow in constraints:
-            inward = -np.einsum("ij,ij->i", heading[rows], nrm)  # speed fraction towards it
-            closing = inward > 1e-6
-            np.minimum.at(cap, rows[closing], allow[closing] / inward[closing])
+        h = _take(heading, rows)
+        inward = -(h[:, 0] * nrm[:, 0] + h[:, 1] * nrm[:, 1])  # speed fraction towards it
+        closing = np.flatnonzero(inward > 1e-6)
+        np.minimum.at(cap, rows[closing], allow[closing] / inward[closing])
         return cap
 
     def _brake(self, prev: FloatArray, dt_s: float) -> FloatArray:
