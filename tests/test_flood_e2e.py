@@ -8,8 +8,10 @@ its goal, which would stop it if believed) at ~1000 datagrams/s, and random garb
 datagrams/s -- about 75 times the two vehicles' 20 GLOBAL_POSITION_INT/s. Judged on:
 
 - the daemon's STATUS lines (logged every 10 s, and ``stopped:`` on SIGTERM): tick p99 under
-  100 ms, next to no overruns, flood datagrams dropped over budget (``ingress_dropped``) and
-  the spoofed frames that got through refused (``sysid_conflict``);
+  100 ms, next to no overruns, 10 Hz kept over the control loop's whole life (timed by the
+  daemon's own log stamps, from ``links open`` to ``stopped``: the interpreter's start-up,
+  slower on a loaded machine, is no part of it), flood datagrams dropped over budget
+  (``ingress_dropped``) and the spoofed frames that got through refused (``sysid_conflict``);
 - the stub's truth log: both vehicles keep flying north on their lines throughout the flood.
 """
 
@@ -22,6 +24,7 @@ import socket
 import subprocess
 import sys
 import time
+from datetime import datetime
 from pathlib import Path
 
 import numpy as np
@@ -39,6 +42,8 @@ STARTS = {1: (0.0, 0.0), 2: (200.0, 0.0)}  # further apart than the warning ring
 GOAL_N = 250.0
 FLOOD_AT_S, FLOOD_FOR_S = 5.0, 10.0  # after the stub starts (the daemon 1 s before it)
 GPI_PER_S, GARBAGE_PER_S = 1000, 500
+TICK_RATE_HZ = 10.0  # the daemon's default planner.tick_rate_hz
+TICKS_KEPT = 0.9  # share of the loop's 10 Hz ticks that must have run (a starved loop runs fewer)
 
 
 def config(port: int, tmp: Path) -> str:
@@ -100,6 +105,7 @@ def flood(port: int, seconds: float, sent: dict[str, int]) -> None:
         junk.close()
 
 
+STAMP = re.compile(r"^(\d{4}-\d\d-\d\d \d\d:\d\d:\d\d,\d{3}) .*?: (links open|stopped):", re.M)
 STATUS = re.compile(r"(status|stopped): .*ticks (\d+) overruns (\d+) tick_p50_ms ([\d.]+) "
                     r"tick_p99_ms ([\d.]+); rejected \d+ bad_crc \d+ bad_sig \d+ unknown_id \d+ "
                     r"ingress_dropped (\d+)(?: \[([^\]]*)\])?")
@@ -144,7 +150,11 @@ def test_flood_on_the_daemon_port_is_dropped_and_the_vehicles_keep_flying(tmp_pa
     assert rows and rows[-1][0] == "stopped", log[-3000:]
     assert all(float(r[4]) < 100.0 for r in rows), rows  # tick_p99_ms in every STATUS line
     last = rows[-1]
-    assert int(last[1]) > 10 * (1.0 + FLOOD_AT_S + FLOOD_FOR_S) * 0.9  # kept its 10 Hz ticks
+    stamps = {what: datetime.strptime(at, "%Y-%m-%d %H:%M:%S,%f")
+              for at, what in STAMP.findall(log)}
+    loop_s = (stamps["stopped"] - stamps["links open"]).total_seconds()
+    assert loop_s > FLOOD_FOR_S, stamps  # the loop ran through the whole flood
+    assert int(last[1]) >= TICKS_KEPT * TICK_RATE_HZ * loop_s, (loop_s, rows)  # kept 10 Hz
     assert int(last[2]) <= 5, rows  # overruns
     assert int(last[5]) > 0  # ingress_dropped
     reasons = dict(kv.split("=") for kv in (last[6] or "").split(",") if kv)
