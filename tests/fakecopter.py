@@ -147,9 +147,18 @@ class UdpFakeCopter(asyncio.DatagramProtocol):
         self.c.receive(data)
 
     async def run(self, dt: float = 0.02) -> None:
-        """Step physics and send telemetry until cancelled."""
+        """Step physics over the time that really passed, and send telemetry, until cancelled."""
+        loop = asyncio.get_running_loop()
+        last = loop.time()
         while True:
-            self.c.step(dt)
+            # Late wake-ups on a loaded machine must not slow the copter's clock: the daemon
+            # and the tests' waits run on the wall clock.
+            now = loop.time()
+            elapsed, last = now - last, now
+            while elapsed > 0.0:
+                h = min(dt, elapsed)
+                self.c.step(h)
+                elapsed -= h
             for b in self.c.outgoing():
                 if self.peer is not None and self.transport is not None:
                     self.transport.sendto(b, self.peer)

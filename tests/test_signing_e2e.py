@@ -44,6 +44,9 @@ pytestmark = pytest.mark.integration
 
 GOAL_N = 60.0
 SIGNING_EPOCH_UNIX_S = 1420070400  # 2015-01-01, MAVLink 2 signing timestamps
+REPLAY_SPAN_S = 3.0  # the recorded telemetry replayed to the daemon spans this long
+RECORD_WAIT_S = 30.0  # for the daemon to start and that much telemetry to pass (loaded machine)
+POLL_S = 0.1
 
 
 def key_file(path: Path) -> Path:
@@ -335,10 +338,14 @@ async def test_replayed_telemetry_to_the_daemon_is_refused(tmp_path: Path) -> No
             sys.executable, "-m", "companion", "run", "--config", str(tmp_path / "daemon.toml"),
             stderr=asyncio.subprocess.PIPE)
         procs.append(daemon)
-        await asyncio.sleep(4.0)
-        assert relay.daemon is not None and relay.to_daemon
+        # Wait on the traffic, not the clock: the daemon's start-up is slower under load.
+        deadline = loop.time() + RECORD_WAIT_S
+        while not (relay.daemon is not None and relay.to_daemon
+                   and relay.to_daemon[-1][0] - relay.to_daemon[0][0] > REPLAY_SPAN_S):
+            assert loop.time() < deadline, (relay.daemon, len(relay.to_daemon))
+            await asyncio.sleep(POLL_S)
         t0 = relay.to_daemon[0][0]
-        old = [d for t, d in relay.to_daemon if t - t0 < 3.0]
+        old = [d for t, d in relay.to_daemon if t - t0 < REPLAY_SPAN_S]
         for d in old:  # from the relay's own socket: the address the daemon knows the stub by
             transport.sendto(d, relay.daemon)
             await asyncio.sleep(0.002)
