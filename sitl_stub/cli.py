@@ -164,6 +164,7 @@ def resolve(args: argparse.Namespace) -> tuple[EnuFrame, list[VehicleSpec], Stub
     frame = EnuFrame(origin)
     cols = max(1, math.ceil(math.sqrt(len(cfg.vehicles))))
     base = Path(cfg.path).parent
+    ids = cfg.vehicle_ids()
     for idx, v in enumerate(cfg.vehicles):
         key = f"vehicle[{idx}]"
         links: list[Endpoint] = []
@@ -189,7 +190,7 @@ def resolve(args: argparse.Namespace) -> tuple[EnuFrame, list[VehicleSpec], Stub
             path = Path(v.signing_key_file)
             vkey = _read_key(str(path if path.is_absolute() else base / path), cfg.path,
                              f"{key}.signing_key_file")
-        specs.append(VehicleSpec(v.system_id, start, (*links, *outs), faults, vkey))
+        specs.append(VehicleSpec(v.system_id, start, (*links, *outs), faults, vkey, ids[idx]))
     if errors:
         raise ConfigErrors(errors)
     return frame, specs, stub

@@ -42,6 +42,12 @@ class VehicleSpec:
     links: tuple[Endpoint, ...]
     faults: FaultConfig = field(default_factory=FaultConfig)
     signing_key: bytes | None = None
+    vehicle_id: int | None = None  # the daemon's key (Config.vehicle_ids); None: the system id
+
+    @property
+    def key(self) -> int:
+        """The id the truth log files this vehicle under."""
+        return self.system_id if self.vehicle_id is None else self.vehicle_id
 
 
 def split_by_target(data: bytes) -> dict[int, list[bytes]] | None:
@@ -144,6 +150,7 @@ class StubServer:
         self._tcp_links: dict[str, list[Vehicle]] = {}
         self._senders: dict[PeerKey, Callable[[bytes], None]] = {}
         self._truth: TruthWriter | None = None
+        self._truth_ids = [s.key for s in specs]
         self._start_s = 0.0
         self._conn_ids = 0
         self.ticks = 0
@@ -282,6 +289,7 @@ class StubServer:
         self._truth.write(
             format_records(
                 now_s - self._start_s,
+                self._truth_ids,
                 [v.system_id for v in vs],
                 self.world.pos,
                 lat,

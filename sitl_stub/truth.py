@@ -18,6 +18,7 @@ BoolArray = NDArray[np.bool_]
 class TruthTrack:
     """One vehicle's true state over time: t (T,) s since stub start, enu/vel (T, 3), ..."""
 
+    vehicle_id: int  # the daemon's key for it (Config.vehicle_ids): link and system id
     sysid: int
     t: FloatArray
     enu: FloatArray
@@ -39,6 +40,7 @@ class TruthTrack:
 
 def format_records(
     t_s: float,
+    ids: list[int],
     sysids: list[int],
     enu: FloatArray,
     lat: FloatArray,
@@ -53,7 +55,7 @@ def format_records(
     for k, sysid in enumerate(sysids):
         e, v = enu[k], vel[k]
         parts.append(
-            f'{{"t": {t_s:.3f}, "sysid": {sysid}, '
+            f'{{"t": {t_s:.3f}, "id": {ids[k]}, "sysid": {sysid}, '
             f'"enu": [{e[0]:.3f}, {e[1]:.3f}, {e[2]:.3f}], '
             f'"lat": {lat[k]:.9f}, "lon": {lon[k]:.9f}, "alt": {alt[k]:.3f}, '
             f'"vel": [{v[0]:.3f}, {v[1]:.3f}, {v[2]:.3f}], '
@@ -85,19 +87,24 @@ class TruthWriter:
 
 
 def read_truth_log(path: str | Path) -> dict[int, TruthTrack]:
-    """Read a truth log into one TruthTrack per system id (a torn last line is skipped)."""
+    """Read a truth log into one TruthTrack per vehicle id (a torn last line is skipped)."""
     rows: dict[int, list[dict[str, object]]] = {}
+    sysids: dict[int, int] = {}
     with Path(path).open(encoding="utf-8") as f:
         for line in f:
             try:
                 rec = json.loads(line)
             except json.JSONDecodeError:
                 continue  # the stub may be mid-write
-            rows.setdefault(int(rec["sysid"]), []).append(rec)
+            # Logs written before vehicle ids have no "id": their system ids were unique.
+            vid = int(rec.get("id", rec["sysid"]))
+            rows.setdefault(vid, []).append(rec)
+            sysids.setdefault(vid, int(rec["sysid"]))
     out: dict[int, TruthTrack] = {}
-    for sysid, rs in rows.items():
-        out[sysid] = TruthTrack(
-            sysid=sysid,
+    for vid, rs in rows.items():
+        out[vid] = TruthTrack(
+            vehicle_id=vid,
+            sysid=sysids[vid],
             t=np.array([r["t"] for r in rs], dtype=np.float64),
             enu=np.array([r["enu"] for r in rs], dtype=np.float64).reshape(-1, 3),
             lat=np.array([r["lat"] for r in rs], dtype=np.float64),

@@ -206,3 +206,32 @@ def test_sigterm_flushes_truth_and_many_vehicles_stream(tmp_path: Path) -> None:
     t = tracks[1].t
     assert np.median(np.diff(t)) == pytest.approx(0.02, abs=0.003)  # every physics step
     assert np.allclose(tracks[2].enu[0], [5.0, 0.0, 0.0])  # 5 m grid
+
+
+def test_truth_log_keeps_the_same_system_id_on_two_links_apart(tmp_path: Path) -> None:
+    a, b = free_udp_ports(2)
+    cfg = write(tmp_path / "s.toml", f"""
+[origin]
+lat_deg = 47.0
+lon_deg = 8.0
+alt_m = 400.0
+[[vehicle]]
+system_id = 1
+link = "udpout:127.0.0.1:{a}"
+goal = {{ east_m = 100.0, north_m = 0.0 }}
+start = {{ east_m = 10.0, north_m = 0.0 }}
+[[vehicle]]
+system_id = 1
+link = "udpout:127.0.0.1:{b}"
+goal = {{ east_m = 100.0, north_m = 0.0 }}
+start = {{ east_m = -10.0, north_m = 0.0 }}
+""")
+    truth = tmp_path / "t.jsonl"
+    with StubProcess(["--config", str(cfg), "--truth-log", str(truth)], n_vehicles=2) as stub:
+        time.sleep(0.5)
+        assert stub.stop() == 0
+    tracks = read_truth_log(truth)
+    assert sorted(tracks) == [1, 257]  # the daemon's vehicle ids for this config
+    assert tracks[1].sysid == tracks[257].sysid == 1
+    assert np.allclose(tracks[1].enu[0], [10.0, 0.0, 0.0])
+    assert np.allclose(tracks[257].enu[0], [-10.0, 0.0, 0.0])

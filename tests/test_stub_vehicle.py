@@ -341,17 +341,36 @@ def test_truth_log_round_trip(tmp_path: object) -> None:
     w = TruthWriter(p)
     enu = np.array([[1.0, 2.0, 3.0], [4.0, 5.0, 6.0]])
     for k in range(3):
-        w.write(format_records(0.02 * k, [1, 2], enu + k, np.zeros(2), np.ones(2),
+        w.write(format_records(0.02 * k, [1, 2], [1, 2], enu + k, np.zeros(2), np.ones(2),
                                np.full(2, 584.0), enu * 0, ["GUIDED", "LOITER"], [True, False]))
     w.close()
     with p.open("a") as f:
-        f.write('{"t": 0.06, "sysid": 1, "en')  # torn last line
+        f.write('{"t": 0.06, "id": 1, "sysid": 1, "en')  # torn last line
     tracks = read_truth_log(p)
     assert set(tracks) == {1, 2}
     t1 = tracks[1]
     assert t1.enu.shape == (3, 3) and np.allclose(t1.enu[2], [3.0, 4.0, 5.0])
     assert t1.mode == ("GUIDED",) * 3 and t1.armed.all() and not tracks[2].armed.any()
     assert np.allclose(t1.at(0.01), [1.5, 2.5, 3.5])
+
+
+def test_truth_log_keeps_one_sysid_on_two_links_apart_and_reads_old_logs(tmp_path: object) -> None:
+    from pathlib import Path
+
+    p = Path(str(tmp_path)) / "t.jsonl"
+    enu = np.array([[1.0, 0.0, 0.0], [0.0, 2.0, 0.0]])
+    p.write_text(format_records(0.0, [1, 257], [1, 1], enu, np.zeros(2), np.ones(2),
+                                np.full(2, 584.0), enu * 0, ["GUIDED"] * 2, [True, True]))
+    tracks = read_truth_log(p)
+    assert set(tracks) == {1, 257}  # vehicle ids: 256 * link index + system id
+    assert tracks[1].sysid == tracks[257].sysid == 1 and tracks[257].vehicle_id == 257
+    assert np.allclose(tracks[257].enu[0], [0.0, 2.0, 0.0])
+    old = Path(str(tmp_path)) / "old.jsonl"  # written before records carried "id"
+    old.write_text('{"t": 0.0, "sysid": 3, "enu": [1.0, 2.0, 3.0], "lat": 0.0, "lon": 0.0, '
+                   '"alt": 584.0, "vel": [0.0, 0.0, 0.0], "mode": "GUIDED", "armed": true}\n')
+    tracks = read_truth_log(old)
+    assert set(tracks) == {3} and tracks[3].vehicle_id == tracks[3].sysid == 3
+    assert np.allclose(tracks[3].enu[0], [1.0, 2.0, 3.0])
 
 
 def test_stub_config_timings_are_honoured() -> None:
