@@ -24,6 +24,7 @@ _GOLDEN_ANGLE_RAD = 2.399963229728653  # spreads coincident pairs deterministica
 SIDE_LEFT = 1  # counter-clockwise rotation
 SIDE_RIGHT = -1  # clockwise: the fixed side when exactly collinear (as the rules of the air)
 NO_TARGET = -1
+_NO_COL = np.iinfo(np.int64).max
 ARRIVAL_HYSTERESIS = 2.0  # an arrived vehicle stays arrived within this many tolerances
 UAV_ESCAPE_RADIUS_FACTOR = 2.0  # a UAV target's disk spans both danger radii (it moves)
 PREDICT_HORIZON_S = 10.0  # closest approaches further ahead than this are taken at 10 s
@@ -136,20 +137,47 @@ class _Memory:
         self.__dict__.update(new.__dict__)
 
 
+# The small helpers below call ndarray methods directly: at the planner's array sizes the
+# Python-level wrappers of np.take / np.flatnonzero / np.stack cost as much as the work.
+
+
 def _take(v: FloatArray, rows: IntArray) -> FloatArray:
-    """Rows of a 2-D array: np.take is several times faster than fancy indexing here."""
-    out: FloatArray = np.take(v, rows, axis=0)
+    """Rows of a 2-D array: take is several times faster than fancy indexing here."""
+    out: FloatArray = v.take(rows, axis=0)
+    return out
+
+
+def _true(mask: BoolArray) -> IntArray:
+    """Indices where a 1-D boolean array is true."""
+    out: IntArray = mask.nonzero()[0]
+    return out
+
+
+def _pair(x: FloatArray, y: FloatArray) -> FloatArray:
+    """Stack two (M,) arrays into an (M, 2) array of rows (x, y)."""
+    out: FloatArray = np.empty((x.shape[0], 2))
+    out[:, 0] = x
+    out[:, 1] = y
+    return out
+
+
+def _dot(u: FloatArray, v: FloatArray) -> FloatArray:
+    """Row-wise dot product of two (M, 2) arrays (several times faster than einsum here)."""
+    out: FloatArray = u[:, 0] * v[:, 0] + u[:, 1] * v[:, 1]
     return out
 
 
 def _norm(v: FloatArray) -> FloatArray:
-    out: FloatArray = np.sqrt(np.einsum("...i,...i->...", v, v))
+    if v.ndim == 2 and v.shape[1] == 2:
+        out: FloatArray = np.sqrt(_dot(v, v))
+    else:
+        out = np.sqrt(np.einsum("...i,...i->...", v, v))
     return out
 
 
 def _rotate(v: FloatArray, ang: FloatArray) -> FloatArray:
     c, s = np.cos(ang), np.sin(ang)
-    return np.stack([c * v[:, 0] - s * v[:, 1], s * v[:, 0] + c * v[:, 1]], axis=-1)
+    return _pair(c * v[:, 0] - s * v[:, 1], s * v[:, 0] + c * v[:, 1])
 
 
 def _cap(f: FloatArray, cap: float) -> FloatArray:
@@ -253,33 +281,32 @@ def _argmax_per_row(
     rows: IntArray, cols: IntArray, w: FloatArray, n: int
 ) -> tuple[IntArray, FloatArray]:
     """For each row 0..n-1 the col of its largest positive w (ties: the lowest col; else -1)."""
-    best = np.full(n, NO_TARGET, dtype=np.int64)
     top = np.zeros(n)
-    keep = w > 0.0
-    if not np.any(keep):
-        return best, top
+    keep = _true(w > 0.0)
+    if not keep.size:
+        return np.full(n, NO_TARGET, dtype=np.int64), top
     rows, cols, w = rows[keep], cols[keep], w[keep]
     np.maximum.at(top, rows, w)
-    win = np.flatnonzero(w >= top[rows])
-    r_win, c_win = rows[win], cols[win]
-    if np.bincount(r_win, minlength=n).max(initial=0) <= 1:
-        best[r_win] = c_win
-        return best, top
+    win = _true(w >= top[rows])
     # Among equal maxima pick the lowest col: deterministic whatever the pair order.
-    big = np.iinfo(np.int64).max
-    choice = np.full(n, big, dtype=np.int64)
-    np.minimum.at(choice, r_win, c_win)
-    has = choice != big
-    best[has] = choice[has]
+    choice = np.full(n, _NO_COL, dtype=np.int64)
+    np.minimum.at(choice, rows[win], cols[win])
+    best: IntArray = np.where(choice == _NO_COL, NO_TARGET, choice)
     return best, top
 
 
-def _unit_or_spread(delta: FloatArray, dist: FloatArray, ids: IntArray) -> FloatArray:
-    """delta / dist, or for coincident points a direction fixed by the id (deterministic)."""
+def _unit_or_spread(
+    delta: FloatArray, dist: FloatArray, ids: IntArray | tuple[IntArray, IntArray]
+) -> FloatArray:
+    """delta / dist, or for coincident points a direction fixed by the id (deterministic).
+
+    ``ids`` may be a pair of id arrays: the lower of the two is used (a UAV pair's spread).
+    """
     unit = delta / np.maximum(dist, _EPS)[:, None]
     tiny = dist < 1e-6
-    if np.any(tiny):
-        ang = ids[tiny].astype(np.float64) * _GOLDEN_ANGLE_RAD
+    if tiny.any():
+        tid = np.minimum(ids[0][tiny], ids[1][tiny]) if isinstance(ids, tuple) else ids[tiny]
+        ang = tid.astype(np.float64) * _GOLDEN_ANGLE_RAD
         unit[tiny] = np.stack([np.cos(ang), np.sin(ang)], axis=-1)
     return unit
 
@@ -304,7 +331,8 @@ class _Candidates:
         """True if every pair now within reach_u / reach_o is among the candidates."""
         if self.ids.shape != ids.shape or not np.array_equal(self.ids, ids):
             return False
-        moved = float(np.max(_norm(p - self.anchor), initial=0.0))
+        step = _norm(p - self.anchor)
+        moved = float(step.max()) if step.size else 0.0
         # Two vehicles each moved at most `moved`: their distance shrank by at most twice it.
         return reach_u + 2.0 * moved <= self.reach_u and reach_o + moved <= self.reach_o
 
@@ -333,6 +361,7 @@ class Planner:
         self._mem = _Memory()
         self._t = 0.0
         self._cand: _Candidates | None = None
+        self._reach_o = self._max_obstacle_reach()
         self._pairs: _Pairs | None = None
         self._obs_pairs: tuple[IntArray, IntArray, FloatArray, FloatArray] | None = None
 
@@ -342,7 +371,14 @@ class Planner:
         self.obstacles = obstacles
         self._tree_o = cKDTree(obstacles.centers) if obstacles.m else None
         self._cand = None
+        self._reach_o = self._max_obstacle_reach()
         self._mem.target[self._mem.target >= 0] = NO_TARGET
+
+    def _max_obstacle_reach(self) -> float:
+        """Centre distance within which some obstacle repels: the largest r_o + t."""
+        if not self.obstacles.m:
+            return 0.0
+        return float(np.max(self.obstacles.radii)) + self.cfg.obstacle_warning_band_m
 
     # -- the tick ---------------------------------------------------------------------------
 
@@ -410,7 +446,7 @@ class Planner:
         mem = self._mem
         mem.align(ids, self._t, goals, d_goal)
         moved_goal = _norm(mem.goal - goals) > _EPS
-        if np.any(moved_goal):
+        if moved_goal.any():
             mem.arrived[moved_goal] = False
             mem.side[moved_goal] = 0
             mem.window_t0[moved_goal] = self._t
@@ -432,10 +468,10 @@ class Planner:
             # Another UAV's push never drives a UAV towards the obstacle it is closest to:
             # the component of f_u into that obstacle is removed (a yielder must not be
             # herded into a danger disk by a non-yielding UAV behind it).
-            has = np.flatnonzero(obs_best >= 0)
+            has = _true(obs_best >= 0)
             away = _take(p, has) - _take(self.obstacles.centers, obs_best[has])
             nrm = _unit_or_spread(away, _norm(away), ids[has])
-            into = np.minimum(np.einsum("ij,ij->i", _take(f_u, has), nrm), 0.0)
+            into = np.minimum(_dot(_take(f_u, has), nrm), 0.0)
             f_u[has] -= into[:, None] * nrm
         f = f_a + f_u + f_o
 
@@ -462,7 +498,7 @@ class Planner:
 
         # Stall window for Algorithm 2's third trigger.
         due = self._t - mem.window_t0 >= cfg.stall_window_s
-        if np.any(due):
+        if due.any():
             mem.window_t0[due] = self._t
             mem.window_dist[due] = d_goal[due]
 
@@ -488,13 +524,11 @@ class Planner:
 
     def _uav_reach(self, extra: FloatArray) -> float:
         cfg = self.cfg
-        reach = cfg.danger_radius_m + cfg.warning_band_m + float(np.max(extra, initial=0.0))
+        reach = cfg.danger_radius_m + cfg.warning_band_m + (float(extra.max()) if extra.size else 0.0)
         return min(reach, cfg.communication_range_m)
 
     def _obstacle_reach(self) -> float:
-        if not self.obstacles.m:
-            return 0.0
-        return float(np.max(self.obstacles.radii)) + self.cfg.obstacle_warning_band_m
+        return self._reach_o
 
     def _candidates(self, ids: IntArray, p: FloatArray, extra: FloatArray) -> _Candidates:
         """This tick's neighbour candidates: last tick's if nobody moved far, else searched anew."""
@@ -544,26 +578,26 @@ class Planner:
         a, b = cand.a, cand.b
         delta = _take(p, a) - _take(p, b)
         d2 = delta[:, 0] * delta[:, 0] + delta[:, 1] * delta[:, 1]
-        if np.any(extra):
+        if extra.any():
             r = cfg.danger_radius_m + np.maximum(extra[a], extra[b])
             lim = np.minimum(r + cfg.warning_band_m, cfg.communication_range_m)
-            sel = np.flatnonzero(d2 <= lim * lim)
+            sel = _true(d2 <= lim * lim)
             r = r[sel]
         else:
             lim_s = min(cfg.danger_radius_m + cfg.warning_band_m, cfg.communication_range_m)
-            sel = np.flatnonzero(d2 <= lim_s * lim_s)
+            sel = _true(d2 <= lim_s * lim_s)
             r = np.full(sel.shape[0], cfg.danger_radius_m)
         a, b, delta, d = a[sel], b[sel], _take(delta, sel), np.sqrt(d2[sel])
         mag = uav_repulsion_magnitude(cfg, d, r)
-        unit = _unit_or_spread(delta, d, np.minimum(ids[a], ids[b]))
+        unit = _unit_or_spread(delta, d, (ids[a], ids[b]))
 
         # Tight: too close already, or the closest approach at current velocities is inside
         # r_u and too soon for one UAV to clear alone.
         tight = d < cfg.mutual_yield_distance_m
         vel = np.zeros((n, 2)) if vel is None else vel
         dv = _take(vel, a) - _take(vel, b)
-        vv = np.einsum("ij,ij->i", dv, dv)
-        t_cpa = -np.einsum("ij,ij->i", delta, dv) / np.maximum(vv, _EPS)
+        vv = _dot(dv, dv)
+        t_cpa = -_dot(delta, dv) / np.maximum(vv, _EPS)
         miss = delta + dv * np.minimum(np.maximum(t_cpa, 0.0), PREDICT_HORIZON_S)[:, None]
         if cfg.mutual_yield_time_s > 0.0:
             tight |= (t_cpa > 0.0) & (t_cpa < cfg.mutual_yield_time_s) & (_norm(miss) < r)
@@ -587,7 +621,7 @@ class Planner:
                 b_yields |= tight
         a_yields &= active[a]
         b_yields &= active[b]
-        if holding is not None and np.any(holding[a] | holding[b]):
+        if holding is not None and (holding[a] | holding[b]).any():
             # A UAV holding on its goal is a static obstacle: its warning ring is the obstacle
             # band t, not the band s sized for UAVs closing at speed.
             t_band = np.full(d.shape, cfg.obstacle_warning_band_m)
@@ -607,7 +641,7 @@ class Planner:
                 fade_ab, fade_ba = fade[a], fade[b]
             mag_a = np.where(tight, mag, mag * fade_ab)
             mag_b = np.where(tight, mag, mag * fade_ba)
-        closing = np.maximum(-np.einsum("ij,ij->i", dv, unit), 0.0)
+        closing = np.maximum(-_dot(dv, unit), 0.0)
         self._pairs = _Pairs(a, b, unit, d, r, a_yields, b_yields, closing)
         push_a = unit
         if cfg.predictive_repulsion:
@@ -615,7 +649,7 @@ class Planner:
             # pushed the opposite way (ahead), so the two never both brake into an orbit.
             # Once tight, the quickest separation is straight apart; a pair that is not
             # closing keeps the push along the line between them.
-            sel = np.flatnonzero(
+            sel = _true(
                 ~tight & (t_cpa > 0.0) & (vv > PREDICT_MIN_REL_SPEED_MPS**2))
             if sel.size:
                 first = a_first[sel]
@@ -658,9 +692,9 @@ class Planner:
         """
         s = passer[:, None]
         rel = s * dv / np.sqrt(np.maximum(vv, _EPS))[:, None]
-        right = np.stack([rel[:, 1], -rel[:, 0]], axis=-1)  # right of the passer's relative motion
+        right = _pair(rel[:, 1], -rel[:, 0])  # right of the passer's relative motion
         # Of the two perpendiculars take the one against the other's velocity (behind it).
-        behind = -np.einsum("ij,ij->i", right, v_other)
+        behind = -_dot(right, v_other)
         side = np.where(np.abs(behind) > 1e-6, np.sign(behind), 1.0)[:, None] * right
         blend = s * miss + side * self.cfg.danger_radius_m
         out: FloatArray = blend / np.maximum(_norm(blend), _EPS)[:, None]
@@ -682,7 +716,7 @@ class Planner:
         i, k = cand.i, cand.k
         delta = _take(p, i) - _take(obs.centers, k)
         d = _norm(delta)
-        near = np.flatnonzero(d <= self._obstacle_reach())
+        near = _true(d <= self._obstacle_reach())
         i, k, delta, d = i[near], k[near], _take(delta, near), d[near]
         mag = obstacle_repulsion_magnitude(cfg, d, obs.radii[k])
         unit = _unit_or_spread(delta, d, k)
@@ -736,7 +770,7 @@ class Planner:
         nt = _norm(f_t)
 
         # Trigger 1: f_a and the target's repulsion (nearly) opposite.
-        cosang = np.einsum("ij,ij->i", f_a, f_t) / np.maximum(na * nt, _EPS)
+        cosang = _dot(f_a, f_t) / np.maximum(na * nt, _EPS)
         opposite = has_t & (nt > _EPS) & (cosang <= -cos_tol)
         # Trigger 2: a (nearly) zero resultant away from the goal.
         weak = has_t & (_norm(f) < cfg.escape_min_resultant_mps) & (d_goal > cfg.goal_radius_m / 5)
@@ -751,7 +785,7 @@ class Planner:
         # Sticky side: keep it while the same target has not been passed.
         to_t = centre - p
         to_g = g - p
-        passed = np.einsum("ij,ij->i", to_t, to_g) <= 0.0
+        passed = _dot(to_t, to_g) <= 0.0
         keep = (mem.side != 0) & (mem.target == tgt_code) & ~passed & has_t
         cross = to_t[:, 0] * to_g[:, 1] - to_t[:, 1] * to_g[:, 0]
         # Goal left of the line UAV->target: pass the target on its right, i.e. turn left.
@@ -815,7 +849,7 @@ class Planner:
         proj = speed * np.maximum(np.cos(err), 0.0)
         lo = np.where(err > math.radians(cfg.brake_angle_deg), 0.0, lo)
         s_des = np.minimum(np.maximum(proj, lo), cfg.max_speed_mps)
-        hv = np.stack([np.cos(h), np.sin(h)], axis=-1)
+        hv = _pair(np.cos(h), np.sin(h))
         if limit is not None:
             s_des = np.minimum(s_des, self._speed_cap(hv, limit))
         cand = hv * s_des[:, None]
@@ -847,7 +881,7 @@ class Planner:
             lag = np.maximum(-(vi[:, 0] * nrm_o[:, 0] + vi[:, 1] * nrm_o[:, 1]), 0.0)
             clearance = d - self.obstacles.radii[k] - cfg.safety_margin_m - lag * cfg.safety_lag_s
             allow = np.sqrt(2.0 * dec * np.maximum(clearance, 0.0))
-            sel = np.flatnonzero((allow < cfg.max_speed_mps) & active[i])
+            sel = _true((allow < cfg.max_speed_mps) & active[i])
             rows.append(i[sel])
             nrms.append(_take(nrm_o, sel))
             allows.append(allow[sel])
@@ -862,13 +896,13 @@ class Planner:
                 (pr.b, pr.a, -1.0, pr.b_yields),
             )
             for me, other, sign, yields in sides:
-                sel = np.flatnonzero(yields & active[me])
+                sel = _true(yields & active[me])
                 nrm = sign * _take(pr.unit, sel)  # points from the other towards me
                 # The other's own approach speed uses up part of the allowed closing speed.
                 vo = _take(vel, other[sel])
                 other_in = vo[:, 0] * nrm[:, 0] + vo[:, 1] * nrm[:, 1]
                 allow = np.maximum(share[sel] - np.maximum(other_in, 0.0), 0.0)
-                bind = np.flatnonzero(allow < cfg.max_speed_mps)
+                bind = _true(allow < cfg.max_speed_mps)
                 rows.append(me[sel[bind]])
                 nrms.append(nrm[bind])
                 allows.append(allow[bind])
@@ -876,10 +910,10 @@ class Planner:
                     # Algorithm 1 lets the non-yielder fly on as if the other were not there;
                     # as a last resort it is still held to the whole stopping room, so that a
                     # yielder that cannot get away (boxed in, slower) is not run into.
-                    sel = np.flatnonzero(~yields & active[me])
+                    sel = _true(~yields & active[me])
                     nrm = sign * _take(pr.unit, sel)
                     allow = room[sel]
-                    bind = np.flatnonzero(allow < cfg.max_speed_mps)
+                    bind = _true(allow < cfg.max_speed_mps)
                     rows.append(me[sel[bind]])
                     nrms.append(nrm[bind])
                     allows.append(allow[bind])
@@ -893,7 +927,7 @@ class Planner:
         cap = np.full(heading.shape[0], np.inf)
         h = _take(heading, rows)
         inward = -(h[:, 0] * nrm[:, 0] + h[:, 1] * nrm[:, 1])  # speed fraction towards it
-        closing = np.flatnonzero(inward > 1e-6)
+        closing = _true(inward > 1e-6)
         np.minimum.at(cap, rows[closing], allow[closing] / inward[closing])
         return cap
 
