@@ -19,6 +19,7 @@ from tests.fakecopter import GUIDED, LOITER, FakeCopter, serve
 pytestmark = pytest.mark.integration
 
 ORIGIN = GeoPoint(-35.363261, 149.165230, 584.0)
+DETOUR_ARRIVAL_WAIT_S = 45.0  # twice the detour's measured time: room for a loaded machine
 
 
 def config(ports: list[int], goals: list[tuple[float, float]], tmp: Path, extra: str = "") -> str:
@@ -157,7 +158,9 @@ async def test_link_cut_others_avoid_last_known_position_and_pickup(tmp_path: Pa
         stopped = c2.pos.copy()
         await asyncio.sleep(1.0)
         assert math.dist(stopped, c2.pos) < 1.0  # the autopilot's own timeout stopped it
-        await wait_for(lambda: d.fleet.vehicles[1].arrived, 25.0)  # c1 kept flying past it
+        # c1 kept flying past it: its detour round the lost vehicle's grown danger radius
+        # takes 19-22 s from here on an idle machine.
+        await wait_for(lambda: d.fleet.vehicles[1].arrived, DETOUR_ARRIVAL_WAIT_S)
         c2.silent = False  # the link returns: picked up again
         await wait_for(lambda: v2.arrived, 25.0)
     finally:
