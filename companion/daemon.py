@@ -12,6 +12,7 @@ import argparse
 import asyncio
 import contextlib
 import dataclasses
+import gc
 import hashlib
 import logging
 import math
@@ -28,12 +29,11 @@ from typing import Any, ClassVar
 import numpy as np
 
 from companion import mavlink as mc
-from companion.config import Config, load_config
+from companion.config import Config, link_key, load_config
 from companion.errors import ConfigError, ConfigErrors, LinkError
-from companion.fleet import Fleet, LinkState, Note, Outgoing, Snapshot
+from companion.fleet import Fleet, LinkState, Note, Outgoing, Snapshot, Vehicle
 from companion.flightlog import SCHEMA_VERSION, FlightLog
 from companion.geodesy import enu_to_ned
-from companion.links import parse_connection_string
 from companion.planner import FleetInput, Planner, PlanOutput
 from companion.scenario import obstacles_of
 from companion.sdnotify import Notifier
@@ -131,16 +131,16 @@ def keep_previous_log(path: Path) -> None:
 
 
 def plan_links(cfg: Config) -> dict[str, tuple[list[int], mc.Signing | None]]:
-    """Group vehicles by link (normalised string) with that link's signing; ConfigErrors if bad."""
+    """Group vehicle ids by link (normalised string) with that link's signing; ConfigErrors if bad."""
     errors: list[ConfigError] = []
     groups: dict[str, list[int]] = {}
     keys: dict[str, tuple[str, bytes, bool]] = {}
-    for i, v in enumerate(cfg.vehicles):
+    for i, (v, vid) in enumerate(zip(cfg.vehicles, cfg.vehicle_ids(), strict=True)):
         if not v.link:
             errors.append(ConfigError(cfg.path, f"vehicle[{i}].link", "is required for companion run"))
             continue
-        name = str(parse_connection_string(v.link))
-        groups.setdefault(name, []).append(v.system_id)
+        name = link_key(v.link)
+        groups.setdefault(name, []).append(vid)
         if v.signing_key_file:
             try:
                 key = load_signing_key(v.signing_key_file, cfg.path, f"vehicle[{i}].signing_key_file")
@@ -166,6 +166,7 @@ def plan_links(cfg: Config) -> dict[str, tuple[list[int], mc.Signing | None]]:
 
 
 def _command_encoder(o: Outgoing) -> Callable[[mc.MavlinkPeer], bytes]:
+    """Encode ``o`` as a COMMAND_LONG with the peer that reaches its vehicle."""
     def encode(p: mc.MavlinkPeer) -> bytes:
         return p.command_long(o.sysid, o.compid, o.command.command, o.command.params)
     return encode
@@ -190,7 +191,7 @@ class DaemonCore:
         self.fleet = Fleet(cfg)
         self.fleet.load_travelled(cfg.daemon.state_dir)
         self.links: dict[str, LinkCore] = {}
-        self.link_of: dict[int, LinkCore] = {}
+        self.link_of: dict[int, LinkCore] = {}  # vehicle id -> its link
         self.planner: Planner | None = None
         self.swarm: SwarmNode | None = None
         if cfg.swarm.enabled:
@@ -200,7 +201,7 @@ class DaemonCore:
         self._now = 0.0  # the latest time passed in (flight-log timestamps)
         self.finished = False  # exit_when_arrived and every vehicle has arrived
         self._last_tick_done = -math.inf
-        self._commanded: dict[int, float] = {}  # sysid -> last setpoint time
+        self._commanded: dict[int, float] = {}  # vehicle id -> last setpoint time
         self._released_at: dict[int, float] = {}  # first controllable time (depart_after_s)
         self._prev: dict[str, set[int]] = {"yield": set(), "escape": set()}
         self._yaw: dict[int, float] = {}
@@ -209,12 +210,13 @@ class DaemonCore:
         self.overruns = 0  # counted by the clock owner
         self.latency_s: deque[float] = deque(maxlen=LATENCY_SAMPLES)
         self.tick_s: deque[float] = deque(maxlen=LATENCY_SAMPLES)  # compute time, by the clock owner
+        self.tick_cpu_s: deque[float] = deque(maxlen=LATENCY_SAMPLES)  # its CPU time (no waits)
         self.setpoints_sent = 0
-        for name, (ids, signing) in plan_links(cfg).items():
-            link = self._make_link(name, signing, len(ids))
+        for name, (vids, signing) in plan_links(cfg).items():
+            link = self._make_link(name, signing, len(vids))
             self.links[name] = link
-            for sysid in ids:
-                self.link_of[sysid] = link
+            for vid in vids:
+                self.link_of[vid] = link
 
     def _make_link(self, name: str, signing: mc.Signing | None, n_vehicles: int) -> LinkCore:
         return LinkCore(name, self._peer_factory(signing), n_vehicles)
@@ -245,7 +247,7 @@ class DaemonCore:
         self._now = now
         handle = self.fleet.handle
         for ev in self.links[link].receive(data, peer, now):
-            handle(ev, now)
+            handle(ev, now, link)
 
     def tick(self, now: float, dt_s: float | None = None) -> list[Datagram]:
         """One control tick at ``now`` (s since start); the datagrams to write, oldest first."""
@@ -265,17 +267,17 @@ class DaemonCore:
         return self._take()
 
     def recently_commanded(self, now: float) -> list[int]:
-        """System ids that got a setpoint in the last 2 s (the ones to brake on a stop)."""
+        """Vehicle ids that got a setpoint in the last 2 s (the ones to brake on a stop)."""
         return [s for s, t in self._commanded.items() if now - t < 2.0]
 
-    def brake(self, sysids: list[int], now: float) -> list[Datagram]:
-        """One zero-velocity setpoint to each of ``sysids`` (holding the last yaw in yaw mode)."""
+    def brake(self, vids: list[int], now: float) -> list[Datagram]:
+        """One zero-velocity setpoint to each of ``vids`` (holding the last yaw in yaw mode)."""
         self._now = now
         yaw_mode = self.cfg.daemon.setpoint_mask == "velocity+yaw"
-        for sysid in sysids:
+        for vid in vids:
             # Keep the commanded heading: with yaw ignored ArduCopter picks its own.
-            yaw = self._yaw.get(sysid) if yaw_mode else None
-            self._send_setpoint(sysid, (0.0, 0.0, 0.0), yaw, now)
+            yaw = self._yaw.get(vid) if yaw_mode else None
+            self._send_setpoint(vid, (0.0, 0.0, 0.0), yaw, now)
         return self._take()
 
     def _take(self) -> list[Datagram]:
@@ -302,7 +304,7 @@ class DaemonCore:
                 self.planner = Planner(self.cfg.planner, obstacles_of(self.cfg, f.frame))
             for j, v in enumerate(snap.vehicles):
                 if ctrl[j]:
-                    first = self._released_at.setdefault(v.sysid, now)
+                    first = self._released_at.setdefault(v.vid, now)
                     held[j] = now - first < v.cfg.depart_after_s
             plan_ctrl = ctrl & ~held
             inp = FleetInput(snap.ids, snap.pos, snap.vel, snap.goals, snap.travelled_m,
@@ -316,10 +318,10 @@ class DaemonCore:
             if self.swarm is not None:
                 self.swarm.publish_snapshot(snap, held, now)
         for o in f.poll(now):
-            link = self.link_of.get(o.sysid)
+            link = self.link_of.get(o.vid)
             if link is not None:
                 link.send(o.sysid, _command_encoder(o))
-                log.debug("sysid %d: command %d %s", o.sysid, o.command.command, o.command.params)
+                log.debug("%s: command %d %s", f.label(o.vid), o.command.command, o.command.params)
         for n in f.drain_notes():
             self._note(n)
         if self.flight_log is not None and snap.ids.shape[0]:
@@ -335,58 +337,68 @@ class DaemonCore:
 
     def _send_all(self, snap: Snapshot, out: PlanOutput, held: np.ndarray[Any, Any],
                   now: float) -> None:
-        v_ned = enu_to_ned(out.v_cmd)
+        # Python lists, not numpy scalars: this loop runs once per vehicle per tick.
+        v_ned = enu_to_ned(out.v_cmd).tolist()
+        arrived = out.arrived.tolist()
+        ctrl = snap.controllable.tolist()
+        hold = held.tolist()
         yaw_mode = self.cfg.daemon.setpoint_mask == "velocity+yaw"
+        stop_arrived = self.cfg.daemon.on_arrival != "hold"
+        zero = (0.0, 0.0, 0.0)
+        latency = self.latency_s
         for j, v in enumerate(snap.vehicles):
-            sysid = v.sysid
-            if out.arrived[j] and not v.arrived:
+            if arrived[j] and not v.arrived:
                 v.arrived = True
-                self._event(sysid, "arrived", f"at {np.round(snap.pos[j], 1).tolist()}")
-            if snap.controllable[j]:
-                if held[j] or (v.arrived and self.cfg.daemon.on_arrival != "hold"):
-                    vel = (0.0, 0.0, 0.0)
-                else:
-                    vel = (float(v_ned[j, 0]), float(v_ned[j, 1]), float(v_ned[j, 2]))
-                yaw = self._yaw_for(sysid, vel, v.pos.hdg_rad if v.pos else None) \
+                self._event(v.vid, "arrived", f"at {np.round(snap.pos[j], 1).tolist()}")
+            if ctrl[j]:
+                vel = zero if hold[j] or (v.arrived and stop_arrived) else tuple(v_ned[j])
+                yaw = self._yaw_for(v.vid, vel, v.pos.hdg_rad if v.pos else None) \
                     if yaw_mode else None
-                if self._send_setpoint(sysid, vel, yaw, now):
-                    self.latency_s.append(now - v.pos_t)
+                if self._setpoint(v, vel, yaw, now):
+                    latency.append(now - v.pos_t)
             elif v.takeoff is not None and v.takeoff.wants_stream and v.state is LinkState.HEALTHY:
-                self._send_setpoint(sysid, (0.0, 0.0, 0.0), None, now)  # PX4 pre-OFFBOARD stream
+                self._setpoint(v, zero, None, now)  # PX4 pre-OFFBOARD stream
 
-    def _yaw_for(self, sysid: int, vel: tuple[float, float, float], hdg: float | None) -> float | None:
+    def _yaw_for(self, vid: int, vel: tuple[float, ...], hdg: float | None) -> float | None:
         """Yaw along the track (NED: 0 north, clockwise); slow: keep the last or current heading."""
         if math.hypot(vel[0], vel[1]) >= YAW_MIN_SPEED_MPS:
-            self._yaw[sysid] = math.atan2(vel[1], vel[0])
-        elif sysid not in self._yaw and hdg is not None:
-            self._yaw[sysid] = hdg
-        return self._yaw.get(sysid)
+            self._yaw[vid] = math.atan2(vel[1], vel[0])
+        elif vid not in self._yaw and hdg is not None:
+            self._yaw[vid] = hdg
+        return self._yaw.get(vid)
 
-    def _send_setpoint(self, sysid: int, vel_ned: tuple[float, float, float],
-                       yaw: float | None, now: float) -> bool:
-        link = self.link_of.get(sysid)
-        v = self.fleet.vehicles.get(sysid)
-        if link is None or v is None:
+    def _send_setpoint(self, vid: int, vel_ned: tuple[float, ...], yaw: float | None,
+                       now: float) -> bool:
+        v = self.fleet.vehicles.get(vid)
+        return v is not None and self._setpoint(v, vel_ned, yaw, now)
+
+    def _setpoint(self, v: Vehicle, vel_ned: tuple[float, ...], yaw: float | None,
+                  now: float) -> bool:
+        """Queue one velocity setpoint for ``v`` on its link; False if it cannot be reached now."""
+        link = self.link_of.get(v.vid)
+        if link is None:
             return False
         boot_ms = int(now * 1000.0)  # time_boot_ms: ms since the daemon started
-        ok = link.send(sysid, lambda p: p.velocity_setpoint(sysid, v.compid, boot_ms, vel_ned, yaw))
-        if ok:
-            self._commanded[sysid] = now
-            self.setpoints_sent += 1
-        return ok
+        sysid = v.cfg.system_id
+        if not link.send(sysid, mc.MavlinkPeer.velocity_setpoint, sysid, v.cfg.component_id,
+                         boot_ms, vel_ned, yaw):
+            return False
+        self._commanded[v.vid] = now
+        self.setpoints_sent += 1
+        return True
 
     def _decisions(self, snap: Snapshot, out: PlanOutput, now: float) -> None:
         """Every yield / escape decision, start and end, to the log and the flight log."""
         for key, arr in (("yield", out.yielding), ("escape", out.escaping)):
             now_set = {int(i) for i in snap.ids[arr]}
             prev = self._prev[key]
-            for sysid in sorted(now_set - prev):
-                j = int(np.flatnonzero(snap.ids == sysid)[0])
+            for vid in sorted(now_set - prev):
+                j = int(np.flatnonzero(snap.ids == vid)[0])
                 detail = f"f_u {np.round(out.f_uav[j, :2], 2).tolist()}" if key == "yield" else \
                     f"target {int(out.escape_target[j])}"
-                self._event(sysid, key, detail)
-            for sysid in sorted(prev - now_set):
-                self._event(sysid, f"{key}_end", "")
+                self._event(vid, key, detail)
+            for vid in sorted(prev - now_set):
+                self._event(vid, f"{key}_end", "")
             self._prev[key] = now_set
 
     # Reload
@@ -403,17 +415,20 @@ class DaemonCore:
             self._event(None, "reload", {"ok": False, "errors": [e.one_line() for e in exc.errors]})
             return
         kept = []
-        if {v.system_id: str(parse_connection_string(v.link)) for v in new.vehicles} != \
-                {v.system_id: str(parse_connection_string(v.link)) for v in self.cfg.vehicles}:
+
+        def who(cfg: Config) -> list[tuple[str, int]]:
+            return [(link_key(v.link), v.system_id) for v in cfg.vehicles]
+
+        if who(new) != who(self.cfg):
             kept.append("vehicles/links (restart to change)")
         if new.origin != self.cfg.origin:
             kept.append("origin (restart to change)")
         if kept:
             # Links stay as they are: keep the old vehicle list, take new goals where they match.
-            by_id = {nv.system_id: nv for nv in new.vehicles}
+            by_key = dict(zip(who(new), new.vehicles, strict=True))
             vehicles = tuple(
-                dataclasses.replace(by_id[ov.system_id], link=ov.link)
-                if ov.system_id in by_id else ov for ov in self.cfg.vehicles)
+                dataclasses.replace(by_key[k], link=ov.link) if k in by_key else ov
+                for k, ov in zip(who(self.cfg), self.cfg.vehicles, strict=True))
             new = dataclasses.replace(new, vehicles=vehicles)
         new = dataclasses.replace(new, origin=self.cfg.origin)
         self.cfg = new
@@ -432,18 +447,18 @@ class DaemonCore:
             new_state = n.detail.partition(" -> ")[2].partition(" ")[0]
             if new_state in (LinkState.STALE.value, LinkState.LOST.value):
                 level = logging.WARNING
-        who = f"sysid {n.sysid}" if n.sysid is not None else "fleet"
-        log.log(level, "%s: %s: %s", who, n.event, n.detail)
-        if self.flight_log is not None:
-            self.flight_log.write({"type": "event", "sysid": n.sysid, "event": n.event,
-                                   "detail": n.detail}, self._now)
+        log.log(level, "%s: %s: %s", self.fleet.label(n.vid), n.event, n.detail)
+        self._log_event(n.vid, n.event, n.detail)
 
-    def _event(self, sysid: int | None, event: str, detail: Any) -> None:
-        who = f"sysid {sysid}" if sysid is not None else "fleet"
-        log.info("%s: %s%s", who, event, f": {detail}" if detail else "")
+    def _event(self, vid: int | None, event: str, detail: Any) -> None:
+        log.info("%s: %s%s", self.fleet.label(vid), event, f": {detail}" if detail else "")
+        self._log_event(vid, event, detail)
+
+    def _log_event(self, vid: int | None, event: str, detail: Any) -> None:
         if self.flight_log is not None:
-            self.flight_log.write({"type": "event", "sysid": sysid, "event": event,
-                                   "detail": detail}, self._now)
+            v = self.fleet.vehicles.get(vid) if vid is not None else None
+            self.flight_log.write({"type": "event", "sysid": v.sysid if v else None,
+                                   "id": vid, "event": event, "detail": detail}, self._now)
 
     def _meta(self) -> dict[str, Any]:
         cfg = self.cfg
@@ -462,27 +477,31 @@ class DaemonCore:
             "planner": dataclasses.asdict(cfg.planner),
             "obstacles": [{"name": o.name, "center": (enu(o.center) or [0, 0])[:2],
                            "danger_radius_m": o.danger_radius_m} for o in cfg.obstacles],
-            "vehicles": [{"sysid": v.system_id, "start": enu(v.start), "goal": enu(v.goal)}
-                         for v in cfg.vehicles],
+            "vehicles": [{"sysid": v.system_id, "id": vid, "link": link_key(v.link),
+                          "start": enu(v.start), "goal": enu(v.goal)}
+                         for v, vid in zip(cfg.vehicles, cfg.vehicle_ids(), strict=True)],
         }
 
     def _log_step(self, snap: Snapshot, out: PlanOutput | None, now: float) -> None:
         assert self.flight_log is not None
-        rows = []
-        for j, v in enumerate(snap.vehicles):
-            sent = self._commanded.get(v.sysid) == now
-            rows.append({
-                "sysid": v.sysid, "pos": snap.pos[j], "vel": snap.vel[j],
-                "cmd": out.v_cmd[j] if out is not None and sent else None,
-                "f_a": out.f_attract[j] if out is not None else None,
-                "f_u": out.f_uav[j] if out is not None else None,
-                "f_o": out.f_obstacle[j] if out is not None else None,
-                "yield": bool(out.yielding[j]) if out is not None else False,
-                "escape": bool(out.escaping[j]) if out is not None else False,
-                "arrived": v.arrived, "state": v.state.value,
-                "travelled": snap.travelled_m[j],
-            })
-        self.flight_log.write({"type": "step", "vehicles": rows}, now)
+        vs = snap.vehicles
+        n = len(vs)
+        commanded = self._commanded
+        sent = [commanded.get(v.vid) == now for v in vs]
+        if out is None:
+            z = np.full((n, 3), np.nan)
+            forces, yielding, escaping = (z, z, z), [False] * n, [False] * n
+            sent = [False] * n
+            cmd = z
+        else:
+            forces = (out.f_attract, out.f_uav, out.f_obstacle)
+            yielding, escaping = out.yielding.tolist(), out.escaping.tolist()
+            cmd = out.v_cmd
+        floats = np.hstack([snap.pos, snap.vel, cmd, *forces, snap.travelled_m[:, None]])
+        self.flight_log.write_step(
+            now, [v.sysid for v in vs], [v.vid for v in vs], floats, sent,
+            [(yielding[j], escaping[j], v.arrived) for j, v in enumerate(vs)],
+            [v.state.value for v in vs])
 
     def status_line(self) -> str:
         """STATUS= text: vehicle counts by state, flying, counters of rejected input."""
@@ -530,6 +549,7 @@ class Daemon(DaemonCore):
         self._reload = False
         self.exit_code = 0
         self._last_watchdog = -math.inf
+        self._frozen_heard = -1  # vehicles heard when the heap was last frozen
 
     def _make_link(self, name: str, signing: mc.Signing | None, n_vehicles: int) -> LinkCore:
         link = Link(name, self._on_bytes, self._peer_factory(signing), n_vehicles)
@@ -626,12 +646,14 @@ class Daemon(DaemonCore):
             if self._reload:
                 self._reload = False
                 self.reload()
-            t_start = loop.time()
+            t_start, cpu_start = loop.time(), time.thread_time()
             self._write(self.tick(t_start - self._t0, period))
             t_end = loop.time()
             self.tick_s.append(t_end - t_start)
+            self.tick_cpu_s.append(time.thread_time() - cpu_start)
             self._last_tick_done = t_end - self._t0
             self._watchdog(t_end - self._t0)
+            self._freeze_heap()
             if self.finished:
                 self._stop.set()
             if self._stop.is_set():
@@ -656,6 +678,18 @@ class Daemon(DaemonCore):
             k += 1
             if k % STATUS_LOG_EVERY == 0:
                 log.info("status: %s", line)
+
+    def _freeze_heap(self) -> None:
+        """Exempt long-lived state from the cyclic GC each time more vehicles have been heard.
+
+        Parsers, routes and planner memory appear when a vehicle is first heard and live as
+        long as the daemon; a full collection walking them at 1000 vehicles takes 10-20 ms,
+        a tick's whole budget, while what a tick allocates is freed by reference counting.
+        """
+        heard = sum(1 for v in self.fleet.vehicles.values() if v.pos is not None)
+        if heard > self._frozen_heard:
+            self._frozen_heard = heard
+            gc.freeze()
 
     def _watchdog(self, now: float) -> None:
         """WATCHDOG=1 only from here: a hung control loop gets the service restarted."""

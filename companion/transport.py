@@ -13,7 +13,7 @@ import logging
 import math
 import random
 from collections.abc import Callable
-from typing import Any
+from typing import Any, Concatenate, ParamSpec
 
 from companion import mavlink as mc
 from companion.errors import LinkError
@@ -36,7 +36,12 @@ INGRESS_MIN_COST_BYTES = 64  # tiny datagrams cost a syscall and a call each: ch
 # A system id stays with the sender it was first heard from until that sender is silent this
 # long (a vehicle that rebooted may come back from another port).
 ROUTE_TAKEOVER_S = 5.0
+# Frames queued for one peer in the same tick go out together, up to this many bytes a write
+# (under a typical 1500-byte MTU): a fleet on one link costs tens of sendto calls, not one per
+# vehicle. Autopilots, routers and pymavlink parse a datagram as a byte stream of frames.
+MAX_DATAGRAM_BYTES = 1400
 
+P = ParamSpec("P")
 PeerFactory = Callable[[], mc.MavlinkPeer]
 Encoder = Callable[[mc.MavlinkPeer], bytes]
 
@@ -136,15 +141,18 @@ class LinkCore:
         """System ids heard on this link."""
         return list(self._route)
 
-    def send(self, sysid: int, encode: Encoder) -> bool:
-        """Encode with the peer that reaches ``sysid`` and queue it; False if not reachable now."""
-        key = self._route.get(sysid, self._default_key())
+    def send(self, sysid: int, encode: Callable[Concatenate[mc.MavlinkPeer, P], bytes],
+             *args: P.args, **kwargs: P.kwargs) -> bool:
+        """Queue ``encode(peer, *args)`` by the peer that reaches ``sysid``; False if none now."""
+        key = self._route.get(sysid, _NO_PEER)
         if key is _NO_PEER:
-            return False
-        peer = self._peer(key)
+            key = self._default_key()
+            if key is _NO_PEER:
+                return False
+        peer = self._peers.get(key) or self._peer(key)
         if peer is None:
             return False
-        self.outbox.append((key, encode(peer)))
+        self.outbox.append((key, encode(peer, *args, **kwargs)))
         return True
 
     def broadcast(self, encode: Encoder) -> None:
@@ -164,9 +172,21 @@ class LinkCore:
             p.set_time(unix_s)
 
     def take(self) -> list[tuple[Any, bytes]]:
-        """The queued ``(peer key, bytes)``, oldest first; the outbox is emptied."""
+        """Empty the outbox: ``(peer key, bytes)`` oldest first, a peer's run of frames joined."""
         out, self.outbox = self.outbox, []
-        return out
+        if len(out) < 2:
+            return out
+        merged: list[tuple[Any, bytes]] = []
+        key, parts, size = out[0][0], [out[0][1]], len(out[0][1])
+        for k, data in out[1:]:
+            if k == key and size + len(data) <= MAX_DATAGRAM_BYTES:
+                parts.append(data)
+                size += len(data)
+                continue
+            merged.append((key, b"".join(parts)))
+            key, parts, size = k, [data], len(data)
+        merged.append((key, b"".join(parts)))
+        return merged
 
     def _default_key(self) -> Any:
         k = self.endpoint.kind

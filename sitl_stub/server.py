@@ -23,7 +23,7 @@ from companion.config import FaultConfig, StubConfig
 from companion.geodesy import EnuFrame
 from companion.links import Endpoint
 from sitl_stub.truth import TruthWriter, format_records
-from sitl_stub.vehicle import PeerKey, Personality, Vehicle
+from sitl_stub.vehicle import HANDLED_TARGET_OFFSET, PeerKey, Personality, Vehicle
 from sitl_stub.world import World
 
 FloatArray = NDArray[np.float64]
@@ -42,6 +42,39 @@ class VehicleSpec:
     links: tuple[Endpoint, ...]
     faults: FaultConfig = field(default_factory=FaultConfig)
     signing_key: bytes | None = None
+    vehicle_id: int | None = None  # the daemon's key (Config.vehicle_ids); None: the system id
+
+    @property
+    def key(self) -> int:
+        """The id the truth log files this vehicle under."""
+        return self.system_id if self.vehicle_id is None else self.vehicle_id
+
+
+def split_by_target(data: bytes) -> dict[int, list[bytes]] | None:
+    """Whole MAVLink 2 frames of a datagram grouped by target system; None: give it to all.
+
+    Anything that is not a clean run of whole v2 frames each naming one target system (a
+    HEARTBEAT, a command for every system) makes the whole datagram go to every vehicle on
+    the link: each one's own filter and parser judge it, and a vehicle learns a new peer so.
+    """
+    out: dict[int, list[bytes]] = {}
+    n = len(data)
+    pos = 0
+    while pos < n:
+        if data[pos] != 0xFD or pos + 10 > n:
+            return None
+        plen = data[pos + 1]
+        end = pos + 12 + plen + (13 if data[pos + 2] & 1 else 0)
+        if end > n:
+            return None
+        msgid = data[pos + 7] | (data[pos + 8] << 8) | (data[pos + 9] << 16)
+        off = HANDLED_TARGET_OFFSET.get(msgid)
+        tgt = data[pos + 10 + off] if off is not None and off < plen else 0
+        if tgt == 0:
+            return None
+        out.setdefault(tgt, []).append(data[pos:end])
+        pos = end
+    return out
 
 
 def reply_host(host: str) -> str:
@@ -56,6 +89,7 @@ class _UdpLink(asyncio.DatagramProtocol):
         self.server = server
         self.key = key
         self.vehicles: list[Vehicle] = []
+        self.by_sysid: dict[int, Vehicle] = {}
         self.fixed = fixed_remote is not None
         self.remote: tuple[str, int] | None = fixed_remote
         self.transport: asyncio.DatagramTransport | None = None
@@ -67,9 +101,21 @@ class _UdpLink(asyncio.DatagramProtocol):
         if not self.fixed:
             self.remote = (str(addr[0]), int(addr[1]))  # answer whoever spoke last
         now = self.server.loop_time()
-        for v in self.vehicles:
-            v.receive_bytes(data, now, self.key)
-        self.server.flush(self.vehicles)
+        # A daemon flying hundreds of vehicles on one link sends each its own frames: hand
+        # every vehicle only its own instead of making all of them scan every datagram.
+        routed = split_by_target(data)
+        if routed is None:
+            targets = self.vehicles
+            for v in targets:
+                v.receive_bytes(data, now, self.key)
+        else:
+            targets = []
+            for sysid, frames in routed.items():
+                tv = self.by_sysid.get(sysid)
+                if tv is not None:
+                    tv.receive_bytes(b"".join(frames), now, self.key)
+                    targets.append(tv)
+        self.server.flush(targets)
 
     def error_received(self, exc: Exception) -> None:
         # ICMP port unreachable while nobody listens yet: normal for a simulator, keep going.
@@ -104,6 +150,7 @@ class StubServer:
         self._tcp_links: dict[str, list[Vehicle]] = {}
         self._senders: dict[PeerKey, Callable[[bytes], None]] = {}
         self._truth: TruthWriter | None = None
+        self._truth_ids = [s.key for s in specs]
         self._start_s = 0.0
         self._conn_ids = 0
         self.ticks = 0
@@ -172,6 +219,7 @@ class StubServer:
                 self._udp[key] = link = new
                 self._senders[key] = link.send
             link.vehicles.append(v)
+            link.by_sysid[v.system_id] = v
             if link.fixed:
                 v.add_peer(key)
                 assert link.remote is not None
@@ -241,6 +289,7 @@ class StubServer:
         self._truth.write(
             format_records(
                 now_s - self._start_s,
+                self._truth_ids,
                 [v.system_id for v in vs],
                 self.world.pos,
                 lat,
