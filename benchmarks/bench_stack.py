@@ -21,7 +21,6 @@ import asyncio
 import math
 import os
 import signal
-import socket
 import subprocess
 import sys
 import tempfile
@@ -32,23 +31,12 @@ import numpy as np
 
 from companion.config import load_config
 from companion.daemon import Daemon
+from companion.demo import free_udp_ports
 from companion.sdnotify import Notifier
 
 SPACING_M = 40.0
 FLYING_FRACTION = 0.95  # measure once this share of the fleet is being commanded
 SETUP_TIMEOUT_S = 90.0
-
-
-def free_ports(n: int) -> list[int]:
-    """N distinct free loopback UDP ports."""
-    socks = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(n)]
-    try:
-        for s in socks:
-            s.bind(("127.0.0.1", 0))
-        return [int(s.getsockname()[1]) for s in socks]
-    finally:
-        for s in socks:
-            s.close()
 
 
 MAX_PER_LINK = 249  # MAVLink system ids are 8-bit; 250 is the daemon's own, 255 a GCS's
@@ -129,7 +117,7 @@ async def measure(cfg_path: Path, seconds: float, stub_pid: int) -> dict[str, fl
 def bench(n: int, seconds: float) -> dict[str, float]:
     """Start a stub for N vehicles, measure, stop it."""
     with tempfile.TemporaryDirectory() as tmp:
-        ports = free_ports(math.ceil(n / MAX_PER_LINK))
+        ports = free_udp_ports(math.ceil(n / MAX_PER_LINK))
         cfg = make_config(n, ports, Path(tmp))
         stub = subprocess.Popen([sys.executable, "-m", "sitl_stub", "--config", str(cfg)],
                                 stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
