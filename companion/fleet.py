@@ -222,6 +222,7 @@ class Fleet:
         self._vel_ned = np.zeros((n, 3))
         self._last_enu = np.full((n, 3), np.nan)
         self._last_fix_t = np.full(n, -np.inf)
+        self._last_speed = np.zeros(n)  # horizontal ground speed reported with the last fix
         self._counted_fixes = np.zeros(n, dtype=np.int64)
         self.travelled = np.zeros(n)
         self.goals = np.zeros((n, 3))
@@ -374,7 +375,7 @@ class Fleet:
         g = self._geo[slots]
         pos = self.frame.from_geodetic(g[:, 0], g[:, 1], g[:, 2])
         vel = ned_to_enu(self._vel_ned[slots])
-        self._accumulate(slots, pos, vs)
+        self._accumulate(slots, pos, vel, vs)
         ctrl = np.array([v.controllable() for v in vs], dtype=bool)
         age = np.array([now - v.pos_t for v in vs])
         unhealthy = np.array([v.state is not LinkState.HEALTHY for v in vs], dtype=bool)
@@ -385,8 +386,14 @@ class Fleet:
         return Snapshot(ids, pos, vel, self.goals[slots].copy(), self.travelled[slots].copy(),
                         ctrl, extra, vs)
 
-    def _accumulate(self, slots: NDArray[np.int64], pos: FloatArray, vs: list[Vehicle]) -> None:
-        """Add the horizontal distance since the previous counted fix; a jump is not travel."""
+    def _accumulate(self, slots: NDArray[np.int64], pos: FloatArray, vel: FloatArray,
+                    vs: list[Vehicle]) -> None:
+        """Add the horizontal distance since the previous counted fix; a jump is not travel.
+
+        The step between two fixes is capped by the distance the reported ground speed covers
+        in between: GNSS position noise (metres per fix) would otherwise add up to several
+        times the real path, and Algorithm 1 would compare noise instead of travel.
+        """
         fixes = np.array([v.fixes for v in vs], dtype=np.int64)
         fresh = fixes != self._counted_fixes[slots]
         if not fresh.any():
@@ -396,11 +403,16 @@ class Fleet:
         # Horizontal, as `companion simulate` counts it (the paper's planar path length).
         step = np.hypot(pos[:, 0] - last[:, 0], pos[:, 1] - last[:, 1])
         dt = t - self._last_fix_t[slots]
-        plausible = step <= MAX_PLAUSIBLE_SPEED_MPS * np.maximum(dt, 0.0) + JUMP_SLACK_M
+        dt = np.where(np.isfinite(dt), np.maximum(dt, 0.0), 0.0)  # first fix: nothing to add
+        plausible = step <= MAX_PLAUSIBLE_SPEED_MPS * dt + JUMP_SLACK_M
+        speed = np.hypot(vel[:, 0], vel[:, 1])
+        # Mean of the speeds reported at both ends: the path flown between the two fixes.
+        flown = 0.5 * (speed + self._last_speed[slots]) * dt
         add = fresh & np.isfinite(step) & plausible
-        self.travelled[slots[add]] += step[add]
+        self.travelled[slots[add]] += np.minimum(step, flown)[add]
         self._last_enu[slots[fresh]] = pos[fresh]
         self._last_fix_t[slots[fresh]] = t[fresh]
+        self._last_speed[slots[fresh]] = speed[fresh]
         self._counted_fixes[slots[fresh]] = fixes[fresh]
 
     # Persistence of travelled distance (DaemonConfig.state_dir)

@@ -124,20 +124,38 @@ def test_travelled_accumulates_and_ignores_jumps(tmp_path: Path) -> None:
     f = Fleet(cfg())
     f.handle(hb(1), 0.0)
     t = 0.0
+    north = (10.0, 0.0, 0.0)  # NED m/s
     for k in range(11):  # 10 m in 1 m steps at 10 Hz
         t = k * 0.1
-        f.handle(gp(1, north_m=float(k)), t)
+        f.handle(gp(1, north_m=float(k), vel=north), t)
         f.snapshot(t)
         f.snapshot(t)  # a tick without a new fix adds nothing
-    f.handle(gp(1, north_m=1000.0), t + 0.1)  # a 990 m jump in 0.1 s: a glitch
+    f.handle(gp(1, north_m=1000.0, vel=north), t + 0.1)  # a 990 m jump in 0.1 s: a glitch
     f.snapshot(t + 0.1)
-    f.handle(gp(1, north_m=1001.0), t + 0.2)
+    f.handle(gp(1, north_m=1001.0, vel=north), t + 0.2)
     f.snapshot(t + 0.2)
     assert f.travelled[0] == pytest.approx(11.0, abs=0.3)
     f.save_travelled(str(tmp_path))
     g = Fleet(cfg())
     g.load_travelled(str(tmp_path))
     assert g.travelled[0] == pytest.approx(f.travelled[0])
+
+
+@pytest.mark.parametrize("speed", [0.0, 5.0])
+def test_gnss_noise_does_not_count_as_travel(speed: float) -> None:
+    # 2 m sigma position noise at 10 Hz: 60 s of fixes while hovering or flying north at 5 m/s.
+    f = Fleet(cfg())
+    f.handle(hb(1), 0.0)
+    rng = np.random.default_rng(1)
+    for k in range(600):
+        t = k * 0.1
+        noise = float(rng.normal(0.0, 2.0))
+        f.handle(gp(1, north_m=speed * t + noise, vel=(speed, 0.0, 0.0)), t)
+        f.snapshot(t)
+    true_path = speed * 59.9
+    # Summing the noisy steps would give about 2 * 2 m / sqrt(pi) per fix: ~1350 m here.
+    assert f.travelled[0] <= true_path + 1.0
+    assert f.travelled[0] >= 0.8 * true_path
 
 
 def test_stale_vehicle_repels_with_growing_radius_and_is_not_controllable() -> None:
