@@ -25,6 +25,7 @@ from companion.planner import Planner, attraction
 # here): the speed run uses squares around the danger disks, the cheapest polygon for ORCA too.
 SPEED_POLYGON_SIDES = 4
 MAV_MESSAGES = 2000
+SPEED_ROUNDS = 3  # tick-time medians per size and side; the best is reported
 
 
 def _median_ms(fn: Callable[[], None], ticks: int, before: Callable[[], None] | None = None) -> float:
@@ -45,8 +46,11 @@ def _ticks_for(n: int, ticks: int) -> int:
     return max(5, min(ticks, 50_000 // max(n, 1)))
 
 
-def planner_tick_ms(n: int, ticks: int) -> float:
-    """Median wall time of one Planner.step for the N-vehicle, N-obstacle fleet, in ms."""
+Timer = Callable[[int], float]  # ticks -> median ms
+
+
+def planner_timer(n: int) -> Timer:
+    """A timer of Planner.step on the N-vehicle, N-obstacle fleet (median ms over ``ticks``)."""
     fleet, obstacles = make_fleet(n)
     planner = Planner(PlannerConfig(), obstacles)
     # The fleet flies on between ticks, so the planner pays for its neighbour searches.
@@ -59,11 +63,16 @@ def planner_tick_ms(n: int, ticks: int) -> float:
     def tick() -> None:
         planner.step(current[0], TICK_S)
 
-    return _median_ms(tick, _ticks_for(n, ticks), before=move)
+    return lambda ticks: _median_ms(tick, ticks, before=move)
 
 
-def orca_step_ms(n: int, ticks: int) -> float | None:
-    """Median wall time of RVO2 doStep on the same fleet (positions reset before each step)."""
+def planner_tick_ms(n: int, ticks: int) -> float:
+    """Median wall time of one Planner.step for the N-vehicle, N-obstacle fleet, in ms."""
+    return planner_timer(n)(_ticks_for(n, ticks))
+
+
+def orca_timer(n: int) -> Timer | None:
+    """A timer of RVO2 doStep on the same fleet (positions reset before each step), or None."""
     rvo = orca.load_pyrvo()
     if rvo is None:
         return None
@@ -90,16 +99,33 @@ def orca_step_ms(n: int, ticks: int) -> float | None:
             sim.set_agent_position(i, pl[i])
             sim.set_agent_velocity(i, vl[i])
 
-    return _median_ms(sim.do_step, _ticks_for(n, ticks), before=reset)
+    return lambda ticks: _median_ms(sim.do_step, ticks, before=reset)
+
+
+def orca_step_ms(n: int, ticks: int) -> float | None:
+    """Median wall time of RVO2 doStep on the same fleet, in ms (None without pyrvo)."""
+    timer = orca_timer(n)
+    return None if timer is None else timer(_ticks_for(n, ticks))
 
 
 def tick_times(sizes: list[int], ticks: int) -> tuple[dict[str, float], dict[str, float | None]]:
-    """``planner_tick_ms`` and ``orca_step_ms`` keyed by N as a string."""
+    """``planner_tick_ms`` and ``orca_step_ms`` keyed by N as a string.
+
+    Each is the best of SPEED_ROUNDS medians, the planner and ORCA taking turns, so that a
+    moment of contention on a shared machine does not decide the ratio.
+    """
     ours: dict[str, float] = {}
     theirs: dict[str, float | None] = {}
     for n in sizes:
-        ours[str(n)] = planner_tick_ms(n, ticks)
-        theirs[str(n)] = orca_step_ms(n, ticks)
+        k = _ticks_for(n, ticks)
+        tp, to = planner_timer(n), orca_timer(n)
+        mine, other = [], []
+        for _ in range(SPEED_ROUNDS):
+            mine.append(tp(k))
+            if to is not None:
+                other.append(to(k))
+        ours[str(n)] = min(mine)
+        theirs[str(n)] = min(other) if other else None
     return ours, theirs
 
 
