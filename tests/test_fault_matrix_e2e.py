@@ -147,7 +147,8 @@ def test_sigkill_restart_resumes_travelled_distance_from_state_dir(
     tracks, pcfg, obstacles = tracks_from_truth(run / "truth.jsonl", run / "crossing.toml")
     truth = {int(v["id"]): float(v["path_length_m"])
              for v in compute_report(tracks, pcfg, obstacles)["vehicles"]}
-    saved = {int(k): float(v) for k, v in
+    # Saved as "SYSID@LINK"; the system ids are unique here, so they are the truth's ids.
+    saved = {int(k.split("@", 1)[0]): float(v) for k, v in
              json.loads((run / "state" / "travelled.json").read_text()).items()}
     assert saved.keys() == truth.keys()
     for sid, path_m in truth.items():
