@@ -24,6 +24,7 @@ from typing import Any
 import numpy as np
 
 from companion.config import load_config
+from companion.demo import free_udp_ports
 from companion.flightlog import read_flight_log
 from companion.geodesy import EnuFrame
 from companion.report import Tracks, compute_report
@@ -75,19 +76,6 @@ class Result:
     def ok(self) -> bool:
         """All arrived, no danger entry, every daemon run ended as expected."""
         return self.arrived == self.vehicles and self.danger_entries == 0
-
-
-def free_udp_ports(n: int) -> list[int]:
-    """``n`` free loopback UDP ports."""
-    import socket
-
-    socks = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(n)]
-    for s in socks:
-        s.bind(("127.0.0.1", 0))
-    ports = [int(s.getsockname()[1]) for s in socks]
-    for s in socks:
-        s.close()
-    return ports
 
 
 def stop_processes(*procs: subprocess.Popen[Any]) -> None:

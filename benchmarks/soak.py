@@ -22,7 +22,8 @@ import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
-from benchmarks.faultrun import _start_stub, free_udp_ports, stop_processes
+from benchmarks.faultrun import _start_stub, stop_processes
+from companion.demo import free_udp_ports
 
 SAMPLE_PERIOD_S = 2.0
 LEG_M = 150.0

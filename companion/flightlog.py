@@ -56,9 +56,7 @@ class FlightLog:
         rec = {"type": record.get("type", "event"), "t": round(t, DECIMALS)}
         rec.update(_clean(record))
         self._f.write(json.dumps(rec, separators=(",", ":")) + "\n")
-        if t - self._last_flush >= FLUSH_INTERVAL_S:
-            self.flush()
-            self._last_flush = t
+        self._flush_due(t)
 
     def write_step(self, t: float, sysids: list[int], ids: list[int], floats: np.ndarray[Any, Any],
                    sent: list[bool], flags: list[tuple[bool, bool, bool]],
@@ -91,6 +89,10 @@ class FlightLog:
                                             b[a], states[k], f[18]))
         self._f.write(f'{{"type":"step","t":{json.dumps(round(t, DECIMALS))},"vehicles":['
                       + ",".join(parts) + "]}\n")
+        self._flush_due(t)
+
+    def _flush_due(self, t: float) -> None:
+        """Flush if FLUSH_INTERVAL_S has passed since the last flush (SIGKILL loses no more)."""
         if t - self._last_flush >= FLUSH_INTERVAL_S:
             self.flush()
             self._last_flush = t

@@ -535,12 +535,9 @@ class Planner:
         reach = cfg.danger_radius_m + cfg.warning_band_m + (float(extra.max()) if extra.size else 0.0)
         return min(reach, cfg.communication_range_m)
 
-    def _obstacle_reach(self) -> float:
-        return self._reach_o
-
     def _candidates(self, ids: IntArray, p: FloatArray, extra: FloatArray) -> _Candidates:
         """This tick's neighbour candidates: last tick's if nobody moved far, else searched anew."""
-        reach_u, reach_o = self._uav_reach(extra), self._obstacle_reach()
+        reach_u, reach_o = self._uav_reach(extra), self._reach_o
         c = self._cand
         if c is not None and c.serves(ids, p, reach_u, reach_o):
             return c
@@ -724,7 +721,7 @@ class Planner:
         i, k = cand.i, cand.k
         delta = _take(p, i) - _take(obs.centers, k)
         d = _norm(delta)
-        near = _true(d <= self._obstacle_reach())
+        near = _true(d <= self._reach_o)
         i, k, delta, d = i[near], k[near], _take(delta, near), d[near]
         mag = obstacle_repulsion_magnitude(cfg, d, obs.radii[k])
         unit = _unit_or_spread(delta, d, k)

@@ -11,20 +11,11 @@ import time
 from pathlib import Path
 from types import TracebackType
 
+from companion.demo import free_udp_ports
+
+__all__ = ["StubProcess", "free_consecutive_udp_ports", "free_udp_ports", "write"]
+
 READY_TIMEOUT_S = 10.0
-
-
-def free_udp_ports(n: int) -> list[int]:
-    """``n`` distinct UDP ports the OS says are free right now."""
-    socks, ports = [], []
-    for _ in range(n):
-        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        s.bind(("127.0.0.1", 0))
-        socks.append(s)
-        ports.append(int(s.getsockname()[1]))
-    for s in socks:
-        s.close()
-    return ports
 
 
 def free_consecutive_udp_ports(n: int) -> int:

@@ -7,28 +7,18 @@ from __future__ import annotations
 
 import asyncio
 import math
-import socket
 import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from companion.demo import free_udp_ports
 from sitl_stub.truth import read_truth_log
 
 pytestmark = pytest.mark.integration
 
 DANGER_M = 15.0
-
-
-def free_udp_ports(n: int) -> list[int]:
-    socks = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(n)]
-    for s in socks:
-        s.bind(("127.0.0.1", 0))
-    ports = [s.getsockname()[1] for s in socks]
-    for s in socks:
-        s.close()
-    return ports
 
 
 def fig5_short(ports: list[int], tmp: Path) -> str:
