@@ -31,7 +31,7 @@ import numpy as np
 from companion import mavlink as mc
 from companion.config import Config, link_key, load_config
 from companion.errors import ConfigError, ConfigErrors, LinkError
-from companion.fleet import Fleet, LinkState, Note, Outgoing, Snapshot, Vehicle
+from companion.fleet import Fleet, LinkState, Note, Outgoing, Snapshot
 from companion.flightlog import SCHEMA_VERSION, FlightLog
 from companion.geodesy import enu_to_ned
 from companion.planner import FleetInput, Planner, PlanOutput
@@ -201,10 +201,11 @@ class DaemonCore:
         self._now = 0.0  # the latest time passed in (flight-log timestamps)
         self.finished = False  # exit_when_arrived and every vehicle has arrived
         self._last_tick_done = -math.inf
-        self._commanded: dict[int, float] = {}  # vehicle id -> last setpoint time
-        self._released_at: dict[int, float] = {}  # first controllable time (depart_after_s)
+        n = len(cfg.vehicles)
+        self._released_at = np.full(n, np.nan)  # per slot: first controllable time (depart_after_s)
+        self._commanded_t = np.full(n, -np.inf)  # per slot: last setpoint time
         self._prev: dict[str, set[int]] = {"yield": set(), "escape": set()}
-        self._yaw: dict[int, float] = {}
+        self._yaw = np.full(n, np.nan)  # per slot: last commanded yaw (NED rad), NaN: none yet
         self._last_save = 0.0
         self.ticks = 0
         self.overruns = 0  # counted by the clock owner
@@ -212,11 +213,18 @@ class DaemonCore:
         self.tick_s: deque[float] = deque(maxlen=LATENCY_SAMPLES)  # compute time, by the clock owner
         self.tick_cpu_s: deque[float] = deque(maxlen=LATENCY_SAMPLES)  # its CPU time (no waits)
         self.setpoints_sent = 0
+        self._links_by_index: list[LinkCore] = []
+        self._slot_link = np.zeros(n, dtype=np.int64)  # per slot: index into _links_by_index
+        slot_of = {v.vid: v.slot for v in self.fleet.by_slot}
         for name, (vids, signing) in plan_links(cfg).items():
             link = self._make_link(name, signing, len(vids))
             self.links[name] = link
+            self._slot_link[[slot_of[vid] for vid in vids]] = len(self._links_by_index)
+            self._links_by_index.append(link)
             for vid in vids:
                 self.link_of[vid] = link
+        self._sysid = np.array([v.cfg.system_id for v in self.fleet.by_slot], dtype=np.int64)
+        self._compid = np.array([v.cfg.component_id for v in self.fleet.by_slot], dtype=np.int64)
 
     def _make_link(self, name: str, signing: mc.Signing | None, n_vehicles: int) -> LinkCore:
         return LinkCore(name, self._peer_factory(signing), n_vehicles)
@@ -266,18 +274,24 @@ class DaemonCore:
                 link.broadcast(lambda p: p.heartbeat())
         return self._take()
 
+    def last_setpoint_s(self, vid: int) -> float:
+        """When vehicle ``vid`` last got a setpoint queued (-inf: never)."""
+        return float(self._commanded_t[self.fleet.vehicles[vid].slot])
+
     def recently_commanded(self, now: float) -> list[int]:
         """Vehicle ids that got a setpoint in the last 2 s (the ones to brake on a stop)."""
-        return [s for s, t in self._commanded.items() if now - t < 2.0]
+        recent = np.flatnonzero(now - self._commanded_t < 2.0).tolist()
+        return [self.fleet.by_slot[s].vid for s in recent]
 
     def brake(self, vids: list[int], now: float) -> list[Datagram]:
         """One zero-velocity setpoint to each of ``vids`` (holding the last yaw in yaw mode)."""
         self._now = now
-        yaw_mode = self.cfg.daemon.setpoint_mask == "velocity+yaw"
-        for vid in vids:
-            # Keep the commanded heading: with yaw ignored ArduCopter picks its own.
-            yaw = self._yaw.get(vid) if yaw_mode else None
-            self._send_setpoint(vid, (0.0, 0.0, 0.0), yaw, now)
+        vs = self.fleet.vehicles
+        slots = np.array([vs[vid].slot for vid in vids if vid in vs], dtype=np.int64)
+        # Keep the commanded heading: with yaw ignored ArduCopter picks its own.
+        yaw = self._yaw[slots] if self.cfg.daemon.setpoint_mask == "velocity+yaw" \
+            else np.full(slots.shape[0], np.nan)
+        self._send_rows(slots, np.zeros((slots.shape[0], 3)), yaw, now)
         return self._take()
 
     def _take(self) -> list[Datagram]:
@@ -302,10 +316,11 @@ class DaemonCore:
             if self.planner is None:
                 assert f.frame is not None
                 self.planner = Planner(self.cfg.planner, obstacles_of(self.cfg, f.frame))
-            for j, v in enumerate(snap.vehicles):
-                if ctrl[j]:
-                    first = self._released_at.setdefault(v.vid, now)
-                    held[j] = now - first < v.cfg.depart_after_s
+            rel = self._released_at[snap.slots]
+            first = ctrl & np.isnan(rel)
+            self._released_at[snap.slots[first]] = now
+            rel = np.where(first, now, rel)
+            held = ctrl & (now - rel < f.depart_after_s[snap.slots])
             plan_ctrl = ctrl & ~held
             inp = FleetInput(snap.ids, snap.pos, snap.vel, snap.goals, snap.travelled_m,
                              plan_ctrl, snap.extra_radius_m)
@@ -337,55 +352,60 @@ class DaemonCore:
 
     def _send_all(self, snap: Snapshot, out: PlanOutput, held: np.ndarray[Any, Any],
                   now: float) -> None:
-        # Python lists, not numpy scalars: this loop runs once per vehicle per tick.
-        v_ned = enu_to_ned(out.v_cmd).tolist()
-        arrived = out.arrived.tolist()
-        ctrl = snap.controllable.tolist()
-        hold = held.tolist()
-        yaw_mode = self.cfg.daemon.setpoint_mask == "velocity+yaw"
-        stop_arrived = self.cfg.daemon.on_arrival != "hold"
-        zero = (0.0, 0.0, 0.0)
-        latency = self.latency_s
-        for j, v in enumerate(snap.vehicles):
-            if arrived[j] and not v.arrived:
-                v.arrived = True
-                self._event(v.vid, "arrived", f"at {np.round(snap.pos[j], 1).tolist()}")
-            if ctrl[j]:
-                vel = zero if hold[j] or (v.arrived and stop_arrived) else tuple(v_ned[j])
-                yaw = self._yaw_for(v.vid, vel, v.pos.hdg_rad if v.pos else None) \
-                    if yaw_mode else None
-                if self._setpoint(v, vel, yaw, now):
-                    latency.append(now - v.pos_t)
-            elif v.takeoff is not None and v.takeoff.wants_stream and v.state is LinkState.HEALTHY:
-                self._setpoint(v, zero, None, now)  # PX4 pre-OFFBOARD stream
+        """This tick's setpoints, one batch per link: the planner's, or zero (held, arrived)."""
+        vs = snap.vehicles
+        was = np.array([v.arrived for v in vs], dtype=bool)
+        for j in np.flatnonzero(out.arrived & ~was).tolist():
+            vs[j].arrived = True
+            self._event(vs[j].vid, "arrived", f"at {np.round(snap.pos[j], 1).tolist()}")
+        arrived = was | out.arrived
+        ctrl = snap.controllable
+        stream = np.zeros_like(ctrl)  # PX4 wants a setpoint stream before it takes OFFBOARD
+        if self.cfg.daemon.auto_takeoff:
+            stream = ~ctrl & snap.healthy & np.array(
+                [v.takeoff is not None and v.takeoff.wants_stream for v in vs], dtype=bool)
+        v_ned = enu_to_ned(out.v_cmd)
+        stop = held | stream
+        if self.cfg.daemon.on_arrival != "hold":
+            stop |= arrived
+        v_ned[stop] = 0.0
+        yaw = np.full(len(vs), np.nan)
+        if self.cfg.daemon.setpoint_mask == "velocity+yaw":
+            yaw[ctrl] = self._track_yaw(snap.slots[ctrl], v_ned[ctrl], snap, ctrl)
+        rows = np.flatnonzero(ctrl | stream)
+        sent = self._send_rows(snap.slots[rows], v_ned[rows], yaw[rows], now)
+        flying = ctrl[rows] & sent
+        self.latency_s.extend(snap.age_s[rows[flying]].tolist())
 
-    def _yaw_for(self, vid: int, vel: tuple[float, ...], hdg: float | None) -> float | None:
+    def _track_yaw(self, slots: np.ndarray[Any, Any], v_ned: np.ndarray[Any, Any],
+                   snap: Snapshot, ctrl: np.ndarray[Any, Any]) -> np.ndarray[Any, Any]:
         """Yaw along the track (NED: 0 north, clockwise); slow: keep the last or current heading."""
-        if math.hypot(vel[0], vel[1]) >= YAW_MIN_SPEED_MPS:
-            self._yaw[vid] = math.atan2(vel[1], vel[0])
-        elif vid not in self._yaw and hdg is not None:
-            self._yaw[vid] = hdg
-        return self._yaw.get(vid)
+        last = self._yaw[slots]
+        moving = np.hypot(v_ned[:, 0], v_ned[:, 1]) >= YAW_MIN_SPEED_MPS
+        hdg = np.array([v.pos.hdg_rad if v.pos is not None and v.pos.hdg_rad is not None
+                        else np.nan for v, c in zip(snap.vehicles, ctrl, strict=True) if c])
+        yaw = np.where(moving, np.arctan2(v_ned[:, 1], v_ned[:, 0]),
+                       np.where(np.isnan(last), hdg, last))
+        self._yaw[slots] = yaw
+        return yaw
 
-    def _send_setpoint(self, vid: int, vel_ned: tuple[float, ...], yaw: float | None,
-                       now: float) -> bool:
-        v = self.fleet.vehicles.get(vid)
-        return v is not None and self._setpoint(v, vel_ned, yaw, now)
-
-    def _setpoint(self, v: Vehicle, vel_ned: tuple[float, ...], yaw: float | None,
-                  now: float) -> bool:
-        """Queue one velocity setpoint for ``v`` on its link; False if it cannot be reached now."""
-        link = self.link_of.get(v.vid)
-        if link is None:
-            return False
+    def _send_rows(self, slots: np.ndarray[Any, Any], v_ned: np.ndarray[Any, Any],
+                   yaw: np.ndarray[Any, Any], now: float) -> np.ndarray[Any, Any]:
+        """Queue one setpoint per row (vehicle slot) on its link; which rows could be sent."""
         boot_ms = int(now * 1000.0)  # time_boot_ms: ms since the daemon started
-        sysid = v.cfg.system_id
-        if not link.send(sysid, mc.MavlinkPeer.velocity_setpoint, sysid, v.cfg.component_id,
-                         boot_ms, vel_ned, yaw):
-            return False
-        self._commanded[v.vid] = now
-        self.setpoints_sent += 1
-        return True
+        sent = np.zeros(slots.shape[0], dtype=bool)
+        link = self._slot_link[slots]
+        order = np.argsort(link, kind="stable")
+        cuts = np.flatnonzero(np.diff(link[order])) + 1
+        for rows in np.split(order, cuts) if order.size else []:
+            core = self._links_by_index[int(link[rows[0]])]
+            s = slots[rows]
+            sent[rows] = core.send_setpoints(self._sysid[s], self._compid[s], boot_ms,
+                                             v_ned[rows], yaw[rows])
+        done = slots[sent]
+        self._commanded_t[done] = now
+        self.setpoints_sent += int(done.shape[0])
+        return sent
 
     def _decisions(self, snap: Snapshot, out: PlanOutput, now: float) -> None:
         """Every yield / escape decision, start and end, to the log and the flight log."""
@@ -433,6 +453,7 @@ class DaemonCore:
         new = dataclasses.replace(new, origin=self.cfg.origin)
         self.cfg = new
         self.fleet.reconfigure(new)
+        self._compid = np.array([v.cfg.component_id for v in self.fleet.by_slot], dtype=np.int64)
         if self.planner is not None and self.fleet.frame is not None:
             self.planner.reconfigure(new.planner, obstacles_of(new, self.fleet.frame))
         msg = "config reloaded" + (f"; unchanged: {', '.join(kept)}" if kept else "")
@@ -486,8 +507,7 @@ class DaemonCore:
         assert self.flight_log is not None
         vs = snap.vehicles
         n = len(vs)
-        commanded = self._commanded
-        sent = [commanded.get(v.vid) == now for v in vs]
+        sent = (self._commanded_t[snap.slots] == now).tolist()
         if out is None:
             z = np.full((n, 3), np.nan)
             forces, yielding, escaping = (z, z, z), [False] * n, [False] * n

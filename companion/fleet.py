@@ -57,6 +57,31 @@ class LinkState(enum.Enum):
     LOST = "lost"  # position older than position_lost_s
 
 
+_STATES = list(LinkState)  # code -> state: the fleet keeps each vehicle's state as its index
+_CONNECTING, _HEALTHY, _STALE, _LOST = (_STATES.index(s) for s in LinkState)
+# Why a state was entered (the detail of its link note), by code from link_states.
+_WHY_KEEP, _WHY_NO_POSITION, _WHY_POSITION_OLD, _WHY_NO_HEARTBEAT, _WHY_FRESH = range(5)
+
+
+def link_states(cur: NDArray[np.int8], have_data: NDArray[np.bool_], pos_age: FloatArray,
+                hb_age: FloatArray, d: DaemonConfig) -> tuple[NDArray[np.int8], NDArray[np.int8]]:
+    """Each vehicle's link state (codes) from its data ages, and why (a _WHY_ code).
+
+    ``have_data``: both a HEARTBEAT and a position were ever received. Before that a vehicle
+    stays CONNECTING, unless it had data once and its position is now lost.
+    """
+    lost = pos_age >= d.position_lost_s
+    stale_pos = pos_age >= d.position_stale_s
+    stale_hb = hb_age >= d.heartbeat_timeout_s
+    why = np.select([lost, stale_pos, stale_hb], [_WHY_NO_POSITION, _WHY_POSITION_OLD,
+                                                   _WHY_NO_HEARTBEAT], _WHY_FRESH).astype(np.int8)
+    new = np.select([lost, stale_pos | stale_hb], [_LOST, _STALE], _HEALTHY).astype(np.int8)
+    early = ~have_data & ~(lost & (cur != _CONNECTING))
+    new[early] = cur[early]
+    why[early] = _WHY_KEEP
+    return new, why
+
+
 @dataclass(frozen=True)
 class Note:
     """Something worth one log line and one flight-log event (``vid``: the vehicle's id)."""
@@ -126,23 +151,6 @@ class Vehicle:
             self.interval_acked = False  # the autopilot may have rebooted: ask again
             self.interval_next_s = now
 
-    def update(self, now: float, d: DaemonConfig) -> None:
-        """Re-derive the link state from data ages at ``now``."""
-        pos_age = now - self.pos_t
-        hb_age = now - self.hb_t
-        if self.pos is None or self.hb is None:
-            if self.state is not LinkState.CONNECTING and pos_age >= d.position_lost_s:
-                self._transition(LinkState.LOST, now, f"no position for {pos_age:.1f} s")
-            return
-        if pos_age >= d.position_lost_s:
-            self._transition(LinkState.LOST, now, f"no position for {pos_age:.1f} s")
-        elif pos_age >= d.position_stale_s:
-            self._transition(LinkState.STALE, now, f"position {pos_age:.1f} s old")
-        elif hb_age >= d.heartbeat_timeout_s:
-            self._transition(LinkState.STALE, now, f"no heartbeat for {hb_age:.1f} s")
-        else:
-            self._transition(LinkState.HEALTHY, now, "heartbeat and position fresh")
-
     def on_heartbeat(self, hb: mc.Heartbeat, now: float) -> None:
         """A HEARTBEAT from this vehicle's autopilot."""
         self.hb, self.hb_t = hb, now
@@ -168,6 +176,11 @@ class Vehicle:
         if self.takeoff is not None and self.takeoff.in_progress:
             return False
         return self.hb.accepts_setpoints
+
+    def settled(self) -> bool:
+        """True if ``poll`` has nothing to do: interval acknowledged, take-off done and noted."""
+        t = self.takeoff
+        return self.interval_acked and (t is None or (not t.in_progress and not t.notes))
 
     def poll(self, now: float, tick_rate_hz: float) -> list[Command]:
         """Commands this vehicle needs now (message interval, take-off steps)."""
@@ -215,6 +228,7 @@ class Fleet:
         self.d = cfg.daemon
         self.frame: EnuFrame | None = EnuFrame(cfg.origin) if cfg.origin is not None else None
         self.vehicles: dict[int, Vehicle] = {}  # by vehicle id
+        self.by_slot: list[Vehicle] = []  # config order: row s of every per-slot array
         self.by_link: dict[tuple[str, int], Vehicle] = {}  # by (link_key, system id)
         self._by_sysid: dict[int, list[Vehicle]] = {}
         n = len(cfg.vehicles)
@@ -224,6 +238,15 @@ class Fleet:
         self._last_fix_t = np.full(n, -np.inf)
         self._last_speed = np.zeros(n)  # horizontal ground speed reported with the last fix
         self._counted_fixes = np.zeros(n, dtype=np.int64)
+        # Per slot, written only in handle() and update(): the tick reads arrays, not objects.
+        self._pos_t = np.full(n, -np.inf)
+        self._hb_t = np.full(n, -np.inf)
+        self._fixes = np.zeros(n, dtype=np.int64)
+        self._has_pos = np.zeros(n, dtype=bool)
+        self._has_hb = np.zeros(n, dtype=bool)
+        self._accepts = np.zeros(n, dtype=bool)  # latest HEARTBEAT: armed in GUIDED / OFFBOARD
+        self._state = np.full(n, _CONNECTING, dtype=np.int8)
+        self.depart_after_s = np.zeros(n)
         self.travelled = np.zeros(n)
         self.goals = np.zeros((n, 3))
         self.unknown_systems: set[tuple[str, int]] = set()  # (link, sysid) already noted
@@ -234,6 +257,7 @@ class Fleet:
             if self.d.auto_takeoff:
                 v.takeoff = AutoTakeoff(vc.system_id, self.d.takeoff_alt_m)
             self.vehicles[vid] = v
+            self.by_slot.append(v)
             self.by_link[(v.link, vc.system_id)] = v
             self._by_sysid.setdefault(vc.system_id, []).append(v)
         self._unique_sysids = all(len(vs) == 1 for vs in self._by_sysid.values())
@@ -246,6 +270,7 @@ class Fleet:
         assert self.frame is not None
         for v in self.vehicles.values():
             self.goals[v.slot] = resolve_point(v.cfg.goal, self.frame)
+            self.depart_after_s[v.slot] = v.cfg.depart_after_s
 
     def reconfigure(self, cfg: Config) -> None:
         """Take new goals and daemon settings (SIGHUP); vehicles and links stay as they are."""
@@ -316,9 +341,15 @@ class Fleet:
             s = v.slot
             self._geo[s] = (ev.lat_deg, ev.lon_deg, ev.alt_m)
             self._vel_ned[s] = ev.vel_ned_mps
+            self._pos_t[s] = now
+            self._fixes[s] = v.fixes
+            self._has_pos[s] = True
         elif isinstance(ev, mc.Heartbeat):
             if ev.is_autopilot:
                 v.on_heartbeat(ev, now)
+                self._hb_t[v.slot] = now
+                self._has_hb[v.slot] = True
+                self._accepts[v.slot] = ev.accepts_setpoints
         elif isinstance(ev, mc.CommandAck):
             if ev.target_system not in (0, mc.DAEMON_SYSTEM_ID):
                 return  # an answer to somebody else's command
@@ -336,18 +367,30 @@ class Fleet:
     # Tick
 
     def update(self, now: float) -> None:
-        """Advance every vehicle's link state to ``now``."""
-        for v in self.vehicles.values():
-            v.update(now, self.d)
+        """Advance every vehicle's link state to ``now`` (only the ones that change are touched)."""
+        new, why = link_states(self._state, self._has_pos & self._has_hb, now - self._pos_t,
+                               now - self._hb_t, self.d)
+        for s in np.flatnonzero(new != self._state).tolist():
+            pos_age, hb_age = now - self._pos_t[s], now - self._hb_t[s]
+            text = {_WHY_NO_POSITION: f"no position for {pos_age:.1f} s",
+                    _WHY_POSITION_OLD: f"position {pos_age:.1f} s old",
+                    _WHY_NO_HEARTBEAT: f"no heartbeat for {hb_age:.1f} s",
+                    _WHY_FRESH: "heartbeat and position fresh"}[int(why[s])]
+            self.by_slot[s]._transition(_STATES[new[s]], now, text)
+            self._state[s] = new[s]
 
     def poll(self, now: float) -> list[Outgoing]:
         """Commands due now, for every vehicle."""
         out: list[Outgoing] = []
         rate = self.cfg.planner.tick_rate_hz
+        hold = self.d.on_arrival == "hold"
         for v in self.vehicles.values():
+            # Most vehicles, most ticks: nothing to ask for and nothing to step.
+            if v.settled() and (hold or not v.arrived or v.arrival_acked):
+                continue
             out += [Outgoing(v.vid, v.sysid, v.compid, c) for c in v.poll(now, rate)]
             if v.arrived and not v.arrival_acked and now >= v.arrival_next_s \
-                    and v.state is LinkState.HEALTHY and self.d.on_arrival != "hold":
+                    and v.state is LinkState.HEALTHY and not hold:
                 v.arrival_next_s = now + ARRIVAL_RETRY_S
                 cmd = mc.MAV_CMD_NAV_LAND if self.d.on_arrival == "land" \
                     else mc.MAV_CMD_NAV_RETURN_TO_LAUNCH
@@ -365,40 +408,42 @@ class Fleet:
 
     def snapshot(self, now: float) -> Snapshot:
         """Planner arrays (ENU) for every vehicle with a position, at ``now``."""
-        vs = [v for v in self.vehicles.values() if v.pos is not None]
-        slots = np.array([v.slot for v in vs], dtype=np.int64)
+        slots = np.flatnonzero(self._has_pos)
+        vs = [self.by_slot[s] for s in slots.tolist()]
         ids = np.array([v.vid for v in vs], dtype=np.int64)
         if self.frame is None or not vs:
             z = np.zeros((0, 3))
             return Snapshot(ids, z, z.copy(), z.copy(), np.zeros(0), np.zeros(0, bool),
-                            np.zeros(0), [])
+                            np.zeros(0), [], slots, np.zeros(0, bool), np.zeros(0))
         g = self._geo[slots]
         pos = self.frame.from_geodetic(g[:, 0], g[:, 1], g[:, 2])
         vel = ned_to_enu(self._vel_ned[slots])
-        self._accumulate(slots, pos, vel, vs)
-        ctrl = np.array([v.controllable() for v in vs], dtype=bool)
-        age = np.array([now - v.pos_t for v in vs])
-        unhealthy = np.array([v.state is not LinkState.HEALTHY for v in vs], dtype=bool)
-        extra = np.where(unhealthy, self.d.stale_radius_growth_mps
-                         * np.minimum(age, STALE_GROWTH_STOP_S), 0.0)
-        if unhealthy.any():
-            pos, vel = dead_reckon(pos, vel, np.where(unhealthy, age, 0.0))
+        age = now - self._pos_t[slots]
+        self._accumulate(slots, pos, vel)
+        healthy = self._state[slots] == _HEALTHY
+        ctrl = healthy & self._accepts[slots]
+        if self.d.auto_takeoff:  # Vehicle.controllable: not while its take-off runs
+            ctrl &= ~np.array([v.takeoff is not None and v.takeoff.in_progress for v in vs],
+                              dtype=bool)
+        extra = np.where(healthy, 0.0, self.d.stale_radius_growth_mps
+                         * np.minimum(age, STALE_GROWTH_STOP_S))
+        if not healthy.all():
+            pos, vel = dead_reckon(pos, vel, np.where(healthy, 0.0, age))
         return Snapshot(ids, pos, vel, self.goals[slots].copy(), self.travelled[slots].copy(),
-                        ctrl, extra, vs)
+                        ctrl, extra, vs, slots, healthy, age)
 
-    def _accumulate(self, slots: NDArray[np.int64], pos: FloatArray, vel: FloatArray,
-                    vs: list[Vehicle]) -> None:
+    def _accumulate(self, slots: NDArray[np.int64], pos: FloatArray, vel: FloatArray) -> None:
         """Add the horizontal distance since the previous counted fix; a jump is not travel.
 
         The step between two fixes is capped by the distance the reported ground speed covers
         in between: GNSS position noise (metres per fix) would otherwise add up to several
         times the real path, and Algorithm 1 would compare noise instead of travel.
         """
-        fixes = np.array([v.fixes for v in vs], dtype=np.int64)
+        fixes = self._fixes[slots]
         fresh = fixes != self._counted_fixes[slots]
         if not fresh.any():
             return
-        t = np.array([v.pos_t for v in vs])
+        t = self._pos_t[slots]
         last = self._last_enu[slots]
         # Horizontal, as `companion simulate` counts it (the paper's planar path length).
         step = np.hypot(pos[:, 0] - last[:, 0], pos[:, 1] - last[:, 1])
@@ -466,3 +511,7 @@ class Snapshot:
     controllable: NDArray[np.bool_]
     extra_radius_m: FloatArray
     vehicles: list[Vehicle]
+    slots: NDArray[np.int64]  # each row's vehicle slot (Fleet per-slot arrays, by_slot)
+    healthy: NDArray[np.bool_]  # link state HEALTHY
+    age_s: FloatArray  # age of each row's position
+

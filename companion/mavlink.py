@@ -15,8 +15,11 @@ from collections import Counter
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 from enum import IntEnum
+from functools import cache
 from typing import Any
 
+import numpy as np
+from numpy.typing import NDArray
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 # --- Wire format (MAVLink 1 and 2 serialisation) -------------------------------------------
@@ -64,6 +67,19 @@ MSG_SET_POSITION_TARGET_LOCAL_NED = 84
 _SETPOINT_MSG = mavlink.MAVLink_set_position_target_local_ned_message
 SETPOINT_PAYLOAD = struct.Struct(_SETPOINT_MSG.native_format.decode())  # wire order
 SETPOINT_CRC_EXTRA: int = _SETPOINT_MSG.crc_extra
+# coordinate_frame, the payload's last byte, is never 0: a setpoint frame is never truncated.
+SETPOINT_FRAME_BYTES = HEADER_LEN_V2 + SETPOINT_PAYLOAD.size + CRC_LEN
+# The same frame as a numpy record (header, payload in wire order, CRC) for batch encoding.
+_SETPOINT_RECORD = np.dtype([
+    ("stx", "u1"), ("len", "u1"), ("incompat", "u1"), ("compat", "u1"), ("seq", "u1"),
+    ("sysid", "u1"), ("compid", "u1"), ("msgid", "<u2"), ("msgid_hi", "u1"),
+    ("time_boot_ms", "<u4"), ("pos", "<f4", 3), ("vel", "<f4", 3), ("acc", "<f4", 3),
+    ("yaw", "<f4"), ("yaw_rate", "<f4"), ("type_mask", "<u2"), ("target_system", "u1"),
+    ("target_component", "u1"), ("coordinate_frame", "u1"), ("crc", "<u2"),
+])
+assert _SETPOINT_RECORD.itemsize == SETPOINT_FRAME_BYTES
+# Fewer setpoints than this for one peer are packed one by one (numpy's per-call cost).
+BATCH_MIN_FRAMES = 8
 
 # --- Commands -------------------------------------------------------------------------------
 MAV_CMD_NAV_RETURN_TO_LAUNCH = 20
@@ -396,6 +412,35 @@ def crc_x25(data: bytes) -> int:
     return int(mavlink.x25crc(data).crc)
 
 
+@cache
+def _crc_tables(n: int, crc_extra: int) -> tuple[NDArray[np.uint16], int]:
+    """CRC of ``n`` bytes + ``crc_extra`` as a table: crc = c ^ XOR_i T[i, byte_i].
+
+    The CRC is affine over GF(2) in the message bits for a fixed length, so each byte's
+    contribution is independent of the others; the table is built from 8 n single-bit
+    messages, and one fancy index plus one XOR-reduce then checks a whole batch of frames.
+    """
+    tail = bytes((crc_extra,))
+    c = crc_x25(bytes(n) + tail)
+    bit = np.zeros((n, 8), dtype=np.uint16)
+    for i in range(n):
+        for b in range(8):
+            msg = bytearray(n)
+            msg[i] = 1 << b
+            bit[i, b] = crc_x25(bytes(msg) + tail) ^ c
+    has = ((np.arange(256)[:, None] >> np.arange(8)) & 1).astype(bool)  # (256, 8)
+    table = np.bitwise_xor.reduce(np.where(has[None, :, :], bit[:, None, :], 0), axis=2)
+    return table.astype(np.uint16), c
+
+
+def crc_x25_rows(rows: NDArray[np.uint8], crc_extra: int) -> NDArray[np.uint16]:
+    """MAVLink checksum of each row of ``rows`` (k, n) followed by ``crc_extra``."""
+    table, c = _crc_tables(rows.shape[1], crc_extra)
+    contrib = table[np.arange(rows.shape[1]), rows]
+    crc: NDArray[np.uint16] = np.bitwise_xor.reduce(contrib, axis=1) ^ np.uint16(c)
+    return crc
+
+
 def signing_timestamp(unix_s: float) -> int:
     """MAVLink 2 signing timestamp (10 µs since 2015-01-01) for a Unix time."""
     return int((unix_s - SIGNING_EPOCH_UNIX_S) * SIGNING_TICKS_PER_S)
@@ -557,6 +602,49 @@ class MavlinkPeer:
             0.0 if yaw_rad is None else yaw_rad, 0.0, mask, target_system, target_component,
             MAV_FRAME_LOCAL_NED)
         return self._frame(MSG_SET_POSITION_TARGET_LOCAL_NED, SETPOINT_CRC_EXTRA, payload)
+
+    def velocity_setpoints(
+        self,
+        target_system: NDArray[np.int64],
+        target_component: NDArray[np.int64],
+        time_boot_ms: int,
+        vel_ned_mps: NDArray[np.float64],
+        yaw_rad: NDArray[np.float64],
+    ) -> bytes:
+        """``velocity_setpoint`` for each row (yaw NaN: velocity only), frames back to back.
+
+        Byte for byte what one call per row would give, sequence numbers included; unsigned
+        batches are packed as one numpy record array and checked with a CRC table.
+        """
+        k = int(target_system.shape[0])
+        if k < BATCH_MIN_FRAMES or self.mav.signing.sign_outgoing:
+            no_yaw = np.isnan(yaw_rad).tolist()
+            return b"".join(
+                self.velocity_setpoint(ts, tc, time_boot_ms, tuple(v), None if ny else y)
+                for ts, tc, v, y, ny in zip(target_system.tolist(), target_component.tolist(),
+                                            vel_ned_mps.tolist(), yaw_rad.tolist(), no_yaw,
+                                            strict=True))
+        mav = self.mav
+        r = np.zeros(k, dtype=_SETPOINT_RECORD)
+        r["stx"] = STX_V2
+        r["len"] = SETPOINT_PAYLOAD.size
+        r["seq"] = (mav.seq + np.arange(k)) % 256
+        r["sysid"] = mav.srcSystem
+        r["compid"] = mav.srcComponent
+        r["msgid"] = MSG_SET_POSITION_TARGET_LOCAL_NED
+        r["time_boot_ms"] = time_boot_ms & 0xFFFFFFFF
+        r["vel"] = vel_ned_mps
+        no_yaw = np.isnan(yaw_rad)
+        r["yaw"] = np.where(no_yaw, 0.0, yaw_rad)
+        r["type_mask"] = np.where(no_yaw, TYPE_MASK_VELOCITY, TYPE_MASK_VELOCITY_YAW)
+        r["target_system"] = target_system
+        r["target_component"] = target_component
+        r["coordinate_frame"] = MAV_FRAME_LOCAL_NED
+        rows = r.view(np.uint8).reshape(k, SETPOINT_FRAME_BYTES)
+        r["crc"] = crc_x25_rows(rows[:, 1:-CRC_LEN], SETPOINT_CRC_EXTRA)
+        mav.seq = (mav.seq + k) % 256
+        self.counters.frames_out += k
+        return r.tobytes()
 
     def command_long(
         self,

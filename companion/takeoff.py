@@ -69,8 +69,9 @@ class AutoTakeoff:
         return self.state is TakeoffState.OFFBOARD
 
     def on_ack(self, ack: mc.CommandAck) -> None:
-        """Remember an ACK for the next step."""
-        self._acks.append(ack)
+        """Remember an ACK for the next step (once the sequence is over, nothing reads them)."""
+        if self.in_progress:
+            self._acks.append(ack)
 
     def _go(self, state: TakeoffState, now: float, why: str) -> None:
         if state is not self.state:

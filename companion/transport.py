@@ -15,6 +15,9 @@ import random
 from collections.abc import Callable
 from typing import Any, Concatenate, ParamSpec
 
+import numpy as np
+from numpy.typing import NDArray
+
 from companion import mavlink as mc
 from companion.errors import LinkError
 from companion.links import Endpoint, parse_connection_string
@@ -154,6 +157,35 @@ class LinkCore:
             return False
         self.outbox.append((key, encode(peer, *args, **kwargs)))
         return True
+
+    def send_setpoints(self, target_system: NDArray[np.int64], target_component: NDArray[np.int64],
+                       time_boot_ms: int, vel_ned_mps: NDArray[np.float64],
+                       yaw_rad: NDArray[np.float64]) -> NDArray[np.bool_]:
+        """One velocity setpoint per row, each by the peer that reaches its system id.
+
+        Returns which rows were queued (False: no peer reaches that system id now). A peer's
+        frames go out in datagrams of whole frames, each at most MAX_DATAGRAM_BYTES.
+        """
+        route = self._route
+        default = self._default_key()
+        groups: dict[Any, list[int]] = {}
+        for j, sysid in enumerate(target_system.tolist()):
+            key = route.get(sysid, default)
+            if key is not _NO_PEER:
+                groups.setdefault(key, []).append(j)
+        sent = np.zeros(target_system.shape[0], dtype=bool)
+        for key, rows in groups.items():
+            peer = self._peers.get(key) or self._peer(key)
+            if peer is None:
+                continue
+            r = np.array(rows, dtype=np.int64)
+            blob = peer.velocity_setpoints(target_system[r], target_component[r], time_boot_ms,
+                                           vel_ned_mps[r], yaw_rad[r])
+            size = len(blob) // len(rows)  # every frame of a batch has the same length
+            step = max(1, MAX_DATAGRAM_BYTES // size) * size
+            self.outbox += [(key, blob[i:i + step]) for i in range(0, len(blob), step)]
+            sent[r] = True
+        return sent
 
     def broadcast(self, encode: Encoder) -> None:
         """Queue for every peer (our HEARTBEAT); udpout and streams always have one."""

@@ -76,6 +76,7 @@ def test_orca_figures_when_installed(results: tuple[dict[str, Any], str]) -> Non
 
 def test_markdown_matches_json(results: tuple[dict[str, Any], str]) -> None:
     res, md = results
+    half = 5e-4 + 1e-9  # a 3-decimal cell is within half its last digit (0.2395 prints 0.239)
     rows = _table_rows(md, "## Quality, all families")
     assert set(rows) == set(res["variants"])
     keys = ["scenarios"] + [k for k, _ in run.QUALITY_COLUMNS]
@@ -86,12 +87,12 @@ def test_markdown_matches_json(results: tuple[dict[str, Any], str]) -> None:
             if want is None:
                 assert got is None
             else:
-                assert got == pytest.approx(want, abs=5e-4), (variant, key)
+                assert got == pytest.approx(want, abs=half), (variant, key)
     speed = _table_rows(md, "## Speed")
     for n, ms in res["planner_tick_ms"].items():
-        assert _num(speed[n][0]) == pytest.approx(ms, abs=5e-4)
+        assert _num(speed[n][0]) == pytest.approx(ms, abs=half)
         assert _num(speed[n][1]) == (None if res["orca_step_ms"][n] is None
-                                     else pytest.approx(res["orca_step_ms"][n], abs=5e-4))
+                                     else pytest.approx(res["orca_step_ms"][n], abs=half))
 
 
 def test_default_has_no_danger_entries_on_pairs(results: tuple[dict[str, Any], str]) -> None:
