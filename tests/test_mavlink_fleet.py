@@ -182,6 +182,19 @@ def test_pilot_authority(custom: int, armed: bool, ap: int, ok: bool) -> None:
     f.handle(gp(1), 0.0)
     f.update(0.0)
     assert f.vehicles[1].controllable() is ok
+    assert f.snapshot(0.0).controllable.tolist() == [ok]  # the planner's vectorised view agrees
+
+
+def test_not_controllable_while_its_takeoff_runs() -> None:
+    f = Fleet(cfg("auto_takeoff = true"))
+    f.handle(hb(1), 0.0)  # armed in GUIDED: controllable, but the take-off has not finished
+    f.handle(gp(1), 0.0)
+    f.update(0.0)
+    t = f.vehicles[1].takeoff
+    assert t is not None and t.in_progress
+    assert f.snapshot(0.0).controllable.tolist() == [False] == [f.vehicles[1].controllable()]
+    t.state = TakeoffState.FLYING
+    assert f.snapshot(0.0).controllable.tolist() == [True] == [f.vehicles[1].controllable()]
 
 
 def test_message_interval_retried_until_ack() -> None:
