@@ -362,8 +362,7 @@ class DaemonCore:
         ctrl = snap.controllable
         stream = np.zeros_like(ctrl)  # PX4 wants a setpoint stream before it takes OFFBOARD
         if self.cfg.daemon.auto_takeoff:
-            stream = ~ctrl & snap.healthy & np.array(
-                [v.takeoff is not None and v.takeoff.wants_stream for v in vs], dtype=bool)
+            stream = ~ctrl & snap.healthy & self.fleet.takeoff_flags("wants_stream")[snap.slots]
         v_ned = enu_to_ned(out.v_cmd)
         stop = held | stream
         if self.cfg.daemon.on_arrival != "hold":
@@ -410,10 +409,12 @@ class DaemonCore:
     def _decisions(self, snap: Snapshot, out: PlanOutput, now: float) -> None:
         """Every yield / escape decision, start and end, to the log and the flight log."""
         for key, arr in (("yield", out.yielding), ("escape", out.escaping)):
-            now_set = {int(i) for i in snap.ids[arr]}
+            rows = np.flatnonzero(arr)
+            row_of = dict(zip(snap.ids[rows].tolist(), rows.tolist(), strict=True))
+            now_set = set(row_of)
             prev = self._prev[key]
             for vid in sorted(now_set - prev):
-                j = int(np.flatnonzero(snap.ids == vid)[0])
+                j = row_of[vid]
                 detail = f"f_u {np.round(out.f_uav[j, :2], 2).tolist()}" if key == "yield" else \
                     f"target {int(out.escape_target[j])}"
                 self._event(vid, key, detail)

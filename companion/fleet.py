@@ -180,7 +180,7 @@ class Vehicle:
     def settled(self) -> bool:
         """True if ``poll`` has nothing to do: interval acknowledged, take-off done and noted."""
         t = self.takeoff
-        return self.interval_acked and (t is None or (not t.in_progress and not t.notes))
+        return self.interval_acked and (t is None or not (t.in_progress or t.notes))
 
     def poll(self, now: float, tick_rate_hz: float) -> list[Command]:
         """Commands this vehicle needs now (message interval, take-off steps)."""
@@ -247,6 +247,7 @@ class Fleet:
         self._accepts = np.zeros(n, dtype=bool)  # latest HEARTBEAT: armed in GUIDED / OFFBOARD
         self._state = np.full(n, _CONNECTING, dtype=np.int8)
         self.depart_after_s = np.zeros(n)
+        self._vid = np.array(cfg.vehicle_ids(), dtype=np.int64)
         self.travelled = np.zeros(n)
         self.goals = np.zeros((n, 3))
         self.unknown_systems: set[tuple[str, int]] = set()  # (link, sysid) already noted
@@ -397,6 +398,11 @@ class Fleet:
                 out.append(Outgoing(v.vid, v.sysid, v.compid, Command(cmd)))
         return out
 
+    def takeoff_flags(self, name: str) -> NDArray[np.bool_]:
+        """Per slot, the take-off's boolean attribute ``name`` (False without auto-takeoff)."""
+        return np.array([v.takeoff is not None and getattr(v.takeoff, name) for v in self.by_slot],
+                        dtype=bool)
+
     def drain_notes(self) -> list[Note]:
         """Every note since the last call (fleet's and vehicles'), oldest first."""
         notes, self.notes = self.notes, []
@@ -410,7 +416,7 @@ class Fleet:
         """Planner arrays (ENU) for every vehicle with a position, at ``now``."""
         slots = np.flatnonzero(self._has_pos)
         vs = [self.by_slot[s] for s in slots.tolist()]
-        ids = np.array([v.vid for v in vs], dtype=np.int64)
+        ids = self._vid[slots]
         if self.frame is None or not vs:
             z = np.zeros((0, 3))
             return Snapshot(ids, z, z.copy(), z.copy(), np.zeros(0), np.zeros(0, bool),
@@ -423,8 +429,7 @@ class Fleet:
         healthy = self._state[slots] == _HEALTHY
         ctrl = healthy & self._accepts[slots]
         if self.d.auto_takeoff:  # Vehicle.controllable: not while its take-off runs
-            ctrl &= ~np.array([v.takeoff is not None and v.takeoff.in_progress for v in vs],
-                              dtype=bool)
+            ctrl &= ~self.takeoff_flags("in_progress")[slots]
         extra = np.where(healthy, 0.0, self.d.stale_radius_growth_mps
                          * np.minimum(age, STALE_GROWTH_STOP_S))
         if not healthy.all():

@@ -59,14 +59,18 @@ class AutoTakeoff:
         self.notes: list[str] = []  # human-readable transitions, drained by the owner
 
     @property
-    def in_progress(self) -> bool:
-        """True while the sequence is running (the planner must not command the vehicle)."""
-        return self.state not in (TakeoffState.FLYING, TakeoffState.HANDS_OFF)
+    def state(self) -> TakeoffState:
+        """Where the sequence is."""
+        return self._state
 
-    @property
-    def wants_stream(self) -> bool:
-        """True while PX4 needs zero-velocity setpoints streamed before OFFBOARD."""
-        return self.state is TakeoffState.OFFBOARD
+    @state.setter
+    def state(self, state: TakeoffState) -> None:
+        self._state = state
+        # Plain attributes, read for every vehicle every tick.
+        # in_progress: the sequence is running (the planner must not command the vehicle).
+        self.in_progress = state not in (TakeoffState.FLYING, TakeoffState.HANDS_OFF)
+        # wants_stream: PX4 needs zero-velocity setpoints streamed before OFFBOARD.
+        self.wants_stream = state is TakeoffState.OFFBOARD
 
     def on_ack(self, ack: mc.CommandAck) -> None:
         """Remember an ACK for the next step (once the sequence is over, nothing reads them)."""

@@ -168,17 +168,20 @@ class LinkCore:
         """
         route = self._route
         default = self._default_key()
-        groups: dict[Any, list[int]] = {}
-        for j, sysid in enumerate(target_system.tolist()):
-            key = route.get(sysid, default)
-            if key is not _NO_PEER:
-                groups.setdefault(key, []).append(j)
+        keys = [route.get(sysid, default) for sysid in target_system.tolist()]
+        groups: dict[Any, Any] = {key: [] for key in keys}
+        if len(groups) == 1:  # the usual case: one peer (socket, port) for the whole link
+            groups[keys[0]] = np.arange(len(keys))
+        else:
+            for j, key in enumerate(keys):
+                groups[key].append(j)
+        groups.pop(_NO_PEER, None)
         sent = np.zeros(target_system.shape[0], dtype=bool)
         for key, rows in groups.items():
             peer = self._peers.get(key) or self._peer(key)
             if peer is None:
                 continue
-            r = np.array(rows, dtype=np.int64)
+            r = np.asarray(rows, dtype=np.int64)
             blob = peer.velocity_setpoints(target_system[r], target_component[r], time_boot_ms,
                                            vel_ned_mps[r], yaw_rad[r])
             size = len(blob) // len(rows)  # every frame of a batch has the same length
