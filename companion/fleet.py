@@ -73,9 +73,11 @@ def link_states(cur: NDArray[np.int8], have_data: NDArray[np.bool_], pos_age: Fl
     lost = pos_age >= d.position_lost_s
     stale_pos = pos_age >= d.position_stale_s
     stale_hb = hb_age >= d.heartbeat_timeout_s
-    why = np.select([lost, stale_pos, stale_hb], [_WHY_NO_POSITION, _WHY_POSITION_OLD,
-                                                   _WHY_NO_HEARTBEAT], _WHY_FRESH).astype(np.int8)
-    new = np.select([lost, stale_pos | stale_hb], [_LOST, _STALE], _HEALTHY).astype(np.int8)
+    # Nested np.where rather than np.select: the same choice at a fraction of the cost.
+    new = np.where(lost, _LOST, np.where(stale_pos | stale_hb, _STALE, _HEALTHY)).astype(np.int8)
+    why = np.where(lost, _WHY_NO_POSITION, np.where(
+        stale_pos, _WHY_POSITION_OLD, np.where(stale_hb, _WHY_NO_HEARTBEAT, _WHY_FRESH)),
+    ).astype(np.int8)
     early = ~have_data & ~(lost & (cur != _CONNECTING))
     new[early] = cur[early]
     why[early] = _WHY_KEEP
