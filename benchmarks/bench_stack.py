@@ -5,7 +5,8 @@ latencies can be read directly). Every vehicle takes off (auto_takeoff) and flie
 a grid 40 m apart; once most are flying, ``--seconds`` of ticks are measured:
 tick compute time (p50/p99/max), telemetry-to-setpoint latency (position received ->
 setpoint sent, p50/p99), the daemon's CPU per vehicle, the CPU time of the tick itself
-(without the time the process waited for a core) and the stub's CPU.
+(without the time the process waited for a core), the stub's CPU, and at the end the time
+of one full garbage collection with the daemon's long-lived objects frozen and without.
 
     .venv/bin/python benchmarks/bench_stack.py --vehicles 10 100 1000 --seconds 10
 
@@ -18,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import gc
 import math
 import os
 import signal
@@ -100,6 +102,7 @@ async def measure(cfg_path: Path, seconds: float, stub_pid: int) -> dict[str, fl
     tick = np.array(d.tick_s) * 1e3
     tick_cpu = np.array(d.tick_cpu_s) * 1e3
     lat = np.array(d.latency_s) * 1e3
+    gc_frozen_ms, gc_all_ms = full_collections()
     d._stop.set()
     await run
     return {
@@ -111,7 +114,25 @@ async def measure(cfg_path: Path, seconds: float, stub_pid: int) -> dict[str, fl
         "lat_p50_ms": float(np.percentile(lat, 50)), "lat_p99_ms": float(np.percentile(lat, 99)),
         "setpoints_per_s": sent / wall, "cpu_pct": 100.0 * cpu / wall,
         "cpu_us_per_vehicle_s": 1e6 * cpu / wall / n, "stub_cpu_pct": 100.0 * stub_cpu / wall,
+        "gc_frozen_ms": gc_frozen_ms, "gc_all_ms": gc_all_ms,
     }
+
+
+def full_collections() -> tuple[float, float]:
+    """Time of one full cyclic-GC collection (ms) as the daemon runs, and with nothing frozen.
+
+    The daemon freezes its long-lived objects (Daemon._freeze_heap); the second figure is what
+    a full collection would cost inside a tick without that.
+    """
+    t = time.perf_counter()
+    gc.collect()
+    frozen = (time.perf_counter() - t) * 1e3
+    gc.unfreeze()
+    t = time.perf_counter()
+    gc.collect()
+    unfrozen = (time.perf_counter() - t) * 1e3
+    gc.freeze()
+    return frozen, unfrozen
 
 
 def bench(n: int, seconds: float) -> dict[str, float]:
@@ -139,14 +160,16 @@ def main() -> int:
     args = ap.parse_args()
     os.environ.pop("NOTIFY_SOCKET", None)
     print(f"{'N':>5} {'tick Hz':>7} {'tick p50':>8} {'p99':>7} {'max':>7} {'lat p50':>8} "
-          f"{'p99':>7} {'sp/s':>7} {'CPU %':>6} {'CPU us/veh/s':>12} overruns stub CPU %  tick CPU p50 / p99")
+          f"{'p99':>7} {'sp/s':>7} {'CPU %':>6} {'CPU us/veh/s':>12} overruns stub CPU %  tick CPU p50 / p99"
+          "  full GC frozen / all")
     for n in args.vehicles:
         r = bench(n, args.seconds)
         print(f"{r['vehicles']:>5.0f} {r['tick_hz']:>7.2f} {r['tick_p50_ms']:>6.2f}ms "
               f"{r['tick_p99_ms']:>5.2f}ms {r['tick_max_ms']:>5.1f}ms {r['lat_p50_ms']:>6.1f}ms "
               f"{r['lat_p99_ms']:>5.1f}ms {r['setpoints_per_s']:>7.0f} {r['cpu_pct']:>6.1f} "
               f"{r['cpu_us_per_vehicle_s']:>12.0f} {r['overruns']:>8.0f} {r['stub_cpu_pct']:>10.1f}  "
-              f"{r['tick_cpu_p50_ms']:.2f}ms / {r['tick_cpu_p99_ms']:.2f}ms",
+              f"{r['tick_cpu_p50_ms']:.2f}ms / {r['tick_cpu_p99_ms']:.2f}ms  "
+              f"{r['gc_frozen_ms']:.1f}ms / {r['gc_all_ms']:.1f}ms",
               flush=True)
     return 0
 

@@ -81,6 +81,12 @@ assert _SETPOINT_RECORD.itemsize == SETPOINT_FRAME_BYTES
 # Fewer setpoints than this for one peer are packed one by one (numpy's per-call cost).
 BATCH_MIN_FRAMES = 8
 
+# --- GLOBAL_POSITION_INT (#33), decoded here (the hot incoming message) ------------------------
+_GPI_MSG = mavlink.MAVLink_global_position_int_message
+GPI_PAYLOAD = struct.Struct(_GPI_MSG.native_format.decode())  # wire order = field order
+GPI_CRC_EXTRA: int = _GPI_MSG.crc_extra
+assert list(_GPI_MSG.orders) == list(range(len(_GPI_MSG.fieldnames)))
+
 # --- Commands -------------------------------------------------------------------------------
 MAV_CMD_NAV_RETURN_TO_LAUNCH = 20
 MAV_CMD_NAV_LAND = 21
@@ -234,27 +240,38 @@ def _finite(*values: float) -> bool:
     return all(math.isfinite(v) for v in values)
 
 
+def position_event(sysid: int, compid: int, time_boot_ms: int, lat_e7: int, lon_e7: int,
+                   alt_mm: int, rel_alt_mm: int, vx_cms: int, vy_cms: int, vz_cms: int,
+                   hdg_cdeg: int) -> GlobalPosition:
+    """GLOBAL_POSITION_INT's wire fields (integer units) as a GlobalPosition in SI units.
+
+    Raises RejectedError for a position before the first fix or a value out of range.
+    """
+    if lat_e7 == 0 and lon_e7 == 0:
+        raise RejectedError("position_no_fix")  # ArduPilot sends 0, 0 before the first fix
+    lat = lat_e7 * 1e-7
+    lon = lon_e7 * 1e-7
+    alt = alt_mm * 1e-3
+    rel = rel_alt_mm * 1e-3
+    if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0):
+        raise RejectedError("position_latlon_range")
+    if abs(alt) > MAX_ABS_ALT_M or abs(rel) > MAX_ABS_ALT_M:
+        raise RejectedError("position_alt_range")
+    vel = (vx_cms * 0.01, vy_cms * 0.01, vz_cms * 0.01)  # cm/s NED -> m/s NED
+    if max(abs(vx_cms), abs(vy_cms), abs(vz_cms)) * 0.01 > MAX_ABS_SPEED_MPS:
+        raise RejectedError("position_speed_range")
+    hdg = None if hdg_cdeg == 65535 or hdg_cdeg > 36000 else math.radians(hdg_cdeg * 0.01)
+    return GlobalPosition(sysid, compid, time_boot_ms, lat, lon, alt, rel, vel, hdg)
+
+
 def convert(msg: Any) -> Event | None:
     """Turn a decoded pymavlink message into an event; raise RejectedError for hostile values."""
     mid = msg.get_msgId()
     sysid = msg.get_srcSystem()
     compid = msg.get_srcComponent()
     if mid == MSG_GLOBAL_POSITION_INT:
-        lat = msg.lat * 1e-7
-        lon = msg.lon * 1e-7
-        alt = msg.alt * 1e-3
-        rel = msg.relative_alt * 1e-3
-        if msg.lat == 0 and msg.lon == 0:
-            raise RejectedError("position_no_fix")  # ArduPilot sends 0, 0 before the first fix
-        if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0):
-            raise RejectedError("position_latlon_range")
-        if abs(alt) > MAX_ABS_ALT_M or abs(rel) > MAX_ABS_ALT_M:
-            raise RejectedError("position_alt_range")
-        vel = (msg.vx * 0.01, msg.vy * 0.01, msg.vz * 0.01)  # cm/s NED -> m/s NED
-        if max(abs(v) for v in vel) > MAX_ABS_SPEED_MPS:
-            raise RejectedError("position_speed_range")
-        hdg = None if msg.hdg == 65535 or msg.hdg > 36000 else math.radians(msg.hdg * 0.01)
-        return GlobalPosition(sysid, compid, msg.time_boot_ms, lat, lon, alt, rel, vel, hdg)
+        return position_event(sysid, compid, msg.time_boot_ms, msg.lat, msg.lon, msg.alt,
+                              msg.relative_alt, msg.vx, msg.vy, msg.vz, msg.hdg)
     if mid == MSG_HEARTBEAT:
         armed = bool(msg.base_mode & MAV_MODE_FLAG_SAFETY_ARMED)
         return Heartbeat(
@@ -396,6 +413,25 @@ class FrameSplitter:
         """A wanted frame failed its CRC: rescan from its second byte (it may be garbage)."""
         self._pos = frame.offset + 1
 
+def _position_fields(fr: Frame) -> tuple[int, ...] | None:
+    """GLOBAL_POSITION_INT's fields from a whole frame (v1 or v2), or None on a bad CRC.
+
+    As pymavlink's decode: the CRC covers header and payload plus the CRC extra; a payload
+    cut short by MAVLink 2's trailing-zero truncation is zero-padded, a longer one is cut.
+    """
+    d = fr.data
+    head = HEADER_LEN_V2 if d[0] == STX_V2 else HEADER_LEN_V1
+    end = len(d) - CRC_LEN - (SIGNATURE_LEN if fr.signed else 0)
+    if crc_x25(d[1:end] + _GPI_EXTRA_BYTE) != d[end] | (d[end + 1] << 8):
+        return None
+    payload = d[head:end]
+    if len(payload) < GPI_PAYLOAD.size:
+        payload += bytes(GPI_PAYLOAD.size - len(payload))
+    return GPI_PAYLOAD.unpack_from(payload)
+
+
+_GPI_EXTRA_BYTE = bytes((GPI_CRC_EXTRA,))
+
 # --- Signing ----------------------------------------------------------------------------------
 
 SIGNING_EPOCH_UNIX_S = 1420070400  # 2015-01-01 00:00:00 UTC
@@ -512,6 +548,21 @@ class MavlinkPeer:
         key = self.signing.key if self.signing is not None else None
         required = self.signing is not None and self.signing.required
         while (fr := sp.next_frame()) is not None:
+            if key is None and fr.msgid == MSG_GLOBAL_POSITION_INT:
+                # Ten a second per vehicle: decoded here, as pymavlink would, in a third of
+                # the time (no message object); on a signing link pymavlink checks it.
+                fields = _position_fields(fr)
+                if fields is None:
+                    c.bad_crc += 1
+                    sp.reject(fr)
+                    continue
+                try:
+                    events.append(position_event(fr.sysid, fr.compid, *fields))
+                except RejectedError as r:
+                    c.rejected[r.reason] += 1
+                    continue
+                c.decoded += 1
+                continue
             if key is not None and fr.data[0] == STX_V2:
                 why = _signing_refusal(fr, key, required)
                 if why:

@@ -1,0 +1,24 @@
+"""Integration tier: the whole-stack benchmark runs end to end (a real stub process) and reports."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_bench_stack_flies_a_small_fleet_and_prints_its_figures() -> None:
+    r = subprocess.run([sys.executable, "benchmarks/bench_stack.py", "--vehicles", "4",
+                        "--seconds", "2"], check=False, cwd=ROOT, capture_output=True, text=True,
+                       timeout=150)
+    assert r.returncode == 0, r.stderr[-2000:]
+    header, row = r.stdout.strip().splitlines()[-2:]
+    assert header.split()[:3] == ["N", "tick", "Hz"]
+    cells = row.split()
+    assert cells[0] == "4"
+    assert 9.0 <= float(cells[1]) <= 10.5  # ticks per second at the 10 Hz default
+    # Every flying vehicle got a setpoint each tick: about 4 x 10 a second.
+    assert 30 <= float(cells[7]) <= 42
+    assert float(cells[2].removesuffix("ms")) > 0.0
