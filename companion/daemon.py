@@ -704,10 +704,11 @@ class Daemon(DaemonCore):
         """Exempt long-lived state from the cyclic GC each time more vehicles have been heard.
 
         Parsers, routes and planner memory appear when a vehicle is first heard and live as
-        long as the daemon; a full collection walking them at 1000 vehicles takes 10-20 ms,
-        a tick's whole budget, while what a tick allocates is freed by reference counting.
+        long as the daemon; a full collection walking them at 1000 vehicles costs a tick's
+        whole budget (benchmarks/bench_stack.py prints it), while what a tick allocates is
+        freed by reference counting.
         """
-        heard = sum(1 for v in self.fleet.vehicles.values() if v.pos is not None)
+        heard = self.fleet.heard()
         if heard > self._frozen_heard:
             self._frozen_heard = heard
             gc.freeze()

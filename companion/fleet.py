@@ -400,6 +400,10 @@ class Fleet:
                 out.append(Outgoing(v.vid, v.sysid, v.compid, Command(cmd)))
         return out
 
+    def heard(self) -> int:
+        """How many vehicles have sent a position."""
+        return int(np.count_nonzero(self._has_pos))
+
     def takeoff_flags(self, name: str) -> NDArray[np.bool_]:
         """Per slot, the take-off's boolean attribute ``name`` (False without auto-takeoff)."""
         return np.array([v.takeoff is not None and getattr(v.takeoff, name) for v in self.by_slot],
