@@ -330,15 +330,23 @@ class _Candidates:
     reach_o: float  # vehicle-obstacle pairs within this centre distance are in (i, k)
     i: IntArray
     k: IntArray
+    obstacles: bool  # there were obstacles to search (else vehicle motion alone decides)
 
     def serves(self, ids: IntArray, p: FloatArray, reach_u: float, reach_o: float) -> bool:
         """True if every pair now within reach_u / reach_o is among the candidates."""
         if self.ids.shape != ids.shape or not np.array_equal(self.ids, ids):
             return False
-        step = _norm(p - self.anchor)
-        moved = float(step.max()) if step.size else 0.0
-        # Two vehicles each moved at most `moved`: their distance shrank by at most twice it.
-        return reach_u + 2.0 * moved <= self.reach_u and reach_o + moved <= self.reach_o
+        if not ids.size:
+            return True
+        step = p - self.anchor
+        moved = float(_norm(step).max())
+        # A pair's distance changed by at most |step_a - step_b| <= |step_a - c| + |step_b - c|
+        # for any c: with c the middle of the steps, a fleet that moves together (a formation
+        # in transit) keeps its UAV pairs however far it flies. Obstacles stay where they are.
+        c = 0.5 * (step.max(axis=0) + step.min(axis=0))
+        spread = float(_norm(step - c).max())
+        return reach_u + 2.0 * spread <= self.reach_u and (
+            not self.obstacles or reach_o + moved <= self.reach_o)
 
 
 @dataclass(frozen=True)
@@ -555,7 +563,7 @@ class Planner:
                                                   output_type="ndarray")
                 i, k = sdm["i"].astype(np.int64), sdm["j"].astype(np.int64)
         c = _Candidates(ids.copy(), p.copy(), reach_u + NEIGHBOUR_SKIN_M, a, b,
-                        reach_o + NEIGHBOUR_SKIN_M, i, k)
+                        reach_o + NEIGHBOUR_SKIN_M, i, k, self._tree_o is not None)
         self._cand = c
         return c
 

@@ -440,3 +440,28 @@ def test_reused_neighbour_search_gives_the_setpoints_of_a_fresh_one() -> None:
             assert np.array_equal(getattr(a, name), getattr(b, name)), name
         f = dataclasses.replace(f, pos=f.pos + a.v_cmd * 0.1, vel=a.v_cmd)
     assert 1 < searches < 30  # the lists were reused, and renewed as the fleet moved
+
+
+def test_a_fleet_moving_together_keeps_its_neighbour_lists_and_its_setpoints() -> None:
+    # 100 vehicles in transit at 8 m/s east, each with its own small wander: their pairs
+    # barely change, so after the first search the lists serve for the whole minute (no
+    # obstacles: absolute motion does not matter); outputs still match a fresh search.
+    rng = np.random.default_rng(5)
+    n = 100
+    pos = np.concatenate([rng.uniform(0.0, 600.0, (n, 2)), np.full((n, 1), 20.0)], axis=1)
+    vel = np.concatenate([np.full((n, 1), 8.0), np.zeros((n, 2))], axis=1)
+    vel[:, :2] += rng.normal(0.0, 0.05, (n, 2))
+    f = FleetInput(ids=np.arange(1, n + 1, dtype=np.int64), pos=pos, vel=vel,
+                   goals=pos + np.array([5000.0, 0.0, 0.0]), travelled_m=rng.uniform(0.0, 500.0, n))
+    reuse, fresh = Planner(CFG), Planner(CFG)
+    searches = 0
+    for _ in range(600):  # one minute at 10 Hz: 480 m flown, far beyond the 10 m skin
+        before = reuse._cand
+        a = reuse.step(f, 0.1)
+        searches += reuse._cand is not before
+        fresh._cand = None
+        b = fresh.step(f, 0.1)
+        assert np.allclose(a.v_cmd, b.v_cmd, rtol=0.0, atol=1e-9)
+        assert np.array_equal(a.yielding, b.yielding)
+        f = dataclasses.replace(f, pos=f.pos + f.vel * 0.1)  # the fleet flies its own velocities
+    assert searches <= 3
