@@ -362,7 +362,7 @@ class DaemonCore:
         ctrl = snap.controllable
         stream = np.zeros_like(ctrl)  # PX4 wants a setpoint stream before it takes OFFBOARD
         if self.cfg.daemon.auto_takeoff:
-            stream = ~ctrl & snap.healthy & self.fleet.takeoff_flags("wants_stream")[snap.slots]
+            stream = ~ctrl & snap.healthy & self.fleet.takeoff_stream[snap.slots]
         v_ned = enu_to_ned(out.v_cmd)
         stop = held | stream
         if self.cfg.daemon.on_arrival != "hold":

@@ -13,6 +13,7 @@ import logging
 import math
 import os
 from collections import Counter
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -179,11 +180,6 @@ class Vehicle:
             return False
         return self.hb.accepts_setpoints
 
-    def settled(self) -> bool:
-        """True if ``poll`` has nothing to do: interval acknowledged, take-off done and noted."""
-        t = self.takeoff
-        return self.interval_acked and (t is None or not (t.in_progress or t.notes))
-
     def poll(self, now: float, tick_rate_hz: float) -> list[Command]:
         """Commands this vehicle needs now (message interval, take-off steps)."""
         out: list[Command] = []
@@ -250,6 +246,9 @@ class Fleet:
         self._state = np.full(n, _CONNECTING, dtype=np.int8)
         self.depart_after_s = np.zeros(n)
         self._vid = np.array(cfg.vehicle_ids(), dtype=np.int64)
+        # Per slot, kept by each AutoTakeoff's state changes: still taking off / PX4 stream.
+        self.takeoff_busy = np.zeros(n, dtype=bool)
+        self.takeoff_stream = np.zeros(n, dtype=bool)
         self.travelled = np.zeros(n)
         self.goals = np.zeros((n, 3))
         self.unknown_systems: set[tuple[str, int]] = set()  # (link, sysid) already noted
@@ -258,7 +257,8 @@ class Fleet:
         for i, (vc, vid) in enumerate(zip(cfg.vehicles, cfg.vehicle_ids(), strict=True)):
             v = Vehicle(vc, i, vid, link_key(vc.link))
             if self.d.auto_takeoff:
-                v.takeoff = AutoTakeoff(vc.system_id, self.d.takeoff_alt_m)
+                v.takeoff = AutoTakeoff(vc.system_id, self.d.takeoff_alt_m,
+                                        on_state=self._takeoff_watcher(i))
             self.vehicles[vid] = v
             self.by_slot.append(v)
             self.by_link[(v.link, vc.system_id)] = v
@@ -388,8 +388,11 @@ class Fleet:
         rate = self.cfg.planner.tick_rate_hz
         hold = self.d.on_arrival == "hold"
         for v in self.vehicles.values():
-            # Most vehicles, most ticks: nothing to ask for and nothing to step.
-            if v.settled() and (hold or not v.arrived or v.arrival_acked):
+            # Most vehicles, most ticks: interval acknowledged, take-off over and its notes
+            # drained, no arrival action pending: nothing to ask for and nothing to step.
+            t = v.takeoff
+            if v.interval_acked and (t is None or not (t.in_progress or t.notes)) \
+                    and (hold or not v.arrived or v.arrival_acked):
                 continue
             out += [Outgoing(v.vid, v.sysid, v.compid, c) for c in v.poll(now, rate)]
             if v.arrived and not v.arrival_acked and now >= v.arrival_next_s \
@@ -400,14 +403,15 @@ class Fleet:
                 out.append(Outgoing(v.vid, v.sysid, v.compid, Command(cmd)))
         return out
 
+    def _takeoff_watcher(self, slot: int) -> Callable[[AutoTakeoff], None]:
+        def seen(t: AutoTakeoff) -> None:
+            self.takeoff_busy[slot] = t.in_progress
+            self.takeoff_stream[slot] = t.wants_stream
+        return seen
+
     def heard(self) -> int:
         """How many vehicles have sent a position."""
         return int(np.count_nonzero(self._has_pos))
-
-    def takeoff_flags(self, name: str) -> NDArray[np.bool_]:
-        """Per slot, the take-off's boolean attribute ``name`` (False without auto-takeoff)."""
-        return np.array([v.takeoff is not None and getattr(v.takeoff, name) for v in self.by_slot],
-                        dtype=bool)
 
     def drain_notes(self) -> list[Note]:
         """Every note since the last call (fleet's and vehicles'), oldest first."""
@@ -421,7 +425,8 @@ class Fleet:
     def snapshot(self, now: float) -> Snapshot:
         """Planner arrays (ENU) for every vehicle with a position, at ``now``."""
         slots = np.flatnonzero(self._has_pos)
-        vs = [self.by_slot[s] for s in slots.tolist()]
+        vs = list(self.by_slot) if slots.shape[0] == len(self.by_slot) \
+            else [self.by_slot[s] for s in slots.tolist()]
         ids = self._vid[slots]
         if self.frame is None or not vs:
             z = np.zeros((0, 3))
@@ -435,7 +440,7 @@ class Fleet:
         healthy = self._state[slots] == _HEALTHY
         ctrl = healthy & self._accepts[slots]
         if self.d.auto_takeoff:  # Vehicle.controllable: not while its take-off runs
-            ctrl &= ~self.takeoff_flags("in_progress")[slots]
+            ctrl &= ~self.takeoff_busy[slots]
         extra = np.where(healthy, 0.0, self.d.stale_radius_growth_mps
                          * np.minimum(age, STALE_GROWTH_STOP_S))
         if not healthy.all():

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import enum
 import logging
+from collections.abc import Callable
 from dataclasses import dataclass
 
 from companion import mavlink as mc
@@ -46,8 +47,10 @@ class Command:
 class AutoTakeoff:
     """One vehicle's take-off sequence; ``step`` returns the commands due now."""
 
-    def __init__(self, sysid: int, takeoff_alt_m: float) -> None:
+    def __init__(self, sysid: int, takeoff_alt_m: float,
+                 on_state: Callable[[AutoTakeoff], None] | None = None) -> None:
         self.sysid = sysid
+        self._on_state = on_state  # told after every state change (the owner's per-tick arrays)
         self.alt_m = takeoff_alt_m
         self.state = TakeoffState.WAIT
         self._next_s = 0.0
@@ -71,6 +74,8 @@ class AutoTakeoff:
         self.in_progress = state not in (TakeoffState.FLYING, TakeoffState.HANDS_OFF)
         # wants_stream: PX4 needs zero-velocity setpoints streamed before OFFBOARD.
         self.wants_stream = state is TakeoffState.OFFBOARD
+        if self._on_state is not None:
+            self._on_state(self)
 
     def on_ack(self, ack: mc.CommandAck) -> None:
         """Remember an ACK for the next step (once the sequence is over, nothing reads them)."""
