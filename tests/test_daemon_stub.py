@@ -15,6 +15,7 @@ import pytest
 
 from companion.demo import free_udp_ports
 from sitl_stub.truth import read_truth_log
+from tests.configs import PLANNER, STUB, header, udpout, vehicle
 
 pytestmark = pytest.mark.integration
 
@@ -27,39 +28,12 @@ def fig5_short(ports: list[int], tmp: Path) -> str:
     UAV 3 waits on its start more than r_u + s (115 m) from UAV 2's line, as in the paper,
     so UAV 2 never has to avoid a vehicle that is still holding.
     """
-    return f"""
-[origin]
-lat_deg = -35.363261
-lon_deg = 149.165230
-alt_m = 584.0
-
-[planner]
-attraction_gain_per_s = 0.5
-goal_radius_m = 20.0
-
-[stub]
-position_estimate_s = 1.0
-takeoff_ready_s = 2.0
-
-[daemon]
-auto_takeoff = true
-takeoff_alt_m = 10.0
-exit_when_arrived = true
-flight_log = "{tmp / 'flight.jsonl'}"
-
-[[vehicle]]
-system_id = 2
-link = "udpout:127.0.0.1:{ports[0]}"
-start = {{ east_m = -110.0, north_m = 0.0, up_m = 0.0 }}
-goal = {{ east_m = 110.0, north_m = 0.0, up_m = 10.0 }}
-
-[[vehicle]]
-system_id = 3
-link = "udpout:127.0.0.1:{ports[1]}"
-depart_after_s = 3.0
-start = {{ east_m = 0.0, north_m = -125.0, up_m = 0.0 }}
-goal = {{ east_m = 0.0, north_m = 110.0, up_m = 10.0 }}
-"""
+    return (header(planner=PLANNER, stub=STUB,
+                   daemon={"auto_takeoff": True, "takeoff_alt_m": 10.0, "exit_when_arrived": True,
+                           "flight_log": tmp / "flight.jsonl"})
+            + vehicle(2, udpout(ports[0]), start=(-110.0, 0.0, 0.0), goal=(110.0, 0.0, 10.0))
+            + vehicle(3, udpout(ports[1]), keys={"depart_after_s": 3.0},
+                      start=(0.0, -125.0, 0.0), goal=(0.0, 110.0, 10.0)))
 
 
 async def test_fig5_short_single_yield_no_danger(tmp_path: Path) -> None:

@@ -23,16 +23,15 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from companion.config import GeoPoint
 from companion.daemon import STOP_BRAKE_REPEATS
 from companion.flightlog import read_flight_log
+from tests.configs import STUB, header, udpout, vehicle
 from tests.stub_process import free_udp_ports
 from tests.udp_relay import UdpRelay
 
 pytestmark = pytest.mark.integration
 
 BIN = Path(sys.executable).parent
-ORIGIN = GeoPoint(-35.363261, 149.165230, 584.0)
 # ENU start -> goal: 1 due north, 2 due east, further apart than the warning ring (115 m) so
 # neither deviates and the direction of each setpoint is known.
 STARTS = {1: (0.0, 0.0), 2: (200.0, 0.0)}
@@ -47,33 +46,11 @@ PX4_LOSS_S = 1.0  # COM_OF_LOSS_T: a longer gap triggers PX4's offboard-loss fai
 
 
 def config(port: int, mask: str, tmp: Path) -> str:
-    text = f"""
-[origin]
-lat_deg = {ORIGIN.lat_deg}
-lon_deg = {ORIGIN.lon_deg}
-alt_m = {ORIGIN.alt_m}
-
-[stub]
-position_estimate_s = 1.0
-takeoff_ready_s = 2.0
-
-[daemon]
-auto_takeoff = true
-takeoff_alt_m = 10.0
-exit_when_arrived = true
-setpoint_mask = "{mask}"
-flight_log = "{tmp / 'flight.jsonl'}"
-"""
-    for sysid, (e, n) in GOALS.items():
-        # Both on one link: each vehicle hears the other's setpoints and must be told apart.
-        text += f"""
-[[vehicle]]
-system_id = {sysid}
-link = "udpout:127.0.0.1:{port}"
-start = {{ east_m = {STARTS[sysid][0]}, north_m = {STARTS[sysid][1]}, up_m = 0.0 }}
-goal = {{ east_m = {e}, north_m = {n}, up_m = 10.0 }}
-"""
-    return text
+    text = header(stub=STUB, daemon={"auto_takeoff": True, "takeoff_alt_m": 10.0, "exit_when_arrived": True,
+                                     "setpoint_mask": mask, "flight_log": tmp / "flight.jsonl"})
+    # Both on one link: each vehicle hears the other's setpoints and must be told apart.
+    return text + "".join(vehicle(sysid, udpout(port), start=(*STARTS[sysid], 0.0), goal=(e, n, 10.0))
+                          for sysid, (e, n) in GOALS.items())
 
 
 async def fly(mask: str, tmp: Path) -> tuple[list[tuple[float, Any]], list[bytes]]:

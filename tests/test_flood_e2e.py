@@ -32,11 +32,12 @@ import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from sitl_stub.truth import read_truth_log
+from tests.configs import ORIGIN, STUB, header, udpin, vehicle
 from tests.stub_process import StubProcess, free_udp_ports
 
 pytestmark = pytest.mark.integration
 
-LAT, LON, ALT = -35.363261, 149.165230, 584.0
+LAT, LON, ALT = ORIGIN.lat_deg, ORIGIN.lon_deg, ORIGIN.alt_m
 M_PER_DEG_LAT = 111_320.0
 STARTS = {1: (0.0, 0.0), 2: (200.0, 0.0)}  # further apart than the warning ring (115 m)
 GOAL_N = 250.0
@@ -50,30 +51,10 @@ TICKS_KEPT = 0.9  # share of the loop's 10 Hz ticks that must have run (a starve
 
 
 def config(port: int, tmp: Path) -> str:
-    text = f"""
-[origin]
-lat_deg = {LAT}
-lon_deg = {LON}
-alt_m = {ALT}
-
-[stub]
-position_estimate_s = 1.0
-takeoff_ready_s = 2.0
-
-[daemon]
-auto_takeoff = true
-takeoff_alt_m = 10.0
-flight_log = "{tmp / 'flight.jsonl'}"
-"""
-    for sysid, (e, n) in STARTS.items():
-        text += f"""
-[[vehicle]]
-system_id = {sysid}
-link = "udpin:127.0.0.1:{port}"
-start = {{ east_m = {e}, north_m = {n}, up_m = 0.0 }}
-goal = {{ east_m = {e}, north_m = {GOAL_N}, up_m = 10.0 }}
-"""
-    return text
+    text = header(stub=STUB, daemon={"auto_takeoff": True, "takeoff_alt_m": 10.0,
+                                     "flight_log": tmp / "flight.jsonl"})
+    return text + "".join(vehicle(sysid, udpin(port), start=(e, n, 0.0), goal=(e, GOAL_N, 10.0))
+                          for sysid, (e, n) in STARTS.items())
 
 
 def flood(port: int, seconds: float, sent: dict[str, int]) -> None:

@@ -37,6 +37,7 @@ import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from sitl_stub.truth import read_truth_log
+from tests.configs import STUB, header, udpout, vehicle
 from tests.stub_process import StubProcess, free_udp_ports
 from tests.udp_relay import UdpRelay
 
@@ -56,30 +57,10 @@ def key_file(path: Path) -> Path:
 
 
 def config(port: int, key: Path, tmp: Path) -> str:
-    return f"""
-[origin]
-lat_deg = -35.363261
-lon_deg = 149.165230
-alt_m = 584.0
-
-[stub]
-position_estimate_s = 1.0
-takeoff_ready_s = 2.0
-
-[daemon]
-auto_takeoff = true
-takeoff_alt_m = 10.0
-exit_when_arrived = true
-flight_log = "{tmp / 'flight.jsonl'}"
-
-[[vehicle]]
-system_id = 1
-link = "udpout:127.0.0.1:{port}"
-signing_key_file = "{key}"
-signing_required = true
-start = {{ east_m = 0.0, north_m = 0.0, up_m = 0.0 }}
-goal = {{ east_m = 0.0, north_m = {GOAL_N}, up_m = 10.0 }}
-"""
+    return (header(stub=STUB, daemon={"auto_takeoff": True, "takeoff_alt_m": 10.0,
+                                      "exit_when_arrived": True, "flight_log": tmp / "flight.jsonl"})
+            + vehicle(1, udpout(port), keys={"signing_key_file": key, "signing_required": True},
+                      start=(0.0, 0.0, 0.0), goal=(0.0, GOAL_N, 10.0)))
 
 
 STOPPED = re.compile(r"stopped: .*rejected (\d+) bad_crc (\d+) bad_sig (\d+)")

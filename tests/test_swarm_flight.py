@@ -25,6 +25,7 @@ from companion.flightlog import read_flight_log
 from companion.geodesy import EnuFrame
 from companion.swarm.codec import VehicleState, encode_state
 from sitl_stub.truth import TruthTrack, read_truth_log
+from tests.configs import PLANNER, STUB, header, obstacle, udpout, vehicle
 from tests.mosquitto_fixture import Mosquitto, make_pki
 from tests.stub_process import free_udp_ports
 
@@ -33,20 +34,7 @@ pytestmark = [pytest.mark.swarm, pytest.mark.integration]
 DANGER_M = 15.0
 ROOT = Path(__file__).resolve().parents[1]
 
-HEADER = """
-[origin]
-lat_deg = -35.363261
-lon_deg = 149.165230
-alt_m = 584.0
-
-[planner]
-attraction_gain_per_s = 0.5
-goal_radius_m = 20.0
-
-[stub]
-position_estimate_s = 1.0
-takeoff_ready_s = 2.0
-"""
+HEADER = header(planner=PLANNER, stub=STUB)
 
 # sysid: (start ENU, goal ENU, depart_after_s). As tests/test_daemon_stub.py's short Fig. 5:
 # UAV 3 departs later, has flown less at the crossing and yields; it starts outside UAV 2's
@@ -66,22 +54,12 @@ FIG6_OBSTACLES = [((88.0, 32.0), 18.0), ((120.0, 132.0), 15.0), ((180.0, 68.0), 
 
 def vehicle_block(sysid: int, port: int, v: tuple[Any, Any, float]) -> str:
     (se, sn), (ge, gn), depart = v
-    return f"""
-[[vehicle]]
-system_id = {sysid}
-link = "udpout:127.0.0.1:{port}"
-depart_after_s = {depart}
-start = {{ east_m = {se}, north_m = {sn}, up_m = 0.0 }}
-goal = {{ east_m = {ge}, north_m = {gn}, up_m = 10.0 }}
-"""
+    return vehicle(sysid, udpout(port), keys={"depart_after_s": depart},
+                   start=(se, sn, 0.0), goal=(ge, gn, 10.0))
 
 
 def obstacle_blocks(obs: list[tuple[tuple[float, float], float]]) -> str:
-    return "".join(f"""
-[[obstacle]]
-center = {{ east_m = {c[0]}, north_m = {c[1]} }}
-danger_radius_m = {r}
-""" for c, r in obs)
+    return "".join(obstacle(c, r) for c, r in obs)
 
 
 class Flight:
@@ -101,12 +79,9 @@ class Flight:
         (tmp / "stub.toml").write_text(HEADER + obs + "".join(blocks.values()))
         for i in vehicles:
             b = broker
-            (tmp / f"d{i}.toml").write_text(HEADER + obs + f"""
-[daemon]
-auto_takeoff = true
-takeoff_alt_m = 10.0
-flight_log = "{self.log(i)}"
-
+            head = header(planner=PLANNER, stub=STUB, daemon={
+                "auto_takeoff": True, "takeoff_alt_m": 10.0, "flight_log": self.log(i)})
+            (tmp / f"d{i}.toml").write_text(head + obs + f"""
 [swarm]
 enabled = true
 broker_host = "127.0.0.1"
