@@ -4,50 +4,32 @@ from __future__ import annotations
 
 import asyncio
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from companion.config import GeoPoint, parse_config
+from companion.config import parse_config
 from companion.daemon import Daemon
 from companion.flightlog import read_flight_log
 from companion.sdnotify import Notifier
+from tests.configs import ORIGIN, PLANNER, TomlValue, header, udpout, vehicle
 from tests.fakecopter import GUIDED, LOITER, FakeCopter, serve
 
 pytestmark = pytest.mark.integration
 
-ORIGIN = GeoPoint(-35.363261, 149.165230, 584.0)
 DETOUR_ARRIVAL_WAIT_S = 45.0  # twice the detour's measured time: room for a loaded machine
 
 
-def config(ports: list[int], goals: list[tuple[float, float]], tmp: Path, extra: str = "") -> str:
-    text = f"""
-[origin]
-lat_deg = {ORIGIN.lat_deg}
-lon_deg = {ORIGIN.lon_deg}
-alt_m = {ORIGIN.alt_m}
-
-[planner]
-attraction_gain_per_s = 0.5
-goal_radius_m = 20.0
-
-[daemon]
-auto_takeoff = true
-takeoff_alt_m = 10.0
-flight_log = "{tmp / 'flight.jsonl'}"
-state_dir = "{tmp / 'state'}"
-{extra}
-"""
-    for k, (port, (e, n)) in enumerate(zip(ports, goals, strict=True)):
-        text += f"""
-[[vehicle]]
-system_id = {k + 1}
-link = "udpout:127.0.0.1:{port}"
-goal = {{ east_m = {e}, north_m = {n}, up_m = 10.0 }}
-"""
-    return text
+def config(ports: list[int], goals: list[tuple[float, float]], tmp: Path,
+           planner: Mapping[str, TomlValue] = PLANNER, daemon: Mapping[str, TomlValue] | None = None) -> str:
+    """Vehicle k+1 on ``ports[k]`` to ``goals[k]``; ``daemon`` adds to or overrides the [daemon] keys."""
+    text = header(planner=planner, daemon={"auto_takeoff": True, "takeoff_alt_m": 10.0,
+                                           "flight_log": tmp / "flight.jsonl", "state_dir": tmp / "state",
+                                           **(daemon or {})})
+    return text + "".join(vehicle(k + 1, udpout(port), goal=(e, n, 10.0))
+                          for k, (port, (e, n)) in enumerate(zip(ports, goals, strict=True)))
 
 
 async def wait_for(cond: Callable[[], bool], timeout: float) -> None:
@@ -106,8 +88,7 @@ async def test_fly_two_copters_then_sigterm_brakes(tmp_path: Path) -> None:
 async def test_loiter_gets_no_setpoints_until_guided(tmp_path: Path) -> None:
     c1 = FakeCopter(1, ORIGIN, (0.0, 0.0, 10.0), mode=LOITER, armed=True)
     p1, port1 = await serve(c1)
-    text = config([port1], [(0.0, 40.0)], tmp_path).replace("auto_takeoff = true",
-                                                            "auto_takeoff = false")
+    text = config([port1], [(0.0, 40.0)], tmp_path, daemon={"auto_takeoff": False})
     d = Daemon(parse_config(text), notifier=Notifier({}))
     tasks = [asyncio.create_task(p1.run())]
     run = asyncio.create_task(d.run())
@@ -131,9 +112,8 @@ async def test_link_cut_others_avoid_last_known_position_and_pickup(tmp_path: Pa
     c2 = FakeCopter(2, ORIGIN, (-80.0, 0.0, 10.0), mode=GUIDED, armed=True)
     (p1, port1), (p2, port2) = await serve(c1), await serve(c2)
     text = config([port1, port2], [(0.0, 120.0), (60.0, 0.0)], tmp_path,
-                  "stale_radius_growth_mps = 3.0").replace(
-        "[planner]", "[planner]\nwarning_band_m = 100.0").replace(
-        "auto_takeoff = true", "auto_takeoff = false")
+                  planner={"warning_band_m": 100.0, **PLANNER},
+                  daemon={"stale_radius_growth_mps": 3.0, "auto_takeoff": False})
     d = Daemon(parse_config(text), notifier=Notifier({}))
     tasks = [asyncio.create_task(p1.run()), asyncio.create_task(p2.run())]
     run = asyncio.create_task(d.run())

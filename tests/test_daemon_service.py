@@ -8,40 +8,24 @@ import os
 import signal
 import socket
 import sys
-from collections.abc import AsyncIterator
+from collections.abc import AsyncIterator, Mapping
 from pathlib import Path
 
 import pytest
 
-from companion.config import GeoPoint
 from companion.flightlog import read_flight_log
+from tests.configs import ORIGIN, PLANNER, TomlValue, header, udpout, vehicle
 from tests.fakecopter import GUIDED, FakeCopter, UdpFakeCopter, serve
 from tests.test_daemon_loop import wait_for
 
 pytestmark = pytest.mark.integration
 
-ORIGIN = GeoPoint(-35.363261, 149.165230, 584.0)
 
-
-def config_text(port: int, goal_north: float, tmp: Path) -> str:
-    return f"""
-[origin]
-lat_deg = {ORIGIN.lat_deg}
-lon_deg = {ORIGIN.lon_deg}
-alt_m = {ORIGIN.alt_m}
-
-[planner]
-attraction_gain_per_s = 0.5
-goal_radius_m = 20.0
-
-[daemon]
-flight_log = "{tmp / 'flight.jsonl'}"
-
-[[vehicle]]
-system_id = 1
-link = "udpout:127.0.0.1:{port}"
-goal = {{ east_m = 0.0, north_m = {goal_north}, up_m = 10.0 }}
-"""
+def config_text(port: int, goal_north: float, tmp: Path,
+                keys: Mapping[str, TomlValue] | None = None) -> str:
+    """Vehicle 1 on ``port`` flying to ``goal_north``, with ``keys`` in its [[vehicle]] block."""
+    return (header(planner=PLANNER, daemon={"flight_log": tmp / "flight.jsonl"})
+            + vehicle(1, udpout(port), keys=keys, goal=(0.0, goal_north, 10.0)))
 
 
 class NotifySocket:
@@ -153,8 +137,8 @@ async def test_loose_key_file_is_refused(tmp_path: Path) -> None:
     key.write_bytes(bytes(32))
     key.chmod(0o644)
     cfg = tmp_path / "c.toml"
-    cfg.write_text(config_text(14550, 10.0, tmp_path).replace(
-        "system_id = 1\n", f'system_id = 1\nsigning_key_file = "{key}"\nsigning_required = true\n'))
+    cfg.write_text(config_text(
+        14550, 10.0, tmp_path, keys={"signing_key_file": key, "signing_required": True}))
     proc = await asyncio.create_subprocess_exec(
         sys.executable, "-m", "companion", "run", "--config", str(cfg),
         stderr=asyncio.subprocess.PIPE)
