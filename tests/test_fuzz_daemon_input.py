@@ -21,33 +21,13 @@ from companion.fleet import Fleet
 from companion.planner import FleetInput, Planner
 from companion.scenario import obstacles_of
 from companion.transport import LinkCore
+from tests.configs import header, obstacle, udpin, vehicle
 
-LAT0, LON0, ALT0 = -35.363261, 149.165230, 584.0
-CFG = f"""
-[origin]
-lat_deg = {LAT0}
-lon_deg = {LON0}
-alt_m = {ALT0}
-
-[[vehicle]]
-system_id = 1
-link = "udpin:127.0.0.1:14550"
-goal = {{ east_m = 100.0, north_m = 0.0, up_m = 20.0 }}
-
-[[vehicle]]
-system_id = 2
-link = "udpin:127.0.0.1:14550"
-goal = {{ east_m = 0.0, north_m = 100.0, up_m = 20.0 }}
-
-[[vehicle]]
-system_id = 3
-link = "udpin:127.0.0.1:14550"
-goal = {{ east_m = -100.0, north_m = 0.0, up_m = 20.0 }}
-
-[[obstacle]]
-center = {{ east_m = 50.0, north_m = 50.0 }}
-danger_radius_m = 10.0
-"""
+CFG = (header()
+       + vehicle(1, udpin(14550), goal=(100.0, 0.0, 20.0))
+       + vehicle(2, udpin(14550), goal=(0.0, 100.0, 20.0))
+       + vehicle(3, udpin(14550), goal=(-100.0, 0.0, 20.0))
+       + obstacle((50.0, 50.0), 10.0))
 PARSED = parse_config(CFG)
 SETTINGS = settings(max_examples=2000, deadline=None,
                     suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])

@@ -2,48 +2,31 @@
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 from companion import mavlink as mc
-from companion.config import Config, parse_config
+from companion.config import Config, GeoPoint, parse_config
 from companion.fleet import Fleet, LinkState
 from companion.takeoff import AutoTakeoff, TakeoffState
+from tests.configs import TomlValue, header, udpin, vehicle
 
 LAT0, LON0, ALT0 = 47.0, 8.0, 400.0
 M_PER_DEG_LAT = 111_195.0  # near 47 deg; only used with loose tolerances
 
-CFG = f"""
-[origin]
-lat_deg = {LAT0}
-lon_deg = {LON0}
-alt_m = {ALT0}
-
-[daemon]
-heartbeat_timeout_s = 3.0
-position_stale_s = 1.0
-position_lost_s = 5.0
-stale_radius_growth_mps = 10.0
-
-[[vehicle]]
-system_id = 1
-link = "udpin:127.0.0.1:14550"
-goal = {{ east_m = 100.0, north_m = 0.0, up_m = 20.0 }}
-
-[[vehicle]]
-system_id = 2
-link = "udpin:127.0.0.1:14550"
-goal = {{ east_m = 0.0, north_m = 100.0, up_m = 20.0 }}
-"""
+DAEMON: Mapping[str, TomlValue] = {"heartbeat_timeout_s": 3.0, "position_stale_s": 1.0,
+                                  "position_lost_s": 5.0, "stale_radius_growth_mps": 10.0}
+VEHICLES = (vehicle(1, udpin(14550), goal=(100.0, 0.0, 20.0))
+            + vehicle(2, udpin(14550), goal=(0.0, 100.0, 20.0)))
 
 
-def cfg(extra: str = "") -> Config:
-    text = CFG
-    if extra:
-        text = text.replace("[daemon]", "[daemon]\n" + extra)
-    return parse_config(text)
+def cfg(daemon: Mapping[str, TomlValue] | None = None) -> Config:
+    """Two vehicles on one link, ``daemon`` keys added to the [daemon] table."""
+    return parse_config(header(origin=GeoPoint(LAT0, LON0, ALT0), daemon={**DAEMON, **(daemon or {})})
+                        + VEHICLES)
 
 
 def hb(sysid: int, custom: int = mc.COPTER_GUIDED, armed: bool = True, ap: int = 3) -> mc.Heartbeat:
@@ -107,10 +90,7 @@ def test_enu_conversion_and_velocity() -> None:
 
 
 def test_first_fix_becomes_origin() -> None:
-    text = CFG.split("[daemon]")[0].replace(
-        f"[origin]\nlat_deg = {LAT0}\nlon_deg = {LON0}\nalt_m = {ALT0}\n", "")
-    text += "[daemon]\n" + CFG.split("[daemon]")[1]
-    f = Fleet(parse_config(text))
+    f = Fleet(parse_config(header(origin=None, daemon=DAEMON) + VEHICLES))
     assert f.frame is None
     f.handle(hb(2), 0.0)
     f.handle(gp(2, north_m=30.0), 0.0)
@@ -186,7 +166,7 @@ def test_pilot_authority(custom: int, armed: bool, ap: int, ok: bool) -> None:
 
 
 def test_not_controllable_while_its_takeoff_runs() -> None:
-    f = Fleet(cfg("auto_takeoff = true"))
+    f = Fleet(cfg({"auto_takeoff": True}))
     f.handle(hb(1), 0.0)  # armed in GUIDED: controllable, but the take-off has not finished
     f.handle(gp(1), 0.0)
     f.update(0.0)
@@ -317,7 +297,7 @@ def test_snapshot_shapes_empty() -> None:
 
 
 def test_a_reboot_in_flight_starts_the_takeoff_over_a_landing_does_not() -> None:
-    f = Fleet(cfg("auto_takeoff = true\ntakeoff_alt_m = 20.0"))
+    f = Fleet(cfg({"auto_takeoff": True, "takeoff_alt_m": 20.0}))
     v = f.vehicles[1]
     assert v.takeoff is not None
     v.takeoff.state = TakeoffState.FLYING  # taken off earlier
@@ -334,7 +314,7 @@ def test_a_reboot_in_flight_starts_the_takeoff_over_a_landing_does_not() -> None
     cmds = [o.command.command for o in f.poll(1.1) if o.sysid == 1]
     assert mc.MAV_CMD_DO_SET_MODE in cmds  # the sequence starts over: GUIDED first
     # A vehicle that simply lands (disarms, same boot) is left on the ground.
-    g = Fleet(cfg("auto_takeoff = true"))
+    g = Fleet(cfg({"auto_takeoff": True}))
     w = g.vehicles[1]
     assert w.takeoff is not None
     w.takeoff.state = TakeoffState.FLYING

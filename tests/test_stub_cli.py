@@ -12,13 +12,16 @@ import numpy as np
 import pytest
 from pymavlink import mavutil
 
+from companion.config import GeoPoint
 from sitl_stub.truth import read_truth_log
+from tests.configs import header, udpout, vehicle
 from tests.stub_process import StubProcess, free_consecutive_udp_ports, free_udp_ports, write
 
 M = mavutil.mavlink
 FAST = ["--position-estimate-s", "1", "--takeoff-ready-s", "2"]
 pytestmark = pytest.mark.integration
 TEXTS: list[str] = []  # STATUSTEXTs seen while waiting for acks
+SITE = GeoPoint(47.0, 8.0, 400.0)
 
 
 def connect(port: int, kind: str = "udpout") -> Any:
@@ -102,33 +105,12 @@ def test_config_file_links_shared_socket_tcp_and_ignored_targets(tmp_path: Path)
     shared, solo_in = free_udp_ports(2)
     listener = mavutil.mavlink_connection(f"udpin:127.0.0.1:{solo_in}", source_system=254)
     tcp_port = free_udp_ports(1)[0]
-    cfg = write(tmp_path / "s.toml", f"""
-[origin]
-lat_deg = 47.0
-lon_deg = 8.0
-alt_m = 400.0
-[[vehicle]]
-system_id = 1
-link = "udpout:127.0.0.1:{shared}"
-goal = {{ east_m = 100.0, north_m = 0.0 }}
-start = {{ east_m = 10.0, north_m = 20.0 }}
-[[vehicle]]
-system_id = 2
-link = "udpout:127.0.0.1:{shared}"
-goal = {{ east_m = 100.0, north_m = 0.0 }}
-start = {{ east_m = -10.0, north_m = 20.0 }}
-[[vehicle]]
-system_id = 3
-link = "udpin:0.0.0.0:{solo_in}"
-goal = {{ east_m = 0.0, north_m = 0.0 }}
-[[vehicle]]
-system_id = 4
-link = "tcp:127.0.0.1:{tcp_port}"
-goal = {{ east_m = 0.0, north_m = 0.0 }}
-[stub]
-position_estimate_s = 0.5
-takeoff_ready_s = 0.5
-""")
+    cfg = write(tmp_path / "s.toml", header(origin=SITE, stub={"position_estimate_s": 0.5,
+                                                                "takeoff_ready_s": 0.5})
+                + vehicle(1, udpout(shared), start=(10.0, 20.0), goal=(100.0, 0.0))
+                + vehicle(2, udpout(shared), start=(-10.0, 20.0), goal=(100.0, 0.0))
+                + vehicle(3, f"udpin:0.0.0.0:{solo_in}", goal=(0.0, 0.0))
+                + vehicle(4, f"tcp:127.0.0.1:{tcp_port}", goal=(0.0, 0.0)))
     with StubProcess(["--config", str(cfg)], n_vehicles=4) as stub:
         assert f"vehicle 3 sending to udp 127.0.0.1:{solo_in}" in stub.ready_lines
         conn = connect(shared)
@@ -210,22 +192,9 @@ def test_sigterm_flushes_truth_and_many_vehicles_stream(tmp_path: Path) -> None:
 
 def test_truth_log_keeps_the_same_system_id_on_two_links_apart(tmp_path: Path) -> None:
     a, b = free_udp_ports(2)
-    cfg = write(tmp_path / "s.toml", f"""
-[origin]
-lat_deg = 47.0
-lon_deg = 8.0
-alt_m = 400.0
-[[vehicle]]
-system_id = 1
-link = "udpout:127.0.0.1:{a}"
-goal = {{ east_m = 100.0, north_m = 0.0 }}
-start = {{ east_m = 10.0, north_m = 0.0 }}
-[[vehicle]]
-system_id = 1
-link = "udpout:127.0.0.1:{b}"
-goal = {{ east_m = 100.0, north_m = 0.0 }}
-start = {{ east_m = -10.0, north_m = 0.0 }}
-""")
+    cfg = write(tmp_path / "s.toml", header(origin=SITE)
+                + vehicle(1, udpout(a), start=(10.0, 0.0), goal=(100.0, 0.0))
+                + vehicle(1, udpout(b), start=(-10.0, 0.0), goal=(100.0, 0.0)))
     truth = tmp_path / "t.jsonl"
     with StubProcess(["--config", str(cfg), "--truth-log", str(truth)], n_vehicles=2) as stub:
         time.sleep(0.5)
