@@ -16,9 +16,10 @@ import numpy as np
 import pytest
 
 from companion.flightlog import read_flight_log
+from tests.configs import ORIGIN
 from tests.fakecopter import GUIDED, FakeCopter, serve
 from tests.test_daemon_loop import wait_for
-from tests.test_daemon_service import ORIGIN, config_text
+from tests.test_daemon_service import config_text
 
 pytestmark = pytest.mark.integration
 SIGKILL_LOSS_S = 1.0
