@@ -1,4 +1,4 @@
-"""Integration tier: the whole-stack benchmark runs end to end (a real stub process) and reports."""
+"""Integration tier: the stack and codec benchmarks run end to end and print their figures."""
 
 from __future__ import annotations
 
@@ -22,3 +22,14 @@ def test_bench_stack_flies_a_small_fleet_and_prints_its_figures() -> None:
     # Every flying vehicle got a setpoint each tick: about 4 x 10 a second.
     assert 30 <= float(cells[7]) <= 42
     assert float(cells[2].removesuffix("ms")) > 0.0
+
+
+def test_bench_codec_prints_a_figure_for_every_codec_path() -> None:
+    r = subprocess.run([sys.executable, "-m", "benchmarks.bench_codec", "--frames", "50",
+                        "--repeat", "1"], check=False, cwd=ROOT, capture_output=True, text=True,
+                       timeout=60)
+    assert r.returncode == 0, r.stderr[-2000:]
+    figures = {line.rsplit(None, 1)[0].strip(): float(line.rsplit(None, 1)[1])
+               for line in r.stdout.splitlines() if line.startswith("  ")}
+    assert len(figures) == 7 and all(us > 0.0 for us in figures.values())
+    assert "ours, batch of 50, signed" in figures
