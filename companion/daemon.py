@@ -331,7 +331,7 @@ class DaemonCore:
             self._send_all(snap, out, held, now)
             self._decisions(snap, out, now)
             if self.swarm is not None:
-                self.swarm.publish_snapshot(snap, held, now)
+                self.swarm.publish_snapshot(snap, held)
         for o in f.poll(now):
             link = self.link_of.get(o.vid)
             if link is not None:

@@ -142,8 +142,8 @@ class SwarmNode:
                 log.warning("sysid %d: state not published: %s", s.sysid, exc)
         return sent
 
-    def publish_snapshot(self, snap: Snapshot, held: BoolArray, now: float) -> int:
-        """Publish the daemon's own vehicles whose position is fresh (now: daemon clock)."""
+    def publish_snapshot(self, snap: Snapshot, held: BoolArray) -> int:
+        """Publish the daemon's own vehicles whose position is fresh (ages from the snapshot)."""
         rows: list[int] = []
         statuses: list[Status] = []
         for j, v in enumerate(snap.vehicles):
@@ -158,7 +158,7 @@ class SwarmNode:
         if not rows:
             return 0
         k = np.array(rows, dtype=np.int64)
-        age = np.array([max(0.0, now - snap.vehicles[j].pos_t) for j in rows])
+        age = np.maximum(snap.age_s[k], 0.0)
         return self.publish([int(i) for i in snap.ids[k]], snap.pos[k], snap.vel[k], snap.goals[k],
                             snap.travelled_m[k], statuses, age)
 
