@@ -503,9 +503,12 @@ def _signing_refusal(fr: Frame, key: bytes, required: bool) -> str:
     """
     if not fr.signed:
         return "unsigned" if required else ""
-    d = fr.data
-    sig = hashlib.sha256(key + d[:-6]).digest()[:6]
-    return "" if sig == d[-6:] else "wrong_key"
+    return "" if signature_valid(fr.data, key) else "wrong_key"
+
+
+def signature_valid(frame: bytes, key: bytes) -> bool:
+    """True if a whole signed MAVLink 2 frame carries the signature ``key`` makes for it."""
+    return hashlib.sha256(key + frame[:-6]).digest()[:6] == frame[-6:]
 
 
 # --- One peer ---------------------------------------------------------------------------------

@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from companion import mavlink as mc
 from companion.config import FaultConfig, StubConfig
 from sitl_stub.faults import DelayLine, GpsFaults, enu_offset_to_degrees, fault_rng
 from sitl_stub.world import World
@@ -229,6 +230,8 @@ class Peer:
     intervals: dict[int, float]
     due: dict[int, float] = field(default_factory=dict)
     next_due: float = 0.0
+    # With a signing key: frames are split and their signatures checked before pymavlink.
+    splitter: mc.FrameSplitter | None = None
 
 
 # Leading params a command turns into ints or intervals (they must be finite).
@@ -453,6 +456,8 @@ class Vehicle:
             mav.signing.timestamp = self._signing_now(self._last_tick_s)
             self._next_link_id += 1
         peer = Peer(key=key, mav=mav, intervals=self._default_intervals())
+        if self.signing_key is not None:
+            peer.splitter = mc.FrameSplitter(mc.KNOWN_IDS)
         peer.next_due = self._last_tick_s
         self.peers[key] = peer
         return peer
@@ -641,6 +646,10 @@ class Vehicle:
             return
         peer = self.peers.get(key) or self.add_peer(key)
         mav = peer.mav
+        if peer.splitter is not None:
+            data = self._verified(peer.splitter, data)
+            if not data:
+                return
         if mav.buf_len() == 0 and data[:1] == b"\xfd":
             data = self._prefilter(data)
             if not data:
@@ -650,6 +659,24 @@ class Vehicle:
             return
         for msg in msgs:
             self._handle(msg, now_s, peer)
+
+    def _verified(self, sp: mc.FrameSplitter, data: bytes) -> bytes:
+        """Whole frames whose signature is ours (or unsigned, for pymavlink to refuse).
+
+        pymavlink records a stream's timestamp before it checks the signature: one forged
+        frame with a far-future timestamp would make it refuse the genuine sender for good.
+        """
+        assert self.signing_key is not None
+        sp.feed(data)
+        keep: list[bytes] = []
+        while (fr := sp.next_frame()) is not None:
+            if fr.signed and not mc.signature_valid(fr.data, self.signing_key):
+                self.counters.bad_signature += 1
+                continue
+            keep.append(fr.data)
+        self.counters.bad_data += sp.counters.garbage_bytes  # bytes between frames
+        sp.counters.garbage_bytes = 0
+        return b"".join(keep)
 
     def _prefilter(self, data: bytes) -> bytes:
         """Keep only whole MAVLink 2 frames we act on that are addressed to us (header peek)."""

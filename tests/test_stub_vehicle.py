@@ -16,7 +16,7 @@ from sitl_stub.vehicle import (
     load_signing_key,
     px4_custom_mode,
 )
-from tests.stub_harness import FAST, Harness, fly_to_hover
+from tests.stub_harness import FAST, Gcs, Harness, fly_to_hover
 
 M = mavlink
 ARM = M.MAV_CMD_COMPONENT_ARM_DISARM
@@ -385,3 +385,20 @@ def test_stub_config_timings_are_honoured() -> None:
     h.run(3.0, every=0.1, action=lambda: g.velocity(3.0, 0.0))
     h.run(1.0 + 2.2)
     assert h.speed() < 0.2
+
+
+def test_a_forged_far_future_frame_does_not_lock_out_the_signed_peer() -> None:
+    key = bytes(range(32))
+    h = Harness(signing_key=key)
+    good = h.peer("good", key_bytes=key)
+    h.run(FAST.position_estimate_s + 0.1)
+    # Same peer, link id, system and component as the genuine sender, a wrong key and a
+    # timestamp near the end of time: pymavlink alone would take the timestamp first and
+    # refuse every genuine frame after it as a replay.
+    forger = Gcs(h, "good", key_bytes=bytes(32))
+    forger.tx.signing.timestamp = 2**48 - 2
+    forger.send(forger.tx.command_long_encode(1, 1, MODE, 0, 1, 5, 0, 0, 0, 0, 0))
+    v = h.vehicles[0]
+    assert v.counters.bad_signature == 1 and v.mode_name == "STABILIZE"
+    assert good.command(MODE, 1, 4) == M.MAV_RESULT_ACCEPTED
+    assert v.mode_name == "GUIDED"
