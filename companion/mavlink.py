@@ -413,24 +413,28 @@ class FrameSplitter:
         """A wanted frame failed its CRC: rescan from its second byte (it may be garbage)."""
         self._pos = frame.offset + 1
 
+def frame_crc_ok(fr: Frame, crc_extra: int) -> bool:
+    """True if a whole frame's checksum (header and payload, plus its CRC extra) is right."""
+    d = fr.data
+    end = len(d) - CRC_LEN - (SIGNATURE_LEN if fr.signed else 0)
+    return crc_x25(d[1:end] + bytes((crc_extra,))) == d[end] | (d[end + 1] << 8)
+
+
 def _position_fields(fr: Frame) -> tuple[int, ...] | None:
     """GLOBAL_POSITION_INT's fields from a whole frame (v1 or v2), or None on a bad CRC.
 
     As pymavlink's decode: the CRC covers header and payload plus the CRC extra; a payload
     cut short by MAVLink 2's trailing-zero truncation is zero-padded, a longer one is cut.
     """
+    if not frame_crc_ok(fr, GPI_CRC_EXTRA):
+        return None
     d = fr.data
     head = HEADER_LEN_V2 if d[0] == STX_V2 else HEADER_LEN_V1
-    end = len(d) - CRC_LEN - (SIGNATURE_LEN if fr.signed else 0)
-    if crc_x25(d[1:end] + _GPI_EXTRA_BYTE) != d[end] | (d[end + 1] << 8):
-        return None
-    payload = d[head:end]
+    payload = d[head:len(d) - CRC_LEN - (SIGNATURE_LEN if fr.signed else 0)]
     if len(payload) < GPI_PAYLOAD.size:
         payload += bytes(GPI_PAYLOAD.size - len(payload))
     return GPI_PAYLOAD.unpack_from(payload)
 
-
-_GPI_EXTRA_BYTE = bytes((GPI_CRC_EXTRA,))
 
 # --- Signing ----------------------------------------------------------------------------------
 

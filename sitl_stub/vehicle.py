@@ -670,6 +670,10 @@ class Vehicle:
         sp.feed(data)
         keep: list[bytes] = []
         while (fr := sp.next_frame()) is not None:
+            if not mc.frame_crc_ok(fr, mavlink.mavlink_map[fr.msgid].crc_extra):
+                self.counters.bad_data += 1
+                sp.reject(fr)  # it may be garbage that looked like a header: rescan
+                continue
             if fr.signed and not mc.signature_valid(fr.data, self.signing_key):
                 self.counters.bad_signature += 1
                 continue
