@@ -39,9 +39,12 @@ JUMP_SLACK_M = 2.0  # GPS noise allowance on top of that
 # Its danger radius grows for this long at stale_radius_growth_mps, then stops growing.
 STALE_GROWTH_STOP_S = 6.0
 # A vehicle we no longer hear keeps flying its last velocity target until the autopilot's
-# own timeout (ArduCopter GUID_TIMEOUT, 3 s; PX4 leaves OFFBOARD after 1 s), then brakes at
-# about this deceleration: its last known position is dead-reckoned the same way.
+# own timeout, then brakes at about this deceleration: its last known position is
+# dead-reckoned the same way. The timeout by the autopilot of its last HEARTBEAT: ArduCopter
+# GUID_TIMEOUT (3 s), PX4 COM_OF_LOSS_T (1 s) and then its failsafe (position hold by
+# default; mavlink-facts.md).
 DEAD_RECKON_HOLD_S = 3.0
+PX4_DEAD_RECKON_HOLD_S = 1.0
 DEAD_RECKON_DECEL_MPS2 = 2.5
 # A position stamped earlier (time_boot_ms) than the one in use is late (reordered, delayed
 # duplicate, replay) and is dropped; a larger step back is a reboot and is taken.
@@ -202,19 +205,20 @@ class Vehicle:
         return out
 
 
-def dead_reckon(pos: FloatArray, vel: FloatArray, age: FloatArray) -> tuple[FloatArray, FloatArray]:
-    """Where vehicles silent for ``age`` s are now: last velocity held, then braking to rest."""
-    hold = np.minimum(age, DEAD_RECKON_HOLD_S)
+def dead_reckon(pos: FloatArray, vel: FloatArray, age: FloatArray,
+                hold_s: FloatArray | float = DEAD_RECKON_HOLD_S) -> tuple[FloatArray, FloatArray]:
+    """Where vehicles silent for ``age`` s are now: last velocity held ``hold_s``, then braking."""
+    hold = np.minimum(age, hold_s)
     speed = np.hypot(vel[:, 0], vel[:, 1])
     t_stop = speed / DEAD_RECKON_DECEL_MPS2
-    tb = np.clip(age - DEAD_RECKON_HOLD_S, 0.0, t_stop)
+    tb = np.clip(age - hold_s, 0.0, t_stop)
     # Distance while braking linearly from v over tb: v tb - a tb^2 / 2, along the velocity.
     frac = np.where(t_stop > 0.0, tb - 0.5 * DEAD_RECKON_DECEL_MPS2 * tb * tb / np.maximum(speed, 1e-9),
                     0.0)
     shift = vel * (hold + frac)[:, None]
     shift[:, 2] = 0.0  # altitude: the autopilot holds it
     left = np.clip(1.0 - tb / np.maximum(t_stop, 1e-9), 0.0, 1.0)
-    v_now = vel * np.where(age > DEAD_RECKON_HOLD_S, left, 1.0)[:, None]
+    v_now = vel * np.where(age > hold_s, left, 1.0)[:, None]
     return pos + shift, v_now
 
 
@@ -243,6 +247,7 @@ class Fleet:
         self._has_pos = np.zeros(n, dtype=bool)
         self._has_hb = np.zeros(n, dtype=bool)
         self._accepts = np.zeros(n, dtype=bool)  # latest HEARTBEAT: armed in GUIDED / OFFBOARD
+        self._hold_s = np.full(n, DEAD_RECKON_HOLD_S)  # its autopilot's setpoint timeout
         self._state = np.full(n, _CONNECTING, dtype=np.int8)
         self.depart_after_s = np.zeros(n)
         self._vid = np.array(cfg.vehicle_ids(), dtype=np.int64)
@@ -353,6 +358,8 @@ class Fleet:
                 self._hb_t[v.slot] = now
                 self._has_hb[v.slot] = True
                 self._accepts[v.slot] = ev.accepts_setpoints
+                self._hold_s[v.slot] = PX4_DEAD_RECKON_HOLD_S \
+                    if ev.autopilot == mc.MAV_AUTOPILOT_PX4 else DEAD_RECKON_HOLD_S
         elif isinstance(ev, mc.CommandAck):
             if ev.target_system not in (0, mc.DAEMON_SYSTEM_ID):
                 return  # an answer to somebody else's command
@@ -444,7 +451,7 @@ class Fleet:
         extra = np.where(healthy, 0.0, self.d.stale_radius_growth_mps
                          * np.minimum(age, STALE_GROWTH_STOP_S))
         if not healthy.all():
-            pos, vel = dead_reckon(pos, vel, np.where(healthy, 0.0, age))
+            pos, vel = dead_reckon(pos, vel, np.where(healthy, 0.0, age), self._hold_s[slots])
         return Snapshot(ids, pos, vel, self.goals[slots].copy(), self.travelled[slots].copy(),
                         ctrl, extra, vs, slots, healthy, age)
 

@@ -165,6 +165,21 @@ def test_pilot_authority(custom: int, armed: bool, ap: int, ok: bool) -> None:
     assert f.snapshot(0.0).controllable.tolist() == [ok]  # the planner's vectorised view agrees
 
 
+def test_silent_vehicles_are_dead_reckoned_by_their_autopilots_timeout() -> None:
+    # Both fly north at 5 m/s and fall silent at t = 0. ArduCopter holds the velocity target
+    # 3 s (GUID_TIMEOUT), PX4 1 s (COM_OF_LOSS_T); then each brakes at 2.5 m/s^2 (2 s to rest).
+    f = Fleet(cfg())
+    f.handle(hb(1), 0.0)
+    f.handle(hb(2, mc.px4_custom_mode(6), True, mc.MAV_AUTOPILOT_PX4), 0.0)
+    for sysid in (1, 2):
+        f.handle(gp(sysid, vel=(5.0, 0.0, 0.0)), 0.0)
+    f.update(4.0)
+    s = f.snapshot(4.0)
+    # ArduCopter: 5 x 3 + (5 x 1 - 1.25 x 1^2) = 18.75 m; PX4: 5 x 1 + (5 x 2 - 1.25 x 2^2) = 10 m.
+    assert s.pos[:, 1].tolist() == pytest.approx([18.75, 10.0], abs=0.05)
+    assert s.vel[:, 1].tolist() == pytest.approx([2.5, 0.0], abs=1e-9)
+
+
 def test_not_controllable_while_its_takeoff_runs() -> None:
     f = Fleet(cfg({"auto_takeoff": True}))
     f.handle(hb(1), 0.0)  # armed in GUIDED: controllable, but the take-off has not finished
