@@ -34,7 +34,7 @@ from companion.errors import ConfigError, ConfigErrors, LinkError
 from companion.fleet import Fleet, LinkState, Note, Outgoing, Snapshot
 from companion.flightlog import SCHEMA_VERSION, FlightLog
 from companion.geodesy import enu_to_ned
-from companion.planner import FleetInput, Planner, PlanOutput
+from companion.planner import NO_TARGET, FleetInput, Planner, PlanOutput
 from companion.scenario import obstacles_of
 from companion.sdnotify import Notifier
 from companion.swarm.node import SwarmNode, own_rows
@@ -329,7 +329,7 @@ class DaemonCore:
                 held |= brake
             out = own_rows(self.planner.step(inp, dt_s), snap.ids.shape[0])
             self._send_all(snap, out, held, now)
-            self._decisions(snap, out, now)
+            self._decisions(snap, out, inp.ids)
             if self.swarm is not None:
                 self.swarm.publish_snapshot(snap, held)
         for o in f.poll(now):
@@ -406,8 +406,13 @@ class DaemonCore:
         self.setpoints_sent += int(done.shape[0])
         return sent
 
-    def _decisions(self, snap: Snapshot, out: PlanOutput, now: float) -> None:
-        """Every yield / escape decision, start and end, to the log and the flight log."""
+    def _decisions(self, snap: Snapshot, out: PlanOutput, planned_ids: np.ndarray[Any, Any]) -> None:
+        """Every yield / escape decision, start and end, to the log and the flight log.
+
+        ``planned_ids``: the ids of the planner's input rows (own vehicles, then swarm
+        neighbours), which escape targets on UAVs refer to.
+        """
+        n_own = snap.ids.shape[0]
         for key, arr in (("yield", out.yielding), ("escape", out.escaping)):
             rows = np.flatnonzero(arr)
             row_of = dict(zip(snap.ids[rows].tolist(), rows.tolist(), strict=True))
@@ -415,12 +420,27 @@ class DaemonCore:
             prev = self._prev[key]
             for vid in sorted(now_set - prev):
                 j = row_of[vid]
-                detail = f"f_u {np.round(out.f_uav[j, :2], 2).tolist()}" if key == "yield" else \
-                    f"target {int(out.escape_target[j])}"
+                if key == "yield":
+                    detail = f"f_u {np.round(out.f_uav[j, :2], 2).tolist()}"
+                else:
+                    target = int(out.escape_target[j])
+                    detail = f"around {self._target_name(target, planned_ids, n_own)}"
                 self._event(vid, key, detail)
             for vid in sorted(prev - now_set):
                 self._event(vid, f"{key}_end", "")
             self._prev[key] = now_set
+
+    def _target_name(self, target: int, planned_ids: np.ndarray[Any, Any], n_own: int) -> str:
+        """An escape target as a log reader knows it (PlanOutput.escape_target's coding)."""
+        if target >= 0:
+            obs = self.cfg.obstacles
+            name = obs[target].name if target < len(obs) else ""
+            return f"obstacle {name or target}"
+        if target == NO_TARGET:
+            return "no target"
+        row = -2 - target
+        vid = int(planned_ids[row])
+        return self.fleet.label(vid) if row < n_own else f"swarm neighbour {vid}"
 
     # Reload
 

@@ -6,6 +6,7 @@ import json
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from companion import mavlink as mc
@@ -108,3 +109,15 @@ def test_stub_link_hands_each_vehicle_only_its_frames() -> None:
     assert split_by_target(p.heartbeat()) is None  # no target: every vehicle hears it
     assert split_by_target(s1 + p.command_long(0, 0, 511)) is None  # for all: everyone judges
     assert split_by_target(s1[:-3]) is None  # torn frame: the parsers judge it
+
+
+def test_escape_targets_are_logged_by_the_names_a_reader_knows(tmp_path: Path) -> None:
+    text = config(tmp_path) + ('[[obstacle]]\nname = "mast"\n'
+                               "center = { east_m = 50.0, north_m = 50.0 }\ndanger_radius_m = 5.0\n")
+    core = DaemonCore(parse_config(text))
+    # The two own vehicles (system id 1 on two links), then a swarm neighbour.
+    planned = np.array([1, 256 + 1, 7], dtype=np.int64)
+    assert core._target_name(0, planned, 2) == "obstacle mast"
+    assert core._target_name(-2 - 1, planned, 2) == f"sysid 1 on {LINK_B}"
+    assert core._target_name(-2 - 2, planned, 2) == "swarm neighbour 7"
+    assert core._target_name(-1, planned, 2) == "no target"

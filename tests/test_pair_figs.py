@@ -18,6 +18,7 @@ import numpy as np
 from companion.config import Config, load_config
 from companion.daemon import DaemonCore, Datagram
 from companion.demo import decisions_from_flight_log
+from companion.flightlog import read_flight_log
 from companion.geodesy import EnuFrame
 from companion.links import parse_connection_string
 from companion.report import Tracks, compute_report
@@ -158,6 +159,10 @@ def test_fig4_escapes_the_local_minimum(tmp_path: Path) -> None:
     f = fly("fig4-local-minimum.toml", tmp_path)
     assert_flown_safely(f)
     assert f.escaped == [1]
+    # The log names what the vehicle escapes around: the config's obstacle "o1".
+    details = {rec["detail"] for rec in read_flight_log(tmp_path / "flight.jsonl")
+               if rec.get("type") == "event" and rec.get("event") == "escape"}
+    assert details == {"around obstacle o1"}
     assert f.by_id()[1]["min_obstacle_clearance_m"] > 0.0
 
 
