@@ -6,7 +6,8 @@ a grid 40 m apart; once most are flying, ``--seconds`` of ticks are measured:
 tick compute time (p50/p99/max), telemetry-to-setpoint latency (position received ->
 setpoint sent, p50/p99), the daemon's CPU per vehicle, the CPU time of the tick itself
 (without the time the process waited for a core), the stub's CPU, and at the end the time
-of one full garbage collection with the daemon's long-lived objects frozen and without.
+of one full garbage collection with the daemon's long-lived objects frozen and without, and
+the mean number of neighbours within the planner's reach (r_u + s) of a vehicle.
 
     .venv/bin/python benchmarks/bench_stack.py --vehicles 10 100 1000 --seconds 10
 
@@ -30,8 +31,9 @@ import time
 from pathlib import Path
 
 import numpy as np
+from scipy.spatial import cKDTree
 
-from companion.config import load_config
+from companion.config import Config, load_config
 from companion.daemon import Daemon
 from companion.demo import free_udp_ports
 from companion.sdnotify import Notifier
@@ -103,6 +105,7 @@ async def measure(cfg_path: Path, seconds: float, stub_pid: int) -> dict[str, fl
     tick_cpu = np.array(d.tick_cpu_s) * 1e3
     lat = np.array(d.latency_s) * 1e3
     gc_frozen_ms, gc_all_ms = full_collections()
+    neighbours = neighbours_in_range(d, cfg)
     d._stop.set()
     await run
     return {
@@ -114,8 +117,17 @@ async def measure(cfg_path: Path, seconds: float, stub_pid: int) -> dict[str, fl
         "lat_p50_ms": float(np.percentile(lat, 50)), "lat_p99_ms": float(np.percentile(lat, 99)),
         "setpoints_per_s": sent / wall, "cpu_pct": 100.0 * cpu / wall,
         "cpu_us_per_vehicle_s": 1e6 * cpu / wall / n, "stub_cpu_pct": 100.0 * stub_cpu / wall,
-        "gc_frozen_ms": gc_frozen_ms, "gc_all_ms": gc_all_ms,
+        "gc_frozen_ms": gc_frozen_ms, "gc_all_ms": gc_all_ms, "neighbours": neighbours,
     }
+
+
+def neighbours_in_range(d: Daemon, cfg: Config) -> float:
+    """Mean number of other vehicles within r_u + s (the planner's reach) of a vehicle, now."""
+    pos = d.fleet.snapshot(d.now()).pos[:, :2]
+    if pos.shape[0] < 2:
+        return 0.0
+    reach = cfg.planner.danger_radius_m + cfg.planner.warning_band_m
+    return 2.0 * len(cKDTree(pos).query_pairs(reach)) / float(pos.shape[0])
 
 
 def full_collections() -> tuple[float, float]:
@@ -161,7 +173,7 @@ def main() -> int:
     os.environ.pop("NOTIFY_SOCKET", None)
     print(f"{'N':>5} {'tick Hz':>7} {'tick p50':>8} {'p99':>7} {'max':>7} {'lat p50':>8} "
           f"{'p99':>7} {'sp/s':>7} {'CPU %':>6} {'CPU us/veh/s':>12} overruns stub CPU %  tick CPU p50 / p99"
-          "  full GC frozen / all")
+          "  full GC frozen / all  neighbours")
     for n in args.vehicles:
         r = bench(n, args.seconds)
         print(f"{r['vehicles']:>5.0f} {r['tick_hz']:>7.2f} {r['tick_p50_ms']:>6.2f}ms "
@@ -169,7 +181,7 @@ def main() -> int:
               f"{r['lat_p99_ms']:>5.1f}ms {r['setpoints_per_s']:>7.0f} {r['cpu_pct']:>6.1f} "
               f"{r['cpu_us_per_vehicle_s']:>12.0f} {r['overruns']:>8.0f} {r['stub_cpu_pct']:>10.1f}  "
               f"{r['tick_cpu_p50_ms']:.2f}ms / {r['tick_cpu_p99_ms']:.2f}ms  "
-              f"{r['gc_frozen_ms']:.1f}ms / {r['gc_all_ms']:.1f}ms",
+              f"{r['gc_frozen_ms']:.1f}ms / {r['gc_all_ms']:.1f}ms  {r['neighbours']:.1f}",
               flush=True)
     return 0
 

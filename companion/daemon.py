@@ -191,7 +191,6 @@ class DaemonCore:
         self.fleet = Fleet(cfg)
         self.fleet.load_travelled(cfg.daemon.state_dir)
         self.links: dict[str, LinkCore] = {}
-        self.link_of: dict[int, LinkCore] = {}  # vehicle id -> its link
         self.planner: Planner | None = None
         self.swarm: SwarmNode | None = None
         if cfg.swarm.enabled:
@@ -221,10 +220,6 @@ class DaemonCore:
             self.links[name] = link
             self._slot_link[[slot_of[vid] for vid in vids]] = len(self._links_by_index)
             self._links_by_index.append(link)
-            for vid in vids:
-                self.link_of[vid] = link
-        self._sysid = np.array([v.cfg.system_id for v in self.fleet.by_slot], dtype=np.int64)
-        self._compid = np.array([v.cfg.component_id for v in self.fleet.by_slot], dtype=np.int64)
 
     def _make_link(self, name: str, signing: mc.Signing | None, n_vehicles: int) -> LinkCore:
         return LinkCore(name, self._peer_factory(signing), n_vehicles)
@@ -333,8 +328,9 @@ class DaemonCore:
             if self.swarm is not None:
                 self.swarm.publish_snapshot(snap, held)
         for o in f.poll(now):
-            link = self.link_of.get(o.vid)
-            if link is not None:
+            v = f.vehicles.get(o.vid)
+            if v is not None:
+                link = self._links_by_index[int(self._slot_link[v.slot])]
                 link.send(o.sysid, _command_encoder(o))
                 log.debug("%s: command %d %s", f.label(o.vid), o.command.command, o.command.params)
         for n in f.drain_notes():
@@ -370,19 +366,18 @@ class DaemonCore:
         v_ned[stop] = 0.0
         yaw = np.full(len(vs), np.nan)
         if self.cfg.daemon.setpoint_mask == "velocity+yaw":
-            yaw[ctrl] = self._track_yaw(snap.slots[ctrl], v_ned[ctrl], snap, ctrl)
+            yaw[ctrl] = self._track_yaw(snap.slots[ctrl], v_ned[ctrl])
         rows = np.flatnonzero(ctrl | stream)
         sent = self._send_rows(snap.slots[rows], v_ned[rows], yaw[rows], now)
         flying = ctrl[rows] & sent
         self.latency_s.extend(snap.age_s[rows[flying]].tolist())
 
-    def _track_yaw(self, slots: np.ndarray[Any, Any], v_ned: np.ndarray[Any, Any],
-                   snap: Snapshot, ctrl: np.ndarray[Any, Any]) -> np.ndarray[Any, Any]:
+    def _track_yaw(self, slots: np.ndarray[Any, Any],
+                   v_ned: np.ndarray[Any, Any]) -> np.ndarray[Any, Any]:
         """Yaw along the track (NED: 0 north, clockwise); slow: keep the last or current heading."""
         last = self._yaw[slots]
         moving = np.hypot(v_ned[:, 0], v_ned[:, 1]) >= YAW_MIN_SPEED_MPS
-        hdg = np.array([v.pos.hdg_rad if v.pos is not None and v.pos.hdg_rad is not None
-                        else np.nan for v, c in zip(snap.vehicles, ctrl, strict=True) if c])
+        hdg = self.fleet.headings(slots)
         yaw = np.where(moving, np.arctan2(v_ned[:, 1], v_ned[:, 0]),
                        np.where(np.isnan(last), hdg, last))
         self._yaw[slots] = yaw
@@ -399,7 +394,7 @@ class DaemonCore:
         for rows in np.split(order, cuts) if order.size else []:
             core = self._links_by_index[int(link[rows[0]])]
             s = slots[rows]
-            sent[rows] = core.send_setpoints(self._sysid[s], self._compid[s], boot_ms,
+            sent[rows] = core.send_setpoints(self.fleet.sysid[s], self.fleet.compid[s], boot_ms,
                                              v_ned[rows], yaw[rows])
         done = slots[sent]
         self._commanded_t[done] = now
@@ -474,7 +469,6 @@ class DaemonCore:
         new = dataclasses.replace(new, origin=self.cfg.origin)
         self.cfg = new
         self.fleet.reconfigure(new)
-        self._compid = np.array([v.cfg.component_id for v in self.fleet.by_slot], dtype=np.int64)
         if self.planner is not None and self.fleet.frame is not None:
             self.planner.reconfigure(new.planner, obstacles_of(new, self.fleet.frame))
         msg = "config reloaded" + (f"; unchanged: {', '.join(kept)}" if kept else "")

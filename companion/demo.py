@@ -115,12 +115,12 @@ def _say(msg: str) -> None:
     print(f"demo: {msg}", file=sys.stderr, flush=True)
 
 
-def _stop(proc: subprocess.Popen[bytes]) -> int:
-    """SIGTERM, then SIGKILL if it does not go; the exit status."""
+def stop_process(proc: subprocess.Popen[bytes], timeout_s: float = STOP_TIMEOUT_S) -> int:
+    """SIGTERM, then SIGKILL if it does not go within ``timeout_s``; the exit status."""
     if proc.poll() is None:
         proc.terminate()
         try:
-            proc.wait(STOP_TIMEOUT_S)
+            proc.wait(timeout_s)
         except subprocess.TimeoutExpired:
             proc.kill()
             proc.wait()
@@ -171,13 +171,13 @@ def fly_stack(cfg_path: Path, out: Path) -> tuple[int, float]:
                 rc = daemon.wait(cfg.sim.duration_s + FLIGHT_MARGIN_S)
             except subprocess.TimeoutExpired:
                 _say(f"not all arrived within {cfg.sim.duration_s + FLIGHT_MARGIN_S:.0f} s: stopping")
-                rc = _stop(daemon)
+                rc = stop_process(daemon)
                 rc = rc if rc != 0 else 1
             flown = time.monotonic() - t0
             time.sleep(HOVER_AFTER_S)
         finally:
             for p in reversed(procs):
-                _stop(p)
+                stop_process(p)
             for f in files:
                 f.close()
     return rc, flown

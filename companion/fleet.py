@@ -249,8 +249,12 @@ class Fleet:
         self._accepts = np.zeros(n, dtype=bool)  # latest HEARTBEAT: armed in GUIDED / OFFBOARD
         self._hold_s = np.full(n, DEAD_RECKON_HOLD_S)  # its autopilot's setpoint timeout
         self._state = np.full(n, _CONNECTING, dtype=np.int8)
-        self.depart_after_s = np.zeros(n)
         self._vid = np.array(cfg.vehicle_ids(), dtype=np.int64)
+        self._hdg = np.full(n, np.nan)  # heading of the last fix (rad), NaN: not reported
+        # From each vehicle's config (set again on reload): system / component id, release.
+        self.sysid = np.zeros(n, dtype=np.int64)
+        self.compid = np.zeros(n, dtype=np.int64)
+        self.depart_after_s = np.zeros(n)
         # Per slot, kept by each AutoTakeoff's state changes: still taking off / PX4 stream.
         self.takeoff_busy = np.zeros(n, dtype=bool)
         self.takeoff_stream = np.zeros(n, dtype=bool)
@@ -269,6 +273,7 @@ class Fleet:
             self.by_link[(v.link, vc.system_id)] = v
             self._by_sysid.setdefault(vc.system_id, []).append(v)
         self._unique_sysids = all(len(vs) == 1 for vs in self._by_sysid.values())
+        self._vehicle_arrays()
         if self.frame is not None:
             self._resolve_goals()
 
@@ -278,6 +283,11 @@ class Fleet:
         assert self.frame is not None
         for v in self.vehicles.values():
             self.goals[v.slot] = resolve_point(v.cfg.goal, self.frame)
+
+    def _vehicle_arrays(self) -> None:
+        for v in self.by_slot:
+            self.sysid[v.slot] = v.cfg.system_id
+            self.compid[v.slot] = v.cfg.component_id
             self.depart_after_s[v.slot] = v.cfg.depart_after_s
 
     def reconfigure(self, cfg: Config) -> None:
@@ -290,6 +300,7 @@ class Fleet:
                 if v.arrived:
                     v.arrived = False  # a new goal: fly again
                     v.arrival_acked = False
+        self._vehicle_arrays()
         if self.frame is not None:
             self._resolve_goals()
 
@@ -350,6 +361,7 @@ class Fleet:
             self._geo[s] = (ev.lat_deg, ev.lon_deg, ev.alt_m)
             self._vel_ned[s] = ev.vel_ned_mps
             self._pos_t[s] = now
+            self._hdg[s] = np.nan if ev.hdg_rad is None else ev.hdg_rad
             self._fixes[s] = v.fixes
             self._has_pos[s] = True
         elif isinstance(ev, mc.Heartbeat):
@@ -415,6 +427,10 @@ class Fleet:
             self.takeoff_busy[slot] = t.in_progress
             self.takeoff_stream[slot] = t.wants_stream
         return seen
+
+    def headings(self, slots: NDArray[np.int64]) -> FloatArray:
+        """Heading of each slot's last fix (rad, NED: 0 north, clockwise); NaN where none."""
+        return self._hdg[slots]
 
     def heard(self) -> int:
         """How many vehicles have sent a position."""

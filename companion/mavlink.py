@@ -413,10 +413,15 @@ class FrameSplitter:
         """A wanted frame failed its CRC: rescan from its second byte (it may be garbage)."""
         self._pos = frame.offset + 1
 
+def _payload_end(fr: Frame) -> int:
+    """Where a whole frame's payload ends (its CRC starts)."""
+    return len(fr.data) - CRC_LEN - (SIGNATURE_LEN if fr.signed else 0)
+
+
 def frame_crc_ok(fr: Frame, crc_extra: int) -> bool:
     """True if a whole frame's checksum (header and payload, plus its CRC extra) is right."""
     d = fr.data
-    end = len(d) - CRC_LEN - (SIGNATURE_LEN if fr.signed else 0)
+    end = _payload_end(fr)
     return crc_x25(d[1:end] + bytes((crc_extra,))) == d[end] | (d[end + 1] << 8)
 
 
@@ -430,7 +435,7 @@ def _position_fields(fr: Frame) -> tuple[int, ...] | None:
         return None
     d = fr.data
     head = HEADER_LEN_V2 if d[0] == STX_V2 else HEADER_LEN_V1
-    payload = d[head:len(d) - CRC_LEN - (SIGNATURE_LEN if fr.signed else 0)]
+    payload = d[head:_payload_end(fr)]
     if len(payload) < GPI_PAYLOAD.size:
         payload += bytes(GPI_PAYLOAD.size - len(payload))
     return GPI_PAYLOAD.unpack_from(payload)

@@ -152,7 +152,7 @@ class LinkCore:
             key = self._default_key()
             if key is _NO_PEER:
                 return False
-        peer = self._peers.get(key) or self._peer(key)
+        peer = self._peer(key)
         if peer is None:
             return False
         self.outbox.append((key, encode(peer, *args, **kwargs)))
@@ -178,7 +178,7 @@ class LinkCore:
         groups.pop(_NO_PEER, None)
         sent = np.zeros(target_system.shape[0], dtype=bool)
         for key, rows in groups.items():
-            peer = self._peers.get(key) or self._peer(key)
+            peer = self._peer(key)
             if peer is None:
                 continue
             r = np.asarray(rows, dtype=np.int64)

@@ -29,6 +29,7 @@ from companion.demo import (
     embedded_scenario,
     free_udp_ports,
     stack_config,
+    stop_process,
     tracks_from_truth,
 )
 from companion.report import compute_report
@@ -41,16 +42,6 @@ ROOT = Path(__file__).resolve().parent.parent
 SCEN = ROOT / "config" / "scenarios"
 BIN = Path(sys.executable).parent  # the console scripts of this environment
 READY_TIMEOUT_S = 15.0
-
-
-def _stop(p: subprocess.Popen[bytes]) -> None:
-    if p.poll() is None:
-        p.terminate()
-        try:
-            p.wait(10.0)
-        except subprocess.TimeoutExpired:
-            p.kill()
-            p.wait()
 
 
 def fly(name: str, tmp: Path) -> dict[str, Any]:
@@ -76,7 +67,7 @@ def fly(name: str, tmp: Path) -> dict[str, Any]:
         assert rc == 0, (tmp / "daemon.log").read_text()[-3000:]
     finally:
         for p in reversed(procs):
-            _stop(p)
+            stop_process(p)
         stub_log.close()
         daemon_log.close()
     sc = scenario_of(cfg)

@@ -31,6 +31,7 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from companion.demo import stop_process
 from sitl_stub.truth import read_truth_log
 from tests.configs import ORIGIN, STUB, header, udpin, vehicle
 from tests.stub_process import StubProcess, free_udp_ports
@@ -127,13 +128,7 @@ def test_flood_on_the_daemon_port_is_dropped_and_the_vehicles_keep_flying(tmp_pa
                 daemon.send_signal(signal.SIGTERM)
                 assert daemon.wait(10) == 0
         finally:
-            if daemon.poll() is None:
-                daemon.terminate()
-                try:
-                    daemon.wait(5)
-                except subprocess.TimeoutExpired:
-                    daemon.kill()
-                    daemon.wait()
+            stop_process(daemon, 5.0)
     log = err_path.read_text()
     assert "Traceback" not in log
     assert sent["gpi"] >= 10 * 20 * FLOOD_FOR_S, sent  # >= 10x the normal telemetry rate
