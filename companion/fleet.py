@@ -196,7 +196,8 @@ class Vehicle:
                                (float(mc.MSG_GLOBAL_POSITION_INT), float(interval_us))))
         if self.takeoff is not None and self.state is LinkState.HEALTHY:
             rel = self.pos.rel_alt_m if self.pos is not None else None
-            out += self.takeoff.step(now, self.hb, rel)
+            amsl = self.pos.alt_m if self.pos is not None else None
+            out += self.takeoff.step(now, self.hb, rel, amsl)
             for n in self.takeoff.notes:
                 self.notes.append(Note(self.vid, "takeoff", n))
             self.takeoff.notes.clear()

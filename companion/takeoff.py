@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import enum
 import logging
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -42,6 +43,23 @@ class Command:
 
     command: int
     params: tuple[float, ...] = ()
+
+
+def takeoff_command(px4: bool, alt_m: float, rel_alt_m: float,
+                    alt_amsl_m: float | None) -> Command:
+    """MAV_CMD_NAV_TAKEOFF to ``alt_m`` above home, in each autopilot's own form.
+
+    ArduCopter: param7 = metres above home, params 5-6 ignored. PX4: params 5-6 = target
+    lat/lon (NaN: where it stands), param7 = altitude above mean sea level (NaN would be
+    MIS_TAKEOFF_ALT, 2.5 m); ArduCopter's form would be a target at 0 deg, 0 deg, alt_m
+    AMSL, which PX4 clamps to its current altitude and never climbs (mavlink-facts.md).
+    Param4 (yaw) NaN: keep the current heading.
+    """
+    if not px4:
+        return Command(mc.MAV_CMD_NAV_TAKEOFF, (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, alt_m))
+    nan = math.nan
+    target = nan if alt_amsl_m is None else alt_amsl_m - rel_alt_m + alt_m
+    return Command(mc.MAV_CMD_NAV_TAKEOFF, (0.0, 0.0, 0.0, nan, nan, nan, target))
 
 
 class AutoTakeoff:
@@ -103,8 +121,13 @@ class AutoTakeoff:
         self._hold_until_s = now + min(RETRY_FIRST_S * 2.0**self._restarts, RETRY_MAX_S)
         self._restarts += 1
 
-    def step(self, now: float, hb: mc.Heartbeat | None, rel_alt_m: float | None) -> list[Command]:
-        """Advance on the latest HEARTBEAT and altitude above home; return commands to send."""
+    def step(self, now: float, hb: mc.Heartbeat | None, rel_alt_m: float | None,
+             alt_amsl_m: float | None = None) -> list[Command]:
+        """Advance on the latest HEARTBEAT and altitude (above home, AMSL); return commands to send.
+
+        ``alt_amsl_m`` (GLOBAL_POSITION_INT alt) gives PX4 its take-off target above mean sea
+        level: home AMSL (alt - relative_alt) plus takeoff_alt_m.
+        """
         acks, self._acks = self._acks, []
         s = self.state
         if s in (TakeoffState.FLYING, TakeoffState.HANDS_OFF):
@@ -125,7 +148,7 @@ class AutoTakeoff:
         if s is TakeoffState.SET_MODE:
             if (px4 or hb.custom_mode == mc.COPTER_GUIDED) and now >= self._hold_until_s:
                 self._go(TakeoffState.ARM, now, f"mode {hb.mode_name}")
-                return self.step(now, hb, rel_alt_m)
+                return self.step(now, hb, rel_alt_m, alt_amsl_m)
             if self._due(now):
                 return [Command(mc.MAV_CMD_DO_SET_MODE,
                                 (mc.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, mc.COPTER_GUIDED))]
@@ -133,7 +156,7 @@ class AutoTakeoff:
         if s is TakeoffState.ARM:
             if hb.armed:
                 self._go(TakeoffState.TAKEOFF, now, "armed")
-                return self.step(now, hb, rel_alt_m)
+                return self.step(now, hb, rel_alt_m, alt_amsl_m)
             if not px4 and hb.custom_mode != mc.COPTER_GUIDED:
                 self._go(TakeoffState.SET_MODE, now, f"mode changed to {hb.mode_name}")
                 return []
@@ -152,7 +175,7 @@ class AutoTakeoff:
                 self._restart(now, f"take-off refused (result {result})")
                 return []
             if self._due(now):
-                return [Command(mc.MAV_CMD_NAV_TAKEOFF, (0, 0, 0, 0, 0, 0, self.alt_m))]
+                return [takeoff_command(px4, self.alt_m, rel_alt_m, alt_amsl_m)]
             return []
         if s is TakeoffState.CLIMB:
             if not hb.armed:

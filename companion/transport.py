@@ -31,11 +31,17 @@ CONNECT_TIMEOUT_S = 5.0
 READ_CHUNK_BYTES = 65536
 WRITE_BUFFER_CAP_BYTES = 256 * 1024  # a stuck TCP peer: drop frames rather than grow
 MAX_UDP_PEERS = 4096  # per udpin link: a flood of spoofed sources cannot grow us past this
-# Ingress budget per sender, per vehicle on the link: ~5x what a vehicle sends at 10 Hz
-# telemetry (~800 B/s), so a flood is cut before it costs decoding time in the loop.
-INGRESS_BYTES_PER_VEHICLE_S = 4000.0
+# Input protection (mavlink-facts.md, "Stream load"). No MAVLink datagram needs more than a few
+# frames: PX4 and ArduPilot send one frame or a handful per datagram, our stub at most
+# MAX_DATAGRAM_BYTES. A larger datagram on a datagram link is dropped whole, unread.
+MAX_INGRESS_DATAGRAM_BYTES = 4096
+# What remains is a guard on CPU time, counted in the frames that get decoded (CRC check,
+# decode, plausibility): frames of ids the daemon does not use are dropped on their header
+# and cost nothing here, so a real autopilot's full stream (PX4 onboard: ~400 frames/s, of
+# which ~55/s are wanted) never touches it. 2000 decoded frames/s is about 1 % of a core
+# (~5 us a frame) and 35x what PX4 sends of them.
+DECODED_FRAMES_PER_VEHICLE_S = 2000.0
 INGRESS_BURST_S = 1.0  # bucket depth, in seconds of budget
-INGRESS_MIN_COST_BYTES = 64  # tiny datagrams cost a syscall and a call each: charge at least this
 # A system id stays with the sender it was first heard from until that sender is silent this
 # long (a vehicle that rebooted may come back from another port).
 ROUTE_TAKEOVER_S = 5.0
@@ -81,9 +87,10 @@ class LinkCore:
         self._peers: dict[Any, mc.MavlinkPeer] = {}  # key: remote address, or None (stream)
         self._route: dict[int, Any] = {}  # system id -> peer key
         self._heard: dict[Any, float] = {}  # peer key -> last time it delivered an event
-        self._budget_rate = INGRESS_BYTES_PER_VEHICLE_S * max(1, n_vehicles)
+        self._budget_rate = DECODED_FRAMES_PER_VEHICLE_S * max(1, n_vehicles)
         self._bucket: dict[Any, tuple[float, float]] = {}  # peer key -> (tokens, time)
-        self.ingress_dropped = 0  # datagrams / chunks over budget, not parsed
+        self._datagrams = self.endpoint.kind in ("udpin", "udpout")
+        self.ingress_dropped = 0  # datagrams / chunks over the decode budget, not parsed
         self.outbox: list[tuple[Any, bytes]] = []
 
     # Receiving
@@ -99,27 +106,36 @@ class LinkCore:
             self._peers[key] = p
         return p
 
-    def _admit(self, n: int, key: Any, now: float) -> bool:
-        """Token bucket per sender: False (drop, counted) once it is over its byte budget."""
+    def _admit(self, key: Any, now: float) -> bool:
+        """Token bucket per sender, in decoded frames: False (drop, counted) once it is spent."""
         rate = self._budget_rate
         tokens, t = self._bucket.get(key, (rate * INGRESS_BURST_S, now))
         tokens = min(rate * INGRESS_BURST_S, tokens + (now - t) * rate)
-        cost = max(n, INGRESS_MIN_COST_BYTES)
-        if tokens < cost:
-            self._bucket[key] = (tokens, now)
+        self._bucket[key] = (tokens, now)
+        if tokens <= 0.0:
             self.ingress_dropped += 1
             return False
-        self._bucket[key] = (tokens - cost, now)
         return True
+
+    def _charge(self, key: Any, frames: int) -> None:
+        """Take the frames a datagram cost from its sender's bucket (it may go below zero once)."""
+        if frames:
+            tokens, t = self._bucket[key]
+            self._bucket[key] = (tokens - frames, t)
 
     def receive(self, data: bytes, key: Any, now: float) -> list[mc.Event]:
         """Decode bytes from peer ``key`` at ``now`` (s); a system id stays with its first sender."""
+        if self._datagrams and len(data) > MAX_INGRESS_DATAGRAM_BYTES:
+            self.counters.rejected["oversized_datagram"] += 1
+            return []
         peer = self._peer(key)
         if peer is None:
             return []
-        if not self._admit(len(data), key, now):
+        if not self._admit(key, now):
             return []
+        before = self.counters.wanted
         events = peer.receive(data)
+        self._charge(key, self.counters.wanted - before)
         if not events:
             return []
         route = self._route

@@ -82,6 +82,11 @@ class FakeCopter:
             res = 3
         self.out.append(self.mav.command_ack_encode(m.command, res, 0, 0, m.get_srcSystem(),
                                                     m.get_srcComponent()).pack(self.mav))
+        self._next_seq()
+
+    def _next_seq(self) -> None:
+        """pack() leaves the sequence number alone; the autopilot counts every frame it sends."""
+        self.mav.seq = (self.mav.seq + 1) % 256
 
     def step(self, dt: float) -> None:
         """Advance the physics (velocity targets expire after GUID_TIMEOUT_S)."""
@@ -118,6 +123,7 @@ class FakeCopter:
             self.next_hb = self.now + 1.0
             base = 1 | (128 if self.armed else 0)
             out.append(mav.heartbeat_encode(2, 3, base, self.mode, 4).pack(mav))
+            self._next_seq()
         if self.now >= self.next_tel:
             self.next_tel = self.now + 1.0 / self.rate_hz
             p, v = self.body.pos[0], self.body.vel[0]
@@ -126,6 +132,7 @@ class FakeCopter:
                 self.boot_ms, int(float(lat) * 1e7), int(float(lon) * 1e7), int(float(alt) * 1000),
                 int(p[2] * 1000), int(v[1] * 100), int(v[0] * 100), int(-v[2] * 100), 65535,
             ).pack(mav))
+            self._next_seq()
         return out
 
 

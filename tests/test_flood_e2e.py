@@ -10,8 +10,8 @@ datagrams/s -- about 75 times the two vehicles' 20 GLOBAL_POSITION_INT/s. Judged
 - the daemon's STATUS lines (logged every 10 s, and ``stopped:`` on SIGTERM): tick p99 under
   100 ms, next to no overruns, 10 Hz kept over the control loop's whole life (timed by the
   daemon's own log stamps, from ``links open`` to ``stopped``: the interpreter's start-up,
-  slower on a loaded machine, is no part of it), flood datagrams dropped over budget
-  (``ingress_dropped``) and the spoofed frames that got through refused (``sysid_conflict``);
+  slower on a loaded machine, is no part of it), every spoofed frame refused
+  (``sysid_conflict``), the garbage dropped by the frame splitter;
 - the stub's truth log: both vehicles keep flying north on their lines throughout the flood.
 """
 
@@ -142,9 +142,10 @@ def test_flood_on_the_daemon_port_is_dropped_and_the_vehicles_keep_flying(tmp_pa
     assert loop_s > FLOOD_FOR_S, stamps  # the loop ran through the whole flood
     assert int(last[1]) >= TICKS_KEPT * TICK_RATE_HZ * loop_s, (loop_s, rows)  # kept 10 Hz
     assert int(last[2]) <= 5, rows  # overruns
-    assert int(last[5]) > 0  # ingress_dropped
     reasons = dict(kv.split("=") for kv in (last[6] or "").split(",") if kv)
-    assert int(reasons.get("sysid_conflict", 0)) > 0, last
+    # Every spoofed frame was decoded (under the decode budget) and refused: it claims a
+    # system id that another address owns.
+    assert int(reasons.get("sysid_conflict", 0)) >= 0.99 * sent["gpi"], (last, sent)
     # The vehicles flew north on their lines through the flood, at speed.
     tracks = read_truth_log(truth)
     for sysid, (e0, _) in STARTS.items():

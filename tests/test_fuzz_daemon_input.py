@@ -20,7 +20,7 @@ from companion.config import parse_config
 from companion.fleet import Fleet
 from companion.planner import FleetInput, Planner
 from companion.scenario import obstacles_of
-from companion.transport import LinkCore
+from companion.transport import DECODED_FRAMES_PER_VEHICLE_S, INGRESS_BURST_S, LinkCore
 from tests.configs import header, obstacle, udpin, vehicle
 
 CFG = (header()
@@ -213,7 +213,11 @@ def test_a_flooding_sender_is_cut_at_its_budget_and_others_still_get_through() -
     flood = fg.frame_v2(0, fg.heartbeat_payload(4), 2, 1) * 60  # ~1.3 kB datagrams
     for k in range(200):  # 200 datagrams within 20 ms
         rig._sink(link.receive(flood, ADDR_B, k * 1e-4))
-    assert link.ingress_dropped > 150
-    assert link.counters.bytes_in < 200 * len(flood) // 4
+    # Decoding stops once the sender's budget (DECODED_FRAMES_PER_VEHICLE_S x 3 vehicles,
+    # one second deep) is spent: the rest is dropped unread, at one datagram's overshoot.
+    rate = DECODED_FRAMES_PER_VEHICLE_S * 3
+    budget = rate * INGRESS_BURST_S + rate * 0.02  # the bucket, plus its refill over 20 ms
+    assert link.counters.wanted <= budget + 60
+    assert link.ingress_dropped >= 200 - (budget + 60) // 60
     rig._sink(link.receive(VALID[0], ADDR_A, 0.02))  # vehicle 1 from its own address: not starved
     assert link._route[1] == ADDR_A and link._route[2] == ADDR_B
