@@ -360,14 +360,16 @@ class DaemonCore:
         if self.cfg.daemon.auto_takeoff:
             stream = ~ctrl & snap.healthy & self.fleet.takeoff_stream[snap.slots]
         v_ned = enu_to_ned(out.v_cmd)
-        stop = held | stream
+        brake = snap.brake  # stale: brake rather than leave it flying its last target
+        stop = held | stream | brake
         if self.cfg.daemon.on_arrival != "hold":
             stop |= arrived
         v_ned[stop] = 0.0
         yaw = np.full(len(vs), np.nan)
         if self.cfg.daemon.setpoint_mask == "velocity+yaw":
             yaw[ctrl] = self._track_yaw(snap.slots[ctrl], v_ned[ctrl])
-        rows = np.flatnonzero(ctrl | stream)
+            yaw[brake] = self._yaw[snap.slots[brake]]  # hold the commanded heading
+        rows = np.flatnonzero(ctrl | stream | brake)
         sent = self._send_rows(snap.slots[rows], v_ned[rows], yaw[rows], now)
         flying = ctrl[rows] & sent
         self.latency_s.extend(snap.age_s[rows[flying]].tolist())

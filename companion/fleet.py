@@ -23,6 +23,7 @@ from numpy.typing import NDArray
 from companion import mavlink as mc
 from companion.config import Config, DaemonConfig, GeoPoint, VehicleConfig, link_key
 from companion.geodesy import EnuFrame, ned_to_enu
+from companion.replay import BootTimeline, HeartbeatConfirm
 from companion.scenario import resolve_point
 from companion.takeoff import AutoTakeoff, Command, TakeoffState
 
@@ -31,6 +32,13 @@ log = logging.getLogger(__name__)
 FloatArray = NDArray[np.float64]
 
 MSG_INTERVAL_RETRY_S = 1.0  # SET_MESSAGE_INTERVAL resent until a COMMAND_ACK
+# What PX4's onboard link streams by default and the daemon never reads (mavlink-facts.md,
+# "Stream load": ~300 of its ~400 frames/s): switched off on that link (-1), one
+# SET_MESSAGE_INTERVAL each, after GLOBAL_POSITION_INT is set to the tick rate. Rates are per
+# link, so a ground station's stream is untouched. ATTITUDE, ATTITUDE_QUATERNION,
+# LOCAL_POSITION_NED, HIGHRES_IMU, ODOMETRY.
+PX4_QUIET_IDS = (30, 31, 32, 105, 331)
+MSG_INTERVAL_DISABLE = -1.0
 ARRIVAL_RETRY_S = 1.0  # LAND / RTL resent until a COMMAND_ACK
 MAX_PLAUSIBLE_SPEED_MPS = 60.0  # a larger apparent speed between fixes is a jump, not travel
 JUMP_SLACK_M = 2.0  # GPS noise allowance on top of that
@@ -46,9 +54,6 @@ STALE_GROWTH_STOP_S = 6.0
 DEAD_RECKON_HOLD_S = 3.0
 PX4_DEAD_RECKON_HOLD_S = 1.0
 DEAD_RECKON_DECEL_MPS2 = 2.5
-# A position stamped earlier (time_boot_ms) than the one in use is late (reordered, delayed
-# duplicate, replay) and is dropped; a larger step back is a reboot and is taken.
-REBOOT_BACKSTEP_MS = 10_000
 TRAVELLED_FILE = "travelled.json"
 
 
@@ -121,7 +126,8 @@ class Vehicle:
     hb_t: float = -math.inf
     pos_t: float = -math.inf
     fixes: int = 0  # positions received (a new one since the last tick adds travel)
-    interval_acked: bool = False
+    interval_acked: bool = False  # every SET_MESSAGE_INTERVAL of interval_plan answered
+    interval_step: int = 0  # the next one of interval_plan to send
     interval_next_s: float = 0.0
     takeoff: AutoTakeoff | None = None
     arrived: bool = False
@@ -131,6 +137,8 @@ class Vehicle:
     mode: str = ""
     armed: bool = False
     notes: list[Note] = field(default_factory=list)
+    boot: BootTimeline = field(default_factory=BootTimeline)  # replays: companion.replay
+    hb_confirm: HeartbeatConfirm = field(default_factory=HeartbeatConfirm)
 
     @property
     def sysid(self) -> int:
@@ -154,8 +162,30 @@ class Vehicle:
         old, self.state = self.state, new
         self.notes.append(Note(self.vid, "link", f"{old.value} -> {new.value} ({why})"))
         if new is LinkState.HEALTHY and old is LinkState.LOST:
-            self.interval_acked = False  # the autopilot may have rebooted: ask again
-            self.interval_next_s = now
+            self.restart_intervals(now)  # the autopilot may have rebooted: ask again
+
+    def restart_intervals(self, now: float) -> None:
+        """Ask for the stream rates again from the first (the autopilot's are back to defaults)."""
+        self.interval_acked = False
+        self.interval_step = 0
+        self.interval_next_s = now
+
+    def interval_plan(self, tick_rate_hz: float) -> list[tuple[float, float]]:
+        """(message id, interval us) to set on this link: positions at the tick rate, PX4 quiet."""
+        plan = [(float(mc.MSG_GLOBAL_POSITION_INT), float(round(1e6 / tick_rate_hz)))]
+        if self.hb is not None and self.hb.autopilot == mc.MAV_AUTOPILOT_PX4:
+            plan += [(float(m), MSG_INTERVAL_DISABLE) for m in PX4_QUIET_IDS]
+        return plan
+
+    def on_interval_ack(self, result: int, tick_rate_hz: float) -> None:
+        """A SET_MESSAGE_INTERVAL answered (refused too: then that rate stays as it is)."""
+        plan = self.interval_plan(tick_rate_hz)
+        self.notes.append(Note(self.vid, "interval",
+                               f"message {int(plan[min(self.interval_step, len(plan) - 1)][0])}: "
+                               f"result {result}"))
+        self.interval_step += 1
+        self.interval_next_s = 0.0
+        self.interval_acked = self.interval_step >= len(plan)
 
     def on_heartbeat(self, hb: mc.Heartbeat, now: float) -> None:
         """A HEARTBEAT from this vehicle's autopilot."""
@@ -169,8 +199,9 @@ class Vehicle:
 
     def on_reboot(self, now: float) -> None:
         """The autopilot rebooted: with auto-takeoff, a vehicle short of its goal starts over."""
-        self.notes.append(Note(self.vid, "reboot", "autopilot boot time went back"))
-        self.interval_acked = False  # its stream rates are back to defaults
+        self.notes.append(Note(self.vid, "reboot", "autopilot boot time went back to "
+                               f"{self.boot.last_ms} ms, with a new heartbeat stream"))
+        self.restart_intervals(now)  # its stream rates are back to defaults
         self.was_flying = False
         if self.takeoff is not None and not self.arrived:
             self.takeoff.rebooted(now)
@@ -191,9 +222,9 @@ class Vehicle:
         hb_fresh = now - self.hb_t < MSG_INTERVAL_RETRY_S * 2
         if not self.interval_acked and now >= self.interval_next_s and hb_fresh:
             self.interval_next_s = now + MSG_INTERVAL_RETRY_S
-            interval_us = round(1e6 / tick_rate_hz)
+            plan = self.interval_plan(tick_rate_hz)
             out.append(Command(mc.MAV_CMD_SET_MESSAGE_INTERVAL,
-                               (float(mc.MSG_GLOBAL_POSITION_INT), float(interval_us))))
+                               plan[min(self.interval_step, len(plan) - 1)]))
         if self.takeoff is not None and self.state is LinkState.HEALTHY:
             rel = self.pos.rel_alt_m if self.pos is not None else None
             amsl = self.pos.alt_m if self.pos is not None else None
@@ -346,14 +377,12 @@ class Fleet:
         if ev.compid != v.compid:
             return  # a camera or gimbal of that system, or our own echo
         if isinstance(ev, mc.GlobalPosition):
-            last = v.pos
-            if last is not None and ev.time_boot_ms < last.time_boot_ms \
-                    and last.time_boot_ms - ev.time_boot_ms <= REBOOT_BACKSTEP_MS \
-                    and now - v.pos_t < self.d.position_lost_s:
+            verdict = v.boot.judge(ev.time_boot_ms, now, v.hb_t)
+            if verdict == "old":  # reordered, duplicated or replayed (companion.replay)
                 self.rejected["position_out_of_order"] += 1
                 return
-            if last is not None and ev.time_boot_ms < last.time_boot_ms:
-                v.on_reboot(now)  # boot time went back by more than reordering can explain
+            if verdict == "reboot":
+                v.on_reboot(now)
             if self.frame is None:
                 self.set_origin(GeoPoint(ev.lat_deg, ev.lon_deg, ev.alt_m))
             v.pos, v.pos_t = ev, now
@@ -367,6 +396,9 @@ class Fleet:
             self._has_pos[s] = True
         elif isinstance(ev, mc.Heartbeat):
             if ev.is_autopilot:
+                if not v.hb_confirm.see(ev.custom_mode, ev.armed, now):
+                    self.rejected["heartbeat_unconfirmed"] += 1
+                    return  # a changed mode or armed state, not yet seen twice
                 v.on_heartbeat(ev, now)
                 self._hb_t[v.slot] = now
                 self._has_hb[v.slot] = True
@@ -377,8 +409,7 @@ class Fleet:
             if ev.target_system not in (0, mc.DAEMON_SYSTEM_ID):
                 return  # an answer to somebody else's command
             if ev.command == mc.MAV_CMD_SET_MESSAGE_INTERVAL and not v.interval_acked:
-                v.interval_acked = True
-                v.notes.append(Note(v.vid, "interval", f"result {ev.result}"))
+                v.on_interval_ack(ev.result, self.cfg.planner.tick_rate_hz)
             elif ev.command in (mc.MAV_CMD_NAV_LAND, mc.MAV_CMD_NAV_RETURN_TO_LAUNCH) \
                     and ev.result == mc.MavResult.ACCEPTED:
                 v.arrival_acked = True
@@ -455,7 +486,8 @@ class Fleet:
         if self.frame is None or not vs:
             z = np.zeros((0, 3))
             return Snapshot(ids, z, z.copy(), z.copy(), np.zeros(0), np.zeros(0, bool),
-                            np.zeros(0), [], slots, np.zeros(0, bool), np.zeros(0))
+                            np.zeros(0), [], slots, np.zeros(0, bool), np.zeros(0),
+                            np.zeros(0, bool))
         g = self._geo[slots]
         pos = self.frame.from_geodetic(g[:, 0], g[:, 1], g[:, 2])
         vel = ned_to_enu(self._vel_ned[slots])
@@ -467,10 +499,27 @@ class Fleet:
             ctrl &= ~self.takeoff_busy[slots]
         extra = np.where(healthy, 0.0, self.d.stale_radius_growth_mps
                          * np.minimum(age, STALE_GROWTH_STOP_S))
+        brake = np.zeros_like(healthy)
         if not healthy.all():
             pos, vel = dead_reckon(pos, vel, np.where(healthy, 0.0, age), self._hold_s[slots])
+            brake = self._brakes(slots, healthy, now)
         return Snapshot(ids, pos, vel, self.goals[slots].copy(), self.travelled[slots].copy(),
-                        ctrl, extra, vs, slots, healthy, age)
+                        ctrl, extra, vs, slots, healthy, age, brake)
+
+    def _brakes(self, slots: NDArray[np.int64], healthy: NDArray[np.bool_],
+                now: float) -> NDArray[np.bool_]:
+        """Rows whose data went stale while the autopilot obeyed setpoints: brake, not silence.
+
+        Silence would leave the autopilot flying its last velocity target for GUID_TIMEOUT or
+        COM_OF_LOSS_T; a zero-velocity setpoint stops it wherever it is heard. Sent while the
+        link still carries anything of the vehicle: its position is stale but not lost, or
+        its heartbeat is still fresh.
+        """
+        alive = (self._state[slots] == _STALE) | (now - self._hb_t[slots] < self.d.heartbeat_timeout_s)
+        brake: NDArray[np.bool_] = ~healthy & self._accepts[slots] & alive
+        if self.d.auto_takeoff:
+            brake &= ~self.takeoff_busy[slots]
+        return brake
 
     def _accumulate(self, slots: NDArray[np.int64], pos: FloatArray, vel: FloatArray) -> None:
         """Add the horizontal distance since the previous counted fix; a jump is not travel.
@@ -554,4 +603,5 @@ class Snapshot:
     slots: NDArray[np.int64]  # each row's vehicle slot (Fleet per-slot arrays, by_slot)
     healthy: NDArray[np.bool_]  # link state HEALTHY
     age_s: FloatArray  # age of each row's position
+    brake: NDArray[np.bool_]  # stale, the autopilot last in GUIDED/OFFBOARD: zero setpoints
 

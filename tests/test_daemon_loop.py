@@ -133,7 +133,9 @@ async def test_link_cut_others_avoid_last_known_position_and_pickup(tmp_path: Pa
         cut_at = d.now()
         v2 = d.fleet.vehicles[2]
         await wait_for(lambda: v2.state.value == "lost", 8.0)
-        assert d.last_setpoint_s(2) <= cut_at + 1.0 + 0.2  # none once stale (position_stale_s 1 s)
+        # Braked (zero velocity) while stale, in case the link still carries setpoints, and
+        # left alone once lost: position_stale_s 1 s, position_lost_s 5 s.
+        assert cut_at + 1.0 < d.last_setpoint_s(2) <= cut_at + 5.0 + 0.2
         await asyncio.sleep(3.5)  # GUID_TIMEOUT 3 s after the cut, then braking from 10 m/s
         stopped = c2.pos.copy()
         await asyncio.sleep(1.0)

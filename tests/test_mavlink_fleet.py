@@ -59,7 +59,7 @@ def test_link_states_each_transition_noted_once() -> None:
     f.update(5.5)
     assert state() is LinkState.LOST
     f.handle(hb(1), 6.0)
-    f.handle(gp(1), 6.0)
+    f.handle(gp(1, t_ms=6000), 6.0)
     f.update(6.0)
     assert state() is LinkState.HEALTHY
     links = [n.detail for n in f.drain_notes() if n.event == "link"]
@@ -107,12 +107,12 @@ def test_travelled_accumulates_and_ignores_jumps(tmp_path: Path) -> None:
     north = (10.0, 0.0, 0.0)  # NED m/s
     for k in range(11):  # 10 m in 1 m steps at 10 Hz
         t = k * 0.1
-        f.handle(gp(1, north_m=float(k), vel=north), t)
+        f.handle(gp(1, north_m=float(k), vel=north, t_ms=k * 100), t)
         f.snapshot(t)
         f.snapshot(t)  # a tick without a new fix adds nothing
-    f.handle(gp(1, north_m=1000.0, vel=north), t + 0.1)  # a 990 m jump in 0.1 s: a glitch
+    f.handle(gp(1, north_m=1000.0, vel=north, t_ms=1100), t + 0.1)  # 990 m in 0.1 s: a glitch
     f.snapshot(t + 0.1)
-    f.handle(gp(1, north_m=1001.0, vel=north), t + 0.2)
+    f.handle(gp(1, north_m=1001.0, vel=north, t_ms=1200), t + 0.2)
     f.snapshot(t + 0.2)
     assert f.travelled[0] == pytest.approx(11.0, abs=0.3)
     f.save_travelled(str(tmp_path))
@@ -130,7 +130,7 @@ def test_gnss_noise_does_not_count_as_travel(speed: float) -> None:
     for k in range(600):
         t = k * 0.1
         noise = float(rng.normal(0.0, 2.0))
-        f.handle(gp(1, north_m=speed * t + noise, vel=(speed, 0.0, 0.0)), t)
+        f.handle(gp(1, north_m=speed * t + noise, vel=(speed, 0.0, 0.0), t_ms=k * 100), t)
         f.snapshot(t)
     true_path = speed * 59.9
     # Summing the noisy steps would give about 2 * 2 m / sqrt(pi) per fix: ~1350 m here.
@@ -321,12 +321,18 @@ def test_a_reboot_in_flight_starts_the_takeoff_over_a_landing_does_not() -> None
     f.update(0.1)
     f.poll(0.1)
     assert v.was_flying
-    # The autopilot reboots: disarmed, boot time back near zero.
-    f.handle(hb(1, 0, False), 1.0)  # STABILIZE, disarmed
-    f.handle(gp(1, up_m=0.0, t_ms=2_000), 1.0)
+    # The autopilot reboots: silent for a second, then a new boot (time near zero, counting
+    # up with our clock), heartbeats disarmed in STABILIZE. Believed after five fixes of it
+    # and a heartbeat (companion.replay).
+    for k in range(6):
+        t = 2.0 + 0.1 * k
+        if k in (0, 5):
+            f.handle(hb(1, 0, False), t)
+        f.handle(gp(1, up_m=0.0, t_ms=1_000 + 100 * k), t)
     assert v.takeoff.state is TakeoffState.WAIT
-    f.update(1.1)
-    cmds = [o.command.command for o in f.poll(1.1) if o.sysid == 1]
+    assert [n.event for n in f.drain_notes()].count("reboot") == 1
+    f.update(2.6)
+    cmds = [o.command.command for o in f.poll(2.6) if o.sysid == 1]
     assert mc.MAV_CMD_DO_SET_MODE in cmds  # the sequence starts over: GUIDED first
     # A vehicle that simply lands (disarms, same boot) is left on the ground.
     g = Fleet(cfg({"auto_takeoff": True}))
@@ -338,5 +344,6 @@ def test_a_reboot_in_flight_starts_the_takeoff_over_a_landing_does_not() -> None
     g.update(0.1)
     g.poll(0.1)
     g.handle(hb(1, mc.COPTER_LAND, False), 5.0)
-    g.handle(gp(1, up_m=0.0, t_ms=65_000), 5.0)
+    g.handle(hb(1, mc.COPTER_LAND, False), 6.0)  # a change of state is believed when seen twice
+    g.handle(gp(1, up_m=0.0, t_ms=66_000), 6.0)
     assert w.takeoff.state is TakeoffState.HANDS_OFF

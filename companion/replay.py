@@ -1,0 +1,101 @@
+"""Replay defences for unsigned links, per vehicle: which boot a position belongs to, and
+whether a HEARTBEAT's change of mode or armed state is confirmed. Sans-IO, time passed in.
+
+The frame layer already refuses most replayed frames by sequence number
+(``companion.mavlink.SequenceGuard``), but one in about fifteen falls in the window by chance.
+What is left to decide here:
+
+- **Positions.** ``time_boot_ms`` only goes up within one boot. A position stamped at or before
+  the last one taken is old (reordered, duplicated, replayed) and is refused, unless it starts a
+  new boot: its boot instant (arrival time minus ``time_boot_ms``) is no earlier than the last
+  position of the old boot, it is followed by REBOOT_CONFIRM_FIXES positions of the same boot
+  in order, with no position of the old boot in between, and a HEARTBEAT arrives meanwhile. A
+  recorded frame from the middle of a flight, replayed later, has a boot instant long before
+  the vehicle's last position: it can never pass for a reboot.
+- **Heartbeats.** A HEARTBEAT that changes the mode or the armed state is believed once a
+  second one agrees at least HB_CONFIRM_S later with none in between saying otherwise. The
+  autopilot sends one a second, so a real change is taken about a second late; a replayed
+  old heartbeat is contradicted by the next real one before it is confirmed.
+
+What only signing protects against: forged frames (any content, made up by whoever can send
+to the link), and a replay of a whole recorded stream in order and in real time.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+REBOOT_CONFIRM_FIXES = 5  # positions of a new boot, in order, before it is believed
+BOOT_SLOP_S = 2.0  # latency and clock drift allowed between boot-instant estimates
+HB_CONFIRM_S = 0.5  # a changed state must be seen again at least this much later
+
+
+@dataclass
+class _Candidate:
+    boot_at_s: float  # arrival time minus time_boot_ms, on our clock
+    last_ms: int
+    fixes: int
+    since_s: float
+
+
+class BootTimeline:
+    """One vehicle's boot, from its positions' ``time_boot_ms``; ``judge`` says what a fix is."""
+
+    def __init__(self) -> None:
+        self.last_ms: int | None = None  # time_boot_ms of the last position taken
+        self.last_at_s = -float("inf")  # when it arrived
+        self._cand: _Candidate | None = None
+
+    def judge(self, time_boot_ms: int, now: float, hb_at_s: float) -> str:
+        """'take' (same boot, newer), 'reboot' (a confirmed new boot: take it) or 'old' (refuse).
+
+        ``hb_at_s``: arrival time of the vehicle's latest HEARTBEAT (a new boot heartbeats).
+        """
+        last = self.last_ms
+        if last is None or time_boot_ms > last:
+            self._cand = None  # the boot we follow goes on: whatever seemed to start was not one
+            self._took(time_boot_ms, now)
+            return "take"
+        boot_at = now - time_boot_ms * 1e-3
+        if boot_at < self.last_at_s - BOOT_SLOP_S:
+            return "old"  # booted before the last position we took came in: a replay
+        c = self._cand
+        if c is None or abs(boot_at - c.boot_at_s) > BOOT_SLOP_S or time_boot_ms <= c.last_ms:
+            self._cand = _Candidate(boot_at, time_boot_ms, 1, now)
+            return "old"
+        c.fixes += 1
+        c.last_ms = time_boot_ms
+        if c.fixes >= REBOOT_CONFIRM_FIXES and hb_at_s > c.since_s:
+            self._cand = None
+            self._took(time_boot_ms, now)
+            return "reboot"
+        return "old"
+
+    def _took(self, time_boot_ms: int, now: float) -> None:
+        self.last_ms = time_boot_ms
+        self.last_at_s = now
+
+
+class HeartbeatConfirm:
+    """One vehicle's believed (mode, armed): a change counts once confirmed; ``see`` says so."""
+
+    def __init__(self) -> None:
+        self.state: tuple[int, bool] | None = None  # (custom_mode, armed) believed
+        self._pending: tuple[tuple[int, bool], float] | None = None
+
+    def see(self, custom_mode: int, armed: bool, now: float) -> bool:
+        """True if a HEARTBEAT with this state is to be believed now (False: wait, or a replay)."""
+        st = (custom_mode, armed)
+        if self.state is None or st == self.state:
+            self.state = st
+            self._pending = None
+            return True
+        p = self._pending
+        if p is None or p[0] != st:
+            self._pending = (st, now)
+            return False
+        if now - p[1] < HB_CONFIRM_S:
+            return False
+        self.state = st
+        self._pending = None
+        return True
