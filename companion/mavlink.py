@@ -335,60 +335,6 @@ class Frame:
     signed: bool
     data: bytes
     offset: int  # where it started in the splitter's buffer (for a rescan after a bad CRC)
-    seq: int = 0  # the sender's sequence number
-
-    @property
-    def sender(self) -> int:
-        """The sender as one int: system id << 8 | component id."""
-        return (self.sysid << 8) | self.compid
-
-
-# Replays on unsigned links (signing rejects them by timestamp): a sender's sequence number
-# goes up by one a frame, so its next frame is 0..SEQ_WINDOW ahead of the last one seen (up
-# to SEQ_WINDOW - 1 frames lost in a row; 0: a sender that does not count, as pymavlink's
-# pack() without send(), cannot be checked and is taken as it is); an old frame replayed has
-# any sequence number and falls in that window about 1 time in 15. A new stream (a reboot, an
-# outage longer than the window) is taken once SEQ_RESYNC_CHAIN refused frames follow each
-# other in sequence.
-SEQ_WINDOW = 16
-SEQ_RESYNC_CHAIN = 8
-MAX_SEQ_SENDERS = 256  # per peer: (system, component) pairs whose sequence is followed
-
-
-class SequenceGuard:
-    """Per sender (system, component) on one peer: is a frame's sequence number in order?
-
-    A sender is followed from its first frame that passed its checksum (``start``); frames
-    of other ids from it only move its sequence along, unchecked (their CRC is not computed).
-    """
-
-    def __init__(self) -> None:
-        self._last: dict[int, int] = {}  # sender -> last sequence number taken
-        self._chain: dict[int, tuple[int, int]] = {}  # sender -> (last refused seq, run length)
-
-    def follows(self, sender: int) -> bool:
-        """True once ``sender`` (sysid << 8 | compid) is followed."""
-        return sender in self._last
-
-    def start(self, sender: int, seq: int) -> None:
-        """Follow ``sender`` from ``seq`` (a frame that passed its checksum)."""
-        if sender not in self._last and len(self._last) < MAX_SEQ_SENDERS:
-            self._last[sender] = seq
-
-    def check(self, sender: int, seq: int) -> bool:
-        """True if ``seq`` is in order for a followed ``sender`` (and take it); False: refuse."""
-        last = self._last[sender]
-        if ((seq - last) & 0xFF) <= SEQ_WINDOW:
-            self._last[sender] = seq
-            return True
-        prev = self._chain.get(sender)
-        n = prev[1] + 1 if prev is not None and ((seq - prev[0]) & 0xFF) <= SEQ_WINDOW else 1
-        if n >= SEQ_RESYNC_CHAIN:
-            del self._chain[sender]
-            self._last[sender] = seq
-            return True
-        self._chain[sender] = (seq, n)
-        return False
 
 
 class FrameSplitter:
@@ -399,7 +345,6 @@ class FrameSplitter:
     ) -> None:
         self.wanted = wanted
         self.counters = counters or LinkCounters()
-        self.sequence = SequenceGuard()
         self._buf = bytearray()
         self._pos = 0
 
@@ -444,7 +389,6 @@ class FrameSplitter:
                     total = HEADER_LEN_V2 + buf[i + 1] + CRC_LEN + (SIGNATURE_LEN if signed else 0)
                     if n - i < total:
                         return None
-                    seq = buf[i + 4]
                     sysid = buf[i + 5]
                     compid = buf[i + 6]
                     msgid = buf[i + 7] | (buf[i + 8] << 8) | (buf[i + 9] << 16)
@@ -455,23 +399,19 @@ class FrameSplitter:
                     total = HEADER_LEN_V1 + buf[i + 1] + CRC_LEN
                     if n - i < total:
                         return None
-                    seq = buf[i + 2]
                     sysid = buf[i + 3]
                     compid = buf[i + 4]
                     msgid = buf[i + 5]
                 c.frames += 1
                 start = i
                 i += total
-                sender = (sysid << 8) | compid
                 if msgid not in self.wanted:
                     if msgid in KNOWN_IDS:
                         c.dropped_unwanted += 1
-                        if self.sequence.follows(sender):
-                            self.sequence.check(sender, seq)
                     else:
                         c.unknown_id += 1
                     continue
-                return Frame(msgid, sysid, compid, signed, bytes(buf[start:i]), start, seq)
+                return Frame(msgid, sysid, compid, signed, bytes(buf[start:i]), start)
             return None
         finally:
             self._pos = i
@@ -636,8 +576,6 @@ class MavlinkPeer:
                     c.bad_crc += 1
                     sp.reject(fr)
                     continue
-                if not self._in_sequence(fr):
-                    continue
                 try:
                     events.append(position_event(fr.sysid, fr.compid, *fields))
                 except RejectedError as r:
@@ -661,8 +599,6 @@ class MavlinkPeer:
                     c.bad_crc += 1
                     sp.reject(fr)
                 continue
-            if not self._in_sequence(fr):
-                continue
             try:
                 ev = convert(msg)
             except RejectedError as r:
@@ -672,18 +608,6 @@ class MavlinkPeer:
                 c.decoded += 1
                 events.append(ev)
         return events
-
-    def _in_sequence(self, fr: Frame) -> bool:
-        """Sequence check of a frame that passed its checksum; False (counted): a replay."""
-        guard = self.splitter.sequence
-        sender = fr.sender
-        if not guard.follows(sender):
-            guard.start(sender, fr.seq)
-            return True
-        if guard.check(sender, fr.seq):
-            return True
-        self.counters.rejected["out_of_sequence"] += 1
-        return False
 
     def set_time(self, unix_s: float) -> None:
         """Keep the outgoing signing timestamp at least the wall clock (time passed in)."""

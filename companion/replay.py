@@ -1,21 +1,24 @@
 """Replay defences for unsigned links, per vehicle: which boot a position belongs to, and
 whether a HEARTBEAT's change of mode or armed state is confirmed. Sans-IO, time passed in.
 
-The frame layer already refuses most replayed frames by sequence number
-(``companion.mavlink.SequenceGuard``), but one in about fifteen falls in the window by chance.
-What is left to decide here:
+A frame's content decides, not its MAVLink sequence number: with old frames replayed at
+several times the real rate, a window of accepted sequence numbers is pushed ahead of the
+real stream by the replays that fall in it (1 in 16), and the real frames are then refused;
+time_boot_ms and the heartbeat's own rhythm cannot be pushed that way. What is decided here:
 
 - **Positions.** ``time_boot_ms`` only goes up within one boot. A position stamped at or before
   the last one taken is old (reordered, duplicated, replayed) and is refused, unless it starts a
   new boot: its boot instant (arrival time minus ``time_boot_ms``) is no earlier than the last
   position of the old boot, it is followed by REBOOT_CONFIRM_FIXES positions of the same boot
-  in order, with no position of the old boot in between, and a HEARTBEAT arrives meanwhile. A
+  in order over at least REBOOT_CONFIRM_S, with no position of the old boot in between, and a
+  HEARTBEAT arrives meanwhile. A
   recorded frame from the middle of a flight, replayed later, has a boot instant long before
   the vehicle's last position: it can never pass for a reboot.
-- **Heartbeats.** A HEARTBEAT that changes the mode or the armed state is believed once a
-  second one agrees at least HB_CONFIRM_S later with none in between saying otherwise. The
-  autopilot sends one a second, so a real change is taken about a second late; a replayed
-  old heartbeat is contradicted by the next real one before it is confirmed.
+- **Heartbeats.** A HEARTBEAT that changes the mode or the armed state is believed once
+  another agrees at least HB_CONFIRM_S later with none in between saying otherwise. The
+  autopilot sends one a second, so a real change is taken two seconds late (commands to the
+  autopilot wait for it; setpoints outside GUIDED/OFFBOARD are ignored by the autopilot
+  meanwhile); replayed old heartbeats are contradicted by a real one before they are.
 
 What only signing protects against: forged frames (any content, made up by whoever can send
 to the link), and a replay of a whole recorded stream in order and in real time.
@@ -25,9 +28,13 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-REBOOT_CONFIRM_FIXES = 5  # positions of a new boot, in order, before it is believed
+REBOOT_CONFIRM_FIXES = 5  # positions of a new boot, in order, before it is believed ...
+REBOOT_CONFIRM_S = 0.35  # ... arriving over at least this long (5 fixes at 10 Hz: 0.4 s), not a burst
 BOOT_SLOP_S = 2.0  # latency and clock drift allowed between boot-instant estimates
-HB_CONFIRM_S = 0.5  # a changed state must be seen again at least this much later
+# A changed state must be seen again at least this much later, with none in between saying
+# otherwise: 1.5 heartbeat periods (autopilots send HEARTBEAT at 1 Hz), so that any two
+# replays this far apart have a real heartbeat between them.
+HB_CONFIRM_S = 1.5
 
 
 @dataclass
@@ -65,7 +72,8 @@ class BootTimeline:
             return "old"
         c.fixes += 1
         c.last_ms = time_boot_ms
-        if c.fixes >= REBOOT_CONFIRM_FIXES and hb_at_s > c.since_s:
+        if c.fixes >= REBOOT_CONFIRM_FIXES and hb_at_s > c.since_s \
+                and now - c.since_s >= REBOOT_CONFIRM_S:
             self._cand = None
             self._took(time_boot_ms, now)
             return "reboot"
