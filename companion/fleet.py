@@ -408,6 +408,17 @@ class Fleet:
         elif isinstance(ev, mc.CommandAck):
             if ev.target_system not in (0, mc.DAEMON_SYSTEM_ID):
                 return  # an answer to somebody else's command
+            # A change we asked for and the autopilot accepted is believed at once (replay.py);
+            # only for a command outstanding, so a replayed old ACK opens nothing.
+            taking_off = v.takeoff is not None and v.takeoff.in_progress
+            if ev.result == mc.MavResult.ACCEPTED and taking_off:
+                if ev.command == mc.MAV_CMD_COMPONENT_ARM_DISARM:
+                    v.hb_confirm.expect(now, armed=True)
+                elif ev.command in (mc.MAV_CMD_DO_SET_MODE, mc.MAV_CMD_NAV_TAKEOFF):
+                    v.hb_confirm.expect(now, mode=True)
+            elif ev.result == mc.MavResult.ACCEPTED and v.arrived and not v.arrival_acked \
+                    and ev.command in (mc.MAV_CMD_NAV_LAND, mc.MAV_CMD_NAV_RETURN_TO_LAUNCH):
+                v.hb_confirm.expect(now, mode=True)
             if ev.command == mc.MAV_CMD_SET_MESSAGE_INTERVAL and not v.interval_acked:
                 v.on_interval_ack(ev.result, self.cfg.planner.tick_rate_hz)
             elif ev.command in (mc.MAV_CMD_NAV_LAND, mc.MAV_CMD_NAV_RETURN_TO_LAUNCH) \

@@ -16,9 +16,11 @@ time_boot_ms and the heartbeat's own rhythm cannot be pushed that way. What is d
   the vehicle's last position: it can never pass for a reboot.
 - **Heartbeats.** A HEARTBEAT that changes the mode or the armed state is believed once
   another agrees at least HB_CONFIRM_S later with none in between saying otherwise. The
-  autopilot sends one a second, so a real change is taken two seconds late (commands to the
-  autopilot wait for it; setpoints outside GUIDED/OFFBOARD are ignored by the autopilot
-  meanwhile); replayed old heartbeats are contradicted by a real one before they are.
+  autopilot sends one a second, so a change nobody asked for (a pilot's, a failsafe's) is
+  taken two seconds late (setpoints outside GUIDED/OFFBOARD are ignored by the autopilot
+  meanwhile); replayed old heartbeats are contradicted by a real one before they are. A
+  change the daemon asked for and the autopilot acknowledged is taken at once. Replays of the
+  state before a change can delay its confirmation for as long as they keep coming.
 
 What only signing protects against: forged frames (any content, made up by whoever can send
 to the link), and a replay of a whole recorded stream in order and in real time.
@@ -35,6 +37,10 @@ BOOT_SLOP_S = 2.0  # latency and clock drift allowed between boot-instant estima
 # otherwise: 1.5 heartbeat periods (autopilots send HEARTBEAT at 1 Hz), so that any two
 # replays this far apart have a real heartbeat between them.
 HB_CONFIRM_S = 1.5
+# A change the daemon asked for and the autopilot accepted (COMMAND_ACK) is taken with the
+# first heartbeat that shows it, within this long of the ACK: a take-off cannot wait out
+# ArduCopter's disarm-on-the-ground timer while replays of the old state keep coming.
+EXPECT_S = 3.0
 
 
 @dataclass
@@ -90,6 +96,11 @@ class HeartbeatConfirm:
     def __init__(self) -> None:
         self.state: tuple[int, bool] | None = None  # (custom_mode, armed) believed
         self._pending: tuple[tuple[int, bool], float] | None = None
+        self._expect: tuple[bool | None, bool, float] | None = None  # armed, mode, until
+
+    def expect(self, now: float, *, armed: bool | None = None, mode: bool = False) -> None:
+        """An accepted command will change the armed state (to ``armed``) or the mode."""
+        self._expect = (armed, mode, now + EXPECT_S)
 
     def see(self, custom_mode: int, armed: bool, now: float) -> bool:
         """True if a HEARTBEAT with this state is to be believed now (False: wait, or a replay)."""
@@ -98,6 +109,14 @@ class HeartbeatConfirm:
             self.state = st
             self._pending = None
             return True
+        e = self._expect
+        if e is not None and now <= e[2]:
+            mode_ok = custom_mode == self.state[0] or e[1]
+            armed_ok = armed == self.state[1] or e[0] == armed
+            if mode_ok and armed_ok:
+                self.state = st
+                self._pending = self._expect = None
+                return True
         p = self._pending
         if p is None or p[0] != st:
             self._pending = (st, now)

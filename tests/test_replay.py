@@ -127,6 +127,16 @@ def test_a_change_of_state_needs_a_second_heartbeat_and_a_replay_between_real_on
     assert h.state == (STABILIZE, False)
 
 
+def test_a_change_asked_for_and_acknowledged_is_taken_at_once() -> None:
+    h = HeartbeatConfirm()
+    assert h.see(GUIDED, False, 0.0)
+    h.expect(0.5, armed=True)  # COMMAND_ACK accepted for our ARM
+    assert not h.see(STABILIZE, False, 0.6)  # not what was asked for
+    assert h.see(GUIDED, True, 0.7)
+    h.expect(1.0, mode=True)
+    assert not h.see(STABILIZE, False, 4.1)  # too late for that ACK: confirm as any change
+
+
 def test_replayed_heartbeats_and_positions_leave_the_vehicle_as_it_is() -> None:
     """Record a flight's datagrams, then replay every one of them between the live ones."""
     fleet, link = one_vehicle()
