@@ -21,7 +21,7 @@ import signal
 import stat
 import sys
 import time
-from collections import deque
+from collections import Counter, deque
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any, ClassVar
@@ -212,6 +212,7 @@ class DaemonCore:
         self.tick_s: deque[float] = deque(maxlen=LATENCY_SAMPLES)  # compute time, by the clock owner
         self.tick_cpu_s: deque[float] = deque(maxlen=LATENCY_SAMPLES)  # its CPU time (no waits)
         self.setpoints_sent = 0
+        self._rejected_seen: Counter[str] = Counter()  # as of the last rejections_line()
         self._links_by_index: list[LinkCore] = []
         self._slot_link = np.zeros(n, dtype=np.int64)  # per slot: index into _links_by_index
         slot_of = {v.vid: v.slot for v in self.fleet.by_slot}
@@ -318,7 +319,8 @@ class DaemonCore:
             held = ctrl & (now - rel < f.depart_after_s[snap.slots])
             plan_ctrl = ctrl & ~held
             inp = FleetInput(snap.ids, snap.pos, snap.vel, snap.goals, snap.travelled_m,
-                             plan_ctrl, snap.extra_radius_m)
+                             plan_ctrl, snap.extra_radius_m,
+                             snap.hold_s if snap.hold_s.any() else None)
             if self.swarm is not None:  # neighbours appended; own rows braked on silence
                 inp, brake = self.swarm.plan_input(inp, time.time())
                 held |= brake
@@ -540,6 +542,30 @@ class DaemonCore:
             [(yielding[j], escaping[j], v.arrived) for j, v in enumerate(vs)],
             [v.state.value for v in vs])
 
+    def _rejections(self) -> Counter[str]:
+        """Every input refused so far, by reason (link counters and the fleet's)."""
+        c = mc.LinkCounters()
+        ingress = 0
+        for link in self.links.values():
+            c.merge(link.counters)
+            ingress += link.ingress_dropped
+        reasons = c.rejected + self.fleet.rejected
+        reasons.update({f"sig_{k}": n for k, n in c.signing.items()})
+        reasons.update({k: n for k, n in (("bad_crc", c.bad_crc), ("unknown_id", c.unknown_id),
+                                          ("ingress_dropped", ingress)) if n})
+        return reasons
+
+    def rejections_line(self) -> str:
+        """What was refused since the last call, one line by reason ('' if nothing).
+
+        The log gets this once per STATUS_LOG_EVERY status periods at most: hostile input
+        costs one line per period, however much of it there is.
+        """
+        now = self._rejections()
+        new = now - self._rejected_seen
+        self._rejected_seen = now
+        return ", ".join(f"{k}={n}" for k, n in sorted(new.items()))
+
     def status_line(self) -> str:
         """STATUS= text: vehicle counts by state, flying, counters of rejected input."""
         counts = {s: 0 for s in LinkState}
@@ -715,6 +741,10 @@ class Daemon(DaemonCore):
             k += 1
             if k % STATUS_LOG_EVERY == 0:
                 log.info("status: %s", line)
+                refused = self.rejections_line()
+                if refused:
+                    log.warning("input refused in the last %.0f s: %s",
+                                STATUS_LOG_EVERY * STATUS_PERIOD_S, refused)
 
     def _freeze_heap(self) -> None:
         """Exempt long-lived state from the cyclic GC each time more vehicles have been heard.

@@ -54,6 +54,10 @@ STALE_GROWTH_STOP_S = 6.0
 DEAD_RECKON_HOLD_S = 3.0
 PX4_DEAD_RECKON_HOLD_S = 1.0
 DEAD_RECKON_DECEL_MPS2 = 2.5
+# A vehicle whose last fix is older than this (3.5 ticks at 10 Hz) is on a link that loses
+# frames: a setpoint sent now may be the last it hears, so the planner's safety filter keeps
+# room for the autopilot flying it on for its hold time (FleetInput.hold_s).
+LOSSY_FIX_AGE_S = 0.35
 TRAVELLED_FILE = "travelled.json"
 
 
@@ -498,7 +502,7 @@ class Fleet:
             z = np.zeros((0, 3))
             return Snapshot(ids, z, z.copy(), z.copy(), np.zeros(0), np.zeros(0, bool),
                             np.zeros(0), [], slots, np.zeros(0, bool), np.zeros(0),
-                            np.zeros(0, bool))
+                            np.zeros(0, bool), np.zeros(0))
         g = self._geo[slots]
         pos = self.frame.from_geodetic(g[:, 0], g[:, 1], g[:, 2])
         vel = ned_to_enu(self._vel_ned[slots])
@@ -514,8 +518,9 @@ class Fleet:
         if not healthy.all():
             pos, vel = dead_reckon(pos, vel, np.where(healthy, 0.0, age), self._hold_s[slots])
             brake = self._brakes(slots, healthy, now)
+        hold = np.where(age > LOSSY_FIX_AGE_S, self._hold_s[slots], 0.0)
         return Snapshot(ids, pos, vel, self.goals[slots].copy(), self.travelled[slots].copy(),
-                        ctrl, extra, vs, slots, healthy, age, brake)
+                        ctrl, extra, vs, slots, healthy, age, brake, hold)
 
     def _brakes(self, slots: NDArray[np.int64], healthy: NDArray[np.bool_],
                 now: float) -> NDArray[np.bool_]:
@@ -615,4 +620,5 @@ class Snapshot:
     healthy: NDArray[np.bool_]  # link state HEALTHY
     age_s: FloatArray  # age of each row's position
     brake: NDArray[np.bool_]  # stale, the autopilot last in GUIDED/OFFBOARD: zero setpoints
+    hold_s: FloatArray  # the autopilot's hold time where the link loses frames, else 0
 

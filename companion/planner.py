@@ -72,6 +72,9 @@ class FleetInput:
     travelled_m: FloatArray
     controllable: BoolArray | None = None  # False: no command, never yields, still repels
     extra_radius_m: FloatArray | None = None  # growth of a stale vehicle's danger radius
+    # Seconds the autopilot may fly this tick's command on if it is the last one it hears
+    # (GUID_TIMEOUT, COM_OF_LOSS_T): the safety filter keeps room for it. None: 0 for all.
+    hold_s: FloatArray | None = None
 
     @property
     def n(self) -> int:
@@ -273,6 +276,7 @@ def _rows(f: FleetInput, keep: BoolArray) -> FleetInput:
         travelled_m=np.asarray(f.travelled_m)[keep],
         controllable=None if f.controllable is None else np.asarray(f.controllable)[keep],
         extra_radius_m=None if f.extra_radius_m is None else np.asarray(f.extra_radius_m)[keep],
+        hold_s=None if f.hold_s is None else np.asarray(f.hold_s)[keep],
     )
 
 
@@ -371,6 +375,7 @@ class Planner:
         self.obstacles = obstacles or Obstacles.none()
         self._tree_o = cKDTree(self.obstacles.centers) if self.obstacles.m else None
         self._mem = _Memory()
+        self._hold: FloatArray | None = None  # this tick's FleetInput.hold_s
         self._t = 0.0
         self._cand: _Candidates | None = None
         self._reach_o = self._max_obstacle_reach()
@@ -452,6 +457,7 @@ class Planner:
         extra = (
             np.zeros(n) if fleet.extra_radius_m is None else np.asarray(fleet.extra_radius_m)
         )
+        self._hold = None if fleet.hold_s is None else np.asarray(fleet.hold_s, dtype=np.float64)
         # Contiguous copies: numpy on strided (N, 2) views of (N, 3) rows is several times slower.
         p, g = np.ascontiguousarray(pos[:, :2]), np.ascontiguousarray(goals[:, :2])
         to_g = g - p
@@ -892,7 +898,7 @@ class Planner:
             vi = _take(vel, i)
             lag = np.maximum(-(vi[:, 0] * nrm_o[:, 0] + vi[:, 1] * nrm_o[:, 1]), 0.0)
             clearance = d - self.obstacles.radii[k] - cfg.safety_margin_m - lag * cfg.safety_lag_s
-            allow = np.sqrt(2.0 * dec * np.maximum(clearance, 0.0))
+            allow = self._stop_speed(clearance, dec, i)
             sel = _true((allow < cfg.max_speed_mps) & active[i])
             rows.append(i[sel])
             nrms.append(_take(nrm_o, sel))
@@ -900,7 +906,7 @@ class Planner:
         pr = self._pairs
         if pr is not None and pr.a.size:
             gap = pr.d - pr.r - cfg.safety_margin_m - pr.closing * cfg.safety_lag_s
-            room = np.sqrt(2.0 * dec * np.maximum(gap, 0.0))
+            room = self._stop_speed(gap, dec, pr.a, pr.b)
             # Both yield: each takes half of the room.
             share = np.where(pr.a_yields & pr.b_yields, 0.5, 1.0) * room
             sides: tuple[tuple[IntArray, IntArray, float, BoolArray], ...] = (
@@ -932,6 +938,20 @@ class Planner:
         if not rows:
             return None
         return np.concatenate(rows), np.concatenate(nrms), np.concatenate(allows)
+
+    def _stop_speed(self, gap: FloatArray, dec: float, *rows: IntArray) -> FloatArray:
+        """Speed from which ``gap`` metres are enough to stop: v^2 / 2a, plus v h if held.
+
+        h, the longest hold of ``rows`` (FleetInput.hold_s), is what the autopilot flies on
+        before braking if this command is the last it hears: v h + v^2 / 2a <= gap.
+        """
+        g = np.maximum(gap, 0.0)
+        if self._hold is None:
+            return np.sqrt(2.0 * dec * g)
+        h = np.max([self._hold[r] for r in rows], axis=0)
+        ah = dec * h
+        out: FloatArray = np.sqrt(ah * ah + 2.0 * dec * g) - ah
+        return out
 
     def _speed_cap(self, heading: FloatArray, constraint: _Constraint) -> FloatArray:
         """Largest speed along ``heading`` keeping every approach within its stopping distance."""

@@ -17,8 +17,10 @@ from hypothesis import strategies as st
 
 from benchmarks import fuzzgen as fg
 from companion import mavlink as mc
-from companion.config import parse_config
+from companion.config import PlannerConfig, parse_config
+from companion.daemon import DaemonCore
 from companion.fleet import PX4_QUIET_IDS, Fleet, LinkState
+from companion.planner import FleetInput, Obstacles, Planner
 from companion.replay import REBOOT_CONFIRM_FIXES, BootTimeline, HeartbeatConfirm
 from companion.takeoff import takeoff_command
 from companion.transport import MAX_INGRESS_DATAGRAM_BYTES, LinkCore
@@ -279,3 +281,42 @@ def test_a_stale_vehicle_that_was_obeying_setpoints_is_braked_until_its_link_is_
     assert 7.35 <= 0.1 * (10 + last) <= 7.55
     assert all(brakes[first:last + 1])
     assert np.count_nonzero(brakes) == last - first + 1
+
+
+def test_on_a_lossy_link_the_safety_filter_keeps_room_for_the_autopilots_hold() -> None:
+    """Heading for an obstacle at 10 m/s: with hold_s = 3 s the command can still be stopped in
+    time if it is the last one heard (flown on 3 s, then braked); without, it cannot."""
+    cfg = PlannerConfig()
+    obstacles = Obstacles(np.array([[0.0, 0.0]]), np.array([20.0]))
+    hold_s, settle_ticks = 3.0, 20  # the acceleration limit needs ~2 s to take the speed off
+    room_kept = {}
+    for hold in (None, np.array([hold_s])):
+        p = Planner(cfg, obstacles)
+        pos, vel = np.array([[-70.0, 0.0, 10.0]]), np.array([[10.0, 0.0, 0.0]])
+        ok = []
+        for k in range(80):
+            inp = FleetInput(np.array([1]), pos, vel, np.array([[300.0, 0.0, 10.0]]), np.zeros(1),
+                             np.ones(1, bool), None, hold)
+            v = p.step(inp, 0.1).v_cmd
+            d = float(np.hypot(*pos[0, :2]))
+            along = max(float(v[0, :2] @ (-pos[0, :2] / d)), 0.0)  # towards the disk
+            gap = d - 20.0 - cfg.safety_margin_m
+            if k >= settle_ticks:
+                ok.append(along * hold_s + along**2 / (2 * cfg.safety_decel_mps2) <= gap + 0.5)
+            pos, vel = pos + v * 0.1, v
+        room_kept[hold is not None] = all(ok)
+    assert room_kept == {True: True, False: False}
+
+
+def test_refused_input_is_reported_as_one_line_of_counts_since_the_last() -> None:
+    core = DaemonCore(parse_config(header() + vehicle(1, udpin(14550), goal=(100.0, 0.0, 20.0))))
+    name = next(iter(core.links))
+    ap = Autopilot()
+    core.receive(name, ADDR, ap.heartbeat() + ap.position(2_000), 0.0)
+    for k in range(5):
+        core.receive(name, ADDR, ap.position(1_000 + k), 0.1)  # older than the one taken
+    core.receive(name, ADDR, bytes(MAX_INGRESS_DATAGRAM_BYTES + 1), 0.2)
+    assert core.rejections_line() == "oversized_datagram=1, position_out_of_order=5"
+    assert core.rejections_line() == ""  # nothing new since
+    core.receive(name, ADDR, ap.position(1_500), 0.3)
+    assert core.rejections_line() == "position_out_of_order=1"

@@ -101,6 +101,8 @@ class SwarmNode:
             travelled_m=np.concatenate([own.travelled_m, nb.travelled_m]),
             controllable=np.concatenate([ctrl & ~brake, nb.acts]),
             extra_radius_m=np.concatenate([extra, nb.extra_radius_m]),
+            hold_s=None if own.hold_s is None else np.concatenate(
+                [own.hold_s, np.zeros(nb.extra_radius_m.shape[0])]),
         ), brake
 
     def _note_brake(self, own: FleetInput, brake: BoolArray) -> None:
