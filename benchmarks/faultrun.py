@@ -104,7 +104,7 @@ def _fmt(v: Any) -> str:
 
 
 def scenario_copy(src: Path, out_dir: Path, cell: Cell, *, scale: float = 1.0,
-                  takeoff_alt_m: float = 10.0) -> Path:
+                  takeoff_alt_m: float = 10.0, autopilot: str = "ardupilot") -> Path:
     """Write a flyable copy of ``src`` for ``cell`` into ``out_dir``; return its path."""
     data = tomllib.loads(src.read_text(encoding="utf-8"))
     vehicles = data["vehicle"]
@@ -117,7 +117,8 @@ def scenario_copy(src: Path, out_dir: Path, cell: Cell, *, scale: float = 1.0,
         # goal radius, so arrivals still happen at the scaled goals.
         planner.setdefault("goal_radius_m", 50.0 * max(scale, 0.4))
     lines += ["[planner]"] + [f"{k} = {_fmt(v)}" for k, v in planner.items()]
-    lines += ["[stub]", "position_estimate_s = 1.0", "takeoff_ready_s = 2.0"]
+    lines += ["[stub]", f"autopilot = {_fmt(autopilot)}", "position_estimate_s = 1.0",
+              "takeoff_ready_s = 2.0"]
     lines += ["[daemon]", "auto_takeoff = true", f"takeoff_alt_m = {takeoff_alt_m}",
               "exit_when_arrived = true", f"state_dir = {_fmt(str(out_dir / 'state'))}"]
     for i, v in enumerate(vehicles):
@@ -216,10 +217,10 @@ def tracks_from_truth(truth: Path, cfg_path: Path) -> tuple[Tracks, Any, Any]:
 
 
 def fly(src: Path, cell: Cell, out_dir: Path, *, scale: float = 1.0, timeout_s: float = 400.0,
-        seed: int = 1) -> Result:
+        seed: int = 1, autopilot: str = "ardupilot") -> Result:
     """Fly ``src`` under ``cell``; return the judged result (processes always cleaned up)."""
     out_dir.mkdir(parents=True, exist_ok=True)
-    cfg = scenario_copy(src, out_dir, cell, scale=scale)
+    cfg = scenario_copy(src, out_dir, cell, scale=scale, autopilot=autopilot)
     n = len(tomllib.loads(cfg.read_text())["vehicle"])
     truth = out_dir / "truth.jsonl"
     dlog = out_dir / "daemon.log"
