@@ -159,6 +159,10 @@ class DaemonConfig:
     exit_when_arrived: bool = False  # demos: exit 0 once every vehicle has arrived
 
 
+PX4_STREAMS = ("onboard", "normal", "minimal")
+ARDUPILOT_STREAMS = ("srn", "minimal")
+
+
 @dataclass(frozen=True)
 class StubConfig:
     """`sitl-stub`: autopilot personality and readiness timing."""
@@ -172,6 +176,11 @@ class StubConfig:
     physics_rate_hz: float = 50.0
     guided_timeout_s: float = 3.0  # ArduCopter GUID_TIMEOUT
     offboard_loss_s: float = 1.0  # PX4 COM_OF_LOSS_T
+    # Default streams: PX4 link mode ("onboard" ~400 msg/s as measured, "normal" the SITL GCS
+    # link, "minimal" GLOBAL_POSITION_INT at telemetry_rate_hz and a few 1 Hz status
+    # messages); ArduPilot "srn" (SRn_* defaults: HEARTBEAT only until asked) or "minimal".
+    px4_stream: str = "onboard"
+    ardupilot_stream: str = "srn"
 
 
 @dataclass(frozen=True)
@@ -669,6 +678,8 @@ def _stub(r: _Reader | None) -> StubConfig:
         physics_rate_hz=r.number("physics_rate_hz", d.physics_rate_hz, lo=1.0, hi=1000.0),
         guided_timeout_s=r.number("guided_timeout_s", d.guided_timeout_s, lo=0.0, lo_open=True),
         offboard_loss_s=r.number("offboard_loss_s", d.offboard_loss_s, lo=0.0, lo_open=True),
+        px4_stream=r.choice("px4_stream", d.px4_stream, PX4_STREAMS),
+        ardupilot_stream=r.choice("ardupilot_stream", d.ardupilot_stream, ARDUPILOT_STREAMS),
     )
     if home_r:
         home_r.done()

@@ -11,7 +11,15 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from companion.config import Config, FaultConfig, GeoPoint, StubConfig, load_config
+from companion.config import (
+    ARDUPILOT_STREAMS,
+    PX4_STREAMS,
+    Config,
+    FaultConfig,
+    GeoPoint,
+    StubConfig,
+    load_config,
+)
 from companion.errors import ConfigError, ConfigErrors
 from companion.geodesy import EnuFrame
 from companion.links import Endpoint, parse_connection_string
@@ -64,6 +72,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="with --vehicles: vehicle k listens on UDP 127.0.0.1:P+k-1")
     p.add_argument("--home", metavar="LAT,LON,ALT", help="home / ENU origin when none is set")
     p.add_argument("--autopilot", choices=("ardupilot", "px4"), help="personality")
+    p.add_argument("--px4-stream", choices=PX4_STREAMS,
+                   help="PX4 default streams: onboard (~400 msg/s), normal, minimal")
+    p.add_argument("--ardupilot-stream", choices=ARDUPILOT_STREAMS,
+                   help="ArduPilot default streams: srn (SRn_* defaults), minimal")
     p.add_argument("--truth-log", metavar="FILE.jsonl", default="", help="true state, every step")
     p.add_argument("--seed", type=int, help="fault seed for every vehicle")
     p.add_argument("--out", action="append", default=[], metavar="udp:HOST:PORT",
@@ -132,8 +144,9 @@ def resolve(args: argparse.Namespace) -> tuple[EnuFrame, list[VehicleSpec], Stub
     cfg: Config | None = load_config(args.config) if args.config else None
     stub = cfg.stub if cfg is not None else StubConfig()
     stub_over: dict[str, object] = dict(_overrides(args, STUB_OPTIONS, errors))
-    if args.autopilot:
-        stub_over["autopilot"] = args.autopilot
+    for name in ("autopilot", "px4_stream", "ardupilot_stream"):
+        if getattr(args, name):
+            stub_over[name] = getattr(args, name)
     fault_over: dict[str, object] = dict(_overrides(args, FAULT_OPTIONS, errors))
     if args.seed is not None:
         fault_over["seed"] = args.seed

@@ -15,7 +15,9 @@ from sitl_stub.world import World
 
 HOME = GeoPoint(-35.363261, 149.165230, 584.0)
 DT = 0.02
-FAST = StubConfig(position_estimate_s=1.0, takeoff_ready_s=2.0, disarm_without_takeoff_s=10.0)
+# ArduPilot tests here read telemetry without asking for it: the stub's "minimal" streams.
+FAST = StubConfig(position_estimate_s=1.0, takeoff_ready_s=2.0, disarm_without_takeoff_s=10.0,
+                  ardupilot_stream="minimal")
 
 
 class Gcs:

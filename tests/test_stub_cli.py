@@ -30,6 +30,10 @@ def connect(port: int, kind: str = "udpout") -> Any:
     conn.mav.heartbeat_send(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 0)
     hb = conn.wait_heartbeat(timeout=5)
     assert hb is not None
+    # ArduCopter's SRn_* defaults stream nothing but HEARTBEAT: ask for positions (every
+    # system on the link, as ground stations do) and status at 10 Hz.
+    for stream in (M.MAV_DATA_STREAM_POSITION, M.MAV_DATA_STREAM_EXTENDED_STATUS):
+        conn.mav.request_data_stream_send(0, 0, stream, 10, 1)
     return conn
 
 
