@@ -41,7 +41,6 @@ NUMBERS = {m: n for n, m in MODES.items()}
 RTL_ALT_CM = 1500.0  # RTL_ALT
 LAND_SPEED_CMS = 50.0  # LAND_SPEED
 HEARTBEAT_INTERVAL_S = 1.0  # sent on every link whatever the stream rates
-MAX_STREAM_HZ = 50.0  # SRn_* @Range 0 50
 VERSION_WORD = (4 << 24) | (7 << 16) | (0 << 8) | 255  # 4.7.0 official
 
 # Stream groups (MAV_DATA_STREAM id -> the messages ArduCopter sends in it), and their SRn_*
@@ -257,7 +256,7 @@ class ArduCopter(Autopilot):
         """Set a group's rate on this link (ALL: every group); ArduPilot sends no answer."""
         if msg.start_stop not in (0, 1):
             return
-        hz = min(float(msg.req_message_rate), MAX_STREAM_HZ) if msg.start_stop else 0.0
+        hz = float(msg.req_message_rate) if msg.start_stop else 0.0
         if msg.req_stream_id == M.MAV_DATA_STREAM_ALL:
             groups = list(GROUPS)
         elif msg.req_stream_id in GROUPS:

@@ -103,6 +103,7 @@ class Autopilot:
     refusal: int  # the result a refused command gets (with a STATUSTEXT)
     takeoff_ready_s: float  # NAV_TAKEOFF refused until this long after boot
     version_word: int  # AUTOPILOT_VERSION flight_sw_version
+    truncate_payloads = True  # MAVLink 2 trailing-zero truncation on streamed messages
     # A setpoint stream with gaps above this starts over (PX4 needs > 2 Hz for OFFBOARD).
     setpoint_gap_s: float = 0.5
 

@@ -115,6 +115,9 @@ class Px4(Autopilot):
                          FlightMode.GUIDED, FlightMode.TAKEOFF})
     refusal = RESULT_DENIED
     takeoff_ready_s = 0.0  # armable and able to take off once the estimate exists
+    # Real sensor and estimator values are never exactly zero, so PX4's frames are full
+    # length; the stub's noise-free zeros must not shrink the measured ~24 kB/s.
+    truncate_payloads = False
     version_word = VERSION_WORD
 
     def __init__(self, cfg: StubConfig) -> None:
@@ -172,6 +175,8 @@ class Px4(Autopilot):
 
     # --- behaviour ----------------------------------------------------------------------
     def disarm_delay_s(self, params: dict[str, float]) -> float:
+        if self.no_climb_since is not None:
+            return math.inf  # the land detector's timer (tick) decides instead
         return params.get("COM_DISARM_PRFLT", self.cfg.disarm_without_takeoff_s)
 
     def rtl_alt_m(self, params: dict[str, float]) -> float:

@@ -198,8 +198,8 @@ class Vehicle:
             mav.signing.link_id = self._next_link_id & 0xFF
             mav.signing.timestamp = self._signing_now(self._last_tick_s)
             self._next_link_id += 1
-        peer = Peer(key=key, mav=mav, enc=FrameEncoder(mav, self.system_id, 1),
-                    intervals=self.ap.stream_defaults())
+        enc = FrameEncoder(mav, self.system_id, 1, self.ap.truncate_payloads)
+        peer = Peer(key=key, mav=mav, enc=enc, intervals=self.ap.stream_defaults())
         if self.signing_key is not None:
             peer.splitter = mc.FrameSplitter(mc.KNOWN_IDS)
         peer.next_due = self._last_tick_s

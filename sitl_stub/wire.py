@@ -42,14 +42,16 @@ def _crc_extra(msgid: int) -> bytes:
 class FrameEncoder:
     """Frames payloads as MAVLink 2 messages from (system, component) on one peer's codec."""
 
-    def __init__(self, mav: mavlink.MAVLink, system_id: int, component_id: int) -> None:
+    def __init__(self, mav: mavlink.MAVLink, system_id: int, component_id: int,
+                 truncate: bool = True) -> None:
         self.mav = mav
+        self.truncate = truncate
         self.src = bytes((system_id & 0xFF, component_id & 0xFF))
         self._extra: dict[int, bytes] = {}
 
     def frame(self, msgid: int, payload: bytes) -> bytes:
-        """One frame for ``payload`` (trailing zeros truncated, as MAVLink 2 senders do)."""
-        body = payload.rstrip(b"\0") or payload[:1]
+        """One frame for ``payload`` (trailing zeros truncated unless told not to)."""
+        body = (payload.rstrip(b"\0") or payload[:1]) if self.truncate else payload
         mav = self.mav
         seq = mav.seq
         mav.seq = (seq + 1) & 0xFF

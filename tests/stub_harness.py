@@ -36,6 +36,7 @@ class Gcs:
                 m.signing.timestamp = int((h.wall0 - 1420070400.0) * 1e5)
             self.tx.signing.sign_outgoing = True
         self.inbox: list[Any] = []
+        self.rx_bytes = 0  # every byte the vehicles sent to this peer
         self.byte_by_byte = False
 
     def pack(self, msg: Any) -> bytes:
@@ -68,6 +69,23 @@ class Gcs:
         self.send(self.tx.command_long_encode(target, 1, cmd, 0, *p), vehicle)
         acks = [a for a in self.take("COMMAND_ACK") if a.command == cmd]
         return int(acks[-1].result) if acks else None
+
+    def command_int(self, cmd: int, frame: int, *params: float, x: int = 0, y: int = 0,
+                    z: float = 0.0, target: int = 1, vehicle: int = 0) -> int | None:
+        p = [*params, *([0.0] * (4 - len(params)))]
+        self.take("COMMAND_ACK")
+        self.send(self.tx.command_int_encode(target, 1, frame, cmd, 0, 0, *p, x, y, z), vehicle)
+        acks = [a for a in self.take("COMMAND_ACK") if a.command == cmd]
+        return int(acks[-1].result) if acks else None
+
+    def rates(self, seconds: float) -> dict[str, float]:
+        """Messages per second of each type over the next ``seconds``."""
+        self.take()
+        self.h.run(seconds)
+        counts: dict[str, float] = {}
+        for m in self.take():
+            counts[m.get_type()] = counts.get(m.get_type(), 0.0) + 1.0 / seconds
+        return counts
 
     def velocity(self, vn: float, ve: float, vd: float = 0.0, *, mask: int = 3527,
                  frame: int = mavlink.MAV_FRAME_LOCAL_NED, target: int = 1,
@@ -111,6 +129,7 @@ class Harness:
             for key, data in v.outgoing():
                 g = self.gcs.get(str(key))
                 if g is not None:
+                    g.rx_bytes += len(data)
                     g.inbox.extend(g.rx.parse_buffer(data) or [])
 
     def run(self, seconds: float, every: float = math.inf, action: Any = None) -> None:

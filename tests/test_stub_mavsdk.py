@@ -77,6 +77,9 @@ async def test_mavsdk_discovers_reads_position_arms_and_takes_off(tmp_path: Path
                 assert await system.get_system_id() == 1
                 assert await system.has_autopilot()
                 tel, act = TelemetryAsync(system), ActionAsync(system)
+                # ArduCopter's SRn_* defaults stream nothing until asked: ask as a client must.
+                await tel.set_rate_position(10.0)
+                await tel.set_rate_in_air(2.0)
                 ground = await position_when(tel, lambda p: abs(p.latitude_deg) > 1.0)
                 await retry(act.arm)
                 assert await first(tel.subscribe_armed())
