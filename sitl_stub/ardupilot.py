@@ -74,13 +74,6 @@ MINIMAL_S: dict[int, float] = {
 # Also settable by SET_MESSAGE_INTERVAL though in no group (Copter sends them on request).
 ON_REQUEST = (M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, M.MAVLINK_MSG_ID_HOME_POSITION)
 
-# MAVFTP (FILE_TRANSFER_PROTOCOL payload): opcodes and NAK errors (AP_MAVLinkFTP).
-FTP_TERMINATE_SESSION, FTP_RESET_SESSIONS = 1, 2
-FTP_ACK, FTP_NAK = 128, 129
-FTP_ERR_FAIL_ERRNO = 2
-ENOENT = 2
-
-
 class ArduCopter(Autopilot):
     """ArduCopter's rules (see module doc)."""
 
@@ -247,9 +240,6 @@ class ArduCopter(Autopilot):
         if mid == M.MAVLINK_MSG_ID_REQUEST_DATA_STREAM:
             self._request_data_stream(v, peer, msg, now_s)
             return True
-        if mid == M.MAVLINK_MSG_ID_FILE_TRANSFER_PROTOCOL:
-            ftp_answer(v, peer, msg)
-            return True
         return False
 
     def _request_data_stream(self, v: Vehicle, peer: Peer, msg: Any, now_s: float) -> None:
@@ -268,24 +258,3 @@ class ArduCopter(Autopilot):
                 peer.intervals[mid] = 1.0 / hz if hz > 0.0 else 0.0
                 peer.due[mid] = now_s
         peer.next_due = now_s
-
-
-def ftp_answer(v: Vehicle, peer: Peer, msg: Any) -> None:
-    """MAVFTP as an autopilot without files: sessions reset, every open NAKs ENOENT.
-
-    Clients (MAVProxy's parameter download) then fall back to PARAM_REQUEST_LIST at once
-    instead of waiting for their FTP timeout.
-    """
-    req = bytes(msg.payload)
-    if len(req) < 12:
-        return
-    seq = (int.from_bytes(req[0:2], "little") + 1) & 0xFFFF
-    session, opcode = req[2], req[3]
-    if opcode in (FTP_TERMINATE_SESSION, FTP_RESET_SESSIONS):
-        body = bytes((FTP_ACK, 0, opcode, 0, 0)) + bytes(4)
-    else:
-        body = bytes((FTP_NAK, 2, opcode, 0, 0)) + bytes(4) + bytes((FTP_ERR_FAIL_ERRNO, ENOENT))
-    payload = (seq.to_bytes(2, "little") + bytes((session,)) + body).ljust(251, b"\0")
-    v.send(peer, peer.mav.file_transfer_protocol_encode(
-        0, msg.get_srcSystem(), msg.get_srcComponent(), payload))
-

@@ -170,6 +170,13 @@ class Px4(Autopilot):
     def stream_defaults(self) -> dict[int, float]:
         return dict(self._defaults)
 
+    def sys_status_bits(self, v: Vehicle) -> tuple[int, int, int]:
+        present, enabled, health = super().sys_status_bits(v)
+        # health_report's geofence component (GF_ACTION default: hold): present, enabled,
+        # healthy while not breached (the stub never breaches).
+        fence = M.MAV_SYS_STATUS_GEOFENCE
+        return present | fence, enabled | fence, health | fence
+
     def streamable(self) -> frozenset[int]:
         return self._streamable
 

@@ -47,6 +47,14 @@ YAW_BIT = 1024
 YAW_RATE_BIT = 2048
 
 
+# MAVFTP (FILE_TRANSFER_PROTOCOL payload): opcodes and NAK errors (ArduPilot AP_MAVLinkFTP, PX4 MavlinkFTP).
+FTP_TERMINATE_SESSION, FTP_RESET_SESSIONS = 1, 2
+FTP_ACK, FTP_NAK = 128, 129
+FTP_ERR_FAIL_ERRNO = 2
+ENOENT = 2
+
+
+
 @dataclass
 class Counters:
     """What happened to incoming traffic (tests and diagnostics)."""
@@ -179,6 +187,8 @@ class Receiver:
                 else M.MAV_MISSION_UNSUPPORTED
             v.send(peer, peer.mav.mission_ack_encode(
                 msg.get_srcSystem(), msg.get_srcComponent(), result, msg.mission_type))
+        elif mid == M.MAVLINK_MSG_ID_FILE_TRANSFER_PROTOCOL:
+            ftp_answer(v, peer, msg)
         elif mid == M.MAVLINK_MSG_ID_TIMESYNC and msg.tc1 == 0:
             # This pymavlink's TIMESYNC has no target fields: (tc1, ts1) only.
             v.send(peer, peer.mav.timesync_encode(int((now_s - v.boot_s) * 1e9), msg.ts1))
@@ -251,6 +261,26 @@ class Receiver:
         else:
             vn, ve = rot(msg.vx, msg.vy)
             f.fly_velocity(ve, vn, -msg.vz)
+
+
+def ftp_answer(v: Vehicle, peer: Peer, msg: Any) -> None:
+    """MAVFTP as an autopilot without files: sessions reset, every open NAKs ENOENT.
+
+    Clients (MAVProxy's parameter download) then fall back to PARAM_REQUEST_LIST at once
+    instead of waiting for their FTP timeout.
+    """
+    req = bytes(msg.payload)
+    if len(req) < 12:
+        return
+    seq = (int.from_bytes(req[0:2], "little") + 1) & 0xFFFF
+    session, opcode = req[2], req[3]
+    if opcode in (FTP_TERMINATE_SESSION, FTP_RESET_SESSIONS):
+        body = bytes((FTP_ACK, 0, opcode, 0, 0)) + bytes(4)
+    else:
+        body = bytes((FTP_NAK, 2, opcode, 0, 0)) + bytes(4) + bytes((FTP_ERR_FAIL_ERRNO, ENOENT))
+    payload = (seq.to_bytes(2, "little") + bytes((session,)) + body).ljust(251, b"\0")
+    v.send(peer, peer.mav.file_transfer_protocol_encode(
+        0, msg.get_srcSystem(), msg.get_srcComponent(), payload))
 
 
 def _param_id(raw: object) -> str:
