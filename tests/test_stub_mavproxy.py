@@ -14,12 +14,12 @@ from types import TracebackType
 import numpy as np
 import pytest
 
-from companion.demo import stop_process
 from sitl_stub.truth import read_truth_log
 from tests.stub_process import StubProcess, free_udp_ports
 
 pytestmark = pytest.mark.integration
 MAVPROXY = shutil.which("mavproxy.py") or "mavproxy.py"
+STOP_TIMEOUT_S = 5.0
 HOME_AMSL_M = 584.0  # the stub's default home (ArduPilot's SITL home)
 
 
@@ -43,8 +43,13 @@ class MavProxy:
 
     def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
                  tb: TracebackType | None) -> None:
-        if self.proc is not None:
-            stop_process(self.proc)
+        if self.proc is not None and self.proc.poll() is None:
+            self.proc.terminate()
+            try:
+                self.proc.wait(STOP_TIMEOUT_S)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
 
     def _read(self) -> None:
         assert self.proc is not None and self.proc.stdout is not None
