@@ -189,7 +189,7 @@ class ArduCopter(Autopilot):
             # param1 speed type (0 air, 1 ground, 2 climb, 3 descent), param2 m/s (> 0).
             if not (math.isfinite(p[1]) and p[1] > 0.0):
                 return RESULT_FAILED
-            if int(p[0]) in (0, 1):
+            if p[0] in (0.0, 1.0):
                 v.flight.speed_mps = float(p[1])
                 v.params["WPNAV_SPEED"] = float(p[1]) * 100.0
             return RESULT_ACCEPTED
