@@ -187,3 +187,15 @@ def test_offboard_flies_from_the_ground_in_local_and_body_frames_only() -> None:
     h.run(3.0, every=0.1, action=lambda: g.velocity(2.0, 0, -1.0, frame=8))  # BODY_NED
     assert h.world.pos[0, 2] > 1.5 and h.world.pos[0, 1] > 2.0  # north: heading 0
     assert v.mode_name == "OFFBOARD"
+
+
+def test_signed_links_carry_the_full_stream_signed() -> None:
+    key = bytes(range(32))
+    h = Harness(personality=Personality.PX4, signing_key=key)
+    good = h.peer("good", key_bytes=key)
+    bad = h.peer("bad", key_bytes=bytes(32))
+    h.run(FAST.position_estimate_s + 0.5)
+    rates = good.rates(2.0)
+    assert rates["GLOBAL_POSITION_INT"] == pytest.approx(50.0, rel=0.05)
+    assert rates["HIGHRES_IMU"] == pytest.approx(50.0, rel=0.05)  # fillers are signed too
+    assert set(bad.rates(1.0)) == {"BAD_DATA"}  # a parser with another key accepts nothing
