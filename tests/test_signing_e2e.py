@@ -127,7 +127,9 @@ async def test_wrong_key_on_the_daemon_never_flies_and_is_counted(tmp_path: Path
     assert m is not None, err[-2000:]
     assert int(m.group(3)) > 0  # bad_sig
     wrong = re.search(r"sig_wrong_key=(\d+)", err)
-    assert wrong is not None and int(wrong.group(1)) > 10, err[-2000:]  # 10 Hz telemetry
+    # ArduCopter's SRn_* defaults stream HEARTBEAT only (1 Hz) and the daemon's requests for
+    # more are refused for their signature: every heartbeat of the ~6 s is counted.
+    assert wrong is not None and int(wrong.group(1)) >= 4, err[-2000:]
     track = read_truth_log(tmp_path / "truth.jsonl")[1]
     assert track.t[-1] > 5.0
     assert not track.armed.any()
