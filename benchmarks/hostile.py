@@ -61,7 +61,9 @@ class Injected:
 class HostileRelay(threading.Thread):
     """daemon <-> relay <-> stub for each vehicle; hostile datagrams from the relay's sockets."""
 
-    def __init__(self, pairs: list[tuple[int, int, int]], rate_per_s: float, seed: int) -> None:
+    def __init__(self, pairs: list[tuple[int, int]], rate_per_s: float, seed: int) -> None:
+        """``pairs``: (stub port, system id) per vehicle; each relay socket takes a free port
+        (``ports``), bound here and held, so no other process can take it meanwhile."""
         super().__init__(daemon=True)
         self.rate = rate_per_s
         self.rng = np.random.default_rng(seed)
@@ -73,9 +75,11 @@ class HostileRelay(threading.Thread):
         self.sysid: dict[socket.socket, int] = {}
         self.daemon_addr: dict[socket.socket, tuple[str, int]] = {}
         self.recorded: dict[socket.socket, list[tuple[float, bytes]]] = {}
-        for relay_port, stub_port, sysid in pairs:
+        self.ports: list[int] = []
+        for stub_port, sysid in pairs:
             s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-            s.bind(("127.0.0.1", relay_port))
+            s.bind(("127.0.0.1", 0))
+            self.ports.append(s.getsockname()[1])
             s.setblocking(False)
             self.sel.register(s, selectors.EVENT_READ)
             self.socks.append(s)
@@ -84,6 +88,11 @@ class HostileRelay(threading.Thread):
             self.recorded[s] = []
         self.mav = {s: mavlink.MAVLink(None, srcSystem=self.sysid[s], srcComponent=1)
                     for s in self.socks}
+
+    def retarget(self, stub_ports: list[int]) -> None:
+        """Forward to these stub ports instead (before ``start``)."""
+        for s, port in zip(self.socks, stub_ports, strict=True):
+            self.stub_addr[s] = ("127.0.0.1", port)
 
     def run(self) -> None:
         """Forward until stopped; inject at the set rate, spread over the vehicles."""
@@ -197,8 +206,14 @@ def fly(src: Path, out_dir: Path, *, rate_per_s: float, signing: bool, seed: int
     cell = Cell("hostile" if rate_per_s else "clean")
     base = scenario_copy(src, out_dir, cell, scale=scale).read_text()
     n = base.count("[[vehicle]]")
-    ports = free_udp_ports(2 * n)
-    stub_ports, relay_ports = ports[:n], ports[n:]
+    sysids = [int(x) for x in re.findall(r"^system_id = (\d+)$", base, flags=re.M)]
+    stub_ports = free_udp_ports(n)
+    # The relay's sockets are bound (to free ports) and held from here; none may be a stub's.
+    relay = HostileRelay(list(zip(stub_ports, sysids, strict=True)), rate_per_s, seed)
+    while set(relay.ports) & set(stub_ports):
+        stub_ports = [p for p in free_udp_ports(2 * n) if p not in relay.ports][:n]
+        relay.retarget(stub_ports)
+    relay_ports = relay.ports
     key = None
     if signing:
         key = out_dir / "signing.key"
@@ -208,8 +223,6 @@ def fly(src: Path, out_dir: Path, *, rate_per_s: float, signing: bool, seed: int
     daemon_cfg = out_dir / "daemon.toml"
     stub_cfg.write_text(_with_links(base, stub_ports, key))
     daemon_cfg.write_text(_with_links(base, relay_ports, key))
-    sysids = [int(x) for x in re.findall(r"^system_id = (\d+)$", base, flags=re.M)]
-    relay = HostileRelay(list(zip(relay_ports, stub_ports, sysids, strict=True)), rate_per_s, seed)
     relay.start()
     truth = out_dir / "truth.jsonl"
     dlog = out_dir / "daemon.log"

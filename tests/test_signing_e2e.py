@@ -64,6 +64,7 @@ def config(port: int, key: Path, tmp: Path) -> str:
 
 
 STOPPED = re.compile(r"stopped: .*rejected (\d+) bad_crc (\d+) bad_sig (\d+)")
+DAEMON_START_S = 30.0  # to "links open" (interpreter start-up on a loaded machine)
 
 
 async def run_pair(tmp: Path, daemon_key: Path, stub_key: Path, *, until_exit_s: float | None,
@@ -85,7 +86,15 @@ async def run_pair(tmp: Path, daemon_key: Path, stub_key: Path, *, until_exit_s:
             sys.executable, "-m", "companion", "run", "--config", str(tmp / "daemon.toml"),
             stderr=asyncio.subprocess.PIPE)
         procs.append(daemon)
+        head = b""
         if until_exit_s is None:
+            # Timed from the daemon's open links: a busy machine may take seconds to start
+            # the interpreter, and a SIGTERM before the handlers are set is no clean stop.
+            assert daemon.stderr is not None
+            while b"links open:" not in head:
+                line = await asyncio.wait_for(daemon.stderr.readline(), DAEMON_START_S)
+                assert line, head.decode()
+                head += line
             await asyncio.sleep(run_for_s)
             daemon.terminate()
             timeout = 5.0
@@ -93,7 +102,7 @@ async def run_pair(tmp: Path, daemon_key: Path, stub_key: Path, *, until_exit_s:
             timeout = until_exit_s
         _, err = await asyncio.wait_for(daemon.communicate(), timeout)
         assert daemon.returncode is not None
-        return daemon.returncode, err.decode()
+        return daemon.returncode, (head + err).decode()
     finally:
         for p in procs:
             if p.returncode is None:
