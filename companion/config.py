@@ -149,6 +149,9 @@ class DaemonConfig:
     setpoint_mask: SetpointMask = "velocity"
     on_arrival: ArrivalAction = "hold"
     auto_takeoff: bool = False  # simulation and demos only: GUIDED, arm, take off, fly
+    # Switch off on each PX4 link the default streams the daemon never reads (fleet.py
+    # PX4_QUIET_IDS); false if other software on that link needs them.
+    quiet_streams: bool = True
     takeoff_alt_m: float = 20.0
     heartbeat_timeout_s: float = 3.0
     position_stale_s: float = 1.0
@@ -644,6 +647,7 @@ def _daemon(r: _Reader | None) -> DaemonConfig:
         setpoint_mask=r.choice("setpoint_mask", d.setpoint_mask, ("velocity", "velocity+yaw")),
         on_arrival=r.choice("on_arrival", d.on_arrival, ("hold", "land", "rtl")),
         auto_takeoff=r.boolean("auto_takeoff", d.auto_takeoff),
+        quiet_streams=r.boolean("quiet_streams", d.quiet_streams),
         takeoff_alt_m=r.number("takeoff_alt_m", d.takeoff_alt_m, lo=1.0, hi=1000.0),
         heartbeat_timeout_s=r.number("heartbeat_timeout_s", d.heartbeat_timeout_s, lo=0.0, lo_open=True),
         position_stale_s=r.number("position_stale_s", d.position_stale_s, lo=0.0, lo_open=True),

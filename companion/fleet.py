@@ -174,16 +174,16 @@ class Vehicle:
         self.interval_step = 0
         self.interval_next_s = now
 
-    def interval_plan(self, tick_rate_hz: float) -> list[tuple[float, float]]:
+    def interval_plan(self, tick_rate_hz: float, quiet: bool = True) -> list[tuple[float, float]]:
         """(message id, interval us) to set on this link: positions at the tick rate, PX4 quiet."""
         plan = [(float(mc.MSG_GLOBAL_POSITION_INT), float(round(1e6 / tick_rate_hz)))]
-        if self.hb is not None and self.hb.autopilot == mc.MAV_AUTOPILOT_PX4:
+        if quiet and self.hb is not None and self.hb.autopilot == mc.MAV_AUTOPILOT_PX4:
             plan += [(float(m), MSG_INTERVAL_DISABLE) for m in PX4_QUIET_IDS]
         return plan
 
-    def on_interval_ack(self, result: int, tick_rate_hz: float) -> None:
+    def on_interval_ack(self, result: int, tick_rate_hz: float, quiet: bool = True) -> None:
         """A SET_MESSAGE_INTERVAL answered (refused too: then that rate stays as it is)."""
-        plan = self.interval_plan(tick_rate_hz)
+        plan = self.interval_plan(tick_rate_hz, quiet)
         self.notes.append(Note(self.vid, "interval",
                                f"message {int(plan[min(self.interval_step, len(plan) - 1)][0])}: "
                                f"result {result}"))
@@ -218,7 +218,7 @@ class Vehicle:
             return False
         return self.hb.accepts_setpoints
 
-    def poll(self, now: float, tick_rate_hz: float) -> list[Command]:
+    def poll(self, now: float, tick_rate_hz: float, quiet: bool = True) -> list[Command]:
         """Commands this vehicle needs now (message interval, take-off steps)."""
         out: list[Command] = []
         if self.hb is None:
@@ -226,7 +226,7 @@ class Vehicle:
         hb_fresh = now - self.hb_t < MSG_INTERVAL_RETRY_S * 2
         if not self.interval_acked and now >= self.interval_next_s and hb_fresh:
             self.interval_next_s = now + MSG_INTERVAL_RETRY_S
-            plan = self.interval_plan(tick_rate_hz)
+            plan = self.interval_plan(tick_rate_hz, quiet)
             out.append(Command(mc.MAV_CMD_SET_MESSAGE_INTERVAL,
                                plan[min(self.interval_step, len(plan) - 1)]))
         if self.takeoff is not None and self.state is LinkState.HEALTHY:
@@ -401,8 +401,7 @@ class Fleet:
         elif isinstance(ev, mc.Heartbeat):
             if ev.is_autopilot:
                 if not v.hb_confirm.see(ev.custom_mode, ev.armed, now):
-                    self.rejected["heartbeat_unconfirmed"] += 1
-                    return  # a changed mode or armed state, not yet seen twice
+                    return  # a changed mode or armed state, not yet confirmed (replay.py)
                 v.on_heartbeat(ev, now)
                 self._hb_t[v.slot] = now
                 self._has_hb[v.slot] = True
@@ -424,7 +423,7 @@ class Fleet:
                     and ev.command in (mc.MAV_CMD_NAV_LAND, mc.MAV_CMD_NAV_RETURN_TO_LAUNCH):
                 v.hb_confirm.expect(now, mode=True)
             if ev.command == mc.MAV_CMD_SET_MESSAGE_INTERVAL and not v.interval_acked:
-                v.on_interval_ack(ev.result, self.cfg.planner.tick_rate_hz)
+                v.on_interval_ack(ev.result, self.cfg.planner.tick_rate_hz, self.d.quiet_streams)
             elif ev.command in (mc.MAV_CMD_NAV_LAND, mc.MAV_CMD_NAV_RETURN_TO_LAUNCH) \
                     and ev.result == mc.MavResult.ACCEPTED:
                 v.arrival_acked = True
@@ -460,7 +459,8 @@ class Fleet:
             if v.interval_acked and (t is None or not (t.in_progress or t.notes)) \
                     and (hold or not v.arrived or v.arrival_acked):
                 continue
-            out += [Outgoing(v.vid, v.sysid, v.compid, c) for c in v.poll(now, rate)]
+            out += [Outgoing(v.vid, v.sysid, v.compid, c)
+                    for c in v.poll(now, rate, self.d.quiet_streams)]
             if v.arrived and not v.arrival_acked and now >= v.arrival_next_s \
                     and v.state is LinkState.HEALTHY and not hold:
                 v.arrival_next_s = now + ARRIVAL_RETRY_S
