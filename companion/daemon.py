@@ -39,6 +39,7 @@ from companion.scenario import obstacles_of
 from companion.sdnotify import Notifier
 from companion.swarm.node import SwarmNode, own_rows
 from companion.swarm.security import broker_settings
+from companion.takeoff import Command
 from companion.transport import Link, LinkCore
 
 log = logging.getLogger("companion.daemon")
@@ -288,6 +289,26 @@ class DaemonCore:
         yaw = self._yaw[slots] if self.cfg.daemon.setpoint_mask == "velocity+yaw" \
             else np.full(slots.shape[0], np.nan)
         self._send_rows(slots, np.zeros((slots.shape[0], 3)), yaw, now)
+        return self._take()
+
+    def hand_over(self, vids: list[int]) -> list[Datagram]:
+        """PX4 vehicles of ``vids`` in OFFBOARD: DO_SET_MODE AUTO.LOITER (Hold), before silence.
+
+        A stopping daemon's setpoints end; PX4 would take its offboard-loss failsafe
+        COM_OF_LOSS_T later. Hold is where that failsafe would go anyway, without the
+        failsafe. ArduCopter needs nothing: GUIDED holds once the zero target times out.
+        """
+        f = self.fleet
+        for vid in vids:
+            v = f.vehicles.get(vid)
+            if v is None or v.hb is None or v.hb.autopilot != mc.MAV_AUTOPILOT_PX4 \
+                    or not v.hb.accepts_setpoints:
+                continue
+            link = self._links_by_index[int(self._slot_link[v.slot])]
+            hold = Command(mc.MAV_CMD_DO_SET_MODE, (float(mc.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED),
+                                                    float(mc.PX4_MAIN_AUTO),
+                                                    float(mc.PX4_AUTO_LOITER)))
+            link.send(v.sysid, _command_encoder(Outgoing(vid, v.sysid, v.compid, hold)))
         return self._take()
 
     def _take(self) -> list[Datagram]:
@@ -686,6 +707,8 @@ class Daemon(DaemonCore):
             self._write(self.brake(recent, self.now()))
             if k + 1 < STOP_BRAKE_REPEATS:
                 await asyncio.sleep(STOP_BRAKE_GAP_S)
+        for _ in range(STOP_BRAKE_REPEATS):  # UDP may drop one; a repeated mode change is harmless
+            self._write(self.hand_over(recent))
         self._event(None, "stop", f"braked {sorted(recent)}")
         await asyncio.sleep(STOP_DRAIN_S if any(
             ln.endpoint.kind in ("tcp", "serial") for ln in self._io.values()) else 0.0)

@@ -136,6 +136,7 @@ PX4_AUTO_SUB_MODES: dict[int, str] = {
 }
 PX4_MAIN_AUTO = 4
 PX4_MAIN_OFFBOARD = 6
+PX4_AUTO_LOITER = 3  # AUTO sub mode: Hold
 
 
 def px4_custom_mode(main: int, sub: int = 0) -> int:

@@ -14,6 +14,7 @@ from typing import Any
 import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from benchmarks import fuzzgen as fg
 from companion import mavlink as mc
@@ -320,3 +321,18 @@ def test_refused_input_is_reported_as_one_line_of_counts_since_the_last() -> Non
     assert core.rejections_line() == ""  # nothing new since
     core.receive(name, ADDR, ap.position(1_500), 0.3)
     assert core.rejections_line() == "position_out_of_order=1"
+
+
+def test_a_stopping_daemon_hands_px4_in_offboard_over_to_hold_and_leaves_ardupilot_be() -> None:
+    cfg = parse_config(header() + vehicle(1, udpin(14550), goal=(100.0, 0.0, 20.0))
+                       + vehicle(2, udpin(14550), goal=(0.0, 100.0, 20.0)))
+    core = DaemonCore(cfg)
+    name = next(iter(core.links))
+    px4, ardu = Autopilot(1, autopilot=12), Autopilot(2)
+    core.receive(name, ADDR, px4.heartbeat(mc.px4_custom_mode(6), ARMED) + px4.position(1_000), 0.0)
+    core.receive(name, ("127.0.0.1", 5001), ardu.heartbeat() + ardu.position(1_000), 0.0)
+    out = core.hand_over([1, 2])
+    parser = mavlink.MAVLink(None)
+    msgs = [m for _, _, data in out for m in parser.parse_buffer(data) or []]
+    assert [(m.target_system, m.command, m.param1, m.param2, m.param3) for m in msgs] == [
+        (1, 176, 1.0, 4.0, 3.0)]  # DO_SET_MODE custom, AUTO (4), LOITER (3): PX4's Hold
