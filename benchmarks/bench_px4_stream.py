@@ -18,14 +18,12 @@ import argparse
 import asyncio
 import json
 import math
-import signal
-import subprocess
-import sys
 import tempfile
 import time
 from pathlib import Path
 
 from benchmarks.bench_stack import FLYING_FRACTION, MAX_PER_LINK, SETUP_TIMEOUT_S, make_config
+from benchmarks.faultrun import _start_stub, stop_processes
 from companion.config import load_config
 from companion.daemon import Daemon
 from companion.demo import free_udp_ports
@@ -98,16 +96,11 @@ def bench(n: int, seconds: float, keep_streams: bool) -> dict[str, float]:
     with tempfile.TemporaryDirectory() as tmp:
         ports = free_udp_ports(math.ceil(n / MAX_PER_LINK))
         cfg = px4_config(n, ports, Path(tmp), keep_streams)
-        stub = subprocess.Popen([sys.executable, "-m", "sitl_stub", "--config", str(cfg)],
-                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        stub = _start_stub(cfg, Path(tmp) / "truth.jsonl", [], n)
         try:
             return asyncio.run(measure(cfg, seconds))
         finally:
-            stub.send_signal(signal.SIGTERM)
-            try:
-                stub.wait(5)
-            except subprocess.TimeoutExpired:
-                stub.kill()
+            stop_processes(stub)
 
 
 def main() -> int:

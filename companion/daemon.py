@@ -563,8 +563,8 @@ class DaemonCore:
             [(yielding[j], escaping[j], v.arrived) for j, v in enumerate(vs)],
             [v.state.value for v in vs])
 
-    def _rejections(self) -> Counter[str]:
-        """Every input refused so far, by reason (link counters and the fleet's)."""
+    def _refused(self) -> tuple[mc.LinkCounters, int, Counter[str]]:
+        """Every link's counters merged, datagrams over budget, and refusals by reason."""
         c = mc.LinkCounters()
         ingress = 0
         for link in self.links.values():
@@ -572,6 +572,11 @@ class DaemonCore:
             ingress += link.ingress_dropped
         reasons = c.rejected + self.fleet.rejected
         reasons.update({f"sig_{k}": n for k, n in c.signing.items()})
+        return c, ingress, reasons
+
+    def _rejections(self) -> Counter[str]:
+        """Every input refused so far, by reason, frames that failed their CRC included."""
+        c, ingress, reasons = self._refused()
         reasons.update({k: n for k, n in (("bad_crc", c.bad_crc), ("unknown_id", c.unknown_id),
                                           ("ingress_dropped", ingress)) if n})
         return reasons
@@ -594,13 +599,7 @@ class DaemonCore:
         for v in self.fleet.vehicles.values():
             counts[v.state] += 1
             flying += v.controllable()
-        c = mc.LinkCounters()
-        ingress = 0
-        for link in self.links.values():
-            c.merge(link.counters)
-            ingress += link.ingress_dropped
-        reasons = c.rejected + self.fleet.rejected
-        reasons.update({f"sig_{k}": n for k, n in c.signing.items()})
+        c, ingress, reasons = self._refused()
         rej = sum(reasons.values())
         recent = sorted(list(self.tick_s)[-TICK_WINDOW:])
         p50, p99 = ((recent[len(recent) // 2], recent[min(len(recent) - 1,
