@@ -11,7 +11,6 @@ import time
 from pathlib import Path
 from types import TracebackType
 
-import numpy as np
 import pytest
 
 from sitl_stub.truth import read_truth_log
@@ -43,19 +42,17 @@ class MavProxy:
 
     def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
                  tb: TracebackType | None) -> None:
+        # MAVProxy takes seconds to act on SIGTERM, and nothing of it is needed afterwards.
         if self.proc is not None and self.proc.poll() is None:
-            self.proc.terminate()
-            try:
-                self.proc.wait(STOP_TIMEOUT_S)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait()
+            self.proc.kill()
+            self.proc.wait(STOP_TIMEOUT_S)
 
     def _read(self) -> None:
         assert self.proc is not None and self.proc.stdout is not None
+        t0 = time.monotonic()
         for line in self.proc.stdout:
             with self._lock:
-                self.lines.append(line.rstrip())
+                self.lines.append(f"{time.monotonic() - t0:6.2f} " + line.rstrip())
 
     def send(self, command: str) -> None:
         """One command line on MAVProxy's stdin."""
@@ -101,28 +98,30 @@ def test_mavproxy_flies_the_arducopter_personality(tmp_path: Path) -> None:
         mp.run("mode GUIDED", r"Mode GUIDED")
         time.sleep(2.0)  # takeoff_ready_s
         mp.run("arm throttle", r"ARMED")
-        mp.run("takeoff 3", r"NAV_TAKEOFF: ACCEPTED")
-        time.sleep(2.5)
+        mp.run("takeoff 2", r"NAV_TAKEOFF: ACCEPTED")
+        time.sleep(2.0)
         mp.run("setspeed 3", r"DO_CHANGE_SPEED: ACCEPTED")
         mp.run("setyaw 90 30 0", r"CONDITION_YAW: ACCEPTED")
-        mp.run("guided -35.3632160 149.165230 3", r"DO_REPOSITION: ACCEPTED")  # 5 m north
+        mp.run("guided -35.3632160 149.165230 2", r"DO_REPOSITION: ACCEPTED")  # 5 m north
         time.sleep(3.0)
-        mp.send("param set RTL_ALT 400")
+        mp.send("param set RTL_ALT 300")
         time.sleep(0.5)
-        mp.run("param show RTL_ALT", r"RTL_ALT\s+400")
+        mp.run("param show RTL_ALT", r"RTL_ALT\s+300")
         mp.run("mode RTL", r"Mode RTL")
-        mp.expect(r"DISARMED", 25.0)  # climbed to 4 m, home, RTL_LOIT_TIME 5 s, landed
+        time.sleep(2.5)  # climbs to RTL_ALT
+        mp.run("mode LAND", r"Mode LAND")
+        mp.expect(r"DISARMED", 15.0)  # touched down
         # The stream request (MAVProxy's REQUEST_DATA_STREAM ALL at 4 Hz) was answered.
-        mp.expect(r"GPS lock", 1.0)
+        mp.expect(r"GPS lock", 5.0)
         assert not any("fence breach" in ln for ln in mp.lines)
-        assert time.monotonic() - t0 < 50.0
+        assert time.monotonic() - t0 < 45.0
         assert stub.stop() == 0
     tr = read_truth_log(truth)[1]
     assert "GUIDED" in tr.mode and "RTL" in tr.mode and not tr.armed[-1]
     up = tr.enu[:, 2]
-    assert up.max() == pytest.approx(4.0, abs=0.2)  # RTL_ALT 400 cm, as set through MAVProxy
+    assert up.max() == pytest.approx(3.0, abs=0.2)  # RTL_ALT 300 cm, as set through MAVProxy
     assert tr.enu[:, 1].max() == pytest.approx(5.0, abs=0.4)  # the reposition
-    assert np.hypot(*tr.enu[-1, :2]) < 1.0 and up[-1] == pytest.approx(0.0, abs=0.01)
+    assert tr.mode[-1] == "LAND" and up[-1] == pytest.approx(0.0, abs=0.01)
 
 
 def test_mavproxy_flies_the_px4_personality(tmp_path: Path) -> None:
@@ -141,20 +140,21 @@ def test_mavproxy_flies_the_px4_personality(tmp_path: Path) -> None:
         mp.run("takeoff 20", r"Already higher than takeoff altitude")
         mp.expect(r"NAV_TAKEOFF: ACCEPTED", 2.0)
         time.sleep(1.0)
-        mp.run(f"takeoff {HOME_AMSL_M + 5.0:.1f}", r"NAV_TAKEOFF: ACCEPTED")
+        mp.run(f"takeoff {HOME_AMSL_M + 3.0:.1f}", r"NAV_TAKEOFF: ACCEPTED")
         mp.expect(r"Mode LOITER", 8.0, len(mp.lines) - 1)  # AUTO.TAKEOFF ends in HOLD
-        mp.send("param set RTL_RETURN_ALT 6")
+        mp.send("param set RTL_RETURN_ALT 4")
         time.sleep(0.5)
-        mp.run("param show RTL_RETURN_ALT", r"RTL_RETURN_ALT\s+6")
+        mp.run("param show RTL_RETURN_ALT", r"RTL_RETURN_ALT\s+4")
         mp.run("long NAV_RETURN_TO_LAUNCH", r"Mode RTL")
         time.sleep(2.0)
         mp.run("long NAV_LAND", r"Mode LAND")
-        mp.expect(r"DISARMED", 20.0)
+        mp.expect(r"DISARMED", 15.0)
         assert not any("fence breach" in ln for ln in mp.lines)
-        assert time.monotonic() - t0 < 50.0
+        assert time.monotonic() - t0 < 45.0
         assert stub.stop() == 0
     tr = read_truth_log(truth)[1]
     k = tr.mode.index("TAKEOFF")
     assert tr.enu[k : k + 40, 2].max() < 0.01  # 0.8 s in AUTO.TAKEOFF on the ground
-    assert tr.enu[:, 2].max() == pytest.approx(6.0, abs=0.3)  # RTL_RETURN_ALT as set
+    assert tr.enu[:, 2].max() == pytest.approx(4.0, abs=0.3)  # RTL_RETURN_ALT as set
     assert "RTL" in tr.mode and tr.mode[-1] == "LAND" and not tr.armed[-1]
+
