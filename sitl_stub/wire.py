@@ -19,16 +19,17 @@ import fastcrc
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 M = mavlink
+# pymavlink requires fastcrc and uses it for its own CRC: the same compiled X.25 (MCRF4XX).
 _mcrf4xx: Callable[[bytes, int], int] = fastcrc.crc16.mcrf4xx
 _SIGN_HEADER = struct.Struct("<BQ")
 MAVLINK2_MAGIC = 0xFD
 INCOMPAT_SIGNED = 0x01
-SIGNATURE_LEN = 13
 
 # Payload layouts (wire order: fields sorted by size, as the MAVLink generator orders them).
 ATTITUDE = struct.Struct("<I6f")  # time_boot_ms, roll, pitch, yaw, rollspeed, pitchspeed, yawspeed
 LOCAL_POSITION_NED = struct.Struct("<I6f")  # time_boot_ms, x, y, z, vx, vy, vz
-GLOBAL_POSITION_INT = struct.Struct("<Iiiiihhh H".replace(" ", ""))
+# time_boot_ms, lat, lon, alt, relative_alt, vx, vy, vz, hdg
+GLOBAL_POSITION_INT = struct.Struct("<IiiiihhhH")
 # time_boot_ms, q[4], rollspeed, pitchspeed, yawspeed (+ repr_offset_q[4] extension, zero)
 ATTITUDE_QUATERNION = struct.Struct("<I7f")
 _TIME_MS = struct.Struct("<I")
