@@ -60,7 +60,7 @@ _ID = {n: getattr(M, f"MAVLINK_MSG_ID_{n}") for n in (
     "LOCAL_POSITION_NED", "ODOMETRY", "TIMESYNC", "ALTITUDE", "DISTANCE_SENSOR",
     "ATTITUDE_TARGET", "POSITION_TARGET_LOCAL_NED", "SERVO_OUTPUT_RAW", "SYS_STATUS",
     "EXTENDED_SYS_STATE", "ESTIMATOR_STATUS", "BATTERY_STATUS", "HOME_POSITION", "SYSTEM_TIME",
-    "SCALED_PRESSURE", "VIBRATION", "GPS_RAW_INT")}
+    "SCALED_PRESSURE", "VIBRATION", "GPS_RAW_INT", "RC_CHANNELS")}
 
 # Default rates (Hz) per MAVLink link mode. "onboard" (offboard link, udp 14540+i): the
 # first twelve as measured on SITL (~400 msg/s, ~24 kB/s); the low-rate rest from
@@ -75,11 +75,12 @@ ONBOARD_HZ: dict[str, float] = {
     "VIBRATION": 0.5, "GPS_RAW_INT": 1.0,
 }
 # "normal" (SITL GCS link, udp 18570+i): MAVLINK_MODE_NORMAL plus px4-rc.mavlink's 50 Hz
-# streams (measured: GLOBAL_POSITION_INT ~50 Hz there).
+# streams and RC_CHANNELS 20 Hz (measured: GLOBAL_POSITION_INT ~50 Hz there).
 NORMAL_HZ: dict[str, float] = {
     "GLOBAL_POSITION_INT": 50.0, "LOCAL_POSITION_NED": 50.0, "ATTITUDE": 50.0,
     "ATTITUDE_QUATERNION": 50.0, "ATTITUDE_TARGET": 50.0, "POSITION_TARGET_LOCAL_NED": 50.0,
-    "SERVO_OUTPUT_RAW": 50.0, "HEARTBEAT": 1.0, "SYS_STATUS": 1.0, "EXTENDED_SYS_STATE": 1.0,
+    "SERVO_OUTPUT_RAW": 50.0, "RC_CHANNELS": 20.0, "HEARTBEAT": 1.0, "SYS_STATUS": 1.0,
+    "EXTENDED_SYS_STATE": 1.0,
     "GPS_RAW_INT": 1.0, "ALTITUDE": 1.0, "BATTERY_STATUS": 0.5, "HOME_POSITION": 0.5,
     "ESTIMATOR_STATUS": 0.5, "VIBRATION": 0.1, "SYSTEM_TIME": 1.0,
 }

@@ -137,6 +137,7 @@ def px4_fillers() -> dict[int, Template]:
         e.system_time_encode(0, 0),
         e.scaled_pressure_encode(0, 950.0, 0.0, 2500, 0),
         e.vibration_encode(0, 0.01, 0.01, 0.01, 0, 0, 0),
+        e.rc_channels_encode(0, 0, *([65535] * 18), 0),  # no RC: every channel unused
     ])
 
 

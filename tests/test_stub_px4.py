@@ -70,6 +70,7 @@ def test_stream_profiles_are_configurable() -> None:
     rates = g.rates(4.0)
     assert rates["GLOBAL_POSITION_INT"] == pytest.approx(50.0, rel=0.05)  # SITL GCS link
     assert rates["ATTITUDE"] == pytest.approx(50.0, rel=0.05) and "ODOMETRY" not in rates
+    assert rates["RC_CHANNELS"] == pytest.approx(20.0, rel=0.05)
 
 
 def test_set_message_interval_is_per_link_disables_and_restores_defaults() -> None:
