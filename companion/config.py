@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import re
 import tomllib
@@ -83,6 +84,10 @@ class PlannerConfig:
     vertical_gain_per_s: float = 0.5  # altitude hold towards the goal's altitude
     max_climb_mps: float = 2.0
     tick_rate_hz: float = 10.0
+    # Global guide and goal settling (docs/tuning.md): keep these together.
+    global_guide: bool = True  # attraction towards the next visibility-graph route point in sight
+    guide_margin_m: float = 20.0  # routes keep this far outside every danger disk and polygon
+    settle_right_of_way: bool = True  # a UAV settling on its goal does not yield to one further out
 
     @property
     def max_turn_rad(self) -> float:
@@ -132,6 +137,38 @@ class ObstacleConfig:
     center: Point
     danger_radius_m: float
     name: str = ""
+
+
+@dataclass(frozen=True)
+class PolygonConfig:
+    """A polygon obstacle: its vertices (at least 3, a simple ring); inside it is danger."""
+
+    vertices: tuple[Point, ...]
+    name: str = ""
+
+
+@dataclass(frozen=True)
+class ZoneConfig:
+    """A fence or an exclusion zone: a polygon, or a circle (``center`` and ``radius_m``)."""
+
+    polygon: tuple[Point, ...] = ()
+    center: Point | None = None
+    radius_m: float = 0.0
+    name: str = ""
+
+
+@dataclass(frozen=True)
+class GeometryConfig:
+    """Polygon obstacles, the ``[fence]`` inclusion zone and its ``[[fence.exclusion]]`` zones."""
+
+    polygons: tuple[PolygonConfig, ...] = ()
+    fence: ZoneConfig | None = None
+    exclusions: tuple[ZoneConfig, ...] = ()
+
+    @property
+    def empty(self) -> bool:
+        """True when there is no polygon, fence or exclusion zone."""
+        return not self.polygons and self.fence is None and not self.exclusions
 
 
 @dataclass(frozen=True)
@@ -207,6 +244,7 @@ class Config:
     daemon: DaemonConfig
     stub: StubConfig
     swarm: SwarmConfig
+    geometry: GeometryConfig = field(default_factory=GeometryConfig)
 
     def vehicle(self, system_id: int) -> VehicleConfig:
         """Return the first vehicle with this system id (KeyError if none)."""
@@ -528,6 +566,7 @@ def _planner(r: _Reader | None) -> PlannerConfig:
         max_climb_mps=r.number("max_climb_mps", d.max_climb_mps, lo=0.0, lo_open=True),
         tick_rate_hz=r.number("tick_rate_hz", d.tick_rate_hz, lo=1.0, hi=100.0),
     )
+    p = _guide_keys(r, p)
     if p.min_speed_mps > p.max_speed_mps:
         r.error(
             "min_speed_mps",
@@ -535,6 +574,16 @@ def _planner(r: _Reader | None) -> PlannerConfig:
         )
     r.done()
     return p
+
+
+def _guide_keys(r: _Reader, p: PlannerConfig) -> PlannerConfig:
+    """The global guide's and goal settling's planner keys."""
+    return dataclasses.replace(
+        p,
+        global_guide=r.boolean("global_guide", p.global_guide),
+        guide_margin_m=r.number("guide_margin_m", p.guide_margin_m, lo=0.0, hi=1000.0),
+        settle_right_of_way=r.boolean("settle_right_of_way", p.settle_right_of_way),
+    )
 
 
 def _faults(r: _Reader | None) -> FaultConfig:
@@ -587,6 +636,8 @@ def _vehicle(r: _Reader) -> VehicleConfig | None:
 
 
 def _obstacle(r: _Reader) -> ObstacleConfig | None:
+    if "polygon" in r.table:
+        return None  # read by _polygon_obstacle
     center = _point(r.sub("center"), horizontal=True)
     if "center" not in r.table:
         r.error("center", "is required")
@@ -718,7 +769,9 @@ def parse_config(text: str, file: str = "<config>") -> Config:
     planner = _planner(root.sub("planner"))
     vehicle_readers = list(root.tables("vehicle"))
     vehicles = [v for v in (_vehicle(t) for t in vehicle_readers) if v is not None]
-    obstacles = [o for o in (_obstacle(t) for t in root.tables("obstacle")) if o is not None]
+    obstacle_readers = list(root.tables("obstacle"))
+    obstacles = [o for o in (_obstacle(t) for t in obstacle_readers) if o is not None]
+    geometry = _geometry(root.sub("fence"), obstacle_readers)
     sim = _sim(root.sub("sim"))
     daemon = _daemon(root.sub("daemon"))
     stub = _stub(root.sub("stub"))
@@ -760,9 +813,11 @@ def parse_config(text: str, file: str = "<config>") -> Config:
         p is not None and p.geo is not None
         for v in vehicles
         for p in (v.goal, v.start)
-    ) or any(o.center.geo is not None for o in obstacles)
+    ) or any(o.center.geo is not None for o in obstacles) or _geometry_uses_geo(geometry)
     if geo_used and origin is None:
         ctx.error("origin", "positions given as lat/lon need an explicit origin")
+    if not ctx.errors:
+        _check_geometry(ctx, origin, vehicles, obstacles, geometry, obstacle_readers)
     if ctx.errors:
         raise ConfigErrors(ctx.errors)
     return Config(
@@ -775,7 +830,155 @@ def parse_config(text: str, file: str = "<config>") -> Config:
         daemon=daemon,
         stub=stub,
         swarm=swarm,
+        geometry=geometry,
     )
+
+
+# ---------------------------------------------------------------------------
+# Polygons and the fence: read, then checked once against the vehicles' starts and goals.
+
+
+def _vertices(r: _Reader, name: str) -> tuple[Point, ...]:
+    """An array of ``{east_m, north_m}`` or ``{lat_deg, lon_deg}`` vertices."""
+    out = []
+    for vr in r.tables(name):
+        pt = _point(vr, horizontal=True)
+        if pt is not None:
+            out.append(pt)
+    return tuple(out)
+
+
+def _polygon_obstacle(r: _Reader) -> PolygonConfig | None:
+    if "polygon" not in r.table:
+        return None
+    for k in ("center", "danger_radius_m"):
+        if k in r.table:
+            r.used.add(k)
+            r.error(k, "not allowed with polygon (the polygon is the danger area)")
+    verts = _vertices(r, "polygon")
+    name = r.string("name", "")
+    r.done()
+    return PolygonConfig(verts, name)
+
+
+def _zone(r: _Reader) -> ZoneConfig | None:
+    """A fence or exclusion zone: ``polygon = [...]`` or ``center`` and ``radius_m``."""
+    name = r.string("name", "")
+    if "polygon" in r.table:
+        for k in ("center", "radius_m"):
+            if k in r.table:
+                r.used.add(k)
+                r.error(k, "give either polygon or center and radius_m, not both")
+        z = ZoneConfig(polygon=_vertices(r, "polygon"), name=name)
+        r.done()
+        return z
+    center = _point(r.sub("center"), horizontal=True)
+    if "center" not in r.table:
+        r.error("center", "is required (or give polygon)")
+    if "radius_m" not in r.table:
+        r.error("radius_m", "is required (or give polygon)")
+    radius = r.number("radius_m", 1.0, lo=0.0, lo_open=True)
+    r.done()
+    return ZoneConfig(center=center, radius_m=radius, name=name) if center is not None else None
+
+
+def _geometry(fence_r: _Reader | None, obstacle_readers: list[_Reader]) -> GeometryConfig:
+    polygons = tuple(p for p in (_polygon_obstacle(t) for t in obstacle_readers) if p is not None)
+    fence = None
+    exclusions: list[ZoneConfig] = []
+    if fence_r is not None:
+        exclusion_readers = list(fence_r.tables("exclusion"))
+        has_zone = "polygon" in fence_r.table or "center" in fence_r.table
+        if not has_zone and "radius_m" not in fence_r.table:
+            fence_r.used.update(("polygon", "center", "radius_m", "name"))
+        else:
+            fence_r.table = {k: v for k, v in fence_r.table.items() if k != "exclusion"}
+            fence = _zone(fence_r)
+        exclusions = [z for z in (_zone(t) for t in exclusion_readers) if z is not None]
+    return GeometryConfig(polygons, fence, tuple(exclusions))
+
+
+def _geometry_uses_geo(g: GeometryConfig) -> bool:
+    zones = [*([g.fence] if g.fence else []), *g.exclusions]
+    pts = [v for p in g.polygons for v in p.vertices] + [v for z in zones for v in z.polygon]
+    pts += [z.center for z in zones if z.center is not None]
+    return any(p.geo is not None for p in pts)
+
+
+def _check_geometry(
+    ctx: _Context,
+    origin: GeoPoint | None,
+    vehicles: list[VehicleConfig],
+    obstacles: list[ObstacleConfig],
+    g: GeometryConfig,
+    obstacle_readers: list[_Reader],
+) -> None:
+    """Polygons simple with >= 3 vertices; no start or goal in danger or outside the fence."""
+    import numpy as np
+
+    from companion.geodesy import EnuFrame
+    from companion.geometry.shapes import polygon_problem
+
+    frame = EnuFrame(origin) if origin is not None else None
+
+    def xy(p: Point) -> tuple[float, float]:
+        if p.enu is not None:
+            return p.enu[0], p.enu[1]
+        assert p.geo is not None and frame is not None
+        e = frame.point(p.geo)
+        return float(e[0]), float(e[1])
+
+    def ring(pts: tuple[Point, ...]) -> Any:
+        return np.array([xy(p) for p in pts], dtype=np.float64).reshape(-1, 2)
+
+    poly_keys = [f"obstacle[{i}].polygon" for i, t in enumerate(obstacle_readers)
+                 if "polygon" in t.table]
+    bad = False
+    shapes: list[tuple[str, Any]] = []  # (key, (K, 2) vertices) of the forbidden polygons
+    for key, pc in zip(poly_keys, g.polygons, strict=True):
+        why = polygon_problem(ring(pc.vertices))
+        if why:
+            ctx.error(key, why)
+            bad = True
+        shapes.append((key, ring(pc.vertices)))
+    zones = [("fence", g.fence)] if g.fence else []
+    zones += [(f"fence.exclusion[{j}]", z) for j, z in enumerate(g.exclusions)]
+    for key, z in zones:
+        if z.polygon:
+            why = polygon_problem(ring(z.polygon))
+            if why:
+                ctx.error(f"{key}.polygon", why)
+                bad = True
+            if key != "fence":
+                shapes.append((f"{key}.polygon", ring(z.polygon)))
+    if bad:
+        return
+    import shapely
+
+    from companion.geometry.shapes import Fence, fence_polygon, make_polygon
+
+    forbidden = [(k, make_polygon(v)) for k, v in shapes]
+    forbidden += [(f"obstacle[{i}]", shapely.Point(xy(o.center)).buffer(o.danger_radius_m))
+                  for i, o in enumerate(obstacles)]
+    forbidden += [(f"fence.exclusion[{j}]", shapely.Point(xy(z.center)).buffer(z.radius_m))
+                  for j, z in enumerate(g.exclusions) if z.center is not None]
+    fence = None
+    if g.fence is not None and g.fence.polygon:
+        fence = make_polygon(ring(g.fence.polygon))
+    elif g.fence is not None and g.fence.center is not None:
+        # The same polygon the planner and the judge use for a circular fence.
+        fence = fence_polygon(Fence(center=np.array(xy(g.fence.center)), radius_m=g.fence.radius_m))
+    for i, v in enumerate(vehicles):
+        for what, pt in (("start", v.start), ("goal", v.goal)):
+            if pt is None:
+                continue
+            here = shapely.Point(xy(pt))
+            for key, shape in forbidden:
+                if shape.intersects(here):
+                    ctx.error(f"vehicle[{i}].{what}", f"inside {key}")
+                    break
+            if fence is not None and not fence.contains(here):
+                ctx.error(f"vehicle[{i}].{what}", "outside the fence")
 
 
 def load_config(path: str | Path) -> Config:

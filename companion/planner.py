@@ -6,6 +6,7 @@ by a separate bounded proportional law (the paper is two-dimensional).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 
@@ -14,6 +15,8 @@ from numpy.typing import NDArray
 from scipy.spatial import cKDTree
 
 from companion.config import PlannerConfig
+from companion.geometry.guide import Guide
+from companion.geometry.shapes import ShapeIndex, Shapes
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -33,6 +36,8 @@ PREDICT_MIN_REL_SPEED_MPS = 0.5  # below this relative speed the pair is treated
 # moved far enough to bring a new pair into range (a Verlet list): at 10 m/s and 10 Hz one
 # search serves about five ticks. The pairs in range are the same as a fresh search's.
 NEIGHBOUR_SKIN_M = 10.0
+GUIDE_ROUTES_PER_UPDATE = 4  # routes planned per update_guide call (the rest wait a tick)
+GUIDE_CAPTURE_M = 10.0  # a route point this close is passed: aim at the next one
 
 
 @dataclass(frozen=True)
@@ -106,6 +111,11 @@ class _Memory:
     window_t0: FloatArray = field(default_factory=lambda: np.zeros(0))
     window_dist: FloatArray = field(default_factory=lambda: np.zeros(0))
     goal: FloatArray = field(default_factory=lambda: np.zeros((0, 3)))
+    # Global guide: the route point aimed at, the route length beyond it, and a re-plan flag.
+    wp: FloatArray = field(default_factory=lambda: np.zeros((0, 2)))
+    wp_rest: FloatArray = field(default_factory=lambda: np.zeros(0))
+    has_wp: BoolArray = field(default_factory=lambda: np.zeros(0, dtype=bool))
+    need_route: BoolArray = field(default_factory=lambda: np.zeros(0, dtype=bool))
 
     def align(self, ids: IntArray, now: float, goals: FloatArray, d_goal: FloatArray) -> None:
         """Re-key the memory to ``ids``: known vehicles keep their state, new ones start fresh."""
@@ -122,6 +132,10 @@ class _Memory:
             window_t0=np.full(n, now),
             window_dist=d_goal.copy(),
             goal=goals.copy(),
+            wp=np.zeros((n, 2)),
+            wp_rest=np.zeros(n),
+            has_wp=np.zeros(n, dtype=bool),
+            need_route=np.ones(n, dtype=bool),
         )
         if self.ids.size:
             order = np.argsort(self.ids)
@@ -130,7 +144,7 @@ class _Memory:
             found = self.ids[order][k] == ids
             src = order[k[found]]
             for name in ("prev_cmd", "had_cmd", "side", "target", "arrived", "window_t0",
-                         "window_dist", "goal"):
+                         "window_dist", "goal", "wp", "wp_rest", "has_wp", "need_route"):
                 getattr(new, name)[found] = getattr(self, name)[src]
             # Escape targets that name UAV rows are positional: forget them on re-keying.
             new.target[new.target <= -2] = NO_TARGET
@@ -249,6 +263,16 @@ def obstacle_repulsion_magnitude(
     return out
 
 
+def clearance_repulsion_magnitude(cfg: PlannerConfig, c: FloatArray) -> FloatArray:
+    """|f_o| of [8] in the clearance form for clearances c (negative: inside); capped, finite."""
+    t = cfg.obstacle_warning_band_m
+    k = cfg.obstacle_repulsion_gain_m4ps
+    cc = np.maximum(c, _EPS)
+    val = np.minimum(k * (1.0 / cc - 1.0 / t) / (cc * cc), cfg.max_repulsion_mps)
+    out: FloatArray = np.where(c > t, 0.0, np.where(c <= 0.0, cfg.max_repulsion_mps, val))
+    return out
+
+
 def obstacle_potential(cfg: PlannerConfig, d: FloatArray, r_o: FloatArray) -> FloatArray:
     """U_o of [7]: 1/2 k_r (1/x - 1/b)^2 with x, b = clearance, t (default) or d, rho (paper)."""
     t = cfg.obstacle_warning_band_m
@@ -331,8 +355,14 @@ class _Candidates:
     i: IntArray
     k: IntArray
     obstacles: bool  # there were obstacles to search (else vehicle motion alone decides)
+    # Polygons (rows pi near polygons pk) and the fence (rows fr near it) within reach_p.
+    reach_p: float = 0.0
+    pi: IntArray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    pk: IntArray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    fr: IntArray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
 
-    def serves(self, ids: IntArray, p: FloatArray, reach_u: float, reach_o: float) -> bool:
+    def serves(self, ids: IntArray, p: FloatArray, reach_u: float, reach_o: float,
+               reach_p: float = 0.0) -> bool:
         """True if every pair now within reach_u / reach_o is among the candidates."""
         if self.ids.shape != ids.shape or not np.array_equal(self.ids, ids):
             return False
@@ -346,7 +376,8 @@ class _Candidates:
         c = 0.5 * (step.max(axis=0) + step.min(axis=0))
         spread = float(_norm(step - c).max())
         return reach_u + 2.0 * spread <= self.reach_u and (
-            not self.obstacles or reach_o + moved <= self.reach_o)
+            not self.obstacles or (reach_o + moved <= self.reach_o
+                                   and (self.reach_p == 0.0 or reach_p + moved <= self.reach_p)))
 
 
 @dataclass(frozen=True)
@@ -366,25 +397,118 @@ class _Pairs:
 class Planner:
     """Computes velocity setpoints for a fleet each tick; deterministic, no I/O, no clock."""
 
-    def __init__(self, cfg: PlannerConfig, obstacles: Obstacles | None = None) -> None:
+    def __init__(
+        self, cfg: PlannerConfig, obstacles: Obstacles | None = None, shapes: Shapes | None = None
+    ) -> None:
         self.cfg = cfg
-        self.obstacles = obstacles or Obstacles.none()
-        self._tree_o = cKDTree(self.obstacles.centers) if self.obstacles.m else None
         self._mem = _Memory()
         self._t = 0.0
+        self._pairs: _Pairs | None = None
+        self._obs_pairs: tuple[IntArray, FloatArray, FloatArray] | None = None
+        self._last: tuple[IntArray, FloatArray, FloatArray, BoolArray] | None = None
+        self._set_geometry(obstacles or Obstacles.none(), shapes or Shapes())
+
+    def _set_geometry(self, obstacles: Obstacles, shapes: Shapes) -> None:
+        self.obstacles = obstacles
+        self.shapes = shapes
+        self._tree_o = cKDTree(obstacles.centers) if obstacles.m else None
+        self._index = None if shapes.empty else ShapeIndex(shapes)
         self._cand: _Candidates | None = None
         self._reach_o = self._max_obstacle_reach()
-        self._pairs: _Pairs | None = None
-        self._obs_pairs: tuple[IntArray, IntArray, FloatArray, FloatArray] | None = None
+        # Polygons and the fence repel within the band t of their boundary.
+        self._reach_p = 0.0 if self._index is None else self.cfg.obstacle_warning_band_m
+        idx = self._index
+        self._disk_c = (obstacles.centers if idx is None
+                        else np.concatenate([obstacles.centers, idx.disk_centers]))
+        self._disk_r = obstacles.radii if idx is None else np.concatenate([obstacles.radii, idx.disk_radii])
+        self._guide: Guide | None = None  # built at the first route needed
+        self._routes: dict[int, tuple[FloatArray, FloatArray, int]] = {}
+        self._mem.need_route[:] = True
+        self._mem.has_wp[:] = False
 
-    def reconfigure(self, cfg: PlannerConfig, obstacles: Obstacles) -> None:
-        """Swap gains and obstacles (SIGHUP) keeping per-vehicle memory."""
+    def reconfigure(self, cfg: PlannerConfig, obstacles: Obstacles, shapes: Shapes | None = None) -> None:
+        """Swap gains and obstacles (SIGHUP) keeping per-vehicle memory; routes are planned anew."""
         self.cfg = cfg
-        self.obstacles = obstacles
-        self._tree_o = cKDTree(obstacles.centers) if obstacles.m else None
-        self._cand = None
-        self._reach_o = self._max_obstacle_reach()
+        self._set_geometry(obstacles, shapes or Shapes())
         self._mem.target[self._mem.target >= 0] = NO_TARGET
+
+    # -- the global guide (called beside the tick, never inside it) ------------------------
+
+    def update_guide(self, max_routes: int = GUIDE_ROUTES_PER_UPDATE) -> list[tuple[int, FloatArray]]:
+        """Plan the routes asked for since the last tick and move each route point on.
+
+        Call it after ``step`` (the daemon and simulate do, once per tick); it plans at most
+        ``max_routes`` routes per call so its cost per tick stays bounded. Returns the routes
+        planned in this call as (vehicle id, points (K, 2) ending at the goal).
+        """
+        if (not self.cfg.global_guide or self._last is None
+                or (self._tree_o is None and self._index is None)):
+            return []
+        ids, p, g, active = self._last
+        mem = self._mem
+        if mem.ids.shape != ids.shape:
+            return []
+        if self._guide is None:
+            self._guide = Guide(self.obstacles.centers, self.obstacles.radii, self.shapes,
+                                self.cfg.guide_margin_m, extent=np.concatenate([p, g]))
+        guide = self._guide
+        planned: list[tuple[int, FloatArray]] = []
+        due = _true(mem.need_route & active)[:max_routes]
+        if due.size:
+            mem.need_route[due] = False
+            blocked = guide.blocked(_take(p, due), _take(g, due))
+            for row, blk in zip(due.tolist(), blocked.tolist(), strict=True):
+                vid = int(ids[row])
+                route = guide.route(p[row], g[row]) if blk else None
+                if route is None or route.shape[0] < 2:
+                    self._routes.pop(vid, None)  # in sight of the goal, or no way round: APF alone
+                    mem.has_wp[row] = False
+                    continue
+                seg = _norm(np.diff(route, axis=0))
+                rest = np.concatenate([np.cumsum(seg[::-1])[::-1], [0.0]])
+                self._routes[vid] = (route, rest, 0)
+                planned.append((vid, route))
+                mem.window_t0[row] = self._t  # a new route is not a stall
+                mem.window_dist[row] = float(np.hypot(*(route[0] - p[row]))) + rest[0]
+        self._advance_routes(ids, p, active)
+        return planned
+
+    def _advance_routes(self, ids: IntArray, p: FloatArray, active: BoolArray) -> None:
+        """Aim each routed vehicle at its route point in sight; drop routes whose goal is in sight."""
+        mem = self._mem
+        guide = self._guide
+        assert guide is not None
+        rows = [r for r, vid in enumerate(ids.tolist()) if vid in self._routes and active[r]]
+        if not rows:
+            return
+        entries = [self._routes[int(ids[r])] for r in rows]
+        cur = np.array([e[0][e[2]] for e in entries])
+        nxt = np.array([e[0][min(e[2] + 1, e[0].shape[0] - 1)] for e in entries])
+        pr = p[rows]
+        close = np.hypot(*(cur - pr).T) < GUIDE_CAPTURE_M
+        sight = guide.visible(pr, nxt)
+        for j, r in enumerate(rows):
+            route, rest, k = entries[j]
+            if (close[j] or sight[j]) and k + 1 < route.shape[0]:
+                k += 1
+            vid = int(ids[r])
+            if k >= route.shape[0] - 1:
+                del self._routes[vid]  # the goal itself is next: plain attraction
+                mem.has_wp[r] = False
+                continue
+            self._routes[vid] = (route, rest, k)
+            mem.wp[r] = route[k]
+            mem.wp_rest[r] = rest[k]
+            mem.has_wp[r] = True
+
+    def route_of(self, vid: int) -> FloatArray | None:
+        """The route points still ahead of vehicle ``vid`` (K, 2), or None without a route."""
+        e = self._routes.get(vid)
+        if e is None:
+            return None
+        route, _, k = e
+        out: FloatArray = route[k:]
+        return out
 
     def _max_obstacle_reach(self) -> float:
         """Centre distance within which some obstacle repels: the largest r_o + t."""
@@ -464,6 +588,8 @@ class Planner:
         if moved_goal.any():
             mem.arrived[moved_goal] = False
             mem.side[moved_goal] = 0
+            mem.need_route[moved_goal] = True
+            mem.has_wp[moved_goal] = False
             mem.window_t0[moved_goal] = self._t
             mem.window_dist[moved_goal] = d_goal[moved_goal]
             mem.goal = goals.copy()
@@ -473,19 +599,35 @@ class Planner:
         active = ctrl & ~arrived
 
         f_a = _attraction(cfg, to_g, d_goal)
+        # Global guide: aim at the route point in sight; [4] with the remaining route length
+        # as d_g, so intermediate points are passed at cruise speed.
+        to_t, d_route = to_g, d_goal
+        routed = _true(mem.has_wp & active) if mem.has_wp.any() else None
+        if routed is not None and routed.size:
+            to_t, d_route = to_g.copy(), d_goal.copy()
+            to_t[routed] = _take(mem.wp, routed) - _take(p, routed)
+            d_wp = _norm(_take(to_t, routed))
+            d_route[routed] = d_wp + mem.wp_rest[routed]
+            scale = np.minimum(d_route[routed], cfg.goal_radius_m) / np.maximum(d_wp, _EPS)
+            f_a[routed] = cfg.attraction_gain_per_s * _take(to_t, routed) * scale[:, None]
         cand = self._candidates(ids, p, extra)
         vel_h = np.ascontiguousarray(vel[:, :2])
         f_u, yielding, uav_best = self._uav_forces(
             cand, p, ids, travelled, active, extra, vel_h, d_goal, arrived
         )
-        f_o, obs_best, obs_best_mag = self._obstacle_forces(cand, p)
-        if cfg.obstacle_priority and self.obstacles.m:
+        f_o, obs_best, obs_best_mag, obs_best_unit = self._obstacle_forces(cand, p)
+        if cfg.obstacle_priority and (self.obstacles.m or self._index is not None):
             # Another UAV's push never drives a UAV towards the obstacle it is closest to:
             # the component of f_u into that obstacle is removed (a yielder must not be
             # herded into a danger disk by a non-yielding UAV behind it).
             has = _true(obs_best >= 0)
-            away = _take(p, has) - _take(self.obstacles.centers, obs_best[has])
+            circ = obs_best[has] < self.obstacles.m
+            oi = np.where(circ, obs_best[has], 0)
+            away = _take(p, has) - (_take(self.obstacles.centers, oi) if self.obstacles.m
+                                    else np.zeros((has.size, 2)))
             nrm = _unit_or_spread(away, _norm(away), ids[has])
+            # A polygon's push direction is its boundary normal (the strongest pair's unit).
+            nrm = np.where(circ[:, None], nrm, _take(obs_best_unit, has))
             into = np.minimum(_dot(_take(f_u, has), nrm), 0.0)
             f_u[has] -= into[:, None] * nrm
         f = f_a + f_u + f_o
@@ -494,14 +636,14 @@ class Planner:
         target = np.full(n, NO_TARGET, dtype=np.int64)
         if cfg.escape_enabled and n:
             f, escaping, target = self._escape(
-                p, to_g, ids, f_a, f_u, f_o, f, active, uav_best, obs_best, obs_best_mag, extra,
-                d_goal,
+                p, to_t, ids, f_a, f_u, f_o, f, active, uav_best, obs_best, obs_best_mag, extra,
+                d_route,
             )
 
         repelled = (_norm(f_u) + _norm(f_o)) > 0.0
         limit = self._speed_limits(vel_h, active) if cfg.safety_filter else None
         prev_h = np.ascontiguousarray(mem.prev_cmd[:, :2])
-        v_h = self._shape(f, d_goal, prev_h, vel_h, mem.had_cmd, dt_s, repelled, limit)
+        v_h = self._shape(f, d_route, prev_h, vel_h, mem.had_cmd, dt_s, repelled, limit)
         v_h = np.where(arrived[:, None], self._brake(prev_h, dt_s), v_h)
         # np.minimum/np.maximum rather than np.clip: the same values at a fraction of the cost.
         vz = np.minimum(np.maximum(cfg.vertical_gain_per_s * (goals[:, 2] - pos[:, 2]),
@@ -516,11 +658,12 @@ class Planner:
         due = self._t - mem.window_t0 >= cfg.stall_window_s
         if due.any():
             mem.window_t0[due] = self._t
-            mem.window_dist[due] = d_goal[due]
+            mem.window_dist[due] = d_route[due]
 
         mem.prev_cmd = v_cmd.copy()
         mem.had_cmd = ctrl.copy()
         mem.arrived = arrived
+        self._last = (ids, p, g, active)
         zero = ~active
         yielding &= active
         escaping &= active
@@ -545,9 +688,9 @@ class Planner:
 
     def _candidates(self, ids: IntArray, p: FloatArray, extra: FloatArray) -> _Candidates:
         """This tick's neighbour candidates: last tick's if nobody moved far, else searched anew."""
-        reach_u, reach_o = self._uav_reach(extra), self._reach_o
+        reach_u, reach_o, reach_p = self._uav_reach(extra), self._reach_o, self._reach_p
         c = self._cand
-        if c is not None and c.serves(ids, p, reach_u, reach_o):
+        if c is not None and c.serves(ids, p, reach_u, reach_o, reach_p):
             return c
         z = np.zeros(0, dtype=np.int64)
         a = b = i = k = z
@@ -563,7 +706,13 @@ class Planner:
                                                   output_type="ndarray")
                 i, k = sdm["i"].astype(np.int64), sdm["j"].astype(np.int64)
         c = _Candidates(ids.copy(), p.copy(), reach_u + NEIGHBOUR_SKIN_M, a, b,
-                        reach_o + NEIGHBOUR_SKIN_M, i, k, self._tree_o is not None)
+                        reach_o + NEIGHBOUR_SKIN_M, i, k,
+                        self._tree_o is not None or self._index is not None)
+        if self._index is not None and n:
+            reach = reach_p + NEIGHBOUR_SKIN_M
+            pi, pk = self._index.polygon_pairs(p, reach)
+            fr = self._index.fence_rows(p, reach)
+            c = dataclasses.replace(c, reach_p=reach, pi=pi, pk=pk, fr=fr)
         self._cand = c
         return c
 
@@ -715,30 +864,75 @@ class Planner:
 
     def _obstacle_forces(
         self, cand: _Candidates, p: FloatArray
-    ) -> tuple[FloatArray, IntArray, FloatArray]:
-        """Sum of f_o over obstacles in range; also each vehicle's strongest obstacle."""
+    ) -> tuple[FloatArray, IntArray, FloatArray, FloatArray]:
+        """Sum of f_o over obstacles, polygons and the fence in range; each vehicle's strongest.
+
+        Returns the force, the strongest obstacle's code (circle k, polygon m + j; the fence is
+        never a target), its magnitude and the unit pointing away from it.
+        """
         cfg = self.cfg
         n = p.shape[0]
         f = np.zeros((n, 2))
         best = np.full(n, NO_TARGET, dtype=np.int64)
         best_mag = np.zeros(n)
+        best_unit = np.zeros((n, 2))
         obs = self.obstacles
         self._obs_pairs = None
-        if cand.i.size == 0:
-            return f, best, best_mag
-        i, k = cand.i, cand.k
-        delta = _take(p, i) - _take(obs.centers, k)
-        d = _norm(delta)
-        near = _true(d <= self._reach_o)
-        i, k, delta, d = i[near], k[near], _take(delta, near), d[near]
-        mag = obstacle_repulsion_magnitude(cfg, d, obs.radii[k])
-        unit = _unit_or_spread(delta, d, k)
+        rows: list[IntArray] = []
+        codes: list[IntArray] = []
+        clear: list[FloatArray] = []
+        units: list[FloatArray] = []
+        mags: list[FloatArray] = []
+        if cand.i.size:
+            i, k = cand.i, cand.k
+            delta = _take(p, i) - _take(obs.centers, k)
+            d = _norm(delta)
+            near = _true(d <= self._reach_o)
+            i, k, delta, d = i[near], k[near], _take(delta, near), d[near]
+            rows.append(i)
+            codes.append(k)
+            clear.append(d - obs.radii[k])
+            units.append(_unit_or_spread(delta, d, k))
+            mags.append(obstacle_repulsion_magnitude(cfg, d, obs.radii[k]))
+        index = self._index
+        if index is not None and (cand.pi.size or cand.fr.size):
+            # Polygons and the fence: the clearance to the boundary drives the clearance form
+            # of [7]-[8] (the centre-distance form has no meaning for a polygon).
+            c_p, u_p = index.polygon_clearance(_take(p, cand.pi), cand.pk)
+            c_f, u_f = index.fence_clearance(_take(p, cand.fr))
+            c_all = np.concatenate([c_p, c_f])
+            keep = _true(c_all <= cfg.obstacle_warning_band_m)
+            r_all = np.concatenate([cand.pi, cand.fr])[keep]
+            k_all = np.concatenate([obs.m + cand.pk,
+                                    np.full(cand.fr.size, obs.m + index.n_polygons)])[keep]
+            c_all = c_all[keep]
+            rows.append(r_all)
+            codes.append(k_all)
+            clear.append(c_all)
+            units.append(np.concatenate([u_p, u_f])[keep])
+            mags.append(clearance_repulsion_magnitude(cfg, c_all))
+        if not rows:
+            return f, best, best_mag, best_unit
+        i = np.concatenate(rows)
+        k = np.concatenate(codes)
+        unit = np.concatenate(units)
+        mag = np.concatenate(mags)
         fv = unit * mag[:, None]
         for c in range(2):
             f[:, c] = np.bincount(i, weights=fv[:, c], minlength=n)
-        best, best_mag = _argmax_per_row(i, k, mag, n)
-        self._obs_pairs = (i, k, d, unit)
-        return f, best, best_mag
+        fence_code = obs.m + (index.n_polygons if index is not None else 0)
+        target = _true(k < fence_code) if index is not None and index.has_fence else None
+        if target is None:
+            best, best_mag = _argmax_per_row(i, k, mag, n)
+        else:
+            best, best_mag = _argmax_per_row(i[target], k[target], mag[target], n)
+        has = best >= 0
+        if has.any():
+            # The unit of each vehicle's strongest pair (codes are unique per vehicle).
+            sel = _true(has[i] & (k == best[i]))
+            best_unit[i[sel]] = unit[sel]
+        self._obs_pairs = (i, np.concatenate(clear), unit)
+        return f, best, best_mag, best_unit
 
     # -- Algorithm 2 ------------------------------------------------------------------------
 
@@ -773,10 +967,11 @@ class Planner:
         centre = np.where(has_uav[:, None], _take(p, ui), 0.0)
         radius = np.where(has_uav, UAV_ESCAPE_RADIUS_FACTOR * self.cfg.danger_radius_m + extra[ui],
                           0.0)
-        if self.obstacles.m:
+        if self._disk_r.size:
+            # Circles are their own disks; a polygon's is its smallest enclosing circle.
             oi = np.maximum(obs_best, 0)
-            centre = np.where(has_obs[:, None], _take(self.obstacles.centers, oi), centre)
-            radius = np.where(has_obs, self.obstacles.radii[oi], radius)
+            centre = np.where(has_obs[:, None], _take(self._disk_c, oi), centre)
+            radius = np.where(has_obs, self._disk_r[oi], radius)
         f_t = np.where(has_obs[:, None], f_o, np.where(has_uav[:, None], f_u, 0.0))
         tgt_code = np.where(has_obs, obs_best, np.where(has_uav, -2 - uav_best, NO_TARGET))
         has_t = (has_obs | has_uav) & active
@@ -794,6 +989,8 @@ class Planner:
             & (mem.window_dist - d_goal < cfg.stall_min_progress_m)
         )
         trig = opposite | weak | stalled
+        # The stall detector also asks the global guide for a new route from here.
+        mem.need_route |= stalled
 
         # Sticky side: keep it while the same target has not been passed.
         to_t = centre - p
@@ -886,12 +1083,12 @@ class Planner:
         if self._obs_pairs is not None:
             # Every obstacle in range, not only the strongest: a UAV squeezed between two
             # obstacles must not be let into the second.
-            i, k, d, nrm_o = self._obs_pairs
+            i, clr, nrm_o = self._obs_pairs
             # The vehicle lags its command: what it will still fly towards the hazard before
             # it answers comes off the gap.
             vi = _take(vel, i)
             lag = np.maximum(-(vi[:, 0] * nrm_o[:, 0] + vi[:, 1] * nrm_o[:, 1]), 0.0)
-            clearance = d - self.obstacles.radii[k] - cfg.safety_margin_m - lag * cfg.safety_lag_s
+            clearance = clr - cfg.safety_margin_m - lag * cfg.safety_lag_s
             allow = np.sqrt(2.0 * dec * np.maximum(clearance, 0.0))
             sel = _true((allow < cfg.max_speed_mps) & active[i])
             rows.append(i[sel])

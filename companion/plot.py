@@ -12,8 +12,10 @@ from numpy.typing import NDArray
 from companion.config import PlannerConfig
 from companion.errors import CompanionError
 from companion.flightlog import read_flight_log
+from companion.geometry.shapes import Shapes
 from companion.planner import Obstacles
 from companion.report import Tracks
+from companion.scenario import shapes_from_meta
 
 
 def plot_tracks(
@@ -25,13 +27,16 @@ def plot_tracks(
     title: str = "",
     yielded: NDArray[np.bool_] | None = None,
     escaped: NDArray[np.bool_] | None = None,
+    shapes: Shapes | None = None,
+    routes: dict[int, NDArray[np.float64]] | None = None,
 ) -> None:
-    """Draw trajectories, starts, goals and obstacles (danger disk, warning ring) to a PNG."""
+    """Draw trajectories, starts, goals, obstacles (danger disk, warning ring), polygons, the
+    fence and each vehicle's guide route to a PNG."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    from matplotlib.patches import Circle
+    from matplotlib.patches import Circle, Polygon
 
     fig, ax = plt.subplots(figsize=(8, 8), dpi=110)
     for k in range(obstacles.m):
@@ -40,6 +45,16 @@ def plot_tracks(
         ax.add_patch(
             Circle(c, r + cfg.obstacle_warning_band_m, fill=False, ls="--", color="0.5", lw=0.8)
         )
+    if shapes is not None:
+        for v in shapes.polygons:
+            ax.add_patch(Polygon(v, closed=True, color="0.35", alpha=0.85, zorder=1))
+        f = shapes.fence
+        if f is not None and f.vertices is not None:
+            ax.add_patch(Polygon(f.vertices, closed=True, fill=False, color="tab:red", lw=1.5,
+                                 label="fence", zorder=1))
+        elif f is not None and f.center is not None:
+            ax.add_patch(Circle((float(f.center[0]), float(f.center[1])), f.radius_m, fill=False, color="tab:red", lw=1.5,
+                                label="fence", zorder=1))
     colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     for n in range(tracks.pos.shape[1]):
         col = colors[n % len(colors)]
@@ -51,6 +66,11 @@ def plot_tracks(
         if escaped is not None and escaped[n]:
             label += " (escape)"
         ax.plot(p[ok, 0], p[ok, 1], color=col, lw=1.6, label=label, zorder=3)
+        route = (routes or {}).get(int(tracks.ids[n]))
+        if route is not None and ok.any():
+            # The guide's route from where it was planned (dashed) to the goal.
+            ax.plot(route[:, 0], route[:, 1], ls="--", marker=".", color=col, lw=0.9, alpha=0.8,
+                    zorder=2)
         s = tracks.starts[n, :2]
         if not np.all(np.isfinite(s)) and ok.any():
             s = p[ok][0]
@@ -62,6 +82,7 @@ def plot_tracks(
                 Circle(end, cfg.danger_radius_m, fill=False, color=col, lw=0.8, ls=":", zorder=2)
             )
     ax.set_aspect("equal")
+    ax.autoscale_view()
     ax.set_xlabel("east (m)")
     ax.set_ylabel("north (m)")
     ax.grid(True, alpha=0.3)
@@ -75,6 +96,15 @@ def plot_tracks(
 def _vid(rec: dict[str, Any]) -> int:
     """A vehicle's id in a log record: ``id`` (unique), else ``sysid`` (older logs, simulate)."""
     return int(rec["id"] if rec.get("id") is not None else rec["sysid"])
+
+
+def routes_from_log(path: str | Path) -> dict[int, NDArray[np.float64]]:
+    """Each vehicle's first guide route in a flight log (``route`` records)."""
+    out: dict[int, NDArray[np.float64]] = {}
+    for rec in read_flight_log(path):
+        if rec.get("type") == "route" and rec.get("points"):
+            out.setdefault(_vid(rec), np.asarray(rec["points"], dtype=np.float64).reshape(-1, 2))
+    return out
 
 
 def tracks_from_log(path: str | Path) -> tuple[Tracks, Obstacles, PlannerConfig, dict[str, Any]]:
@@ -135,6 +165,7 @@ def main(args: argparse.Namespace) -> int:
     except (KeyError, TypeError, ValueError) as exc:
         raise CompanionError(f"{args.log}: malformed flight log ({exc})") from None
     title = f"{Path(args.log).name} ({meta.get('source', '')})"
-    plot_tracks(tracks, obstacles, cfg, args.output, title=title)
+    plot_tracks(tracks, obstacles, cfg, args.output, title=title, shapes=shapes_from_meta(meta),
+                routes=routes_from_log(args.log))
     print(args.output)
     return 0

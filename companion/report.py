@@ -14,6 +14,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from companion.config import PlannerConfig
+from companion.geometry.shapes import ShapeIndex, Shapes
 from companion.planner import Obstacles
 
 FloatArray = NDArray[np.float64]
@@ -62,9 +63,14 @@ def compute_report(
     cfg: PlannerConfig,
     obstacles: Obstacles,
     *,
+    shapes: Shapes | None = None,
     extra: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
-    """Return the report dict: ``vehicles`` (per-vehicle metrics) and ``system`` totals."""
+    """Return the report dict: ``vehicles`` (per-vehicle metrics) and ``system`` totals.
+
+    A danger entry is a UAV pair closer than r_u, a UAV inside an obstacle's danger disk or
+    polygon, or a UAV outside the fence; the clearance counts polygons and the fence too.
+    """
     t, pos = tracks.t, tracks.pos
     T, N = pos.shape[0], pos.shape[1]
     xy = pos[:, :, :2]
@@ -100,6 +106,17 @@ def compute_report(
             dm = np.where(np.isnan(d), np.inf, d)
             clear_min = np.minimum(clear_min, dm.min(axis=0))
             obs_entries += _entries(dm < 0.0)
+    has_shapes = shapes is not None and not shapes.empty
+    if shapes is not None and has_shapes:
+        index = ShapeIndex(shapes)
+        flat = xy.reshape(-1, 2)
+        ok = ~np.isnan(flat[:, 0])
+        c = np.full(flat.shape[0], np.inf)
+        c[ok] = index.min_clearance(flat[ok])
+        c = c.reshape(T, N)
+        clear_min = np.minimum(clear_min, c.min(axis=0))
+        obs_entries += _entries(c < 0.0)
+    judged = bool(obstacles.m) or has_shapes
 
     vehicles: list[dict[str, Any]] = []
     path_total = 0.0
@@ -142,7 +159,7 @@ def compute_report(
                 "turn_total_rad": round(turn, 4),
                 "max_cross_track_m": _nan_or(xt),
                 "min_separation_m": _nan_or(float(sep_min[n])) if N >= 2 else None,
-                "min_obstacle_clearance_m": _nan_or(float(clear_min[n])) if obstacles.m else None,
+                "min_obstacle_clearance_m": _nan_or(float(clear_min[n])) if judged else None,
             }
         )
         path_total += path
@@ -152,7 +169,7 @@ def compute_report(
     system: dict[str, Any] = {
         "all_reached": all(v["reached_goal"] for v in vehicles),
         "min_separation_m": _nan_or(float(sep_min.min())) if N >= 2 else None,
-        "min_obstacle_clearance_m": _nan_or(float(clear_min.min())) if obstacles.m else None,
+        "min_obstacle_clearance_m": _nan_or(float(clear_min.min())) if judged else None,
         "danger_entries": uav_entries + obs_entries,
         "danger_entries_uav": uav_entries,
         "danger_entries_obstacle": obs_entries,

@@ -18,12 +18,12 @@ from companion.errors import CompanionError
 from companion.flightlog import SCHEMA_VERSION, FlightLog
 from companion.planner import FleetInput, Planner
 from companion.report import Tracks, compute_report, format_table
-from companion.scenario import Scenario, scenario_of
+from companion.scenario import Scenario, scenario_of, shapes_meta
 from sitl_stub.kinematics import PointMassFleet, VehicleModel
 
 FloatArray = NDArray[np.float64]
 
-VARIANTS = ("default", "symmetric", "no-escape", "paper")
+VARIANTS = ("default", "no-guide", "symmetric", "no-escape", "paper")
 SETTLE_AFTER_ARRIVAL_S = 1.0  # keep simulating this long once every vehicle has arrived
 RECORD_EVERY_S = 0.1  # trajectory sample spacing kept for the report and the plot
 
@@ -32,6 +32,8 @@ def apply_variant(cfg: PlannerConfig, variant: str) -> PlannerConfig:
     """Return the planner config of a named baseline (spec: Departures, and the printed form)."""
     if variant == "default":
         return cfg
+    if variant == "no-guide":
+        return dataclasses.replace(cfg, global_guide=False)
     if variant == "symmetric":
         return dataclasses.replace(cfg, yield_rule="symmetric")
     if variant == "no-escape":
@@ -61,6 +63,7 @@ class SimResult:
     report: dict[str, Any]
     yielded: NDArray[np.bool_]  # (N,) ever yielded
     escaped: NDArray[np.bool_]  # (N,) ever escaped
+    routes: dict[int, FloatArray] = dataclasses.field(default_factory=dict)  # first guide route
 
 
 def run_simulation(
@@ -91,7 +94,7 @@ def simulate_scenario(
 ) -> SimResult:
     """The simulation loop: planner at its tick rate, kinematics at ``step_s``."""
     n = sc.ids.shape[0]
-    planner = Planner(pc, sc.obstacles)
+    planner = Planner(pc, sc.obstacles, sc.shapes)
     fleet = PointMassFleet(sc.starts.copy(), model)
     tick = 1.0 / pc.tick_rate_hz
     steps_per_tick = max(1, round(tick / step_s))
@@ -103,6 +106,7 @@ def simulate_scenario(
     samples: list[FloatArray] = [fleet.pos.copy()]
     yielded = np.zeros(n, dtype=bool)
     escaped = np.zeros(n, dtype=bool)
+    routes: dict[int, FloatArray] = {}  # each vehicle's first route (the plot draws it)
     prev_y = np.zeros(n, dtype=bool)
     prev_e = np.zeros(n, dtype=bool)
     prev_a = np.zeros(n, dtype=bool)
@@ -120,6 +124,10 @@ def simulate_scenario(
                 tick,
             )
             v_cmd = out.v_cmd
+            for vid, route in planner.update_guide():
+                routes.setdefault(vid, route)
+                if log is not None:
+                    log.write({"type": "route", "sysid": vid, "id": vid, "points": route[:, :2]}, t)
             yielded |= out.yielding
             escaped |= out.escaping
             if log is not None:
@@ -142,12 +150,13 @@ def simulate_scenario(
         tracks,
         pc,
         sc.obstacles,
+        shapes=sc.shapes,
         extra={"yielded": [int(i) for i in sc.ids[yielded]], "escaped": [int(i) for i in sc.ids[escaped]]},
     )
     for v, y, e in zip(report["vehicles"], yielded, escaped, strict=True):
         v["yielded"] = bool(y)
         v["escaped"] = bool(e)
-    return SimResult(tracks, report, yielded, escaped)
+    return SimResult(tracks, report, yielded, escaped, routes)
 
 
 def _meta(sc: Scenario, pc: PlannerConfig) -> dict[str, Any]:
@@ -166,6 +175,7 @@ def _meta(sc: Scenario, pc: PlannerConfig) -> dict[str, Any]:
             {"sysid": int(i), "start": s, "goal": g}
             for i, s, g in zip(sc.ids, sc.starts, sc.goals, strict=True)
         ],
+        **shapes_meta(sc.shapes),
     }
 
 
@@ -214,8 +224,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     """Register the command's arguments."""
     p.add_argument("file", help="scenario / config file (TOML) with a start for every vehicle")
     p.add_argument("--variant", choices=VARIANTS, default="default",
-                   help="default; symmetric: both UAVs always yield; no-escape: Algorithm 2 off; "
-                   "paper: the equations as printed")
+                   help="default; no-guide: the global guide off; symmetric: both UAVs always "
+                   "yield; no-escape: Algorithm 2 off; paper: the equations as printed")
     p.add_argument("--json", action="store_true", help="print the report as JSON")
     p.add_argument("--log", metavar="FILE.jsonl", help="write every planner tick as JSON Lines")
     p.add_argument("--plot", metavar="FILE.png", help="draw the trajectories")
@@ -238,7 +248,7 @@ def main(args: argparse.Namespace) -> int:
         sc = scenario_of(cfg)
         plot_tracks(res.tracks, sc.obstacles, apply_variant(cfg.planner, args.variant), args.plot,
                     title=f"{Path(args.file).stem} ({args.variant})",
-                    yielded=res.yielded, escaped=res.escaped)
+                    yielded=res.yielded, escaped=res.escaped, shapes=sc.shapes, routes=res.routes)
     if args.json:
         json.dump(res.report, sys.stdout, indent=2)
         sys.stdout.write("\n")
