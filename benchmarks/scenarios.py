@@ -1,4 +1,4 @@
-"""Seeded benchmark scenarios: crossing pairs, head-on pairs, circle swaps and random dense fields.
+"""Seeded benchmark scenarios: pairs, circle swaps, dense fields, pockets, polygons, fences, crowds.
 
 Every scenario is a pure function of (family, seed): ``make(Spec)`` rebuilds it anywhere, so a
 failing case is reproduced from the two numbers printed in the results.
@@ -7,26 +7,30 @@ failing case is reproduced from the two numbers printed in the results.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
 
 from companion.config import PlannerConfig
+from companion.geometry.shapes import Fence, ShapeIndex, Shapes
 from companion.planner import Obstacles
 from companion.scenario import DEFAULT_HOME, Scenario
 
 FloatArray = NDArray[np.float64]
 
-FAMILIES = ("crossing", "head-on", "circle", "dense")
+FAMILIES = ("crossing", "head-on", "circle", "dense", "pocket", "polygons", "fenced", "crowded")
 ALT_M = 20.0
 MIN_GAP_M = 50.0  # starts (and goals) at least this far apart: well outside r_u = 15 m
 CIRCLE_ARC_M = 50.0  # neighbouring circle-swap starts at least this far apart along the circle
 MAX_TRIES = 2000  # rejection sampling attempts per point before the field is re-drawn
 
 # Counts per family of the two runs; the full run has at least 500 scenarios (the issue).
-FULL_COUNTS = {"crossing": 150, "head-on": 130, "circle": 60, "dense": 180}
-QUICK_COUNTS = {"crossing": 8, "head-on": 8, "circle": 4, "dense": 8}
+FULL_COUNTS = {"crossing": 150, "head-on": 130, "circle": 60, "dense": 180,
+               "pocket": 40, "polygons": 40, "fenced": 40, "crowded": 40}
+QUICK_COUNTS = {"crossing": 8, "head-on": 8, "circle": 4, "dense": 8,
+                "pocket": 4, "polygons": 4, "fenced": 4, "crowded": 4}
 QUICK_CIRCLE_MAX_N = 16  # the quick run keeps its circles small to stay within its budget
 
 
@@ -61,7 +65,7 @@ def _rng(family: str, seed: int) -> np.random.Generator:
 
 
 def _scenario(starts: FloatArray, goals: FloatArray, obstacles: Obstacles,
-              depart: FloatArray | None = None) -> Scenario:
+              depart: FloatArray | None = None, shapes: Shapes | None = None) -> Scenario:
     n = starts.shape[0]
     s3 = np.column_stack([starts, np.full(n, ALT_M)])
     g3 = np.column_stack([goals, np.full(n, ALT_M)])
@@ -73,6 +77,7 @@ def _scenario(starts: FloatArray, goals: FloatArray, obstacles: Obstacles,
         obstacles=obstacles,
         obstacle_names=tuple(f"o{k + 1}" for k in range(obstacles.m)),
         depart_s=np.zeros(n) if depart is None else depart,
+        shapes=shapes or Shapes(),
     )
 
 
@@ -178,6 +183,171 @@ def dense(seed: int, cfg: PlannerConfig | None = None) -> tuple[Spec, Scenario]:
     raise RuntimeError(f"dense-{seed}: could not place the field")  # pragma: no cover
 
 
+def _rot(p: FloatArray, ang: float, at: FloatArray) -> FloatArray:
+    c, s = math.cos(ang), math.sin(ang)
+    out: FloatArray = np.asarray(p) @ np.array([[c, s], [-s, c]]) + at
+    return out
+
+
+def pocket(seed: int) -> tuple[Spec, Scenario]:
+    """A U-shaped pocket (overlapping circles, or one U polygon) between 1-3 UAVs and their goals.
+
+    The open side faces the UAVs: flying straight at the goal leads into the pocket, the
+    textbook local minimum of potential fields.
+    """
+    rng = _rng("pocket", seed)
+    n = int(rng.integers(1, 4))
+    width = float(rng.uniform(80.0, 160.0))  # inside of the U across
+    depth = float(rng.uniform(60.0, 120.0))  # inside of the U along the axis
+    heading = float(rng.uniform(0.0, 2 * math.pi))
+    use_polygon = seed % 2 == 1
+    back = float(rng.uniform(200.0, 300.0))  # starts this far before the mouth
+    beyond = float(rng.uniform(150.0, 250.0))  # goals this far behind the back wall
+    lateral = (np.arange(n) - (n - 1) / 2) * MIN_GAP_M
+    at = np.zeros(2)
+    obstacles = Obstacles.none()
+    shapes = Shapes()
+    wall = 0.0
+    if use_polygon:
+        wall = float(rng.uniform(15.0, 25.0))
+        w2 = width / 2
+        u = np.array([[0.0, -w2 - wall], [depth + wall, -w2 - wall], [depth + wall, w2 + wall],
+                      [0.0, w2 + wall], [0.0, w2], [depth, w2], [depth, -w2], [0.0, -w2]])
+        shapes = Shapes((_rot(u, heading, at),), None, ("u1",))
+    else:
+        r = float(rng.uniform(12.0, 25.0))
+        wall = 2 * r
+        step = 1.5 * r  # neighbouring disks overlap: no gap to slip through
+        y = width / 2 + r
+        side = np.arange(0.0, depth + step / 2, step)
+        ends = np.arange(-y, y + step / 2, step)
+        pts = np.concatenate([np.column_stack([side, np.full(side.size, y)]),
+                              np.column_stack([side, np.full(side.size, -y)]),
+                              np.column_stack([np.full(ends.size, depth + r), ends])])
+        obstacles = Obstacles(_rot(pts, heading, at), np.full(pts.shape[0], r))
+    starts = _rot(np.column_stack([np.full(n, -back), lateral]), heading, at)
+    goals = _rot(np.column_stack([np.full(n, depth + wall + beyond), lateral]), heading, at)
+    spec = Spec("pocket", seed, n, obstacles.m + len(shapes.polygons),
+                (("width_m", round(width, 1)), ("depth_m", round(depth, 1)),
+                 ("polygon", float(use_polygon))))
+    return spec, _scenario(starts, goals, obstacles, shapes=shapes)
+
+
+def _random_polygon(rng: np.random.Generator, at: FloatArray) -> FloatArray:
+    """A rectangle, an L or a random convex polygon, 30-150 m across, rotated at random."""
+    kind = int(rng.integers(0, 3))
+    a = float(rng.uniform(40.0, 150.0))
+    b = float(rng.uniform(20.0, 60.0))
+    if kind == 0:
+        v = np.array([[0.0, 0.0], [a, 0.0], [a, b], [0.0, b]]) - [a / 2, b / 2]
+    elif kind == 1:
+        c = float(rng.uniform(20.0, 0.8 * a))
+        v = np.array([[0.0, 0.0], [a, 0.0], [a, b], [b, b], [b, c + b], [0.0, c + b]]) - [a / 2, a / 2]
+    else:
+        ang = np.sort(rng.uniform(0.0, 2 * math.pi, int(rng.integers(5, 9))))
+        rad = rng.uniform(0.5, 1.0, ang.size) * a / 2
+        v = np.column_stack([rad * np.cos(ang), rad * np.sin(ang)])
+    return _rot(v, float(rng.uniform(0.0, 2 * math.pi)), at)
+
+
+def _place_pairs(rng: np.random.Generator, n: int, side: float, ok: Callable[[FloatArray], bool],
+                 offset: FloatArray | None = None) -> tuple[list[FloatArray], list[FloatArray]]:
+    """n start/goal pairs in the square: clear (``ok``), apart, legs at least a third of the side."""
+    base = np.zeros(2) if offset is None else offset
+    starts: list[FloatArray] = []
+    goals: list[FloatArray] = []
+    for _ in range(MAX_TRIES):
+        if len(starts) == n:
+            break
+        s = base + rng.uniform(0.0, side, 2)
+        g = base + rng.uniform(0.0, side, 2)
+        if (float(np.hypot(*(g - s))) >= side / 3 and ok(s) and ok(g)
+                and _far_from(s, starts, MIN_GAP_M) and _far_from(g, goals, MIN_GAP_M)):
+            starts.append(s)
+            goals.append(g)
+    return starts, goals
+
+
+def polygons(seed: int, cfg: PlannerConfig | None = None) -> tuple[Spec, Scenario]:
+    """3-12 UAVs among 3-10 polygons (rectangles, Ls, convex blobs) in a 600-1000 m square."""
+    cfg = cfg or PlannerConfig()
+    rng = _rng("polygons", seed)
+    band = cfg.obstacle_warning_band_m
+    for _ in range(100):
+        n = int(rng.integers(3, 13))
+        m = int(rng.integers(3, 11))
+        side = float(rng.uniform(600.0, 1000.0))
+        polys = tuple(_random_polygon(rng, rng.uniform(0.1 * side, 0.9 * side, 2)) for _ in range(m))
+        shapes = Shapes(polys, None, tuple(f"p{k + 1}" for k in range(m)))
+        index = ShapeIndex(shapes)
+
+        def ok(p: FloatArray, index: ShapeIndex = index) -> bool:
+            return bool(index.min_clearance(p[None])[0] > band)
+
+        starts, goals = _place_pairs(rng, n, side, ok)
+        if len(starts) == n:
+            spec = Spec("polygons", seed, n, m, (("side_m", round(side, 1)),))
+            return spec, _scenario(np.array(starts), np.array(goals), Obstacles.none(), shapes=shapes)
+    raise RuntimeError(f"polygons-{seed}: could not place the field")  # pragma: no cover
+
+
+def fenced(seed: int, cfg: PlannerConfig | None = None) -> tuple[Spec, Scenario]:
+    """3-10 UAVs inside a fence (circle, rectangle or L) with circles and polygon exclusions."""
+    cfg = cfg or PlannerConfig()
+    rng = _rng("fenced", seed)
+    band = cfg.obstacle_warning_band_m
+    kind = seed % 3
+    for _ in range(100):
+        n = int(rng.integers(3, 11))
+        size = float(rng.uniform(700.0, 1000.0))
+        if kind == 0:
+            fence = Fence(center=np.full(2, size / 2), radius_m=size / 2)
+        elif kind == 1:
+            fence = Fence(vertices=np.array([[0.0, 0.0], [size, 0.0], [size, size], [0.0, size]]))
+        else:  # an L: the straight line between its arms leaves the fence
+            h = size / 2
+            fence = Fence(vertices=np.array([[0.0, 0.0], [size, 0.0], [size, h], [h, h],
+                                             [h, size], [0.0, size]]))
+        m = int(rng.integers(2, 8))
+        centres = rng.uniform(0.15 * size, 0.85 * size, (m, 2))
+        radii = rng.uniform(10.0, 35.0, m)
+        k = int(rng.integers(1, 4))
+        polys = tuple(_random_polygon(rng, rng.uniform(0.15 * size, 0.85 * size, 2)) for _ in range(k))
+        shapes = Shapes(polys, fence, tuple(f"x{j + 1}" for j in range(k)))
+        index = ShapeIndex(shapes)
+
+        def ok(p: FloatArray, index: ShapeIndex = index, centres: FloatArray = centres,
+               radii: FloatArray = radii) -> bool:
+            return bool(index.min_clearance(p[None])[0] > band
+                        and np.all(np.hypot(*(centres - p).T) - radii > band))
+
+        starts, goals = _place_pairs(rng, n, size, ok)
+        if len(starts) == n:
+            spec = Spec("fenced", seed, n, m + k, (("size_m", round(size, 1)), ("fence", float(kind))))
+            return spec, _scenario(np.array(starts), np.array(goals), Obstacles(centres, radii),
+                                   shapes=shapes)
+    raise RuntimeError(f"fenced-{seed}: could not place the field")  # pragma: no cover
+
+
+CROWD_SPACING_M = (40.0, 55.0)  # goal grid spacing (a quarter of the seeds exactly 40 m)
+
+
+def crowded(seed: int) -> tuple[Spec, Scenario]:
+    """8-12 UAVs from a ring onto a grid of goals 40-55 m apart (goals assigned at random)."""
+    rng = _rng("crowded", seed)
+    n = int(rng.integers(8, 13))
+    spacing = CROWD_SPACING_M[0] if rng.uniform() < 0.25 else float(rng.uniform(*CROWD_SPACING_M))
+    cols = math.ceil(math.sqrt(n))
+    cells = np.array([(c, r) for r in range(cols) for c in range(cols)][:n], dtype=np.float64)
+    grid = (cells - cells.mean(axis=0)) * spacing
+    radius = float(rng.uniform(300.0, 400.0))
+    ang = float(rng.uniform(0.0, 2 * math.pi)) + np.arange(n) * 2 * math.pi / n
+    starts = radius * np.column_stack([np.cos(ang), np.sin(ang)])
+    goals = grid[rng.permutation(n)]
+    spec = Spec("crowded", seed, n, 0, (("spacing_m", round(spacing, 1)), ("ring_m", round(radius, 1))))
+    return spec, _scenario(starts, goals, Obstacles.none())
+
+
 def make(family: str, seed: int, *, circle_max_n: int = 50) -> Case:
     """Build scenario ``family``-``seed`` with its time limit (3x the longest straight leg + 60 s)."""
     if family == "crossing":
@@ -188,6 +358,14 @@ def make(family: str, seed: int, *, circle_max_n: int = 50) -> Case:
         spec, sc = circle(seed, circle_max_n)
     elif family == "dense":
         spec, sc = dense(seed)
+    elif family == "pocket":
+        spec, sc = pocket(seed)
+    elif family == "polygons":
+        spec, sc = polygons(seed)
+    elif family == "fenced":
+        spec, sc = fenced(seed)
+    elif family == "crowded":
+        spec, sc = crowded(seed)
     else:
         raise ValueError(f"unknown family {family!r}; expected one of {', '.join(FAMILIES)}")
     cfg = PlannerConfig()

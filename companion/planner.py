@@ -116,6 +116,7 @@ class _Memory:
     wp_rest: FloatArray = field(default_factory=lambda: np.zeros(0))
     has_wp: BoolArray = field(default_factory=lambda: np.zeros(0, dtype=bool))
     need_route: BoolArray = field(default_factory=lambda: np.zeros(0, dtype=bool))
+    settled: BoolArray = field(default_factory=lambda: np.zeros(0, dtype=bool))  # arrived once
 
     def align(self, ids: IntArray, now: float, goals: FloatArray, d_goal: FloatArray) -> None:
         """Re-key the memory to ``ids``: known vehicles keep their state, new ones start fresh."""
@@ -136,6 +137,7 @@ class _Memory:
             wp_rest=np.zeros(n),
             has_wp=np.zeros(n, dtype=bool),
             need_route=np.ones(n, dtype=bool),
+            settled=np.zeros(n, dtype=bool),
         )
         if self.ids.size:
             order = np.argsort(self.ids)
@@ -144,7 +146,7 @@ class _Memory:
             found = self.ids[order][k] == ids
             src = order[k[found]]
             for name in ("prev_cmd", "had_cmd", "side", "target", "arrived", "window_t0",
-                         "window_dist", "goal", "wp", "wp_rest", "has_wp", "need_route"):
+                         "window_dist", "goal", "wp", "wp_rest", "has_wp", "need_route", "settled"):
                 getattr(new, name)[found] = getattr(self, name)[src]
             # Escape targets that name UAV rows are positional: forget them on re-keying.
             new.target[new.target <= -2] = NO_TARGET
@@ -589,6 +591,7 @@ class Planner:
             mem.arrived[moved_goal] = False
             mem.side[moved_goal] = 0
             mem.need_route[moved_goal] = True
+            mem.settled[moved_goal] = False
             mem.has_wp[moved_goal] = False
             mem.window_t0[moved_goal] = self._t
             mem.window_dist[moved_goal] = d_goal[moved_goal]
@@ -613,7 +616,7 @@ class Planner:
         cand = self._candidates(ids, p, extra)
         vel_h = np.ascontiguousarray(vel[:, :2])
         f_u, yielding, uav_best = self._uav_forces(
-            cand, p, ids, travelled, active, extra, vel_h, d_goal, arrived
+            cand, p, ids, travelled, active, extra, vel_h, d_goal, arrived, mem.settled & ctrl
         )
         f_o, obs_best, obs_best_mag, obs_best_unit = self._obstacle_forces(cand, p)
         if cfg.obstacle_priority and (self.obstacles.m or self._index is not None):
@@ -641,10 +644,13 @@ class Planner:
             )
 
         repelled = (_norm(f_u) + _norm(f_o)) > 0.0
-        limit = self._speed_limits(vel_h, active) if cfg.safety_filter else None
+        # A holding UAV that steps aside for a settling one flies (filtered) instead of braking.
+        pushed = yielding & arrived
+        moving = active | pushed
+        limit = self._speed_limits(vel_h, moving) if cfg.safety_filter else None
         prev_h = np.ascontiguousarray(mem.prev_cmd[:, :2])
         v_h = self._shape(f, d_route, prev_h, vel_h, mem.had_cmd, dt_s, repelled, limit)
-        v_h = np.where(arrived[:, None], self._brake(prev_h, dt_s), v_h)
+        v_h = np.where((arrived & ~pushed)[:, None], self._brake(prev_h, dt_s), v_h)
         # np.minimum/np.maximum rather than np.clip: the same values at a fraction of the cost.
         vz = np.minimum(np.maximum(cfg.vertical_gain_per_s * (goals[:, 2] - pos[:, 2]),
                                    -cfg.max_climb_mps), cfg.max_climb_mps)
@@ -663,6 +669,7 @@ class Planner:
         mem.prev_cmd = v_cmd.copy()
         mem.had_cmd = ctrl.copy()
         mem.arrived = arrived
+        mem.settled |= arrived
         self._last = (ids, p, g, active)
         zero = ~active
         yielding &= active
@@ -727,6 +734,7 @@ class Planner:
         vel: FloatArray | None = None,
         d_goal: FloatArray | None = None,
         holding: BoolArray | None = None,
+        settled: BoolArray | None = None,
     ) -> tuple[FloatArray, BoolArray, IntArray]:
         """Sum of f_ij over neighbours per Algorithm 1; also each vehicle's strongest neighbour."""
         cfg = self.cfg
@@ -781,8 +789,27 @@ class Planner:
             if cfg.mutual_yield_distance_m > 0.0 or cfg.mutual_yield_time_s > 0.0:
                 a_yields |= tight
                 b_yields |= tight
-        a_yields &= active[a]
-        b_yields &= active[b]
+        movable = active
+        both = None
+        if cfg.settle_right_of_way and settled is not None and d_goal is not None:
+            # A UAV settling on its goal (within r_g + t of it, never arrived there yet) has
+            # right of way over one that has already settled on its own goal: the settled one
+            # steps aside, even when tight (the safety filter keeps the gap), and its goal's
+            # attraction brings it back. Settling is for good, so once a UAV has settled it
+            # never blocks one still coming: a grid of goals fills up instead of locking.
+            coming = active & ~settled
+            sa = settled[a] & coming[b]
+            sb = settled[b] & coming[a]
+            both = sa | sb
+            if both.any():
+                a_yields = np.where(sa, True, np.where(sb, False, a_yields))
+                b_yields = np.where(sb, True, np.where(sa, False, b_yields))
+                a_first = np.where(both, sa, a_first)
+                movable = active | settled
+            else:
+                both = None
+        a_yields &= movable[a]
+        b_yields &= movable[b]
         if holding is not None and (holding[a] | holding[b]).any():
             # A UAV holding on its goal is a static obstacle: its warning ring is the obstacle
             # band t, not the band s sized for UAVs closing at speed.
@@ -803,6 +830,11 @@ class Planner:
                 fade_ab, fade_ba = fade[a], fade[b]
             mag_a = np.where(tight, mag, mag * fade_ab)
             mag_b = np.where(tight, mag, mag * fade_ba)
+            if both is not None:
+                # Right of way decides: the settled UAV stepping aside is pushed in full (with
+                # the holding band t), however near its goal it is.
+                mag_a = np.where(both, mag, mag_a)
+                mag_b = np.where(both, mag, mag_b)
         closing = np.maximum(-_dot(dv, unit), 0.0)
         self._pairs = _Pairs(a, b, unit, d, r, a_yields, b_yields, closing)
         push_a = unit

@@ -53,7 +53,8 @@ def plot_tracks(
             ax.add_patch(Polygon(f.vertices, closed=True, fill=False, color="tab:red", lw=1.5,
                                  label="fence", zorder=1))
         elif f is not None and f.center is not None:
-            ax.add_patch(Circle((float(f.center[0]), float(f.center[1])), f.radius_m, fill=False, color="tab:red", lw=1.5,
+            ax.add_patch(Circle((float(f.center[0]), float(f.center[1])), f.radius_m, fill=False,
+                                color="tab:red", lw=1.5,
                                 label="fence", zorder=1))
     colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     for n in range(tracks.pos.shape[1]):
