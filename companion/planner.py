@@ -792,19 +792,24 @@ class Planner:
         movable = active
         both = None
         if cfg.settle_right_of_way and settled is not None and d_goal is not None:
-            # A UAV settling on its goal (within r_g + t of it, never arrived there yet) has
-            # right of way over one that has already settled on its own goal: the settled one
-            # steps aside, even when tight (the safety filter keeps the gap), and its goal's
-            # attraction brings it back. Settling is for good, so once a UAV has settled it
-            # never blocks one still coming: a grid of goals fills up instead of locking.
-            coming = active & ~settled
-            sa = settled[a] & coming[b]
-            sb = settled[b] & coming[a]
-            both = sa | sb
+            # Right of way among UAVs at their goals (docs/tuning.md): a UAV still coming to
+            # its goal goes before one that has settled on its own (arrived there once), and
+            # of two settled UAVs the one further from its goal goes first. The other steps
+            # aside within the tight distance only, even when tight (the safety filter keeps
+            # the gap), and its goal's attraction brings it back. Settling is for good, so a
+            # settled UAV never blocks one still coming, and the settled UAV with the most
+            # left to fly always makes progress: a grid of goals fills up instead of locking.
+            pair_settled = settled[a] | settled[b]
+            both = pair_settled & (movable | settled)[a] & (movable | settled)[b]
             if both.any():
-                a_yields = np.where(sa, True, np.where(sb, False, a_yields))
-                b_yields = np.where(sb, True, np.where(sa, False, b_yields))
-                a_first = np.where(both, sa, a_first)
+                dd = d_goal[a] - d_goal[b]
+                a_near = np.where(np.abs(dd) <= cfg.yield_tie_m, ids[a] < ids[b], dd < 0.0)
+                # Unsettled before settled; between settled ones, further from the goal first.
+                a_gives = np.where(settled[a] & ~settled[b], True,
+                                   np.where(settled[b] & ~settled[a], False, a_near))
+                a_yields = np.where(both, a_gives, a_yields)
+                b_yields = np.where(both, ~a_gives, b_yields)
+                a_first = np.where(both, a_gives, a_first)
                 movable = active | settled
             else:
                 both = None
@@ -831,10 +836,12 @@ class Planner:
             mag_a = np.where(tight, mag, mag * fade_ab)
             mag_b = np.where(tight, mag, mag * fade_ba)
             if both is not None:
-                # Right of way decides: the settled UAV stepping aside is pushed in full (with
-                # the holding band t), however near its goal it is.
-                mag_a = np.where(both, mag, mag_a)
-                mag_b = np.where(both, mag, mag_b)
+                # Right of way decides: the UAV stepping aside is pushed in full within the
+                # tight distance (R = mutual_yield_distance_m), however near its goal it is.
+                band = np.full(d.shape, max(cfg.mutual_yield_distance_m - cfg.danger_radius_m, 0.0))
+                aside = uav_repulsion_magnitude(cfg, d, r, band)
+                mag_a = np.where(both, aside, mag_a)
+                mag_b = np.where(both, aside, mag_b)
         closing = np.maximum(-_dot(dv, unit), 0.0)
         self._pairs = _Pairs(a, b, unit, d, r, a_yields, b_yields, closing)
         push_a = unit
