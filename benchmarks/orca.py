@@ -3,7 +3,8 @@
 ORCA gets what the planner gets: the same PointMassFleet and limits, the same goals, the same
 tick, the same attraction law as preferred velocity, and its new velocity goes through the same
 turn-rate and acceleration shaping as the planner's output. Obstacles are convex polygons that
-contain the danger disks.
+contain the danger disks; polygon obstacles are given as they are (counter-clockwise) and the
+fence as a boundary (its vertices clockwise, RVO2's convention for an enclosing obstacle).
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from companion.config import PlannerConfig
+from companion.geometry.shapes import Shapes, fence_ring, ring_ccw
 from companion.planner import Obstacles, attraction
 from companion.report import Tracks, compute_report
 from companion.scenario import Scenario
@@ -61,7 +63,7 @@ def polygon(center: FloatArray, radius: float, sides: int = POLYGON_SIDES) -> li
 
 def make_simulator(
     rvo: Any, cfg: PlannerConfig, params: OrcaParams, pos: FloatArray, vel: FloatArray,
-    obstacles: Obstacles, dt_s: float,
+    obstacles: Obstacles, dt_s: float, shapes: Shapes | None = None,
 ) -> Any:
     """An RVOSimulator with one agent per row of ``pos`` (N, 2) and the obstacles as polygons."""
     radius = cfg.danger_radius_m / 2 + params.uav_margin_m
@@ -79,7 +81,15 @@ def make_simulator(
         sim.set_agent_velocity(a, [float(v[0]), float(v[1])])
     for c, r in zip(obstacles.centers, obstacles.radii, strict=True):
         sim.add_obstacle(polygon(c, float(r) + params.obstacle_margin_m))
-    if obstacles.m:
+    added = obstacles.m
+    if shapes is not None:
+        for v in shapes.polygons:
+            sim.add_obstacle(ring_ccw(v).tolist())
+            added += 1
+        if shapes.fence is not None:
+            sim.add_obstacle(fence_ring(shapes.fence)[::-1].tolist())
+            added += 1
+    if added:
         sim.process_obstacles()
     return sim
 
@@ -121,7 +131,8 @@ def simulate_orca(
     steps_per_tick = max(1, round(tick / step_s))
     dt = tick / steps_per_tick
     record_every = max(1, round(RECORD_EVERY_S / dt))
-    sim = make_simulator(rvo, cfg, params, fleet.pos[:, :2], fleet.vel[:, :2], sc.obstacles, tick)
+    sim = make_simulator(rvo, cfg, params, fleet.pos[:, :2], fleet.vel[:, :2], sc.obstacles, tick,
+                         sc.shapes)
     v_cmd = np.zeros((n, 3))
     arrived = np.zeros(n, dtype=bool)
     times: list[float] = [0.0]
@@ -162,4 +173,4 @@ def simulate_orca(
         if all_arrived_at is not None and k - all_arrived_at >= settle_steps:
             break
     tracks = Tracks(np.array(times), np.stack(samples), sc.ids, sc.starts, sc.goals)
-    return tracks, compute_report(tracks, cfg, sc.obstacles)
+    return tracks, compute_report(tracks, cfg, sc.obstacles, shapes=sc.shapes)

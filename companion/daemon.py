@@ -35,7 +35,7 @@ from companion.fleet import Fleet, LinkState, Note, Outgoing, Snapshot
 from companion.flightlog import SCHEMA_VERSION, FlightLog
 from companion.geodesy import enu_to_ned
 from companion.planner import NO_TARGET, FleetInput, Planner, PlanOutput
-from companion.scenario import obstacles_of
+from companion.scenario import obstacles_of, shapes_meta, shapes_of
 from companion.sdnotify import Notifier
 from companion.swarm.node import SwarmNode, own_rows
 from companion.swarm.security import broker_settings
@@ -310,7 +310,8 @@ class DaemonCore:
         if snap.ids.shape[0]:
             if self.planner is None:
                 assert f.frame is not None
-                self.planner = Planner(self.cfg.planner, obstacles_of(self.cfg, f.frame))
+                self.planner = Planner(self.cfg.planner, obstacles_of(self.cfg, f.frame),
+                                       shapes_of(self.cfg, f.frame))
             rel = self._released_at[snap.slots]
             first = ctrl & np.isnan(rel)
             self._released_at[snap.slots[first]] = now
@@ -324,6 +325,10 @@ class DaemonCore:
                 held |= brake
             out = own_rows(self.planner.step(inp, dt_s), snap.ids.shape[0])
             self._send_all(snap, out, held, now)
+            # The global guide runs after the setpoints are out (bounded work per tick).
+            for vid, route in self.planner.update_guide():
+                if self.flight_log is not None:
+                    self.flight_log.write({"type": "route", "id": vid, "points": route}, now)
             self._decisions(snap, out, inp.ids)
             if self.swarm is not None:
                 self.swarm.publish_snapshot(snap, held)
@@ -470,7 +475,8 @@ class DaemonCore:
         self.cfg = new
         self.fleet.reconfigure(new)
         if self.planner is not None and self.fleet.frame is not None:
-            self.planner.reconfigure(new.planner, obstacles_of(new, self.fleet.frame))
+            self.planner.reconfigure(new.planner, obstacles_of(new, self.fleet.frame),
+                                     shapes_of(new, self.fleet.frame))
         msg = "config reloaded" + (f"; unchanged: {', '.join(kept)}" if kept else "")
         log.info("%s", msg)
         self._event(None, "reload", {"ok": True, "kept": kept})
@@ -516,6 +522,7 @@ class DaemonCore:
             "vehicles": [{"sysid": v.system_id, "id": vid, "link": link_key(v.link),
                           "start": enu(v.start), "goal": enu(v.goal)}
                          for v, vid in zip(cfg.vehicles, cfg.vehicle_ids(), strict=True)],
+            **(shapes_meta(shapes_of(cfg, frame)) if frame is not None else {}),
         }
 
     def _log_step(self, snap: Snapshot, out: PlanOutput | None, now: float) -> None:

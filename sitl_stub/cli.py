@@ -14,8 +14,10 @@ from pathlib import Path
 from companion.config import Config, FaultConfig, GeoPoint, StubConfig, load_config
 from companion.errors import ConfigError, ConfigErrors
 from companion.geodesy import EnuFrame
+from companion.geometry.shapes import Shapes
 from companion.links import Endpoint, parse_connection_string
-from sitl_stub.server import StubServer, VehicleSpec
+from companion.scenario import obstacles_of, shapes_of
+from sitl_stub.server import FloatArray, StubServer, VehicleSpec
 from sitl_stub.vehicle import load_signing_key
 
 EX_OK = 0
@@ -196,12 +198,22 @@ def resolve(args: argparse.Namespace) -> tuple[EnuFrame, list[VehicleSpec], Stub
     return frame, specs, stub
 
 
-async def _serve(frame: EnuFrame, specs: list[VehicleSpec], stub: StubConfig, truth: str) -> None:
+def _hazards(config: str | None, frame: EnuFrame) -> tuple[FloatArray, FloatArray, Shapes] | None:
+    """The config's obstacles, polygons and fence in the stub's frame (None without a config)."""
+    if not config:
+        return None
+    cfg = load_config(config)
+    obs = obstacles_of(cfg, frame)
+    return obs.centers, obs.radii, shapes_of(cfg, frame)
+
+
+async def _serve(frame: EnuFrame, specs: list[VehicleSpec], stub: StubConfig, truth: str,
+                 hazards: tuple[FloatArray, FloatArray, Shapes] | None = None) -> None:
     stop = asyncio.Event()
     loop = asyncio.get_running_loop()
     for sig in (signal.SIGTERM, signal.SIGINT):
         loop.add_signal_handler(sig, stop.set)
-    async with StubServer(frame, specs, stub, truth_log=truth) as server:
+    async with StubServer(frame, specs, stub, truth_log=truth, hazards=hazards) as server:
         await server.run(stop)
 
 
@@ -210,12 +222,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         frame, specs, stub = resolve(args)
+        hazards = _hazards(args.config, frame)
     except ConfigErrors as exc:
         for e in exc.errors:
             print(e.one_line(), file=sys.stderr)
         return EX_CONFIG
     try:
-        asyncio.run(_serve(frame, specs, stub, args.truth_log))
+        asyncio.run(_serve(frame, specs, stub, args.truth_log, hazards))
     except OSError as exc:
         # A port already taken is a user-level problem: one line, no traceback.
         print(f"sitl-stub: {exc}", file=sys.stderr)

@@ -21,6 +21,7 @@ from numpy.typing import NDArray
 
 from companion.config import FaultConfig, StubConfig
 from companion.geodesy import EnuFrame
+from companion.geometry.shapes import Shapes
 from companion.links import Endpoint
 from sitl_stub.truth import TruthWriter, format_records
 from sitl_stub.vehicle import HANDLED_TARGET_OFFSET, PeerKey, Personality, Vehicle
@@ -137,6 +138,7 @@ class StubServer:
         *,
         truth_log: str = "",
         log: TextIO = sys.stderr,
+        hazards: tuple[FloatArray, FloatArray, Shapes] | None = None,
     ) -> None:
         self.frame = frame
         self.specs = specs
@@ -144,6 +146,8 @@ class StubServer:
         self.truth_path = truth_log
         self.log = log
         self.world = World(frame, np.array([s.start_enu for s in specs], dtype=np.float64))
+        if hazards is not None:
+            self.world.set_hazards(*hazards)
         self.vehicles: list[Vehicle] = []
         self._udp: dict[str, _UdpLink] = {}
         self._tcp_servers: list[asyncio.Server] = []
@@ -282,6 +286,12 @@ class StubServer:
             if batch:
                 send(b"".join(batch))
 
+    def _report_danger(self) -> None:
+        """One line per body that is in a danger area now (obstacle, polygon, outside the fence)."""
+        for k in np.nonzero(self.world.in_danger)[0]:
+            print(f"danger: vehicle {self.specs[int(k)].key} inside an obstacle or outside the fence",
+                  file=self.log, flush=True)
+
     def _write_truth(self, now_s: float) -> None:
         assert self._truth is not None
         lat, lon, alt = self.world.geodetic()
@@ -317,7 +327,10 @@ class StubServer:
         try:
             while True:
                 now = loop.time()
+                entered = int(self.world.danger_entries.sum())
                 self.world.step(now)
+                if int(self.world.danger_entries.sum()) != entered:
+                    self._report_danger()
                 for v in vehicles:
                     v.tick(now)
                 self.flush(vehicles)

@@ -13,6 +13,7 @@ from numpy.typing import NDArray
 
 from companion.config import GeoPoint
 from companion.geodesy import EnuFrame
+from companion.geometry.shapes import ShapeIndex, Shapes, circles_violation
 from sitl_stub.kinematics import PointMassFleet, VehicleModel
 
 FloatArray = NDArray[np.float64]
@@ -63,6 +64,28 @@ class World:
         self._lat: FloatArray = np.zeros(n)
         self._lon: FloatArray = np.zeros(n)
         self._alt: FloatArray = np.zeros(n)
+        # Hazards (obstacle disks, polygons, the fence): a body in one is in danger. Nothing
+        # stops it (the stub is not the safety net); entries are counted for the judge.
+        self._disk_c: FloatArray = np.zeros((0, 2))
+        self._disk_r: FloatArray = np.zeros(0)
+        self._shapes: ShapeIndex | None = None
+        self.in_danger: BoolArray = np.zeros(n, dtype=bool)
+        self.danger_entries: NDArray[np.int64] = np.zeros(n, dtype=np.int64)
+
+    def set_hazards(self, centers: FloatArray, radii: FloatArray, shapes: Shapes | None = None) -> None:
+        """The danger areas: disks (centres (M, 2), radii (M,)) and polygons / the fence."""
+        self._disk_c = np.asarray(centers, dtype=np.float64).reshape(-1, 2)
+        self._disk_r = np.asarray(radii, dtype=np.float64).reshape(-1)
+        self._shapes = None if shapes is None or shapes.empty else ShapeIndex(shapes)
+        self.in_danger = self.danger()
+
+    def danger(self) -> BoolArray:
+        """True where a body is inside an obstacle's disk or polygon, or outside the fence."""
+        xy = self.fleet.pos[:, :2]
+        out = circles_violation(xy, self._disk_c, self._disk_r)
+        if self._shapes is not None:
+            out |= self._shapes.violation(xy)
+        return out
 
     @property
     def n(self) -> int:
@@ -116,6 +139,10 @@ class World:
             vel[below, 2] = np.maximum(vel[below, 2], 0.0)
             idle = below & (~self.motors | (vel[:, 2] <= 0.0))
             vel[idle, :2] = 0.0  # friction: a landed multirotor does not slide
+        if self._disk_r.size or self._shapes is not None:
+            now = self.danger()
+            self.danger_entries += now & ~self.in_danger
+            self.in_danger = now
         return dt
 
     def geodetic(self) -> tuple[FloatArray, FloatArray, FloatArray]:

@@ -74,6 +74,20 @@ def fence_polygon(fence: Fence) -> shapely.Polygon:
     return shapely.Point(fence.center).buffer(fence.radius_m, quad_segs=FENCE_CIRCLE_QUAD_SEGS)
 
 
+def ring_ccw(vertices: FloatArray) -> FloatArray:
+    """The vertices (K, 2) of a simple polygon in counter-clockwise order, no closing vertex."""
+    poly = shapely.geometry.polygon.orient(make_polygon(vertices), sign=1.0)
+    out: FloatArray = np.asarray(poly.exterior.coords, dtype=np.float64)[:-1]
+    return out
+
+
+def fence_ring(fence: Fence) -> FloatArray:
+    """The fence's vertices (K, 2), counter-clockwise (a circle as fence_polygon's ring)."""
+    out: FloatArray = np.asarray(shapely.geometry.polygon.orient(fence_polygon(fence), sign=1.0)
+                                 .exterior.coords, dtype=np.float64)[:-1]
+    return out
+
+
 def _points(p: FloatArray) -> NDArray[np.object_]:
     out: NDArray[np.object_] = np.asarray(
         shapely.points(np.asarray(p, dtype=np.float64).reshape(-1, 2)), dtype=object).reshape(-1)
