@@ -23,6 +23,7 @@ FULL_SIZES = [10, 100, 1000, 5000]
 QUICK_SIZES = [10, 100, 1000]
 TARGET_RATIO = 0.5  # the target: our tick <= 0.5 x ORCA's at N = 1000 and 5000
 TARGET_SIZES = ("1000", "5000")
+GUIDE_SIZES = (100, 1000)  # the guide's cost beside the tick is measured at these N
 
 
 def machine() -> dict[str, Any]:
@@ -68,6 +69,7 @@ def collect(quick: bool, *, workers: int = 2, per_family: int | None = None,
     sizes = sizes if sizes is not None else (QUICK_SIZES if quick else FULL_SIZES)
     ours, theirs = speed.tick_times(sizes, ticks)
     ratio = {n: (round(ours[n] / o, 4) if o else None) for n, o in theirs.items()}
+    guide = {str(n): speed.guide_times(n) for n in sizes if n in GUIDE_SIZES}
     mav = speed.mavlink_throughput()
     return {
         "mode": "quick" if quick else "full",
@@ -87,6 +89,7 @@ def collect(quick: bool, *, workers: int = 2, per_family: int | None = None,
         "planner_tick_ms": ours,
         "orca_step_ms": theirs,
         "tick_ratio": ratio,
+        "guide_update": guide,
         "mavlink": mav,
         "wall_s": {"quality": round(t_quality, 1), "total": round(time.perf_counter() - t0, 1)},
     }
@@ -159,6 +162,13 @@ def markdown(res: dict[str, Any]) -> str:
         r = res["tick_ratio"].get(n)
         target = ("met" if r <= TARGET_RATIO else "NOT met") if (r is not None and n in TARGET_SIZES) else "-"
         lines.append(f"| {n} | {fmt(ms)} | {fmt(res['orca_step_ms'].get(n))} | {fmt(r)} | {target} |")
+    if res.get("guide_update"):
+        lines += ["", "## Global guide beside the tick (Planner.update_guide, same fleets)", "",
+                  "| N | first call ms | median ms | p99 ms | max ms | first route at tick | routes held |",
+                  "|---:|---:|---:|---:|---:|---:|---:|"]
+        for n, g in res["guide_update"].items():
+            lines.append(f"| {n} | {fmt(g['first_call_ms'])} | {fmt(g['median_ms'])} | {fmt(g['p99_ms'])} | "
+                         f"{fmt(g['max_ms'])} | {g['first_route_tick']} | {g['routes_held']} |")
     mv = res["mavlink"]
     lines += ["", "## MAVLink codec throughput (messages/s)", "",
               "| | pymavlink | ours | overhead ratio |", "|---|---:|---:|---:|",

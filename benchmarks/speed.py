@@ -129,6 +129,38 @@ def tick_times(sizes: list[int], ticks: int) -> tuple[dict[str, float], dict[str
     return ours, theirs
 
 
+GUIDE_TICKS = 300  # ticks of the guide run: long enough at N = 1000 to finish its graph
+
+
+def guide_times(n: int, ticks: int = GUIDE_TICKS) -> dict[str, float | int]:
+    """Planner.update_guide beside the tick on the N-vehicle, N-obstacle fleet flying on.
+
+    Returns the first call (it prepares the free region), the median, p99 and max of the rest
+    in ms, the tick at which the first route was planned and the routes held at the end.
+    """
+    fleet, obstacles = make_fleet(n)
+    planner = Planner(PlannerConfig(), obstacles)
+    samples: list[float] = []
+    first_route = -1
+    for k in range(ticks):
+        planner.step(advance(fleet, k), TICK_S)
+        t0 = time.perf_counter()
+        planned = planner.update_guide()
+        samples.append((time.perf_counter() - t0) * 1e3)
+        if planned and first_route < 0:
+            first_route = k
+    rest = sorted(samples[1:])
+    return {
+        "first_call_ms": round(samples[0], 2),
+        "median_ms": round(statistics.median(rest), 3),
+        "p99_ms": round(rest[min(len(rest) - 1, int(0.99 * len(rest)))], 2),
+        "max_ms": round(rest[-1], 2),
+        "first_route_tick": first_route,
+        "routes_held": planner.routes_held,
+        "ticks": ticks,
+    }
+
+
 # -- MAVLink ---------------------------------------------------------------------------------
 
 

@@ -36,7 +36,9 @@ PREDICT_MIN_REL_SPEED_MPS = 0.5  # below this relative speed the pair is treated
 # moved far enough to bring a new pair into range (a Verlet list): at 10 m/s and 10 Hz one
 # search serves about five ticks. The pairs in range are the same as a fresh search's.
 NEIGHBOUR_SKIN_M = 10.0
-GUIDE_ROUTES_PER_UPDATE = 4  # routes planned per update_guide call (the rest wait a tick)
+GUIDE_ROUTES_PER_UPDATE = 4  # routes planned per update_guide call (the rest wait a tick) ...
+GUIDE_EDGES_PER_UPDATE = 100_000  # ... fewer on a large graph: about this many edges searched
+GUIDE_PAIRS_PER_UPDATE = 2000  # candidate edges tested per call while the graph is built
 GUIDE_CAPTURE_M = 10.0  # a route point this close is passed: aim at the next one
 
 
@@ -455,7 +457,10 @@ class Planner:
                                 self.cfg.guide_margin_m, extent=np.concatenate([p, g]))
         guide = self._guide
         planned: list[tuple[int, FloatArray]] = []
-        due = _true(mem.need_route & active)[:max_routes]
+        if not guide.build(GUIDE_PAIRS_PER_UPDATE):
+            return planned  # still preparing the graph: APF alone meanwhile
+        budget = max(1, min(max_routes, GUIDE_EDGES_PER_UPDATE // max(1, guide.edges.shape[0])))
+        due = _true(mem.need_route & active)[:budget]
         if due.size:
             mem.need_route[due] = False
             blocked = guide.blocked(_take(p, due), _take(g, due))
@@ -502,6 +507,11 @@ class Planner:
             mem.wp[r] = route[k]
             mem.wp_rest[r] = rest[k]
             mem.has_wp[r] = True
+
+    @property
+    def routes_held(self) -> int:
+        """How many vehicles follow a guide route now."""
+        return len(self._routes)
 
     def route_of(self, vid: int) -> FloatArray | None:
         """The route points still ahead of vehicle ``vid`` (K, 2), or None without a route."""

@@ -24,15 +24,48 @@ IntArray = NDArray[np.int64]
 BoolArray = NDArray[np.bool_]
 
 CIRCLE_SIDES = 8  # inflated circles become octagons circumscribing the inflated disk
-ALL_PAIRS_MAX_NODES = 600  # up to this many nodes every pair is tested for an edge ...
-MAX_EDGE_M = 600.0  # ... beyond it only pairs this close (a large field stays tractable)
+ALL_PAIRS_MAX_NODES = 300  # up to this many nodes every pair is tested for an edge ...
+MAX_EDGE_M = 250.0  # ... beyond it only pairs this close (a large field stays tractable)
 OPEN_FIELD_PAD_M = 1000.0  # without a fence the free region is the bounding box padded by this
 SIGHT_MARGIN_FACTOR = 0.5  # "in sight": the segment clears obstacles by half the margin
 _EPS = 1e-9
 
 
+class _Region:
+    """Where a segment may run: inside ``area`` (fence or box), through no blocked part's inside."""
+
+    def __init__(self, area: shapely.Geometry, blocked: shapely.Geometry) -> None:
+        self.area = area
+        self.parts = np.asarray(shapely.get_parts(blocked), dtype=object).reshape(-1)
+        self.tree = shapely.STRtree(self.parts) if self.parts.size else None
+        self.free = shapely.difference(area, blocked) if self.parts.size else area
+        shapely.prepare(self.area)
+        shapely.prepare(self.free)
+
+    def covers(self, a: FloatArray, b: FloatArray) -> BoolArray:
+        """True where the segment a-b stays in the free region (touching its boundary is fine)."""
+        if not a.shape[0]:
+            return np.zeros(0, dtype=bool)
+        same = np.hypot(*(a - b).T) < _EPS
+        b = np.where(same[:, None], b + _EPS, b)  # a zero-length segment is the point itself
+        lines = np.asarray(shapely.linestrings(np.stack([a, b], axis=1)), dtype=object).reshape(-1)
+        out: BoolArray = np.asarray(shapely.covers(self.area, lines), dtype=bool).reshape(-1)
+        if self.tree is not None:
+            # Only the parts near a segment are tested, and only their inside blocks it.
+            li, pk = self.tree.query(lines, predicate="intersects")
+            if li.size:
+                inside = np.asarray(shapely.relate_pattern(self.parts[pk], lines[li], "T********"),
+                                    dtype=bool)
+                out[li[inside]] = False
+        return out
+
+
 class Guide:
-    """Visibility-graph routes around inflated obstacles inside the deflated fence."""
+    """Visibility-graph routes around inflated obstacles inside the deflated fence.
+
+    The graph's edges are tested in chunks (``build``), so a large field is prepared over
+    several calls without one long pause; routes are available once it is complete.
+    """
 
     def __init__(
         self, centers: FloatArray, radii: FloatArray, shapes: Shapes, margin_m: float,
@@ -42,21 +75,50 @@ class Guide:
         radii = np.asarray(radii, dtype=np.float64).reshape(-1)
         self.margin_m = margin_m
         self.active = bool(radii.size or not shapes.empty)
-        self.free = self._free(centers, radii, shapes, margin_m, extent)
-        self.sight = self._free(centers, radii, shapes, SIGHT_MARGIN_FACTOR * margin_m, extent)
-        shapely.prepare(self.free)
-        shapely.prepare(self.sight)
+        self.region = self._region(centers, radii, shapes, margin_m, extent)
+        self.sight = self._region(centers, radii, shapes, SIGHT_MARGIN_FACTOR * margin_m, extent)
         self.nodes = self._nodes()
-        self.edges, self.weights = self._edges()
+        self._pairs = self._candidate_pairs()
+        self._next = 0
+        self._kept: list[IntArray] = []
+        self.edges = np.zeros((0, 2), dtype=np.int64)
+        self.weights = np.zeros(0)
         self._node_tree = cKDTree(self.nodes) if self.nodes.shape[0] else None
+
+    @property
+    def ready(self) -> bool:
+        """True once every candidate edge has been tested."""
+        return bool(self._next >= self._pairs.shape[0])
+
+    def build(self, max_pairs: int | None = None) -> bool:
+        """Test up to ``max_pairs`` more candidate edges (all if None); True when complete."""
+        if self.ready:
+            return True
+        stop = self._pairs.shape[0] if max_pairs is None else min(self._pairs.shape[0],
+                                                                  self._next + max_pairs)
+        chunk = self._pairs[self._next:stop]
+        ok = self.region.covers(self.nodes[chunk[:, 0]], self.nodes[chunk[:, 1]])
+        self._kept.append(chunk[ok])
+        self._next = stop
+        if self.ready:
+            self.edges = np.concatenate(self._kept) if self._kept else np.zeros((0, 2), dtype=np.int64)
+            d = self.nodes[self.edges[:, 0]] - self.nodes[self.edges[:, 1]]
+            self.weights = np.hypot(d[:, 0], d[:, 1])
+            self._kept = []
+        return self.ready
+
+    @property
+    def free(self) -> shapely.Geometry:
+        """The free region (for tests and plots inside this package)."""
+        return self.region.free
 
     # -- construction ---------------------------------------------------------------------
 
     @staticmethod
-    def _free(
+    def _region(
         centers: FloatArray, radii: FloatArray, shapes: Shapes, margin: float,
         extent: FloatArray | None,
-    ) -> shapely.Geometry:
+    ) -> _Region:
         """The region a route may use: fence (or a padded box) minus every inflated obstacle."""
         # Octagons circumscribing the inflated disk: their edges never cut into it.
         grow = (radii + margin) / math.cos(math.pi / CIRCLE_SIDES)
@@ -66,7 +128,7 @@ class Guide:
                  for v in shapes.polygons]
         blocked = shapely.union_all([*disks, *polys])
         if shapes.fence is not None:
-            region = fence_polygon(shapes.fence).buffer(-margin)
+            area = fence_polygon(shapes.fence).buffer(-margin)
         else:
             pts = [c for c in centers] + [v for p in shapes.polygons for v in p]
             if extent is not None:
@@ -74,12 +136,13 @@ class Guide:
             xy = np.array(pts).reshape(-1, 2) if pts else np.zeros((1, 2))
             lo = xy.min(axis=0) - OPEN_FIELD_PAD_M - float(grow.max(initial=0.0))
             hi = xy.max(axis=0) + OPEN_FIELD_PAD_M + float(grow.max(initial=0.0))
-            region = shapely.box(lo[0], lo[1], hi[0], hi[1])
-        return region.difference(blocked) if not blocked.is_empty else region
+            area = shapely.box(lo[0], lo[1], hi[0], hi[1])
+        return _Region(area, blocked)
 
     def _nodes(self) -> FloatArray:
         """Vertices of the free region's rings, less the convex corners of its outer boundary."""
-        parts = shapely.get_parts(self.free)
+        free = self.region.free
+        parts = shapely.get_parts(free)
         rings = [*shapely.get_exterior_ring(parts), *[r for p in parts for r in p.interiors]]
         if not rings:
             return np.zeros((0, 2))
@@ -87,63 +150,49 @@ class Guide:
         xy = np.concatenate([shapely.get_coordinates(r)[:-1] for r in rings])
         xy = np.unique(xy, axis=0)
         # Corners on the convex hull of the free region are never on a shortest route.
-        hull = shapely.convex_hull(self.free).boundary
+        hull = shapely.convex_hull(free).boundary
         keep = ~shapely.dwithin(hull, shapely.points(xy), 1e-6)
         out: FloatArray = xy[keep]
         return out
 
-    def _edges(self) -> tuple[IntArray, FloatArray]:
-        """Node pairs (E, 2) that see each other through the free region, and their lengths."""
+    def _candidate_pairs(self) -> IntArray:
+        """Node pairs to test for an edge: all of them, or in a large field the near ones."""
         v = self.nodes.shape[0]
         if v < 2:
-            return np.zeros((0, 2), dtype=np.int64), np.zeros(0)
+            return np.zeros((0, 2), dtype=np.int64)
         if v <= ALL_PAIRS_MAX_NODES:
             a, b = np.triu_indices(v, 1)
-            pairs = np.column_stack([a, b]).astype(np.int64)
-        else:
-            pairs = cKDTree(self.nodes).query_pairs(MAX_EDGE_M, output_type="ndarray").astype(np.int64)
-        ok = self._covered(self.free, self.nodes[pairs[:, 0]], self.nodes[pairs[:, 1]])
-        pairs = pairs[ok]
-        d = self.nodes[pairs[:, 0]] - self.nodes[pairs[:, 1]]
-        return pairs, np.hypot(d[:, 0], d[:, 1])
-
-    @staticmethod
-    def _covered(region: shapely.Geometry, a: FloatArray, b: FloatArray) -> BoolArray:
-        """True where the segment a-b lies within ``region`` (boundary included)."""
-        if not a.shape[0]:
-            return np.zeros(0, dtype=bool)
-        same = np.hypot(*(a - b).T) < _EPS
-        lines = shapely.linestrings(np.stack([a, b], axis=1))
-        out: BoolArray = np.asarray(shapely.covers(region, lines), dtype=bool).reshape(-1)
-        if same.any():
-            out[same] = shapely.covers(region, shapely.points(a[same]))
+            return np.column_stack([a, b]).astype(np.int64)
+        out: IntArray = cKDTree(self.nodes).query_pairs(MAX_EDGE_M, output_type="ndarray").astype(np.int64)
         return out
 
     # -- queries --------------------------------------------------------------------------
 
     def visible(self, a: FloatArray, b: FloatArray) -> BoolArray:
         """True where b is in sight from a: the segment clears the obstacles by half the margin."""
-        return self._covered(self.sight, np.asarray(a, dtype=np.float64).reshape(-1, 2),
-                             np.asarray(b, dtype=np.float64).reshape(-1, 2))
+        return self.sight.covers(np.asarray(a, dtype=np.float64).reshape(-1, 2),
+                                 np.asarray(b, dtype=np.float64).reshape(-1, 2))
 
     def blocked(self, a: FloatArray, b: FloatArray) -> BoolArray:
         """True where the segment a-b leaves the free region (a route is needed)."""
-        return ~self._covered(self.free, np.asarray(a, dtype=np.float64).reshape(-1, 2),
-                              np.asarray(b, dtype=np.float64).reshape(-1, 2))
+        return ~self.region.covers(np.asarray(a, dtype=np.float64).reshape(-1, 2),
+                                   np.asarray(b, dtype=np.float64).reshape(-1, 2))
 
     def _into_free(self, p: FloatArray) -> FloatArray:
         """``p`` itself if it is in the free region, else the nearest free point."""
         pt = shapely.Point(p)
-        if bool(shapely.covers(self.free, pt)):
+        if bool(shapely.covers(self.region.free, pt)):
             return p
-        near = shapely.get_coordinates(shapely.shortest_line(self.free, pt))[0]
+        near = shapely.get_coordinates(shapely.shortest_line(self.region.free, pt))[0]
         return np.asarray(near, dtype=np.float64)
 
     def route(self, start: FloatArray, goal: FloatArray) -> FloatArray | None:
         """Waypoints (K, 2) from ``start`` (excluded) to ``goal`` (last), or None if none exists.
 
-        A start or goal inside the inflated margin is joined to the nearest free point.
+        A start or goal inside the inflated margin is joined to the nearest free point. The
+        graph is completed first if ``build`` has not finished it.
         """
+        self.build()
         start = np.asarray(start, dtype=np.float64).reshape(2)
         goal = np.asarray(goal, dtype=np.float64).reshape(2)
         s, g = self._into_free(start), self._into_free(goal)
@@ -162,8 +211,8 @@ class Guide:
         cols = [self.edges[:, 1], self.edges[:, 0]]
         w = [self.weights, self.weights]
         for e, idx in ((0, v), (1, v + 1)):
-            seen = cand[self._covered(self.free, np.repeat(ends[e:e + 1], cand.size, axis=0),
-                                      self.nodes[cand])]
+            seen = cand[self.region.covers(np.repeat(ends[e:e + 1], cand.size, axis=0),
+                                           self.nodes[cand])]
             d = np.hypot(*(self.nodes[seen] - ends[e]).T)
             rows += [np.full(seen.size, idx), seen]
             cols += [seen, np.full(seen.size, idx)]
