@@ -10,6 +10,9 @@ import pytest
 
 from benchmarks import orca, run
 from benchmarks.scenarios import FAMILIES, make
+from companion.geometry.shapes import ShapeIndex
+
+NEW_FAMILIES = ("pocket", "polygons", "fenced", "crowded")
 
 PER_FAMILY = 2  # the first seeds of each family of the quick run: well under a minute on 2 cores
 REQUIRED = ("success_rate", "danger_entries", "median_path_ratio", "energy")
@@ -52,7 +55,7 @@ def test_json_has_required_fields(results: tuple[dict[str, Any], str]) -> None:
     assert set(res["planner_tick_ms"]) == {"10", "100"}
     assert set(res["orca_step_ms"]) == {"10", "100"}
     assert all(v > 0 for v in res["planner_tick_ms"].values())
-    for variant in ("default", "symmetric", "no-escape", "paper"):
+    for variant in ("default", "no-guide", "symmetric", "no-escape", "paper"):
         entry = res["quality"][variant]
         assert entry["scenarios"] == PER_FAMILY * len(FAMILIES)
         for key in REQUIRED:
@@ -129,3 +132,32 @@ def test_generator_keeps_starts_and_goals_clear() -> None:
 def test_scenarios_are_deterministic() -> None:
     a, b = make("circle", 4).scenario, make("circle", 4).scenario
     assert (a.starts == b.starts).all()
+
+
+def test_new_families_default_all_arrive_safely(results: tuple[dict[str, Any], str]) -> None:
+    res, md = results
+    fam = res["quality"]["default"]["by_family"]
+    for f in NEW_FAMILIES:
+        assert fam[f]["scenarios"] == PER_FAMILY
+        assert fam[f]["success_rate"] == 1.0, f
+        assert fam[f]["danger_entries"] == 0, f
+        assert f"| {f} |" in md
+    # Without the guide the pockets trap the UAVs (the local minimum the guide is for).
+    assert res["quality"]["no-guide"]["by_family"]["pocket"]["success_rate"] < 1.0
+    assert set(res["guide_update"]) == {"100"}
+    assert res["guide_update"]["100"]["routes_held"] >= 0
+
+
+def test_geometry_generators_keep_starts_and_goals_clear() -> None:
+    for fam in ("polygons", "fenced"):
+        for seed in range(4):
+            sc = make(fam, seed).scenario
+            index = ShapeIndex(sc.shapes)
+            for pts in (sc.starts[:, :2], sc.goals[:, :2]):
+                assert (index.min_clearance(pts) > 50.0).all(), (fam, seed)
+    sc = make("pocket", 3).scenario
+    assert sc.shapes.polygons and sc.obstacles.m == 0  # odd seeds: one U polygon
+    assert make("pocket", 2).scenario.obstacles.m > 5  # even seeds: a chain of disks
+    g = make("crowded", 1).scenario.goals[:, :2]
+    d = ((g[:, None] - g[None]) ** 2).sum(axis=2) ** 0.5
+    assert d[d > 0].min() >= 40.0 - 1e-9
