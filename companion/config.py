@@ -890,7 +890,8 @@ def _geometry(fence_r: _Reader | None, obstacle_readers: list[_Reader]) -> Geome
         exclusion_readers = list(fence_r.tables("exclusion"))
         has_zone = "polygon" in fence_r.table or "center" in fence_r.table
         if not has_zone and "radius_m" not in fence_r.table:
-            fence_r.used.update(("polygon", "center", "radius_m", "name"))
+            fence_r.used.add("name")  # [fence] with exclusion zones only: no inclusion zone
+            fence_r.done()
         else:
             fence_r.table = {k: v for k, v in fence_r.table.items() if k != "exclusion"}
             fence = _zone(fence_r)

@@ -88,6 +88,8 @@ def test_lat_lon_vertices_need_the_origin_and_resolve_in_it() -> None:
          "vehicle[0].start", "inside fence.exclusion[0]"),
         ("\n[fence]\ncenter = { east_m = 0, north_m = 0 }\nradius_m = 900\nheight_m = 3\n",
          "fence.height_m", "unknown key"),
+        ("\n[fence]\nheight_m = 3\n[[fence.exclusion]]\ncenter = { east_m = 0, north_m = 90 }\n"
+         "radius_m = 5\n", "fence.height_m", "unknown key"),
     ],
 )
 def test_geometry_errors_name_file_key_and_line(snippet: str, key: str, fragment: str) -> None:
