@@ -173,3 +173,24 @@ def test_guide_direct_when_in_sight_and_none_when_walled_in() -> None:
                    Shapes((rect(-100, -100, 200, 10), rect(-100, 90, 200, 10),
                            rect(-100, -100, 10, 200), rect(90, -100, 10, 200))), 5.0)
     assert walled.route(np.zeros(2), np.array([300.0, 0.0])) is None
+
+
+def test_stub_world_counts_entries_into_every_hazard() -> None:
+    from companion.config import GeoPoint
+    from companion.geodesy import EnuFrame
+    from sitl_stub.world import World
+
+    start = np.array([[0.0, 0.0, 20.0], [0.0, 100.0, 20.0], [0.0, -100.0, 20.0]])
+    world = World(EnuFrame(GeoPoint(-35.0, 149.0, 500.0)), start)
+    fence = Fence(vertices=rect(-50, -150, 300, 300))
+    world.set_hazards(np.array([[100.0, 0.0]]), np.array([10.0]),
+                      Shapes((rect(90, 90, 20, 20),), fence))
+    assert not world.in_danger.any()
+    world.ground[:] = 0.0  # airborne at 20 m: no ground friction
+    world.motors[:] = True
+    world.h_vel[:] = [[10.0, 0.0], [10.0, 0.0], [-10.0, 0.0]]  # into the disk, the polygon, out
+    world.step(0.0)
+    for k in range(1, 200):
+        world.step(k * 0.1)
+    assert world.danger_entries.tolist() == [1, 1, 1]
+    assert world.in_danger[2]  # still outside the fence
