@@ -1,4 +1,4 @@
-"""The `companion` command: run, simulate, check-config, plot. User mistakes never show a traceback."""
+"""The `companion` command: run, simulate, check-config, plot, status. Mistakes never show a traceback."""
 
 from __future__ import annotations
 
@@ -21,6 +21,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "simulate": ("companion.simulate", "fly a scenario in-process with the stub's kinematics"),
     "check-config": ("companion.checkconfig", "validate a config file: prints ok, or exits 78"),
     "plot": ("companion.plot", "draw a flight log (JSON Lines) as a PNG"),
+    "status": ("companion.statuscmd", "show the running daemon's vehicles (from its control socket)"),
 }
 
 

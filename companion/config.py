@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import ipaddress
 import math
 import re
 import tomllib
@@ -157,6 +158,7 @@ class DaemonConfig:
     flight_log: str = ""  # JSON Lines; empty: none
     state_dir: str = ""  # travelled distance survives restarts here; empty: none
     exit_when_arrived: bool = False  # demos: exit 0 once every vehicle has arrived
+    control_socket: str = ""  # Unix socket of `companion status`; "": the default (control.py)
 
 
 @dataclass(frozen=True)
@@ -195,6 +197,23 @@ class SwarmConfig:
 
 
 @dataclass(frozen=True)
+class StatusConfig:
+    """`[status]`: the live map and Prometheus metrics over HTTP (off unless http_listen is set)."""
+
+    http_listen: str = ""  # "HOST:PORT"; "": no HTTP listener
+    token_file: str = ""  # 0600 file with the bearer token; required off loopback
+    metrics: bool = False  # /metrics (Prometheus) on the same listener
+    map_rate_hz: float = 4.0  # live-map snapshots per second while someone watches
+    safety_window_s: float = 60.0  # minimum separation / clearance metrics cover this long
+
+    @property
+    def host_port(self) -> tuple[str, int]:
+        """``http_listen`` split (validated by parse_config); IPv6 hosts without brackets."""
+        host, _, port = self.http_listen.rpartition(":")
+        return host.strip("[]"), int(port)
+
+
+@dataclass(frozen=True)
 class Config:
     """A whole validated config file."""
 
@@ -207,6 +226,7 @@ class Config:
     daemon: DaemonConfig
     stub: StubConfig
     swarm: SwarmConfig
+    status: StatusConfig = field(default_factory=StatusConfig)
 
     def vehicle(self, system_id: int) -> VehicleConfig:
         """Return the first vehicle with this system id (KeyError if none)."""
@@ -645,6 +665,7 @@ def _daemon(r: _Reader | None) -> DaemonConfig:
         flight_log=r.string("flight_log", d.flight_log),
         state_dir=r.string("state_dir", d.state_dir),
         exit_when_arrived=r.boolean("exit_when_arrived", d.exit_when_arrived),
+        control_socket=r.string("control_socket", d.control_socket),
     )
     if c.position_lost_s < c.position_stale_s:
         r.error("position_lost_s", f"expected >= position_stale_s ({c.position_stale_s:g})")
@@ -703,6 +724,40 @@ def _swarm(r: _Reader | None) -> SwarmConfig:
     return s
 
 
+def is_loopback(host: str) -> bool:
+    """True for a host name or address that only this machine can reach."""
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+def _status(r: _Reader | None) -> StatusConfig:
+    d = StatusConfig()
+    if r is None:
+        return d
+    s = StatusConfig(
+        http_listen=r.string("http_listen", d.http_listen),
+        token_file=r.string("token_file", d.token_file),
+        metrics=r.boolean("metrics", d.metrics),
+        map_rate_hz=r.number("map_rate_hz", d.map_rate_hz, lo=0.1, hi=20.0),
+        safety_window_s=r.number("safety_window_s", d.safety_window_s, lo=1.0, hi=86400.0),
+    )
+    if s.http_listen:
+        host, sep, port = s.http_listen.rpartition(":")
+        if not sep or not host or not port.isdigit() or not 0 < int(port) < 65536:
+            r.error("http_listen", f'expected "HOST:PORT" (port 1-65535), got {s.http_listen!r}')
+            s = StatusConfig()
+    if s.http_listen and not s.token_file and not is_loopback(s.host_port[0]):
+        r.error("token_file", f"is required when http_listen is not on loopback ({s.http_listen})")
+    if s.metrics and not s.http_listen:
+        r.error("metrics", "needs http_listen (metrics are served on that listener)")
+    r.done()
+    return s
+
+
 def parse_config(text: str, file: str = "<config>") -> Config:
     """Validate TOML text into a Config; raise ConfigErrors listing every problem found."""
     ctx = _Context(file, text)
@@ -723,6 +778,7 @@ def parse_config(text: str, file: str = "<config>") -> Config:
     daemon = _daemon(root.sub("daemon"))
     stub = _stub(root.sub("stub"))
     swarm = _swarm(root.sub("swarm"))
+    status = _status(root.sub("status"))
     root.done()
 
     # A vehicle is (link, system id): the same system id on two links is two vehicles.
@@ -775,6 +831,7 @@ def parse_config(text: str, file: str = "<config>") -> Config:
         daemon=daemon,
         stub=stub,
         swarm=swarm,
+        status=status,
     )
 
 

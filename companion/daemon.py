@@ -30,13 +30,15 @@ import numpy as np
 
 from companion import mavlink as mc
 from companion.config import Config, link_key, load_config
-from companion.errors import ConfigError, ConfigErrors, LinkError
+from companion.errors import ConfigError, ConfigErrors, LinkError, ServiceError
 from companion.fleet import Fleet, LinkState, Note, Outgoing, Snapshot
 from companion.flightlog import SCHEMA_VERSION, FlightLog
 from companion.geodesy import enu_to_ned
 from companion.planner import NO_TARGET, FleetInput, Planner, PlanOutput
 from companion.scenario import obstacles_of
 from companion.sdnotify import Notifier
+from companion.status.service import StatusService
+from companion.status.view import FleetView, fleet_view
 from companion.swarm.node import SwarmNode, own_rows
 from companion.swarm.security import broker_settings
 from companion.transport import Link, LinkCore
@@ -212,6 +214,7 @@ class DaemonCore:
         self.tick_s: deque[float] = deque(maxlen=LATENCY_SAMPLES)  # compute time, by the clock owner
         self.tick_cpu_s: deque[float] = deque(maxlen=LATENCY_SAMPLES)  # its CPU time (no waits)
         self.setpoints_sent = 0
+        self.setpoints_by_slot = np.zeros(n, dtype=np.int64)  # per slot (status: setpoint rate)
         self._links_by_index: list[LinkCore] = []
         self._slot_link = np.zeros(n, dtype=np.int64)  # per slot: index into _links_by_index
         slot_of = {v.vid: v.slot for v in self.fleet.by_slot}
@@ -399,6 +402,7 @@ class DaemonCore:
         done = slots[sent]
         self._commanded_t[done] = now
         self.setpoints_sent += int(done.shape[0])
+        self.setpoints_by_slot[done] += 1
         return sent
 
     def _decisions(self, snap: Snapshot, out: PlanOutput, planned_ids: np.ndarray[Any, Any]) -> None:
@@ -538,6 +542,10 @@ class DaemonCore:
             [(yielding[j], escaping[j], v.arrived) for j, v in enumerate(vs)],
             [v.state.value for v in vs])
 
+    def status_view(self, now: float) -> FleetView:
+        """Every vehicle as `companion status` and the live map show it (read between ticks)."""
+        return fleet_view(self, now)
+
     def status_line(self) -> str:
         """STATUS= text: vehicle counts by state, flying, counters of rejected input."""
         counts = {s: 0 for s in LinkState}
@@ -622,7 +630,7 @@ class Daemon(DaemonCore):
         except BaseExceptionGroup as eg:
             _, rest = eg.split(_Stop)
             if rest is not None:
-                link_errors, _ = rest.split(LinkError)
+                link_errors, _ = rest.split((LinkError, ServiceError, ConfigErrors))
                 if link_errors is not None:  # e.g. a UDP port in use: one line, exit 1
                     raise _first_leaf(link_errors) from None
                 raise
@@ -637,11 +645,14 @@ class Daemon(DaemonCore):
         for link in self._io.values():
             await link.started.wait()
         log.info("links open: %s", ", ".join(self.links))
+        status = StatusService(self)  # control socket, live map, metrics: bound before READY
+        status.open()
         self.notifier.notify("READY=1", f"STATUS={self.status_line()}")
         async with asyncio.TaskGroup() as tg:
             control = tg.create_task(self._control_loop(), name="control")
             tg.create_task(self._heartbeat_loop(), name="heartbeat")
             tg.create_task(self._status_loop(), name="status")
+            status.start(tg)
             if self.swarm is not None:
                 tg.create_task(self.swarm.run(), name="swarm")
             await self._stop.wait()

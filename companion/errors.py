@@ -38,3 +38,7 @@ class LinkError(CompanionError):
         self.link = link
         self.message = message
         super().__init__(f"link {link}: {message}")
+
+
+class ServiceError(CompanionError):
+    """A local endpoint of the service (control socket, HTTP listener) cannot be opened."""
