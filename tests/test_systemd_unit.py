@@ -50,6 +50,7 @@ def test_unit_contract() -> None:
                  "ProtectHome=yes", "PrivateTmp=yes", "SupplementaryGroups=dialout",
                  "RestrictAddressFamilies=AF_UNIX AF_INET AF_INET6", "CapabilityBoundingSet=",
                  "SystemCallFilter=@system-service", "StateDirectory=companion",
-                 "LogsDirectory=companion"):
+                 "LogsDirectory=companion", "RuntimeDirectory=companion",
+                 "RuntimeDirectoryMode=0700"):
         assert line in text.splitlines(), line
     assert re.search(r"^WatchdogSec=\d+", text, re.M)

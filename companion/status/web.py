@@ -37,8 +37,8 @@ WS_HEARTBEAT_S = 10.0  # ping idle WebSocket clients this often (a dead browser 
 WS_SEND_TIMEOUT_S = 2.0  # a client that cannot take a frame this fast is dropped
 MAX_WS_CLIENTS = 8  # live-map viewers at once
 TOKEN_MAX_BYTES = 4096
-HTTP_SHUTDOWN_S = 1.0
-PROTECTED_PATHS = frozenset({"/ws", "/snapshot.json", "/metrics"})  # time given to open requests when the daemon stops
+HTTP_SHUTDOWN_S = 1.0  # time given to open requests when the daemon stops
+PROTECTED_PATHS = frozenset({"/ws", "/snapshot.json", "/metrics"})  # need the token, if any
 
 Snapshot = Callable[[], dict[str, Any]]
 
