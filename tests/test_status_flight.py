@@ -1,0 +1,100 @@
+"""`companion status` and /metrics against the daemon flying the stub (real processes, loopback)."""
+
+from __future__ import annotations
+
+import math
+import re
+import time
+from pathlib import Path
+
+import pytest
+
+from tests.status_flight import OBSTACLE, SPACING_M, companion, flying, http_get, status
+
+pytestmark = pytest.mark.integration
+
+SAMPLE_GAP_S = 2.0  # between two reads of a flight
+
+
+def metric(text: str, name: str, labels: str = "") -> float:
+    """The value of one sample in Prometheus text format (AssertionError if absent)."""
+    m = re.search(rf"^{re.escape(name + labels)} (\S+)$", text, re.M)
+    assert m, f"{name}{labels} not in\n{text}"
+    return float(m.group(1))
+
+
+def test_status_and_metrics_during_a_flight(tmp_path: Path) -> None:
+    with flying(tmp_path, n=2, status_keys={"metrics": True}) as f:
+        first = status(f.config)
+        code, m1 = http_get(f.url + "/metrics")
+        assert code == 200
+        time.sleep(SAMPLE_GAP_S)
+        second = status(f.config)
+        code, m2 = http_get(f.url + "/metrics")
+        assert code == 200
+        table = companion("status", "--config", str(f.config))
+    # `companion status --json`: every vehicle, flying to its goal under our setpoints.
+    v1, v2 = first["vehicles"], second["vehicles"]
+    assert [v["sysid"] for v in v2] == [1, 2]
+    for a, b in zip(v1, v2, strict=True):
+        assert (b["state"], b["mode"], b["armed"], b["leg"]) == ("healthy", "GUIDED", True, "1/1")
+        assert b["data_age_s"] < 1.0
+        assert 5.0 <= b["setpoint_hz"] <= 11.0  # 10 Hz tick
+        assert b["north_m"] > a["north_m"] + 5.0  # flew north between the reads
+        assert b["goal_distance_m"] < a["goal_distance_m"] - 5.0
+        assert math.isclose(b["goal_distance_m"], math.dist(
+            (b["east_m"], b["north_m"], b["up_m"]), (b["east_m"], 400.0, 10.0)), abs_tol=0.5)
+        assert isinstance(b["yielding"], bool) and isinstance(b["escaping"], bool)
+    assert second["fleet"]["ticks"] > first["fleet"]["ticks"]
+    # The table: a header, one line per vehicle, the counters.
+    assert table.returncode == 0, table.stderr
+    lines = table.stdout.splitlines()
+    assert lines[0].split() == ["ID", "SYSID", "NAME", "LINK", "MODE", "ARMED", "LEG", "GOAL_M",
+                                "AVOID", "AGE_S", "SP_HZ"]
+    assert [ln.split()[1:7:5] for ln in lines[1:3]] == [["1", "1/1"], ["2", "1/1"]]
+    assert lines[3].startswith("ticks ")
+    # /metrics: counters move, states and safety figures match the flight.
+    for name in ("companion_ticks_total", "companion_setpoints_sent_total", "companion_tick_seconds_count"):
+        assert metric(m2, name) > metric(m1, name) > 0, name
+    ticks = metric(m2, "companion_ticks_total") - metric(m1, "companion_ticks_total")
+    assert 10 <= ticks <= 40  # about 10 Hz over SAMPLE_GAP_S plus the scrapes
+    sent = metric(m2, "companion_setpoints_sent_total") - metric(m1, "companion_setpoints_sent_total")
+    assert sent >= 2 * 0.5 * ticks  # both vehicles get one per tick (some ticks may drop one)
+    assert metric(m2, "companion_tick_seconds_bucket", '{le="+Inf"}') == metric(
+        m2, "companion_tick_seconds_count")
+    assert metric(m2, "companion_tick_seconds_bucket", '{le="0.1"}') >= 0.9 * metric(
+        m2, "companion_tick_seconds_count")
+    assert metric(m2, "companion_vehicles", '{state="healthy"}') == 2
+    assert metric(m2, "companion_vehicles", '{state="lost"}') == 0
+    assert metric(m2, "companion_vehicles_commanded") == 2
+    assert metric(m2, "companion_tick_overruns_total") >= 0
+    # Side by side SPACING_M apart: the closest pair is that far apart (GPS noise is off).
+    assert SPACING_M - 2.0 < metric(m2, "companion_min_separation_meters") < SPACING_M + 2.0
+    # Clearance: at most what it is now (the window includes now), at least the best possible.
+    (ce, cn), r = OBSTACLE
+    now = min(math.hypot(v["east_m"] - ce, v["north_m"] - cn) - r for v in v2)
+    clearance = metric(m2, "companion_min_obstacle_clearance_meters")
+    assert ce - r - 1.0 <= clearance <= now + 6.0  # 0.5 s samples at up to 10 m/s
+    assert clearance <= metric(m1, "companion_min_obstacle_clearance_meters")
+    assert re.search(r'^companion_rejected_messages_total\{reason="bad_crc"\} 0\.0$', m2, re.M)
+    # Units in the names, counters end in _total (Prometheus conventions).
+    for line in m2.splitlines():
+        if line.startswith("# TYPE"):
+            _, _, name, kind = line.split()
+            assert name.startswith("companion_")
+            assert kind != "counter" or name.endswith("_total"), name
+
+
+def test_status_without_a_daemon_is_one_line(tmp_path: Path) -> None:
+    cfg = tmp_path / "c.toml"
+    cfg.write_text(f'[daemon]\ncontrol_socket = "{tmp_path}/none.sock"\n'
+                   '[[vehicle]]\nsystem_id = 1\ngoal = { east_m = 0.0, north_m = 0.0 }\n')
+    r = companion("status", "--config", str(cfg))
+    assert r.returncode == 1
+    assert r.stderr == f"companion: no companion daemon is running ({tmp_path}/none.sock: no such socket)\n"
+    assert r.stdout == ""
+    bad = tmp_path / "bad.toml"
+    bad.write_text('[status]\nhttp_listen = "0.0.0.0:8080"\n')
+    r = companion("status", "--config", str(bad))
+    assert r.returncode == 78 and "Traceback" not in r.stderr
+    assert f"{bad}:1: status.token_file: is required when http_listen is not on loopback" in r.stderr
