@@ -48,6 +48,7 @@ function fit() {
     xs.push(o.center[0] - o.danger_radius_m, o.center[0] + o.danger_radius_m);
     ys.push(-o.center[1] - o.danger_radius_m, -o.center[1] + o.danger_radius_m);
   }
+  for (const t of trails.values()) for (const [e, n] of t) { xs.push(e); ys.push(-n); }
   for (const list of [frame.polygons, frame.fence]) {
     for (const p of list) for (const [e, n] of p.points) { xs.push(e); ys.push(-n); }
   }
