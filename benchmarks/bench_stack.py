@@ -11,6 +11,10 @@ the mean number of neighbours within the planner's reach (r_u + s) of a vehicle.
 
     .venv/bin/python benchmarks/bench_stack.py --vehicles 10 100 1000 --seconds 10
 
+``--attach`` also serves the live map and /metrics (``[status] http_listen``, ``metrics``) and
+attaches, from a separate process as a browser and Prometheus would be, one WebSocket viewer
+of the map and one scraper of /metrics every SCRAPE_PERIOD_S while the ticks are measured.
+
 MAVLink system ids are 8-bit, so one link carries at most MAX_PER_LINK vehicles; larger
 fleets are spread evenly over several links (UDP ports), each with system ids from 1, as
 vehicles are told apart by (link, system id).
@@ -44,9 +48,12 @@ SETUP_TIMEOUT_S = 90.0
 
 
 MAX_PER_LINK = 249  # MAVLink system ids are 8-bit; 250 is the daemon's own, 255 a GCS's
+SCRAPE_PERIOD_S = 1.0  # --attach: /metrics scraped this often (Prometheus' default is 15 s)
+CLIENT_START_S = 5.0  # --attach: time given to the viewer and scraper to connect
+CLIENT_STOP_S = 5.0
 
 
-def make_config(n: int, ports: list[int], tmp: Path) -> Path:
+def make_config(n: int, ports: list[int], tmp: Path, http_port: int | None = None) -> Path:
     """N vehicles spread evenly over the daemon links (udpin), 40 m grid, goals 5 km north."""
     per_link = math.ceil(n / len(ports))
     if per_link > MAX_PER_LINK:
@@ -55,8 +62,11 @@ def make_config(n: int, ports: list[int], tmp: Path) -> Path:
     lines = [
         "[origin]", "lat_deg = -35.363261", "lon_deg = 149.165230", "alt_m = 584.0", "",
         "[stub]", "position_estimate_s = 0.5", "takeoff_ready_s = 1.0", "",
-        "[daemon]", "auto_takeoff = true", "takeoff_alt_m = 5.0", "",
+        "[daemon]", "auto_takeoff = true", "takeoff_alt_m = 5.0",
+        f'control_socket = "{tmp / "control.sock"}"', "",
     ]
+    if http_port is not None:
+        lines += ["[status]", f'http_listen = "127.0.0.1:{http_port}"', "metrics = true", ""]
     for k in range(n):
         e, nn = (k % cols) * SPACING_M, (k // cols) * SPACING_M
         link, sysid = divmod(k, per_link)
@@ -78,6 +88,61 @@ def cpu_seconds(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
+async def clients(url: str) -> None:
+    """--client-for: one WebSocket viewer of the map and one /metrics scraper, until SIGTERM.
+
+    Prints one JSON line at the end: frames received, vehicles in the last, scrapes done.
+    """
+    import json
+
+    import aiohttp
+
+    stop = asyncio.Event()
+    asyncio.get_running_loop().add_signal_handler(signal.SIGTERM, stop.set)
+    got = {"frames": 0, "vehicles": 0, "scrapes": 0, "scrape_errors": 0}
+    async with aiohttp.ClientSession() as s:
+
+        async def view() -> None:
+            async with s.ws_connect(url + "/ws", max_msg_size=0) as ws:
+                async for msg in ws:
+                    got["frames"] += 1
+                    got["vehicles"] = len(json.loads(msg.data)["vehicles"]["id"])
+
+        async def scrape() -> None:
+            while True:
+                async with s.get(url + "/metrics") as r:
+                    await r.read()
+                    got["scrapes" if r.status == 200 else "scrape_errors"] += 1
+                await asyncio.sleep(SCRAPE_PERIOD_S)
+
+        tasks = [asyncio.create_task(view()), asyncio.create_task(scrape())]
+        await stop.wait()
+        for t in tasks:
+            t.cancel()
+    print(json.dumps(got), flush=True)
+
+
+def start_clients(url: str) -> subprocess.Popen[str]:
+    """The viewer and the scraper in their own process (as a browser and Prometheus are)."""
+    return subprocess.Popen([sys.executable, __file__, "--client-for", url],
+                            stdout=subprocess.PIPE, text=True)
+
+
+def stop_clients(proc: subprocess.Popen[str]) -> dict[str, float]:
+    """Stop the clients; what they saw."""
+    import json
+
+    proc.send_signal(signal.SIGTERM)
+    try:
+        out, _ = proc.communicate(timeout=CLIENT_STOP_S)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        out, _ = proc.communicate()
+    lines = out.strip().splitlines()
+    got: dict[str, float] = json.loads(lines[-1]) if lines else {}
+    return got
+
+
 async def measure(cfg_path: Path, seconds: float, stub_pid: int) -> dict[str, float]:
     """Run the daemon against an already running stub; return the figures."""
     cfg = load_config(cfg_path)
@@ -92,6 +157,10 @@ async def measure(cfg_path: Path, seconds: float, stub_pid: int) -> dict[str, fl
             await run
             raise SystemExit(f"only {flying}/{n} vehicles flying after {SETUP_TIMEOUT_S} s")
         await asyncio.sleep(0.2)
+    viewer = None
+    if cfg.status.http_listen:
+        viewer = start_clients(f"http://{cfg.status.http_listen}")
+        await asyncio.sleep(CLIENT_START_S)
     d.tick_s.clear()
     d.tick_cpu_s.clear()
     d.latency_s.clear()
@@ -99,6 +168,7 @@ async def measure(cfg_path: Path, seconds: float, stub_pid: int) -> dict[str, fl
     cpu0, wall0, stub0 = time.process_time(), time.monotonic(), cpu_seconds(stub_pid)
     await asyncio.sleep(seconds)
     cpu, wall = time.process_time() - cpu0, time.monotonic() - wall0
+    seen = await asyncio.to_thread(stop_clients, viewer) if viewer is not None else {}
     stub_cpu = cpu_seconds(stub_pid) - stub0
     ticks, sent, over = d.ticks - ticks0, d.setpoints_sent - sent0, d.overruns - over0
     tick = np.array(d.tick_s) * 1e3
@@ -118,6 +188,8 @@ async def measure(cfg_path: Path, seconds: float, stub_pid: int) -> dict[str, fl
         "setpoints_per_s": sent / wall, "cpu_pct": 100.0 * cpu / wall,
         "cpu_us_per_vehicle_s": 1e6 * cpu / wall / n, "stub_cpu_pct": 100.0 * stub_cpu / wall,
         "gc_frozen_ms": gc_frozen_ms, "gc_all_ms": gc_all_ms, "neighbours": neighbours,
+        "map_frames": float(seen.get("frames", 0)), "map_vehicles": float(seen.get("vehicles", 0)),
+        "scrapes": float(seen.get("scrapes", 0)),
     }
 
 
@@ -147,11 +219,20 @@ def full_collections() -> tuple[float, float]:
     return frozen, unfrozen
 
 
-def bench(n: int, seconds: float) -> dict[str, float]:
-    """Start a stub for N vehicles, measure, stop it."""
+def free_tcp_port() -> int:
+    """A loopback TCP port the OS says is free right now."""
+    import socket
+
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def bench(n: int, seconds: float, attach: bool = False) -> dict[str, float]:
+    """Start a stub for N vehicles, measure (with a map viewer and a scraper if asked), stop it."""
     with tempfile.TemporaryDirectory() as tmp:
         ports = free_udp_ports(math.ceil(n / MAX_PER_LINK))
-        cfg = make_config(n, ports, Path(tmp))
+        cfg = make_config(n, ports, Path(tmp), free_tcp_port() if attach else None)
         stub = subprocess.Popen([sys.executable, "-m", "sitl_stub", "--config", str(cfg)],
                                 stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         try:
@@ -169,19 +250,27 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--vehicles", type=int, nargs="+", default=[10, 100, 1000])
     ap.add_argument("--seconds", type=float, default=10.0)
+    ap.add_argument("--attach", action="store_true",
+                    help="serve the live map and /metrics; attach one viewer and one scraper")
+    ap.add_argument("--client-for", metavar="URL", help=argparse.SUPPRESS)
     args = ap.parse_args()
+    if args.client_for:
+        asyncio.run(clients(args.client_for))
+        return 0
     os.environ.pop("NOTIFY_SOCKET", None)
     print(f"{'N':>5} {'tick Hz':>7} {'tick p50':>8} {'p99':>7} {'max':>7} {'lat p50':>8} "
           f"{'p99':>7} {'sp/s':>7} {'CPU %':>6} {'CPU us/veh/s':>12} overruns stub CPU %  tick CPU p50 / p99"
-          "  full GC frozen / all  neighbours")
+          "  full GC frozen / all  neighbours" + ("  map frames / vehicles  scrapes" if args.attach else ""))
     for n in args.vehicles:
-        r = bench(n, args.seconds)
+        r = bench(n, args.seconds, args.attach)
         print(f"{r['vehicles']:>5.0f} {r['tick_hz']:>7.2f} {r['tick_p50_ms']:>6.2f}ms "
               f"{r['tick_p99_ms']:>5.2f}ms {r['tick_max_ms']:>5.1f}ms {r['lat_p50_ms']:>6.1f}ms "
               f"{r['lat_p99_ms']:>5.1f}ms {r['setpoints_per_s']:>7.0f} {r['cpu_pct']:>6.1f} "
               f"{r['cpu_us_per_vehicle_s']:>12.0f} {r['overruns']:>8.0f} {r['stub_cpu_pct']:>10.1f}  "
               f"{r['tick_cpu_p50_ms']:.2f}ms / {r['tick_cpu_p99_ms']:.2f}ms  "
-              f"{r['gc_frozen_ms']:.1f}ms / {r['gc_all_ms']:.1f}ms  {r['neighbours']:.1f}",
+              f"{r['gc_frozen_ms']:.1f}ms / {r['gc_all_ms']:.1f}ms  {r['neighbours']:.1f}"
+              + (f"  {r['map_frames']:.0f} / {r['map_vehicles']:.0f}  {r['scrapes']:.0f}"
+                 if args.attach else ""),
               flush=True)
     return 0
 

@@ -33,3 +33,17 @@ def test_bench_codec_prints_a_figure_for_every_codec_path() -> None:
                for line in r.stdout.splitlines() if line.startswith("  ")}
     assert len(figures) == 7 and all(us > 0.0 for us in figures.values())
     assert "ours, batch of 50, signed" in figures
+
+
+def test_bench_stack_attach_feeds_a_viewer_and_a_scraper() -> None:
+    r = subprocess.run([sys.executable, "benchmarks/bench_stack.py", "--vehicles", "4",
+                        "--seconds", "3", "--attach"], check=False, cwd=ROOT, capture_output=True,
+                       text=True, timeout=150)
+    assert r.returncode == 0, r.stderr[-2000:]
+    header, row = r.stdout.strip().splitlines()[-2:]
+    assert header.split()[-5:] == ["map", "frames", "/", "vehicles", "scrapes"]
+    cells = row.split()
+    frames, vehicles, scrapes = float(cells[-4]), float(cells[-2]), float(cells[-1])
+    assert frames >= 8  # 4 Hz over 3 s plus the clients' start
+    assert vehicles == 4 and scrapes >= 3
+    assert 9.0 <= float(cells[1]) <= 10.5
