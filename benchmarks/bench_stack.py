@@ -168,12 +168,13 @@ async def measure(cfg_path: Path, seconds: float, stub_pid: int) -> dict[str, fl
     cpu0, wall0, stub0 = time.process_time(), time.monotonic(), cpu_seconds(stub_pid)
     await asyncio.sleep(seconds)
     cpu, wall = time.process_time() - cpu0, time.monotonic() - wall0
-    seen = await asyncio.to_thread(stop_clients, viewer) if viewer is not None else {}
     stub_cpu = cpu_seconds(stub_pid) - stub0
     ticks, sent, over = d.ticks - ticks0, d.setpoints_sent - sent0, d.overruns - over0
     tick = np.array(d.tick_s) * 1e3
     tick_cpu = np.array(d.tick_cpu_s) * 1e3
     lat = np.array(d.latency_s) * 1e3
+    seen = await asyncio.to_thread(stop_clients, viewer) if viewer is not None else {}
+    frame_ms, scrape_ms = status_costs(d)
     gc_frozen_ms, gc_all_ms = full_collections()
     neighbours = neighbours_in_range(d, cfg)
     d._stop.set()
@@ -189,7 +190,7 @@ async def measure(cfg_path: Path, seconds: float, stub_pid: int) -> dict[str, fl
         "cpu_us_per_vehicle_s": 1e6 * cpu / wall / n, "stub_cpu_pct": 100.0 * stub_cpu / wall,
         "gc_frozen_ms": gc_frozen_ms, "gc_all_ms": gc_all_ms, "neighbours": neighbours,
         "map_frames": float(seen.get("frames", 0)), "map_vehicles": float(seen.get("vehicles", 0)),
-        "scrapes": float(seen.get("scrapes", 0)),
+        "scrapes": float(seen.get("scrapes", 0)), "frame_ms": frame_ms, "scrape_ms": scrape_ms,
     }
 
 
@@ -200,6 +201,28 @@ def neighbours_in_range(d: Daemon, cfg: Config) -> float:
         return 0.0
     reach = cfg.planner.danger_radius_m + cfg.planner.warning_band_m
     return 2.0 * len(cKDTree(pos).query_pairs(reach)) / float(pos.shape[0])
+
+
+def status_costs(d: Daemon, repeat: int = 5) -> tuple[float, float]:
+    """Milliseconds of the daemon's loop one live-map frame (view, snapshot, JSON) and one
+    /metrics scrape (collect and format) take at this fleet size, best of ``repeat``."""
+    import json
+
+    from prometheus_client import generate_latest
+
+    from companion.status.metrics import DaemonCollector, registry_for
+    from companion.status.view import SafetyWindow, map_snapshot
+
+    frame, scrape = math.inf, math.inf
+    reg = registry_for(DaemonCollector(d, SafetyWindow(60.0), 60.0, d.now))
+    for _ in range(repeat):
+        t = time.perf_counter()
+        json.dumps(map_snapshot(d.status_view(d.now())), separators=(",", ":"))
+        frame = min(frame, (time.perf_counter() - t) * 1e3)
+        t = time.perf_counter()
+        generate_latest(reg)
+        scrape = min(scrape, (time.perf_counter() - t) * 1e3)
+    return frame, scrape
 
 
 def full_collections() -> tuple[float, float]:
@@ -260,7 +283,8 @@ def main() -> int:
     os.environ.pop("NOTIFY_SOCKET", None)
     print(f"{'N':>5} {'tick Hz':>7} {'tick p50':>8} {'p99':>7} {'max':>7} {'lat p50':>8} "
           f"{'p99':>7} {'sp/s':>7} {'CPU %':>6} {'CPU us/veh/s':>12} overruns stub CPU %  tick CPU p50 / p99"
-          "  full GC frozen / all  neighbours" + ("  map frames / vehicles  scrapes" if args.attach else ""))
+          "  full GC frozen / all  neighbours  frame / scrape cost"
+          + ("  map frames / vehicles  scrapes" if args.attach else ""))
     for n in args.vehicles:
         r = bench(n, args.seconds, args.attach)
         print(f"{r['vehicles']:>5.0f} {r['tick_hz']:>7.2f} {r['tick_p50_ms']:>6.2f}ms "
@@ -268,7 +292,8 @@ def main() -> int:
               f"{r['lat_p99_ms']:>5.1f}ms {r['setpoints_per_s']:>7.0f} {r['cpu_pct']:>6.1f} "
               f"{r['cpu_us_per_vehicle_s']:>12.0f} {r['overruns']:>8.0f} {r['stub_cpu_pct']:>10.1f}  "
               f"{r['tick_cpu_p50_ms']:.2f}ms / {r['tick_cpu_p99_ms']:.2f}ms  "
-              f"{r['gc_frozen_ms']:.1f}ms / {r['gc_all_ms']:.1f}ms  {r['neighbours']:.1f}"
+              f"{r['gc_frozen_ms']:.1f}ms / {r['gc_all_ms']:.1f}ms  {r['neighbours']:.1f}  "
+              f"{r['frame_ms']:.2f}ms / {r['scrape_ms']:.2f}ms"
               + (f"  {r['map_frames']:.0f} / {r['map_vehicles']:.0f}  {r['scrapes']:.0f}"
                  if args.attach else ""),
               flush=True)

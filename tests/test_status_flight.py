@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import math
 import re
 import time
@@ -33,6 +34,23 @@ def test_status_and_metrics_during_a_flight(tmp_path: Path) -> None:
         code, m2 = http_get(f.url + "/metrics")
         assert code == 200
         table = companion("status", "--config", str(f.config))
+        code, snap_text = http_get(f.url + "/snapshot.json")
+        assert code == 200
+    # The live map's frame: integer columns with units in the keys, geometry as lists.
+    snap = json.loads(snap_text)
+    sv = snap["vehicles"]
+    assert sv["id"] == [1, 2] and sv["has_pos"] == [True, True]
+    assert sv["state"] == ["healthy"] * 2 and sv["mode"] == ["GUIDED"] * 2
+    for k, rec in enumerate(second["vehicles"]):
+        assert abs(sv["north_cm"][k] / 100 - rec["north_m"]) < 30.0  # read a moment later
+        assert abs(sv["east_cm"][k] / 100 - rec["east_m"]) < 5.0
+        assert abs(sv["lat_e7"][k] / 1e7 - rec["lat_deg"]) < 3e-4
+        assert (sv["goal_east_cm"][k], sv["goal_north_cm"][k]) == (round(SPACING_M * k * 100), 40000)
+        assert snap["links"][sv["link"][k]] == rec["link"]
+    assert snap["obstacles"] == [{"name": "", "center": list(OBSTACLE[0]), "danger_radius_m": OBSTACLE[1]}]
+    assert snap["radii"] == {"danger_m": 15.0, "warning_m": 115.0, "obstacle_warning_band_m": 50.0}
+    assert all(snap[k] == [] for k in ("polygons", "fence", "routes", "traffic"))
+    assert snap["origin"]["lat_deg"] == pytest.approx(-35.363261)
     # `companion status --json`: every vehicle, flying to its goal under our setpoints.
     v1, v2 = first["vehicles"], second["vehicles"]
     assert [v["sysid"] for v in v2] == [1, 2]

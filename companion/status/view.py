@@ -33,7 +33,7 @@ RATE_SAMPLE_PERIOD_S = 1.0  # setpoint-rate samples are taken this often
 RATE_SAMPLES = 3  # rates are over the last (RATE_SAMPLES - 1) sample periods
 POS_DECIMALS = 2  # centimetres: enough for a map and a table
 MAX_CLEARANCE_CANDIDATES = 16  # nearest obstacle centres checked per vehicle before brute force
-_STATES = list(LinkState)
+_STATE_NAMES = [s.value for s in LinkState]  # by the fleet's state code
 
 
 @dataclass(frozen=True)
@@ -105,7 +105,7 @@ def fleet_view(core: DaemonCore, now: float) -> FleetView:
     vs = f.by_slot
     return FleetView(
         t_s=now, ids=f._vid.copy(), sysids=f.sysid.copy(), names=[v.cfg.name for v in vs],
-        links=[v.link for v in vs], states=[_STATES[c].value for c in f._state.tolist()],
+        links=[v.link for v in vs], states=[_STATE_NAMES[c] for c in f._state.tolist()],
         modes=[v.mode for v in vs], armed=[v.armed for v in vs], arrived=[v.arrived for v in vs],
         has_pos=has, pos=pos, vel=vel, geo=geo, goals=f.goals.copy(),
         age_s=np.where(has, now - f._pos_t, np.inf), yielding=mask(core._prev["yield"]),
@@ -142,10 +142,14 @@ def _num(x: float, decimals: int = POS_DECIMALS) -> float | None:
     return round(x, decimals) if math.isfinite(x) else None
 
 
-def _col(a: FloatArray, decimals: int = POS_DECIMALS) -> list[float | None]:
-    """A column for JSON: rounded, None where not finite."""
-    r = np.round(a, decimals)
-    return [None if not math.isfinite(x) else x for x in r.tolist()]
+def _ints(a: FloatArray, scale: float) -> list[int]:
+    """A column for JSON as integers of 1/scale units (0 where not finite).
+
+    Integers encode several times faster than floats, which matters for a 1000-vehicle frame
+    built on the loop the control tick runs on; ``has_pos`` tells a real 0 from none.
+    """
+    out: list[int] = np.where(np.isfinite(a), np.round(a * scale), 0.0).astype(np.int64).tolist()
+    return out
 
 
 def goal_distance_m(view: FleetView) -> FloatArray:
@@ -175,27 +179,37 @@ def status_result(view: FleetView, rates_hz: FloatArray, fleet: dict[str, Any]) 
 
 
 def map_snapshot(view: FleetView) -> dict[str, Any]:
-    """The live map's frame: vehicles as columns, geometry as lists (see the module doc)."""
+    """The live map's frame: vehicles as columns, geometry as lists (see the module doc).
+
+    Vehicle columns are integers with their unit in the key (``east_cm``, ``lat_e7``: degrees
+    times 1e7 as in GLOBAL_POSITION_INT, ``age_ms``); a row without ``has_pos`` has no position.
+    Links are indices into ``links``.
+    """
     dist = goal_distance_m(view)
+    links = sorted(set(view.links))
+    index = {name: k for k, name in enumerate(links)}
     return {
         "t_s": round(view.t_s, 3),
         "origin": view.origin,
         "radii": {"danger_m": view.danger_radius_m,
                   "warning_m": view.danger_radius_m + view.warning_band_m,
                   "obstacle_warning_band_m": view.obstacle_warning_band_m},
+        "links": links,
         "vehicles": {
             "id": view.ids.tolist(), "sysid": view.sysids.tolist(), "name": view.names,
-            "link": view.links, "state": view.states, "mode": view.modes, "armed": view.armed,
-            "has_pos": view.has_pos.tolist(),
-            "e": _col(view.pos[:, 0]), "n": _col(view.pos[:, 1]), "u": _col(view.pos[:, 2]),
-            "lat": _col(view.geo[:, 0], 7), "lon": _col(view.geo[:, 1], 7),
-            "goal_e": _col(view.goals[:, 0]), "goal_n": _col(view.goals[:, 1]),
-            "goal_distance_m": _col(dist, 1), "age_s": _col(view.age_s, 2),
+            "link": [index[name] for name in view.links], "state": view.states,
+            "mode": view.modes, "armed": view.armed, "has_pos": view.has_pos.tolist(),
+            "east_cm": _ints(view.pos[:, 0], 100.0), "north_cm": _ints(view.pos[:, 1], 100.0),
+            "up_cm": _ints(view.pos[:, 2], 100.0),
+            "lat_e7": _ints(view.geo[:, 0], 1e7), "lon_e7": _ints(view.geo[:, 1], 1e7),
+            "goal_east_cm": _ints(view.goals[:, 0], 100.0),
+            "goal_north_cm": _ints(view.goals[:, 1], 100.0),
+            "goal_distance_cm": _ints(dist, 100.0), "age_ms": _ints(view.age_s, 1000.0),
             "yielding": view.yielding.tolist(), "escaping": view.escaping.tolist(),
             "arrived": view.arrived,
         },
         "obstacles": view.obstacles,
-        "polygons": [],  # [{name, points: [[e, n], ...]}]: keep-out polygons
+        "polygons": [],  # [{name, points: [[e, n], ...]}]: keep-out polygons, metres
         "fence": [],  # [{kind: "inclusion" | "exclusion", points: [[e, n], ...]}]
         "routes": [],  # [{id, points: [[e, n, u], ...], leg}]
         "traffic": [],  # [{id, label, e, n, u}]: swarm neighbours and other traffic

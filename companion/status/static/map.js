@@ -190,11 +190,23 @@ function render() {
   $("summary").textContent = `${v.id.length} vehicles (${parts.join(", ")}), t = ${frame.t_s.toFixed(1)} s`;
 }
 
+// Integer columns of the wire format (view.py, map_snapshot) to metres, degrees and seconds;
+// null where a vehicle has no position yet.
+function decode(f) {
+  const v = f.vehicles;
+  const scaled = (col, k) => col.map((x, i) => (v.has_pos[i] ? x / k : null));
+  v.e = scaled(v.east_cm, 100); v.n = scaled(v.north_cm, 100); v.u = scaled(v.up_cm, 100);
+  v.lat = scaled(v.lat_e7, 1e7); v.lon = scaled(v.lon_e7, 1e7);
+  v.goal_distance_m = scaled(v.goal_distance_cm, 100); v.age_s = scaled(v.age_ms, 1000);
+  v.goal_e = v.goal_east_cm.map((x) => x / 100); v.goal_n = v.goal_north_cm.map((x) => x / 100);
+  return f;
+}
+
 function connect() {
   const proto = location.protocol === "https:" ? "wss://" : "ws://";
   const ws = new WebSocket(proto + location.host + "/ws" + location.search);
   ws.onopen = () => { $("conn").textContent = "live"; $("conn").className = "up"; };
-  ws.onmessage = (ev) => { frame = JSON.parse(ev.data); render(); };
+  ws.onmessage = (ev) => { frame = decode(JSON.parse(ev.data)); render(); };
   ws.onclose = () => {
     $("conn").textContent = "disconnected"; $("conn").className = "down";
     setTimeout(connect, RECONNECT_MS);
