@@ -52,7 +52,8 @@ def test_example_documents_every_key() -> None:
     keys |= set(re.findall(r"\b([a-z_0-9]+)\s*=", text))
     keys |= {h.rsplit(".", 1)[-1] for h in re.findall(r"^\[+([a-z_.]+)\]+", text, re.M)}
     classes = (cfgmod.PlannerConfig, cfgmod.DaemonConfig, cfgmod.StubConfig, cfgmod.SwarmConfig,
-               cfgmod.SimConfig, cfgmod.FaultConfig, cfgmod.VehicleConfig, cfgmod.ObstacleConfig)
+               cfgmod.SimConfig, cfgmod.FaultConfig, cfgmod.VehicleConfig, cfgmod.ObstacleConfig,
+               cfgmod.StatusConfig)
     for cls in classes:
         for f in dataclasses.fields(cls):
             assert f.name in keys, f"{cls.__name__}.{f.name} missing from the example config"
