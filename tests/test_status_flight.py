@@ -5,12 +5,14 @@ from __future__ import annotations
 import json
 import math
 import re
+import socket
 import time
 from pathlib import Path
 
 import pytest
 
-from tests.status_flight import OBSTACLE, SPACING_M, companion, flying, http_get, status
+from companion.demo import free_udp_ports
+from tests.status_flight import OBSTACLE, SPACING_M, companion, flying, free_tcp_port, http_get, status
 
 pytestmark = pytest.mark.integration
 
@@ -116,3 +118,38 @@ def test_status_without_a_daemon_is_one_line(tmp_path: Path) -> None:
     r = companion("status", "--config", str(bad))
     assert r.returncode == 78 and "Traceback" not in r.stderr
     assert f"{bad}:1: status.token_file: is required when http_listen is not on loopback" in r.stderr
+
+
+def run_config(tmp: Path, status_table: str) -> Path:
+    """A one-vehicle config whose link opens without a vehicle, with ``status_table`` keys."""
+    port = free_udp_ports(1)[0]
+    cfg = tmp / "c.toml"
+    cfg.write_text(f'[daemon]\ncontrol_socket = "{tmp}/run/control.sock"\n[status]\n{status_table}\n'
+                   f'[[vehicle]]\nsystem_id = 1\nlink = "udpout:127.0.0.1:{port}"\n'
+                   "goal = { east_m = 0.0, north_m = 0.0 }\n")
+    return cfg
+
+
+def test_http_port_in_use_is_one_line_exit_1(tmp_path: Path) -> None:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as busy:
+        busy.bind(("127.0.0.1", 0))
+        busy.listen()
+        port = busy.getsockname()[1]
+        cfg = run_config(tmp_path, f'http_listen = "127.0.0.1:{port}"')
+        r = companion("run", "--config", str(cfg), timeout=30.0)
+    assert r.returncode == 1
+    in_use = f"companion: status http_listen 127.0.0.1:{port}: Address already in use"
+    assert r.stderr.splitlines()[-1] == in_use
+    assert "Traceback" not in r.stderr
+    assert not (tmp_path / "run" / "control.sock").exists()
+
+
+def test_token_file_readable_by_others_is_a_config_error(tmp_path: Path) -> None:
+    token = tmp_path / "token"
+    token.write_text("secret\n")
+    token.chmod(0o644)
+    cfg = run_config(tmp_path, f'http_listen = "127.0.0.1:{free_tcp_port()}"\ntoken_file = "{token}"')
+    r = companion("run", "--config", str(cfg), timeout=30.0)
+    assert r.returncode == 78 and "Traceback" not in r.stderr
+    assert r.stderr.splitlines()[-1] == (f"{cfg}: status.token_file: token file {token} is readable by "
+                                         "others (mode 0644); chmod 0600")

@@ -68,6 +68,11 @@ class StatusService:
 
     def open(self) -> None:
         """Bind the sockets now, so a listener that cannot be had stops the start."""
+        s = self.daemon.cfg.status
+        if s.http_listen:  # first: when it fails, no socket file is left behind
+            from companion.status.web import bind_http
+            host, port = s.host_port
+            self._http_sock = bind_http(host, port)
         try:
             server = ControlServer(self.socket_path, self.handlers())
             server.bind()
@@ -75,11 +80,6 @@ class StatusService:
         except ServiceError as exc:
             log.warning("%s: `companion status` cannot reach this daemon "
                         "(set [daemon] control_socket)", exc)
-        s = self.daemon.cfg.status
-        if s.http_listen:
-            from companion.status.web import bind_http
-            host, port = s.host_port
-            self._http_sock = bind_http(host, port)
 
     def start(self, tg: asyncio.TaskGroup) -> None:
         """Add the named tasks to the daemon's TaskGroup."""
