@@ -276,6 +276,10 @@ def request(paths: list[Path], req: Mapping[str, Any],
             except FileNotFoundError:
                 tried.append(f"{path}: no such socket")
                 continue
+            except PermissionError:
+                # A daemon is there, but its socket is owner-only.
+                raise ControlUnavailable(f"{path}: permission denied (owner-only socket: run as "
+                                         "root or as the daemon's user)") from None
             except OSError as exc:
                 tried.append(f"{path}: {exc.strerror}")
                 continue

@@ -150,6 +150,15 @@ def test_client_without_daemon_gets_one_line(tmp_path: Path) -> None:
         request([tmp_path / "none.sock"], {"command": "status"})
 
 
+def test_client_not_allowed_is_told_so(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    def denied(self: socket.socket, address: str) -> None:
+        raise PermissionError(13, "Permission denied")
+
+    monkeypatch.setattr(socket.socket, "connect", denied)
+    with pytest.raises(ControlUnavailable, match=r"x.sock: permission denied \(owner-only socket"):
+        request([tmp_path / "x.sock"], {"command": "status"})
+
+
 async def test_server_answers_clients_and_removes_its_socket(tmp_path: Path) -> None:
     path = tmp_path / "run" / "control.sock"
     async with ControlServer(path, HANDLERS) as server:
