@@ -59,6 +59,7 @@ class FleetView:
     escaping: BoolArray
     setpoints: NDArray[np.int64]  # setpoints sent to each vehicle so far
     obstacles: list[dict[str, Any]]
+    traffic: list[dict[str, Any]]  # swarm neighbours heard over MQTT
     origin: dict[str, float] | None
     danger_radius_m: float
     warning_band_m: float
@@ -97,6 +98,13 @@ def fleet_view(core: DaemonCore, now: float) -> FleetView:
                                                   round(float(c[1]), POS_DECIMALS)],
                       "danger_radius_m": float(r)}
                      for o, c, r in zip(core.cfg.obstacles, obs.centers, obs.radii, strict=True)]
+    traffic: list[dict[str, Any]] = []
+    if core.swarm is not None:
+        for sysid, e in sorted(core.swarm.table._entries.items()):
+            p3 = np.asarray(e.pos, dtype=np.float64).reshape(-1)
+            traffic.append({"id": int(sysid), "label": f"swarm {sysid}", "online": e.online,
+                            "e": round(float(p3[0]), POS_DECIMALS), "n": round(float(p3[1]), POS_DECIMALS),
+                            "u": round(float(p3[2]), POS_DECIMALS)})
     origin = None
     if f.frame is not None:
         o = f.frame.origin
@@ -110,7 +118,7 @@ def fleet_view(core: DaemonCore, now: float) -> FleetView:
         has_pos=has, pos=pos, vel=vel, geo=geo, goals=f.goals.copy(),
         age_s=np.where(has, now - f._pos_t, np.inf), yielding=mask(core._prev["yield"]),
         escaping=mask(core._prev["escape"]), setpoints=core.setpoints_by_slot.copy(),
-        obstacles=obstacles, origin=origin, danger_radius_m=p.danger_radius_m,
+        obstacles=obstacles, traffic=traffic, origin=origin, danger_radius_m=p.danger_radius_m,
         warning_band_m=p.warning_band_m, obstacle_warning_band_m=p.obstacle_warning_band_m,
     )
 
@@ -212,7 +220,7 @@ def map_snapshot(view: FleetView) -> dict[str, Any]:
         "polygons": [],  # [{name, points: [[e, n], ...]}]: keep-out polygons, metres
         "fence": [],  # [{kind: "inclusion" | "exclusion", points: [[e, n], ...]}]
         "routes": [],  # [{id, points: [[e, n, u], ...], leg}]
-        "traffic": [],  # [{id, label, e, n, u}]: swarm neighbours and other traffic
+        "traffic": view.traffic,  # [{id, label, online, e, n, u}]: swarm neighbours, metres
     }
 
 

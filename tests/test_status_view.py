@@ -1,0 +1,100 @@
+"""What `companion status` and the live map show, from a DaemonCore fed events (no sockets)."""
+
+from __future__ import annotations
+
+import json
+import math
+from types import SimpleNamespace
+from typing import cast
+
+import numpy as np
+import pytest
+
+from companion import mavlink as mc
+from companion.config import SwarmConfig, parse_config
+from companion.daemon import DaemonCore
+from companion.geodesy import EnuFrame
+from companion.status.view import SetpointRate, fleet_view, map_snapshot, status_result
+from companion.swarm.codec import VehicleState
+from companion.swarm.neighbours import NeighbourTable
+from companion.swarm.node import SwarmNode
+from tests.configs import ORIGIN, header, obstacle, udpout, vehicle
+
+ARDUCOPTER_GUIDED = 4  # custom_mode
+
+
+def core_with_two() -> DaemonCore:
+    text = (header(daemon={"position_stale_s": 1.0, "position_lost_s": 5.0})
+            + vehicle(1, udpout(14551), goal=(0.0, 100.0, 10.0))
+            + vehicle(2, udpout(14552), goal=(50.0, 0.0, 10.0), keys={"name": "bravo"})
+            + obstacle((20.0, 30.0), 5.0))
+    return DaemonCore(parse_config(text, "c.toml"))
+
+
+def fix(core: DaemonCore, sysid: int, enu: tuple[float, float, float], now: float) -> None:
+    lat, lon, alt = EnuFrame(ORIGIN).to_geodetic(np.array(enu))
+    link = core.fleet.vehicles[sysid].link
+    core.fleet.handle(mc.Heartbeat(sysid, 1, mc.MAV_AUTOPILOT_ARDUPILOTMEGA, 2, 0x81 | 0x08,
+                                   ARDUCOPTER_GUIDED, 4, True, "GUIDED"), now, link)
+    core.fleet.handle(mc.GlobalPosition(sysid, 1, int(now * 1000), float(lat), float(lon), float(alt),
+                                        enu[2], (0.0, 0.0, 0.0), None), now, link)
+
+
+def test_view_reads_the_fleet_without_changing_it() -> None:
+    core = core_with_two()
+    fix(core, 1, (0.0, 40.0, 10.0), 1.0)
+    core.fleet.update(1.0)
+    before = core.fleet.travelled.copy(), core.fleet._counted_fixes.copy()
+    view = fleet_view(core, 1.5)
+    assert (core.fleet.travelled == before[0]).all() and (core.fleet._counted_fixes == before[1]).all()
+    rates = SetpointRate()
+    rates.sample(0.5, core.setpoints_by_slot)
+    core.setpoints_by_slot[0] += 10  # ten setpoints to vehicle 1 in the second since
+    result = status_result(fleet_view(core, 1.5), rates.rates_hz(fleet_view(core, 1.5)), {})
+    json.dumps(result, allow_nan=False)  # the answer is JSON as it is (no NaN)
+    one, two = result["vehicles"]
+    assert (one["sysid"], one["state"], one["mode"], one["armed"], one["leg"]) == \
+        (1, "healthy", "GUIDED", True, "1/1")
+    assert one["north_m"] == pytest.approx(40.0, abs=0.01) and one["up_m"] == pytest.approx(10.0, abs=0.01)
+    assert one["goal_distance_m"] == pytest.approx(60.0, abs=0.1)
+    assert one["data_age_s"] == pytest.approx(0.5)
+    assert one["setpoint_hz"] == pytest.approx(10.0)
+    assert one["lat_deg"] == pytest.approx(ORIGIN.lat_deg + 40.0 / 6356752.0 * 180 / math.pi, abs=2e-6)
+    # Vehicle 2 has not been heard: listed, with nothing made up.
+    assert (two["name"], two["state"], two["mode"], two["armed"]) == ("bravo", "connecting", "", False)
+    assert two["east_m"] is None and two["goal_distance_m"] is None and two["data_age_s"] is None
+    assert view.has_pos.tolist() == [True, False]
+
+
+def test_map_frame_columns_and_geometry() -> None:
+    core = core_with_two()
+    fix(core, 1, (0.0, 40.0, 10.0), 1.0)
+    fix(core, 2, (12.345, -3.0, 10.0), 1.0)
+    core.fleet.update(1.0)
+    core._prev["yield"] = {2}
+    core._prev["escape"] = {1}
+    frame = map_snapshot(fleet_view(core, 1.25))
+    v = frame["vehicles"]
+    assert v["id"] == [1, 2] and v["has_pos"] == [True, True]
+    assert v["east_cm"][1] in (1234, 1235)  # 12.345 m to the centimetre
+    assert v["north_cm"] == [4000, -300] and v["up_cm"] == [1000, 1000]
+    assert v["goal_east_cm"] == [0, 5000] and v["goal_north_cm"] == [10000, 0]
+    assert v["age_ms"] == [250, 250]
+    assert v["yielding"] == [False, True] and v["escaping"] == [True, False]
+    assert [frame["links"][k] for k in v["link"]] == ["udpout:127.0.0.1:14551", "udpout:127.0.0.1:14552"]
+    assert frame["obstacles"] == [{"name": "", "center": [20.0, 30.0], "danger_radius_m": 5.0}]
+    assert frame["traffic"] == [] and frame["polygons"] == [] and frame["fence"] == []
+    assert all(isinstance(x, int) for k in ("east_cm", "lat_e7", "age_ms") for x in v[k])
+
+
+def test_swarm_neighbours_are_traffic() -> None:
+    core = core_with_two()
+    frame = EnuFrame(ORIGIN)
+    table = NeighbourTable(core.cfg.planner, SwarmConfig(), frame, [1, 2], 10.0)
+    lat, lon, alt = frame.to_geodetic(np.array([300.0, -20.0, 15.0]))
+    table.update(VehicleState(7, 0, 1, float(lat), float(lon), float(alt), (0.0, 0.0, 0.0), 0.0,
+                              ORIGIN, "flying"), 0.0)
+    core.swarm = cast(SwarmNode, SimpleNamespace(table=table))
+    [t] = map_snapshot(fleet_view(core, 1.0))["traffic"]
+    assert (t["id"], t["label"], t["online"]) == (7, "swarm 7", True)
+    assert (t["e"], t["n"], t["u"]) == pytest.approx((300.0, -20.0, 15.0), abs=0.01)
