@@ -74,6 +74,10 @@ def test_staged_unit_runs_the_venv(staged: tuple[Path, str]) -> None:
     assert r.returncode == 0, r.stderr
 
 
+def test_the_checkout_is_left_clean(staged: tuple[Path, str]) -> None:
+    assert not (REPO / "build").exists()  # the wheel is built from a copy
+
+
 def test_existing_config_is_kept(staged: tuple[Path, str]) -> None:
     root, _ = staged
     assert (root / "etc/companion/companion.toml").read_text() == MY_CONFIG
