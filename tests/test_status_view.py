@@ -1,20 +1,23 @@
-"""What `companion status` and the live map show, from a DaemonCore fed events (no sockets)."""
+"""What `companion status`, the live map and /metrics show, from a DaemonCore fed events (no sockets)."""
 
 from __future__ import annotations
 
 import json
 import math
+from collections import Counter
 from types import SimpleNamespace
 from typing import cast
 
 import numpy as np
 import pytest
+from prometheus_client import generate_latest
 
 from companion import mavlink as mc
 from companion.config import SwarmConfig, parse_config
 from companion.daemon import DaemonCore
 from companion.geodesy import EnuFrame
-from companion.status.view import SetpointRate, fleet_view, map_snapshot, status_result
+from companion.status.metrics import DaemonCollector, registry_for
+from companion.status.view import SafetyWindow, SetpointRate, fleet_view, map_snapshot, status_result
 from companion.swarm.codec import VehicleState
 from companion.swarm.neighbours import NeighbourTable
 from companion.swarm.node import SwarmNode
@@ -98,3 +101,68 @@ def test_swarm_neighbours_are_traffic() -> None:
     [t] = map_snapshot(fleet_view(core, 1.0))["traffic"]
     assert (t["id"], t["label"], t["online"]) == (7, "swarm 7", True)
     assert (t["e"], t["n"], t["u"]) == pytest.approx((300.0, -20.0, 15.0), abs=0.01)
+
+
+def scrape(collector: DaemonCollector) -> dict[str, float]:
+    text = generate_latest(registry_for(collector)).decode()
+    out = {}
+    for line in text.splitlines():
+        if line and not line.startswith("#"):
+            name, value = line.rsplit(" ", 1)
+            out[name] = float(value)
+    return out
+
+
+def test_metrics_from_the_daemons_counters() -> None:
+    core = core_with_two()
+    fix(core, 1, (0.0, 40.0, 10.0), 1.0)
+    fix(core, 2, (30.0, 40.0, 10.0), 1.0)
+    core.fleet.update(1.0)
+    core.fleet.rejected["position_out_of_order"] += 3
+    core.tick_s.extend([0.004, 0.030, 0.150])
+    core.ticks, core.overruns, core.setpoints_sent = 3, 1, 42
+    core._commanded_t[:] = [0.9, -np.inf]
+    window = SafetyWindow(60.0)
+    view = fleet_view(core, 1.0)
+    window.sample(view, np.array([[0.0, 60.0]]), np.array([5.0]))
+    c = DaemonCollector(core, window, 60.0, lambda: 1.2)
+    m = scrape(c)
+    assert m["companion_tick_seconds_count"] == 3 and m["companion_tick_seconds_sum"] == pytest.approx(0.184)
+    assert m['companion_tick_seconds_bucket{le="0.005"}'] == 1
+    assert m['companion_tick_seconds_bucket{le="0.05"}'] == 2
+    assert m['companion_tick_seconds_bucket{le="+Inf"}'] == 3
+    assert (m["companion_ticks_total"], m["companion_tick_overruns_total"]) == (3, 1)
+    assert m['companion_vehicles{state="healthy"}'] == 2 and m['companion_vehicles{state="lost"}'] == 0
+    assert m["companion_vehicles_commanded"] == 1  # vehicle 1, 0.3 s ago
+    assert m["companion_setpoints_sent_total"] == 42
+    assert m['companion_rejected_messages_total{reason="position_out_of_order"}'] == 3
+    assert m["companion_min_separation_meters"] == pytest.approx(30.0, abs=0.01)
+    assert m["companion_min_obstacle_clearance_meters"] == pytest.approx(15.0, abs=0.01)
+    assert not any(k.startswith("companion_swarm") for k in m)
+    # The next scrape adds only the ticks run since.
+    core.tick_s.append(0.001)
+    core.ticks = 4
+    m = scrape(c)
+    assert m["companion_tick_seconds_count"] == 4 and m['companion_tick_seconds_bucket{le="0.001"}'] == 1
+
+
+def test_swarm_metrics() -> None:
+    core = core_with_two()
+    frame = EnuFrame(ORIGIN)
+    table = NeighbourTable(core.cfg.planner, SwarmConfig(), frame, [1, 2], 10.0)
+    lat, lon, alt = frame.to_geodetic(np.array([300.0, -20.0, 15.0]))
+    for sysid in (7, 8):
+        table.update(VehicleState(sysid, 0, 1, float(lat), float(lon), float(alt), (0.0, 0.0, 0.0),
+                                  0.0, ORIGIN, "flying"), 0.0)
+    client = SimpleNamespace(connected=True, published=120, dropped=2)
+    validator = SimpleNamespace(accepted=118, rejected=Counter({"replay": 4, "sysid_mismatch": 1}))
+    core.swarm = cast(SwarmNode, SimpleNamespace(table=table, client=client, validator=validator,
+                                                 braking={1}))
+    m = scrape(DaemonCollector(core, None, 60.0, lambda: 0.0))
+    assert (m["companion_swarm_connected"], m["companion_swarm_neighbours"]) == (1, 2)
+    assert m["companion_swarm_braking_vehicles"] == 1
+    assert m["companion_swarm_states_published_total"] == 120
+    assert m["companion_swarm_states_dropped_total"] == 2
+    assert m["companion_swarm_states_accepted_total"] == 118
+    assert m['companion_swarm_states_rejected_total{reason="replay"}'] == 4
+    assert "companion_min_separation_meters" not in m  # metrics without a safety window
