@@ -2,8 +2,8 @@
 
 ``DaemonCore`` is everything done per tick, sans-IO (bytes and times in, datagrams out).
 ``Daemon``, its asyncio layer, only moves bytes and keeps time: one TaskGroup with named
-tasks (one per link, the control loop, our HEARTBEAT, STATUS) feeding the core the loop's
-clock.
+tasks (one per link, the control loop, our HEARTBEAT, STATUS, and companion.status's control
+socket and HTTP listener) feeding the core the loop's clock.
 """
 
 from __future__ import annotations

@@ -18,17 +18,15 @@ from contextlib import AsyncExitStack
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-import numpy as np
-
 from companion.control import ControlServer, Handler, default_socket_path
 from companion.errors import ServiceError
-from companion.scenario import obstacles_of
 from companion.status.view import (
     RATE_SAMPLE_PERIOD_S,
     FleetView,
     SafetyWindow,
     SetpointRate,
     map_snapshot,
+    obstacle_geometry,
     status_result,
 )
 
@@ -118,14 +116,8 @@ class StatusService:
                 next_rate = now + RATE_SAMPLE_PERIOD_S
                 self.rates.sample(now, d.setpoints_by_slot)
             if self.safety is not None:
-                view = d.status_view(now)
-                frame = d.fleet.frame
-                if frame is not None and d.cfg.obstacles:
-                    obs = obstacles_of(d.cfg, frame)
-                    centers, radii = obs.centers, obs.radii
-                else:
-                    centers, radii = np.zeros((0, 2)), np.zeros(0)
-                self.safety.sample(view, centers, radii)
+                _, centers, radii = obstacle_geometry(d)
+                self.safety.sample(d.status_view(now), centers, radii)
                 await asyncio.sleep(SAFETY_SAMPLE_PERIOD_S)
             else:
                 await asyncio.sleep(RATE_SAMPLE_PERIOD_S)

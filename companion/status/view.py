@@ -73,6 +73,28 @@ class FleetView:
         return out
 
 
+_obstacle_cache: list[Any] = []  # [config, frame, result]: obstacles change only on reload
+
+
+def obstacle_geometry(core: DaemonCore) -> tuple[list[dict[str, Any]], FloatArray, FloatArray]:
+    """The config's obstacles in ENU: as the map draws them, and centres (M, 2) and radii (M,)."""
+    cfg, frame = core.cfg, core.fleet.frame
+    if _obstacle_cache and _obstacle_cache[0] is cfg and _obstacle_cache[1] is frame:
+        cached: tuple[list[dict[str, Any]], FloatArray, FloatArray] = _obstacle_cache[2]
+        return cached
+    if frame is None or not cfg.obstacles:
+        out: tuple[list[dict[str, Any]], FloatArray, FloatArray] = ([], np.zeros((0, 2)), np.zeros(0))
+    else:
+        obs = obstacles_of(cfg, frame)
+        drawn = [{"name": o.name, "center": [round(float(c[0]), POS_DECIMALS),
+                                             round(float(c[1]), POS_DECIMALS)],
+                  "danger_radius_m": float(r)}
+                 for o, c, r in zip(cfg.obstacles, obs.centers, obs.radii, strict=True)]
+        out = (drawn, obs.centers, obs.radii)
+    _obstacle_cache[:] = [cfg, frame, out]
+    return out
+
+
 def fleet_view(core: DaemonCore, now: float) -> FleetView:
     """Copy the daemon's per-slot state at ``now`` (s since start); reads, never writes."""
     f = core.fleet
@@ -91,13 +113,7 @@ def fleet_view(core: DaemonCore, now: float) -> FleetView:
         m[[slot_of[v] for v in vids if v in slot_of]] = True
         return m
 
-    obstacles: list[dict[str, Any]] = []
-    if f.frame is not None and core.cfg.obstacles:
-        obs = obstacles_of(core.cfg, f.frame)
-        obstacles = [{"name": o.name, "center": [round(float(c[0]), POS_DECIMALS),
-                                                  round(float(c[1]), POS_DECIMALS)],
-                      "danger_radius_m": float(r)}
-                     for o, c, r in zip(core.cfg.obstacles, obs.centers, obs.radii, strict=True)]
+    obstacles = obstacle_geometry(core)[0]
     traffic: list[dict[str, Any]] = []
     if core.swarm is not None:
         for sysid, e in sorted(core.swarm.table._entries.items()):
