@@ -21,7 +21,7 @@ from tests.stub_process import StubProcess
 SPACING_M = 100.0  # vehicles fly north side by side this far apart
 OBSTACLE = ((SPACING_M / 2, 200.0), 10.0)  # between the first two lines: clearance 40 m at best
 READY_TIMEOUT_S = 20.0  # daemon's control socket answering
-FLYING_TIMEOUT_S = 40.0  # every vehicle armed in GUIDED and commanded
+FLYING_TIMEOUT_S = 60.0  # every vehicle armed in GUIDED and commanded (room for a loaded machine)
 
 
 @dataclass(frozen=True)

@@ -30,10 +30,12 @@ def test_status_and_metrics_during_a_flight(tmp_path: Path) -> None:
     with flying(tmp_path, n=2, status_keys={"metrics": True}) as f:
         first = status(f.config)
         code, m1 = http_get(f.url + "/metrics")
+        t1 = time.monotonic()
         assert code == 200
         time.sleep(SAMPLE_GAP_S)
         second = status(f.config)
         code, m2 = http_get(f.url + "/metrics")
+        elapsed = time.monotonic() - t1
         assert code == 200
         table = companion("status", "--config", str(f.config))
         code, snap_text = http_get(f.url + "/snapshot.json")
@@ -77,7 +79,7 @@ def test_status_and_metrics_during_a_flight(tmp_path: Path) -> None:
     for name in ("companion_ticks_total", "companion_setpoints_sent_total", "companion_tick_seconds_count"):
         assert metric(m2, name) > metric(m1, name) > 0, name
     ticks = metric(m2, "companion_ticks_total") - metric(m1, "companion_ticks_total")
-    assert 10 <= ticks <= 40  # about 10 Hz over SAMPLE_GAP_S plus the scrapes
+    assert 5.0 * elapsed <= ticks <= 10.0 * elapsed + 3  # the 10 Hz tick between the scrapes
     sent = metric(m2, "companion_setpoints_sent_total") - metric(m1, "companion_setpoints_sent_total")
     assert sent >= 2 * 0.5 * ticks  # both vehicles get one per tick (some ticks may drop one)
     assert metric(m2, "companion_tick_seconds_bucket", '{le="+Inf"}') == metric(
