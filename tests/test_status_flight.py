@@ -17,6 +17,7 @@ from tests.status_flight import OBSTACLE, SPACING_M, companion, flying, free_tcp
 pytestmark = pytest.mark.integration
 
 SAMPLE_GAP_S = 2.0  # between two reads of a flight
+MAX_SPEED_MPS = 10.0  # the planner's default v_max
 
 
 def metric(text: str, name: str, labels: str = "") -> float:
@@ -45,10 +46,11 @@ def test_status_and_metrics_during_a_flight(tmp_path: Path) -> None:
     sv = snap["vehicles"]
     assert sv["id"] == [1, 2] and sv["has_pos"] == [True, True]
     assert sv["state"] == ["healthy"] * 2 and sv["mode"] == ["GUIDED"] * 2
+    dt = abs(snap["t_s"] - second["t_s"])  # read later: at most this many seconds of flight apart
     for k, rec in enumerate(second["vehicles"]):
-        assert abs(sv["north_cm"][k] / 100 - rec["north_m"]) < 30.0  # read a moment later
-        assert abs(sv["east_cm"][k] / 100 - rec["east_m"]) < 5.0
-        assert abs(sv["lat_e7"][k] / 1e7 - rec["lat_deg"]) < 3e-4
+        assert abs(sv["north_cm"][k] / 100 - rec["north_m"]) <= MAX_SPEED_MPS * dt + 1.0
+        assert abs(sv["east_cm"][k] / 100 - rec["east_m"]) <= MAX_SPEED_MPS * dt + 1.0
+        assert abs(sv["lat_e7"][k] / 1e7 - rec["lat_deg"]) <= (MAX_SPEED_MPS * dt + 1.0) / 1.1e5
         assert (sv["goal_east_cm"][k], sv["goal_north_cm"][k]) == (round(SPACING_M * k * 100), 40000)
         assert snap["links"][sv["link"][k]] == rec["link"]
     assert snap["obstacles"] == [{"name": "", "center": list(OBSTACLE[0]), "danger_radius_m": OBSTACLE[1]}]

@@ -13,8 +13,8 @@ import asyncio
 import logging
 import math
 import os
+import socket
 from collections.abc import Mapping
-from contextlib import AsyncExitStack
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -58,10 +58,10 @@ class StatusService:
             self.token = load_token(s.token_file, cfg.path)
         self.control: ControlServer | None = None
         self.web: StatusWeb | None = None
-        self._http_sock: Any = None
+        self._http_sock: socket.socket | None = None
 
     def handlers(self) -> dict[str, Handler]:
-        """The control socket's commands (issue-14 commands are added here)."""
+        """The control socket's commands (re-tasking commands join ``status`` here)."""
         return {"status": self._status}
 
     def open(self) -> None:
@@ -101,10 +101,10 @@ class StatusService:
         s = d.cfg.status
         registry = registry_for(DaemonCollector(d, self.safety, s.safety_window_s, d.now)) \
             if s.metrics else None
-        async with AsyncExitStack() as stack:
-            self.web = await stack.enter_async_context(
-                StatusWeb(s, self._http_sock, self._map, self.token, registry))
-            await self.web.serve()
+        assert self._http_sock is not None
+        async with StatusWeb(s, self._http_sock, self._map, self.token, registry) as web:
+            self.web = web
+            await web.serve()
 
     async def _sample(self) -> None:
         """Setpoint counts every second; separation and clearance when metrics are on."""
@@ -130,7 +130,8 @@ class StatusService:
     def _status(self, args: Mapping[str, Any]) -> dict[str, Any]:
         d = self.daemon
         view = self._view()
-        recent = sorted(list(d.tick_s)[-STATUS_TICK_WINDOW:])
+        ring = d.tick_s  # up to 100,000 entries: take the newest without copying the rest
+        recent = sorted(ring[-k] for k in range(min(STATUS_TICK_WINDOW, len(ring)), 0, -1))
         p50 = recent[len(recent) // 2] if recent else math.nan
         p99 = recent[min(len(recent) - 1, int(len(recent) * 0.99))] if recent else math.nan
         fleet = {
