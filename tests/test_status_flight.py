@@ -5,9 +5,13 @@ from __future__ import annotations
 import json
 import math
 import re
+import signal
 import socket
+import subprocess
+import sys
 import time
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -18,6 +22,7 @@ pytestmark = pytest.mark.integration
 
 SAMPLE_GAP_S = 2.0  # between two reads of a flight
 MAX_SPEED_MPS = 10.0  # the planner's default v_max
+WATCH_STOP_S = 10.0
 
 
 def metric(text: str, name: str, labels: str = "") -> float:
@@ -25,6 +30,20 @@ def metric(text: str, name: str, labels: str = "") -> float:
     m = re.search(rf"^{re.escape(name + labels)} (\S+)$", text, re.M)
     assert m, f"{name}{labels} not in\n{text}"
     return float(m.group(1))
+
+
+def watch_twice(config: Path) -> list[dict[str, Any]]:
+    """Two answers of `companion status --watch --json`, then Ctrl-C (which must exit 0)."""
+    proc = subprocess.Popen([sys.executable, "-m", "companion", "status", "--watch", "--json",
+                             "--config", str(config)], stdout=subprocess.PIPE, text=True)
+    assert proc.stdout is not None
+    try:
+        lines = [proc.stdout.readline() for _ in range(2)]
+    finally:
+        proc.send_signal(signal.SIGINT)
+        rc = proc.wait(WATCH_STOP_S)
+    assert rc == 0
+    return [json.loads(line) for line in lines]
 
 
 def test_status_and_metrics_during_a_flight(tmp_path: Path) -> None:
@@ -41,6 +60,10 @@ def test_status_and_metrics_during_a_flight(tmp_path: Path) -> None:
         table = companion("status", "--config", str(f.config))
         code, snap_text = http_get(f.url + "/snapshot.json")
         assert code == 200
+        watched = watch_twice(f.config)
+    # --watch --json: one compact JSON answer per line, each newer than the one before.
+    assert len(watched) == 2 and watched[1]["t_s"] > watched[0]["t_s"]
+    assert [v["sysid"] for v in watched[1]["vehicles"]] == [1, 2]
     # The live map's frame: integer columns with units in the keys, geometry as lists.
     snap = json.loads(snap_text)
     sv = snap["vehicles"]
