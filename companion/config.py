@@ -150,6 +150,9 @@ class DaemonConfig:
     setpoint_mask: SetpointMask = "velocity"
     on_arrival: ArrivalAction = "hold"
     auto_takeoff: bool = False  # simulation and demos only: GUIDED, arm, take off, fly
+    # Switch off on each PX4 link the default streams the daemon never reads (fleet.py
+    # PX4_QUIET_IDS); false if other software on that link needs them.
+    quiet_streams: bool = True
     takeoff_alt_m: float = 20.0
     heartbeat_timeout_s: float = 3.0
     position_stale_s: float = 1.0
@@ -159,6 +162,10 @@ class DaemonConfig:
     state_dir: str = ""  # travelled distance survives restarts here; empty: none
     exit_when_arrived: bool = False  # demos: exit 0 once every vehicle has arrived
     control_socket: str = ""  # Unix socket of `companion status`; "": the default (control.py)
+
+
+PX4_STREAMS = ("onboard", "normal", "minimal")
+ARDUPILOT_STREAMS = ("srn", "minimal")
 
 
 @dataclass(frozen=True)
@@ -174,6 +181,11 @@ class StubConfig:
     physics_rate_hz: float = 50.0
     guided_timeout_s: float = 3.0  # ArduCopter GUID_TIMEOUT
     offboard_loss_s: float = 1.0  # PX4 COM_OF_LOSS_T
+    # Default streams: PX4 link mode ("onboard" ~400 msg/s as measured, "normal" the SITL GCS
+    # link, "minimal" GLOBAL_POSITION_INT at telemetry_rate_hz and a few 1 Hz status
+    # messages); ArduPilot "srn" (SRn_* defaults: HEARTBEAT only until asked) or "minimal".
+    px4_stream: str = "onboard"
+    ardupilot_stream: str = "srn"
 
 
 @dataclass(frozen=True)
@@ -655,6 +667,7 @@ def _daemon(r: _Reader | None) -> DaemonConfig:
         setpoint_mask=r.choice("setpoint_mask", d.setpoint_mask, ("velocity", "velocity+yaw")),
         on_arrival=r.choice("on_arrival", d.on_arrival, ("hold", "land", "rtl")),
         auto_takeoff=r.boolean("auto_takeoff", d.auto_takeoff),
+        quiet_streams=r.boolean("quiet_streams", d.quiet_streams),
         takeoff_alt_m=r.number("takeoff_alt_m", d.takeoff_alt_m, lo=1.0, hi=1000.0),
         heartbeat_timeout_s=r.number("heartbeat_timeout_s", d.heartbeat_timeout_s, lo=0.0, lo_open=True),
         position_stale_s=r.number("position_stale_s", d.position_stale_s, lo=0.0, lo_open=True),
@@ -690,6 +703,8 @@ def _stub(r: _Reader | None) -> StubConfig:
         physics_rate_hz=r.number("physics_rate_hz", d.physics_rate_hz, lo=1.0, hi=1000.0),
         guided_timeout_s=r.number("guided_timeout_s", d.guided_timeout_s, lo=0.0, lo_open=True),
         offboard_loss_s=r.number("offboard_loss_s", d.offboard_loss_s, lo=0.0, lo_open=True),
+        px4_stream=r.choice("px4_stream", d.px4_stream, PX4_STREAMS),
+        ardupilot_stream=r.choice("ardupilot_stream", d.ardupilot_stream, ARDUPILOT_STREAMS),
     )
     if home_r:
         home_r.done()

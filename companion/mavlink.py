@@ -9,6 +9,7 @@ units here and nowhere else; hostile values are rejected with a counted reason.
 from __future__ import annotations
 
 import hashlib
+import logging
 import math
 import struct
 from collections import Counter
@@ -21,6 +22,11 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+# pymavlink is a codec here. Its logger reports signing streams at INFO ("new stream", "old
+# timestamp") for every frame it refuses: our counters carry the same facts, rate-limited, so
+# nothing of pymavlink's goes into the service's log.
+logging.getLogger("pymavlink").setLevel(logging.CRITICAL + 1)
 
 # --- Wire format (MAVLink 1 and 2 serialisation) -------------------------------------------
 STX_V1 = 0xFE
@@ -130,6 +136,7 @@ PX4_AUTO_SUB_MODES: dict[int, str] = {
 }
 PX4_MAIN_AUTO = 4
 PX4_MAIN_OFFBOARD = 6
+PX4_AUTO_LOITER = 3  # AUTO sub mode: Hold
 
 
 def px4_custom_mode(main: int, sub: int = 0) -> int:
@@ -299,6 +306,7 @@ class LinkCounters:
 
     bytes_in: int = 0
     frames: int = 0
+    wanted: int = 0  # frames of the ids we use, past the header: CRC-checked and decoded
     decoded: int = 0
     dropped_unwanted: int = 0
     unknown_id: int = 0
@@ -311,7 +319,7 @@ class LinkCounters:
 
     def merge(self, other: LinkCounters) -> None:
         """Add another parser's counts to these."""
-        for name in ("bytes_in", "frames", "decoded", "dropped_unwanted", "unknown_id",
+        for name in ("bytes_in", "frames", "wanted", "decoded", "dropped_unwanted", "unknown_id",
                      "bad_crc", "bad_signature", "garbage_bytes", "frames_out"):
             setattr(self, name, getattr(self, name) + getattr(other, name))
         self.rejected.update(other.rejected)
@@ -560,6 +568,7 @@ class MavlinkPeer:
         key = self.signing.key if self.signing is not None else None
         required = self.signing is not None and self.signing.required
         while (fr := sp.next_frame()) is not None:
+            c.wanted += 1
             if key is None and fr.msgid == MSG_GLOBAL_POSITION_INT:
                 # Ten a second per vehicle: decoded here, as pymavlink would, in a third of
                 # the time (no message object); on a signing link pymavlink checks it.

@@ -64,6 +64,7 @@ def config(port: int, key: Path, tmp: Path) -> str:
 
 
 STOPPED = re.compile(r"stopped: .*rejected (\d+) bad_crc (\d+) bad_sig (\d+)")
+DAEMON_START_S = 30.0  # to "links open" (interpreter start-up on a loaded machine)
 
 
 async def run_pair(tmp: Path, daemon_key: Path, stub_key: Path, *, until_exit_s: float | None,
@@ -85,7 +86,15 @@ async def run_pair(tmp: Path, daemon_key: Path, stub_key: Path, *, until_exit_s:
             sys.executable, "-m", "companion", "run", "--config", str(tmp / "daemon.toml"),
             stderr=asyncio.subprocess.PIPE)
         procs.append(daemon)
+        head = b""
         if until_exit_s is None:
+            # Timed from the daemon's open links: a busy machine may take seconds to start
+            # the interpreter, and a SIGTERM before the handlers are set is no clean stop.
+            assert daemon.stderr is not None
+            while b"links open:" not in head:
+                line = await asyncio.wait_for(daemon.stderr.readline(), DAEMON_START_S)
+                assert line, head.decode()
+                head += line
             await asyncio.sleep(run_for_s)
             daemon.terminate()
             timeout = 5.0
@@ -93,7 +102,7 @@ async def run_pair(tmp: Path, daemon_key: Path, stub_key: Path, *, until_exit_s:
             timeout = until_exit_s
         _, err = await asyncio.wait_for(daemon.communicate(), timeout)
         assert daemon.returncode is not None
-        return daemon.returncode, err.decode()
+        return daemon.returncode, (head + err).decode()
     finally:
         for p in procs:
             if p.returncode is None:
@@ -127,7 +136,9 @@ async def test_wrong_key_on_the_daemon_never_flies_and_is_counted(tmp_path: Path
     assert m is not None, err[-2000:]
     assert int(m.group(3)) > 0  # bad_sig
     wrong = re.search(r"sig_wrong_key=(\d+)", err)
-    assert wrong is not None and int(wrong.group(1)) > 10, err[-2000:]  # 10 Hz telemetry
+    # ArduCopter's SRn_* defaults stream HEARTBEAT only (1 Hz) and the daemon's requests for
+    # more are refused for their signature: every heartbeat of the ~6 s is counted.
+    assert wrong is not None and int(wrong.group(1)) >= 4, err[-2000:]
     track = read_truth_log(tmp_path / "truth.jsonl")[1]
     assert track.t[-1] > 5.0
     assert not track.armed.any()
