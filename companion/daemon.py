@@ -2,8 +2,8 @@
 
 ``DaemonCore`` is everything done per tick, sans-IO (bytes and times in, datagrams out).
 ``Daemon``, its asyncio layer, only moves bytes and keeps time: one TaskGroup with named
-tasks (one per link, the control loop, our HEARTBEAT, STATUS) feeding the core the loop's
-clock.
+tasks (one per link, the control loop, our HEARTBEAT, STATUS, and companion.status's control
+socket and HTTP listener) feeding the core the loop's clock.
 """
 
 from __future__ import annotations
@@ -30,13 +30,15 @@ import numpy as np
 
 from companion import mavlink as mc
 from companion.config import Config, link_key, load_config
-from companion.errors import ConfigError, ConfigErrors, LinkError
+from companion.errors import ConfigError, ConfigErrors, LinkError, ServiceError
 from companion.fleet import Fleet, LinkState, Note, Outgoing, Snapshot
 from companion.flightlog import SCHEMA_VERSION, FlightLog
 from companion.geodesy import enu_to_ned
 from companion.planner import NO_TARGET, FleetInput, Planner, PlanOutput
 from companion.scenario import obstacles_of, shapes_meta, shapes_of
 from companion.sdnotify import Notifier
+from companion.status.service import StatusService
+from companion.status.view import FleetView, fleet_view
 from companion.swarm.node import SwarmNode, own_rows
 from companion.swarm.security import broker_settings
 from companion.takeoff import Command
@@ -213,6 +215,7 @@ class DaemonCore:
         self.tick_s: deque[float] = deque(maxlen=LATENCY_SAMPLES)  # compute time, by the clock owner
         self.tick_cpu_s: deque[float] = deque(maxlen=LATENCY_SAMPLES)  # its CPU time (no waits)
         self.setpoints_sent = 0
+        self.setpoints_by_slot = np.zeros(n, dtype=np.int64)  # per slot (status: setpoint rate)
         self._rejected_seen: Counter[str] = Counter()  # as of the last rejections_line()
         self._links_by_index: list[LinkCore] = []
         self._slot_link = np.zeros(n, dtype=np.int64)  # per slot: index into _links_by_index
@@ -429,6 +432,7 @@ class DaemonCore:
         done = slots[sent]
         self._commanded_t[done] = now
         self.setpoints_sent += int(done.shape[0])
+        self.setpoints_by_slot[done] += 1
         return sent
 
     def _decisions(self, snap: Snapshot, out: PlanOutput, planned_ids: np.ndarray[Any, Any]) -> None:
@@ -570,7 +574,11 @@ class DaemonCore:
             [(yielding[j], escaping[j], v.arrived) for j, v in enumerate(vs)],
             [v.state.value for v in vs])
 
-    def _refused(self) -> tuple[mc.LinkCounters, int, Counter[str]]:
+    def status_view(self, now: float) -> FleetView:
+        """Every vehicle as `companion status` and the live map show it (read between ticks)."""
+        return fleet_view(self, now)
+
+    def refused_input(self) -> tuple[mc.LinkCounters, int, Counter[str]]:
         """Every link's counters merged, datagrams over budget, and refusals by reason."""
         c = mc.LinkCounters()
         ingress = 0
@@ -583,7 +591,7 @@ class DaemonCore:
 
     def _rejections(self) -> Counter[str]:
         """Every input refused so far, by reason, frames that failed their CRC included."""
-        c, ingress, reasons = self._refused()
+        c, ingress, reasons = self.refused_input()
         reasons.update({k: n for k, n in (("bad_crc", c.bad_crc), ("unknown_id", c.unknown_id),
                                           ("ingress_dropped", ingress)) if n})
         return reasons
@@ -606,7 +614,7 @@ class DaemonCore:
         for v in self.fleet.vehicles.values():
             counts[v.state] += 1
             flying += v.controllable()
-        c, ingress, reasons = self._refused()
+        c, ingress, reasons = self.refused_input()
         rej = sum(reasons.values())
         recent = sorted(list(self.tick_s)[-TICK_WINDOW:])
         p50, p99 = ((recent[len(recent) // 2], recent[min(len(recent) - 1,
@@ -677,7 +685,7 @@ class Daemon(DaemonCore):
         except BaseExceptionGroup as eg:
             _, rest = eg.split(_Stop)
             if rest is not None:
-                link_errors, _ = rest.split(LinkError)
+                link_errors, _ = rest.split((LinkError, ServiceError, ConfigErrors))
                 if link_errors is not None:  # e.g. a UDP port in use: one line, exit 1
                     raise _first_leaf(link_errors) from None
                 raise
@@ -692,11 +700,14 @@ class Daemon(DaemonCore):
         for link in self._io.values():
             await link.started.wait()
         log.info("links open: %s", ", ".join(self.links))
+        status = StatusService(self)  # control socket, live map, metrics: bound before READY
+        status.open()
         self.notifier.notify("READY=1", f"STATUS={self.status_line()}")
         async with asyncio.TaskGroup() as tg:
             control = tg.create_task(self._control_loop(), name="control")
             tg.create_task(self._heartbeat_loop(), name="heartbeat")
             tg.create_task(self._status_loop(), name="status")
+            status.start(tg)
             if self.swarm is not None:
                 tg.create_task(self.swarm.run(), name="swarm")
             await self._stop.wait()
