@@ -14,7 +14,6 @@ import numpy as np
 from prometheus_client.core import CounterMetricFamily, GaugeMetricFamily, HistogramMetricFamily, Metric
 from prometheus_client.registry import Collector, CollectorRegistry
 
-from companion import mavlink as mc
 from companion.fleet import LinkState
 from companion.status.view import SafetyWindow
 
