@@ -166,3 +166,22 @@ def test_swarm_metrics() -> None:
     assert m["companion_swarm_states_accepted_total"] == 118
     assert m['companion_swarm_states_rejected_total{reason="replay"}'] == 4
     assert "companion_min_separation_meters" not in m  # metrics without a safety window
+
+
+def test_map_frame_draws_the_planners_polygons_and_fence() -> None:
+    text = (header()
+            + vehicle(1, udpout(14551), start=(50.0, 50.0, 0.0), goal=(150.0, 50.0, 10.0))
+            + '[[obstacle]]\nname = "barn"\npolygon = [{ east_m = 90.0, north_m = 20.0 }, '
+              '{ east_m = 110.0, north_m = 20.0 }, { east_m = 110.0, north_m = 30.0 }]\n'
+            + "[fence]\ncenter = { east_m = 100.0, north_m = 50.0 }\nradius_m = 300.0\n")
+    core = DaemonCore(parse_config(text, "c.toml"))
+    assert map_snapshot(fleet_view(core, 0.0))["fence"] == []  # no planner before the first fix
+    fix(core, 1, (50.0, 50.0, 10.0), 1.0)
+    core.tick(1.0)
+    frame = map_snapshot(fleet_view(core, 1.0))
+    assert frame["polygons"] == [{"name": "barn", "points": [[90.0, 20.0], [110.0, 20.0], [110.0, 30.0]]}]
+    (fence,) = frame["fence"]
+    ring = np.array(fence["points"])
+    assert fence["kind"] == "inclusion" and ring.shape == (64, 2)
+    assert np.hypot(ring[:, 0] - 100.0, ring[:, 1] - 50.0) == pytest.approx(300.0, abs=0.01)
+    json.dumps(frame, allow_nan=False)

@@ -60,6 +60,8 @@ class FleetView:
     setpoints: NDArray[np.int64]  # setpoints sent to each vehicle so far
     obstacles: list[dict[str, Any]]
     traffic: list[dict[str, Any]]  # swarm neighbours heard over MQTT
+    polygons: list[dict[str, Any]]  # [{name, points}]: keep-out polygons and exclusion zones
+    fence: list[dict[str, Any]]  # [{kind: "inclusion", points}]: the zone no vehicle may leave
     origin: dict[str, float] | None
     danger_radius_m: float
     warning_band_m: float
@@ -95,6 +97,31 @@ def obstacle_geometry(core: DaemonCore) -> tuple[list[dict[str, Any]], FloatArra
     return out
 
 
+FENCE_CIRCLE_POINTS = 64  # a circular fence drawn as this many vertices
+
+
+def shape_geometry(core: DaemonCore) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
+    """Polygons and the fence as the planner holds them (ENU metres), as the map draws them."""
+    if core.planner is None:
+        return [], []
+    sh = core.planner.shapes
+
+    def pts(v: Any) -> list[list[float]]:
+        return np.round(np.asarray(v, dtype=np.float64), POS_DECIMALS).tolist()  # type: ignore[no-any-return]
+
+    names = list(sh.names) + [""] * len(sh.polygons)
+    polygons = [{"name": names[k], "points": pts(v)} for k, v in enumerate(sh.polygons)]
+    fence: list[dict[str, Any]] = []
+    fz = sh.fence
+    if fz is not None and fz.vertices is not None:
+        fence.append({"kind": "inclusion", "points": pts(fz.vertices)})
+    elif fz is not None and fz.center is not None:
+        a = np.linspace(0.0, 2.0 * np.pi, FENCE_CIRCLE_POINTS, endpoint=False)
+        ring = np.asarray(fz.center)[None, :] + fz.radius_m * np.stack([np.cos(a), np.sin(a)], 1)
+        fence.append({"kind": "inclusion", "points": pts(ring)})
+    return polygons, fence
+
+
 def fleet_view(core: DaemonCore, now: float) -> FleetView:
     """Copy the daemon's per-slot state at ``now`` (s since start); reads, never writes."""
     f = core.fleet
@@ -121,6 +148,7 @@ def fleet_view(core: DaemonCore, now: float) -> FleetView:
             traffic.append({"id": int(sysid), "label": f"swarm {sysid}", "online": e.online,
                             "e": round(float(p3[0]), POS_DECIMALS), "n": round(float(p3[1]), POS_DECIMALS),
                             "u": round(float(p3[2]), POS_DECIMALS)})
+    polygons, fence = shape_geometry(core)
     origin = None
     if f.frame is not None:
         o = f.frame.origin
@@ -134,7 +162,8 @@ def fleet_view(core: DaemonCore, now: float) -> FleetView:
         has_pos=has, pos=pos, vel=vel, geo=geo, goals=f.goals.copy(),
         age_s=np.where(has, now - f._pos_t, np.inf), yielding=mask(core._prev["yield"]),
         escaping=mask(core._prev["escape"]), setpoints=core.setpoints_by_slot.copy(),
-        obstacles=obstacles, traffic=traffic, origin=origin, danger_radius_m=p.danger_radius_m,
+        obstacles=obstacles, traffic=traffic, polygons=polygons, fence=fence, origin=origin,
+        danger_radius_m=p.danger_radius_m,
         warning_band_m=p.warning_band_m, obstacle_warning_band_m=p.obstacle_warning_band_m,
     )
 
@@ -233,8 +262,8 @@ def map_snapshot(view: FleetView) -> dict[str, Any]:
             "arrived": view.arrived,
         },
         "obstacles": view.obstacles,
-        "polygons": [],  # [{name, points: [[e, n], ...]}]: keep-out polygons, metres
-        "fence": [],  # [{kind: "inclusion" | "exclusion", points: [[e, n], ...]}]
+        "polygons": view.polygons,  # [{name, points: [[e, n], ...]}]: keep-out polygons, metres
+        "fence": view.fence,  # [{kind: "inclusion" | "exclusion", points: [[e, n], ...]}]
         "routes": [],  # [{id, points: [[e, n, u], ...], leg}]
         "traffic": view.traffic,  # [{id, label, online, e, n, u}]: swarm neighbours, metres
     }
