@@ -57,7 +57,9 @@ center = { east_m = 80.0, north_m = 30.0 }
 danger_radius_m = 20.0
 """
 FLIGHT_TIMEOUT_S = 150.0  # about 65 s each on a quiet machine; the rest is for a busy one
-KILL_AT_S = 32.0  # after the daemon's start: ~23 s into the cruise, before the crossing
+# After the daemon's start: well into the cruise (a loaded machine takes longer to get there), so
+# that what a restart without its state would lose is more than a SIGKILL may lose.
+KILL_AT_S = 38.0
 CUT_AT_S = 15.0  # after the stub's start: UAV 1 is cruising towards the obstacle
 CUT_FOR_S = 10.0  # the full-size matrix's cut
 SEED = 1
