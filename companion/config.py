@@ -115,6 +115,39 @@ class FaultConfig:
     seed: int = 0
 
 
+# --- Routes (issue 14): a vehicle's waypoints, from the config, the autopilot or a command.
+
+WaypointAction = Literal["waypoint", "land", "rtl"]
+MissionSource = Literal["", "autopilot"]
+UnsupportedItems = Literal["skip", "refuse"]
+
+
+@dataclass(frozen=True)
+class RoutePoint:
+    """One waypoint: where, how long to hold there, speed on the way, when it counts as reached.
+
+    ``speed_mps`` NaN: the planner's own speeds; ``acceptance_m`` NaN: the planner's
+    arrival tolerance. ``action`` "land" / "rtl": on reaching it, hand the vehicle over to
+    the autopilot's LAND / RTL (a mission's NAV_LAND, NAV_RETURN_TO_LAUNCH). ``seq``: the
+    mission item it came from (-1: not from a mission).
+    """
+
+    point: Point
+    hold_s: float = 0.0
+    speed_mps: float = math.nan
+    acceptance_m: float = math.nan
+    action: WaypointAction = "waypoint"
+    seq: int = -1
+
+
+@dataclass(frozen=True)
+class Route:
+    """A vehicle's waypoints in order (at least one); ``source`` names where it came from."""
+
+    points: tuple[RoutePoint, ...]
+    source: str = "config"
+
+
 @dataclass(frozen=True)
 class VehicleConfig:
     """One vehicle: system id, its MAVLink link (as the daemon sees it), goal and start."""
@@ -129,6 +162,13 @@ class VehicleConfig:
     signing_key_file: str = ""
     signing_required: bool = False
     faults: FaultConfig = field(default_factory=FaultConfig)
+    route: tuple[RoutePoint, ...] = ()  # empty: the goal is a one-point route
+    mission: MissionSource = ""  # "autopilot": fly the mission downloaded from the vehicle
+    goal_given: bool = True  # False: mission "autopilot" without a goal (hold until it comes)
+
+    def route_points(self) -> tuple[RoutePoint, ...]:
+        """The configured route, or the goal as its only point."""
+        return self.route or (RoutePoint(self.goal),)
 
 
 @dataclass(frozen=True)
@@ -165,6 +205,7 @@ class GeometryConfig:
     polygons: tuple[PolygonConfig, ...] = ()
     fence: ZoneConfig | None = None
     exclusions: tuple[ZoneConfig, ...] = ()
+    fence_source: MissionSource = ""  # "autopilot": the fence is downloaded from the vehicles
 
     @property
     def empty(self) -> bool:
@@ -196,6 +237,9 @@ class DaemonConfig:
     state_dir: str = ""  # travelled distance survives restarts here; empty: none
     exit_when_arrived: bool = False  # demos: exit 0 once every vehicle has arrived
     control_socket: str = ""  # Unix socket of `companion status`; "": the default (control.py)
+    # A downloaded mission item the daemon cannot fly: reported once, then skipped, or the
+    # whole mission refused (the vehicle keeps its previous target).
+    mission_unsupported: UnsupportedItems = "skip"
 
 
 PX4_STREAMS = ("onboard", "normal", "minimal")
@@ -641,8 +685,14 @@ def _faults(r: _Reader | None) -> FaultConfig:
 def _vehicle(r: _Reader) -> VehicleConfig | None:
     sysid = r.required_integer("system_id", lo=1, hi=255)
     goal = _point(r.sub("goal"), horizontal=False)
-    if "goal" not in r.table:
-        r.error("goal", "is required")
+    route, mission = _route_keys(r)
+    goal_given = "goal" in r.table
+    if route and goal_given:
+        r.error("route", "give either goal or route, not both (goal is a one-point route)")
+    elif route:
+        goal = route[-1].point
+    elif not goal_given and mission != "autopilot":
+        r.error("goal", "is required (or give route, or mission = \"autopilot\")")
     v = VehicleConfig(
         system_id=sysid or 0,
         goal=goal or Point(enu=(0.0, 0.0, 0.0)),
@@ -654,6 +704,9 @@ def _vehicle(r: _Reader) -> VehicleConfig | None:
         signing_key_file=r.string("signing_key_file", ""),
         signing_required=r.boolean("signing_required", False),
         faults=_faults(r.sub("faults")),
+        route=route,
+        mission=mission,
+        goal_given=goal_given or bool(route),
     )
     if v.link:
         try:
@@ -661,7 +714,29 @@ def _vehicle(r: _Reader) -> VehicleConfig | None:
         except ValueError as exc:
             r.error("link", str(exc))
     r.done()
-    return v if sysid is not None and goal is not None else None
+    return v if sysid is not None and (goal is not None or not v.goal_given) else None
+
+
+def route_point(r: _Reader) -> RoutePoint | None:
+    """One ``{east_m, north_m, up_m, hold_s, speed_mps, acceptance_m}`` (or lat/lon) table."""
+    hold = r.number("hold_s", 0.0, lo=0.0, hi=86400.0)
+    speed = r.number("speed_mps", math.nan, lo=0.0, lo_open=True, hi=100.0) \
+        if "speed_mps" in r.table else math.nan
+    accept = r.number("acceptance_m", math.nan, lo=0.0, lo_open=True, hi=10000.0) \
+        if "acceptance_m" in r.table else math.nan
+    pt = _point(r, horizontal=False)
+    return RoutePoint(pt, hold, speed, accept) if pt is not None else None
+
+
+def _route_keys(r: _Reader) -> tuple[tuple[RoutePoint, ...], MissionSource]:
+    """A vehicle's ``route`` (array of point tables) and ``mission`` keys."""
+    mission: MissionSource = r.choice("mission", "", ("", "autopilot"))
+    pts = [p for p in (route_point(t) for t in r.tables("route")) if p is not None]
+    if "route" in r.table and isinstance(r.table["route"], list) and not r.table["route"]:
+        r.error("route", "expected at least one point")
+    if pts and mission == "autopilot":
+        r.error("route", 'give either route or mission = "autopilot", not both')
+    return tuple(pts), mission
 
 
 def _obstacle(r: _Reader) -> ObstacleConfig | None:
@@ -726,6 +801,8 @@ def _daemon(r: _Reader | None) -> DaemonConfig:
         state_dir=r.string("state_dir", d.state_dir),
         exit_when_arrived=r.boolean("exit_when_arrived", d.exit_when_arrived),
         control_socket=r.string("control_socket", d.control_socket),
+        mission_unsupported=r.choice("mission_unsupported", d.mission_unsupported,
+                                     ("skip", "refuse")),
     )
     if c.position_lost_s < c.position_stale_s:
         r.error("position_lost_s", f"expected >= position_stale_s ({c.position_stale_s:g})")
@@ -837,7 +914,15 @@ def parse_config(text: str, file: str = "<config>") -> Config:
     vehicles = [v for v in (_vehicle(t) for t in vehicle_readers) if v is not None]
     obstacle_readers = list(root.tables("obstacle"))
     obstacles = [o for o in (_obstacle(t) for t in obstacle_readers) if o is not None]
-    geometry = _geometry(root.sub("fence"), obstacle_readers)
+    fence_text = data.get("fence")
+    if isinstance(fence_text, str):  # fence = "autopilot": downloaded from the vehicles
+        root.used.add("fence")
+        src = fence_text if fence_text == "autopilot" else ""
+        if not src:
+            ctx.error("fence", f'expected a table or "autopilot", got {fence_text!r}')
+        geometry = _geometry(None, obstacle_readers, src)
+    else:
+        geometry = _geometry(root.sub("fence"), obstacle_readers)
     sim = _sim(root.sub("sim"))
     daemon = _daemon(root.sub("daemon"))
     stub = _stub(root.sub("stub"))
@@ -879,7 +964,7 @@ def parse_config(text: str, file: str = "<config>") -> Config:
     geo_used = any(
         p is not None and p.geo is not None
         for v in vehicles
-        for p in (v.goal, v.start)
+        for p in (v.goal, v.start, *(rp.point for rp in v.route))
     ) or any(o.center.geo is not None for o in obstacles) or _geometry_uses_geo(geometry)
     if geo_used and origin is None:
         ctx.error("origin", "positions given as lat/lon need an explicit origin")
@@ -950,10 +1035,16 @@ def _zone(r: _Reader) -> ZoneConfig | None:
     return ZoneConfig(center=center, radius_m=radius, name=name) if center is not None else None
 
 
-def _geometry(fence_r: _Reader | None, obstacle_readers: list[_Reader]) -> GeometryConfig:
+def _geometry(fence_r: _Reader | None, obstacle_readers: list[_Reader],
+              fence_source: MissionSource = "") -> GeometryConfig:
     polygons = tuple(p for p in (_polygon_obstacle(t) for t in obstacle_readers) if p is not None)
     fence = None
     exclusions: list[ZoneConfig] = []
+    if fence_r is not None and "source" in fence_r.table:
+        fence_source = fence_r.choice("source", "", ("", "autopilot"))
+        if fence_source:
+            fence_r.done()  # the autopilot's fence replaces every zone: nothing else is read
+            return GeometryConfig(polygons, None, (), fence_source)
     if fence_r is not None:
         exclusion_readers = list(fence_r.tables("exclusion"))
         has_zone = "polygon" in fence_r.table or "center" in fence_r.table
@@ -1038,16 +1129,30 @@ def _check_geometry(
         # The same polygon the planner and the judge use for a circular fence.
         fence = fence_polygon(Fence(center=np.array(xy(g.fence.center)), radius_m=g.fence.radius_m))
     for i, v in enumerate(vehicles):
-        for what, pt in (("start", v.start), ("goal", v.goal)):
+        points: list[tuple[str, Point | None]] = [("start", v.start)]
+        if v.route:
+            points += [(f"route[{k}]", rp.point) for k, rp in enumerate(v.route)]
+        elif v.goal_given:
+            points.append(("goal", v.goal))
+        for what, pt in points:
             if pt is None:
                 continue
-            here = shapely.Point(xy(pt))
-            for key, shape in forbidden:
-                if shape.intersects(here):
-                    ctx.error(f"vehicle[{i}].{what}", f"inside {key}")
-                    break
-            if fence is not None and not fence.contains(here):
-                ctx.error(f"vehicle[{i}].{what}", "outside the fence")
+            why = point_problem(xy(pt), forbidden, fence)
+            if why:
+                ctx.error(f"vehicle[{i}].{what}", why)
+
+
+def point_problem(p: tuple[float, float], forbidden: list[tuple[str, Any]], fence: Any) -> str:
+    """Why a point cannot be a target ('' if it can): inside a danger area, outside the fence."""
+    import shapely
+
+    here = shapely.Point(p)
+    for key, shape in forbidden:
+        if shape.intersects(here):
+            return f"inside {key}"
+    if fence is not None and not fence.contains(here):
+        return "outside the fence"
+    return ""
 
 
 def load_config(path: str | Path) -> Config:

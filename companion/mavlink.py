@@ -47,9 +47,20 @@ MSG_HEARTBEAT = 0
 MSG_GLOBAL_POSITION_INT = 33
 MSG_COMMAND_ACK = 77
 MSG_STATUSTEXT = 253
+# The mission protocol (mavlink-facts.md, "Mission protocol"): what a download reads.
+MSG_MISSION_REQUEST = 40
+MSG_MISSION_CURRENT = 42
+MSG_MISSION_REQUEST_LIST = 43
+MSG_MISSION_COUNT = 44
+MSG_MISSION_ACK = 47
+MSG_MISSION_REQUEST_INT = 51
+MSG_MISSION_ITEM_INT = 73
+MISSION_IDS: frozenset[int] = frozenset(
+    {MSG_MISSION_CURRENT, MSG_MISSION_COUNT, MSG_MISSION_ACK, MSG_MISSION_ITEM_INT}
+)
 WANTED_IDS: frozenset[int] = frozenset(
     {MSG_HEARTBEAT, MSG_GLOBAL_POSITION_INT, MSG_COMMAND_ACK, MSG_STATUSTEXT}
-)
+) | MISSION_IDS
 KNOWN_IDS: frozenset[int] = frozenset(mavlink.mavlink_map)
 
 # --- Identity of the companion (mavlink-facts.md "Commands") --------------------------------
@@ -227,7 +238,59 @@ class StatusText:
     text: str
 
 
-Event = Heartbeat | GlobalPosition | CommandAck | StatusText
+@dataclass(frozen=True, slots=True)
+class MissionCount:
+    """MISSION_COUNT (#44): how many items of ``mission_type`` the autopilot holds."""
+
+    sysid: int
+    compid: int
+    target_system: int
+    count: int
+    mission_type: int
+
+
+@dataclass(frozen=True, slots=True)
+class MissionItem:
+    """MISSION_ITEM_INT (#73): one item, x/y in degrees, z in metres (in ``frame``)."""
+
+    sysid: int
+    compid: int
+    target_system: int
+    seq: int
+    frame: int
+    command: int
+    params: tuple[float, float, float, float]
+    lat_deg: float
+    lon_deg: float
+    z_m: float
+    mission_type: int
+
+
+@dataclass(frozen=True, slots=True)
+class MissionAck:
+    """MISSION_ACK (#47): ``result`` 0 accepted, else a MAV_MISSION_RESULT refusal."""
+
+    sysid: int
+    compid: int
+    target_system: int
+    result: int
+    mission_type: int
+
+
+@dataclass(frozen=True, slots=True)
+class MissionCurrent:
+    """MISSION_CURRENT (#42): the item flown and the mission's length (a change: re-download)."""
+
+    sysid: int
+    compid: int
+    seq: int
+    total: int
+
+
+MissionEvent = MissionCount | MissionItem | MissionAck | MissionCurrent
+Event = Heartbeat | GlobalPosition | CommandAck | StatusText | MissionEvent
+MAX_MISSION_ITEMS = 10_000  # a larger count is refused (uint16 on the wire; no real plan is near)
+MISSION_TYPES = (0, 1, 2)  # mission, fence, rally
 
 # Plausibility limits for telemetry (reject, count, never crash).
 MAX_ABS_ALT_M = 100_000.0
@@ -289,11 +352,39 @@ def convert(msg: Any) -> Event | None:
             sysid, compid, msg.command, msg.result,
             getattr(msg, "target_system", 0), getattr(msg, "target_component", 0),
         )
+    if mid in MISSION_IDS:
+        return _mission_event(mid, sysid, compid, msg)
     if mid == MSG_STATUSTEXT:
         raw = msg.text
         text = raw.decode("utf-8", "replace") if isinstance(raw, bytes | bytearray) else str(raw)
         return StatusText(sysid, compid, msg.severity, text.rstrip("\x00"))
     return None
+
+
+def _mission_event(mid: int, sysid: int, compid: int, msg: Any) -> MissionEvent:
+    """The mission protocol's frames as events; RejectedError for values out of range."""
+    if mid == MSG_MISSION_CURRENT:
+        total = getattr(msg, "total", 0)
+        return MissionCurrent(sysid, compid, msg.seq, 0 if total == 65535 else total)
+    mtype = getattr(msg, "mission_type", 0)
+    if mtype not in MISSION_TYPES:
+        raise RejectedError("mission_type_unknown")
+    if mid == MSG_MISSION_COUNT:
+        if msg.count > MAX_MISSION_ITEMS:
+            raise RejectedError("mission_count_range")
+        return MissionCount(sysid, compid, msg.target_system, msg.count, mtype)
+    if mid == MSG_MISSION_ACK:
+        return MissionAck(sysid, compid, msg.target_system, msg.type, mtype)
+    params = (msg.param1, msg.param2, msg.param3, msg.param4)
+    if not _finite(msg.z):
+        raise RejectedError("mission_item_nonfinite")
+    lat, lon = msg.x * 1e-7, msg.y * 1e-7
+    if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0):
+        raise RejectedError("mission_item_latlon_range")
+    if abs(msg.z) > MAX_ABS_ALT_M:
+        raise RejectedError("mission_item_alt_range")
+    return MissionItem(sysid, compid, msg.target_system, msg.seq, msg.frame, msg.command,
+                       params, lat, lon, float(msg.z), mtype)
 
 
 # --- Frame splitter --------------------------------------------------------------------------
@@ -656,6 +747,24 @@ class MavlinkPeer:
                 MAV_TYPE_ONBOARD_CONTROLLER, MAV_AUTOPILOT_INVALID, 0, 0, MAV_STATE_ACTIVE
             )
         )
+
+    def mission_request_list(self, target_system: int, target_component: int,
+                             mission_type: int) -> bytes:
+        """MISSION_REQUEST_LIST (#43): start a download of ``mission_type``."""
+        return self._pack(self.mav.mission_request_list_encode(
+            target_system, target_component, mission_type))
+
+    def mission_request_int(self, target_system: int, target_component: int, seq: int,
+                            mission_type: int) -> bytes:
+        """MISSION_REQUEST_INT (#51): ask for item ``seq``."""
+        return self._pack(self.mav.mission_request_int_encode(
+            target_system, target_component, seq, mission_type))
+
+    def mission_ack(self, target_system: int, target_component: int, result: int,
+                    mission_type: int) -> bytes:
+        """MISSION_ACK (#47): end a download (0 accepted) or refuse a transfer."""
+        return self._pack(self.mav.mission_ack_encode(
+            target_system, target_component, result, mission_type))
 
     def velocity_setpoint(
         self,

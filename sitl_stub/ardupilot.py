@@ -86,6 +86,9 @@ class ArduCopter(Autopilot):
     refusal = RESULT_FAILED  # ArduPilot refuses with 4 and a "PreArm:"/"Arm:" STATUSTEXT
     version_word = VERSION_WORD
 
+    # Measured on ArduCopter SITL: uploads ask with MISSION_REQUEST (40) (mavlink-facts.md).
+    mission_request_id = M.MAVLINK_MSG_ID_MISSION_REQUEST
+
     def __init__(self, cfg: StubConfig) -> None:
         super().__init__(cfg)
         self.takeoff_ready_s = cfg.takeoff_ready_s

@@ -106,6 +106,8 @@ class Autopilot:
     truncate_payloads = True  # MAVLink 2 trailing-zero truncation on streamed messages
     # A setpoint stream with gaps above this starts over (PX4 needs > 2 Hz for OFFBOARD).
     setpoint_gap_s: float = 0.5
+    # The request an upload into the vehicle uses for each item (sitl_stub.missions).
+    mission_request_id: int = 51  # MISSION_REQUEST_INT
 
     def __init__(self, cfg: StubConfig) -> None:
         self.cfg = cfg

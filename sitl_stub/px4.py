@@ -124,7 +124,8 @@ class Px4(Autopilot):
         super().__init__(cfg)
         self.fillers = wire.px4_fillers()
         self._defaults = profile_intervals(cfg.px4_stream, cfg.telemetry_rate_hz)
-        self._streamable = frozenset(_ID.values()) | frozenset(self.fillers)
+        self._streamable = frozenset(_ID.values()) | frozenset(self.fillers) \
+            | {M.MAVLINK_MSG_ID_MISSION_CURRENT}
         self.no_climb_since: float | None = None
 
     def reset(self) -> None:

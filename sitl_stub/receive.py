@@ -32,6 +32,12 @@ HANDLED_TARGET_OFFSET: dict[int, int | None] = {
     M.MAVLINK_MSG_ID_MISSION_REQUEST_LIST: 0,
     M.MAVLINK_MSG_ID_MISSION_COUNT: 2,
     M.MAVLINK_MSG_ID_MISSION_CLEAR_ALL: 0,
+    M.MAVLINK_MSG_ID_MISSION_REQUEST_INT: 2,
+    M.MAVLINK_MSG_ID_MISSION_REQUEST: 2,
+    M.MAVLINK_MSG_ID_MISSION_ITEM_INT: 32,
+    M.MAVLINK_MSG_ID_MISSION_ITEM: 32,
+    M.MAVLINK_MSG_ID_MISSION_ACK: 0,
+    M.MAVLINK_MSG_ID_MISSION_SET_CURRENT: 2,
     M.MAVLINK_MSG_ID_COMMAND_INT: 34,
     M.MAVLINK_MSG_ID_COMMAND_LONG: 30,
     M.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED: 50,
@@ -179,14 +185,8 @@ class Receiver:
         elif mid in (M.MAVLINK_MSG_ID_PARAM_REQUEST_LIST, M.MAVLINK_MSG_ID_PARAM_REQUEST_READ,
                      M.MAVLINK_MSG_ID_PARAM_SET):
             self._on_param(msg, peer)
-        elif mid == M.MAVLINK_MSG_ID_MISSION_REQUEST_LIST:
-            v.send(peer, peer.mav.mission_count_encode(
-                msg.get_srcSystem(), msg.get_srcComponent(), 0, msg.mission_type))
-        elif mid in (M.MAVLINK_MSG_ID_MISSION_CLEAR_ALL, M.MAVLINK_MSG_ID_MISSION_COUNT):
-            result = M.MAV_MISSION_ACCEPTED if mid == M.MAVLINK_MSG_ID_MISSION_CLEAR_ALL \
-                else M.MAV_MISSION_UNSUPPORTED
-            v.send(peer, peer.mav.mission_ack_encode(
-                msg.get_srcSystem(), msg.get_srcComponent(), result, msg.mission_type))
+        elif v.missions.handle(msg, peer, now_s):
+            pass
         elif mid == M.MAVLINK_MSG_ID_FILE_TRANSFER_PROTOCOL:
             ftp_answer(v, peer, msg)
         elif mid == M.MAVLINK_MSG_ID_TIMESYNC and msg.tc1 == 0:

@@ -97,6 +97,8 @@ def payload(v: Vehicle, peer: Peer, mid: int, now_s: float) -> bytes | Any | Non
         return home_position(v, enc) if v.home_enu is not None else None
     if mid == M.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
         return autopilot_version(v, enc)
+    if mid == M.MAVLINK_MSG_ID_MISSION_CURRENT:
+        return v.missions.mission_current(enc)
     t = v.ap.fillers.get(mid)
     return t.build(since_boot) if t is not None else None
 

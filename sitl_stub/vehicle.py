@@ -37,6 +37,7 @@ from sitl_stub.autopilot import (
 )
 from sitl_stub.faults import DelayLine, GpsFaults, fault_rng
 from sitl_stub.flight import Event, Flight, Guidance
+from sitl_stub.missions import MissionStore
 from sitl_stub.px4 import Px4, px4_custom_mode
 from sitl_stub.receive import HANDLED_TARGET_OFFSET, Receiver
 from sitl_stub.wire import FrameEncoder
@@ -127,6 +128,7 @@ class Vehicle:
         self.rx = Receiver(self)
         self.counters = self.rx.counters
         self.flight = Flight(world, index)
+        self.missions = MissionStore(self)  # kept across reboots, as in the autopilot's storage
         self._rebooted_by_fault = False
         self._next_link_id = 0
         self.reboots = 0
@@ -253,6 +255,8 @@ class Vehicle:
         elif ev is Event.TAKEOFF_DONE:
             self.ap.on_takeoff_done(self, now_s)
         self.ap.tick(self, now_s)
+        if self.missions.uploads:
+            self.missions.tick(now_s)
         self.flight.update_yaw(dt)
         for peer in self.peers.values():
             if now_s >= peer.next_due:
