@@ -22,6 +22,10 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "check-config": ("companion.checkconfig", "validate a config file: prints ok, or exits 78"),
     "plot": ("companion.plot", "draw a flight log (JSON Lines) as a PNG"),
     "status": ("companion.statuscmd", "show the running daemon's vehicles (from its control socket)"),
+    "goto": ("companion.retaskcmd", "send a flying vehicle to a point (E N U, or --lat --lon --alt)"),
+    "route": ("companion.retaskcmd", "give a flying vehicle a route (a TOML file of points)"),
+    "hold": ("companion.retaskcmd", "hold a vehicle where it is (avoiding as ever)"),
+    "resume": ("companion.retaskcmd", "resume the route of vehicles on hold"),
 }
 
 

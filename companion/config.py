@@ -164,7 +164,11 @@ class VehicleConfig:
     faults: FaultConfig = field(default_factory=FaultConfig)
     route: tuple[RoutePoint, ...] = ()  # empty: the goal is a one-point route
     mission: MissionSource = ""  # "autopilot": fly the mission downloaded from the vehicle
-    goal_given: bool = True  # False: mission "autopilot" without a goal (hold until it comes)
+
+    @property
+    def goal_given(self) -> bool:
+        """False for mission "autopilot" without a goal (``Point()``: hold until it comes)."""
+        return self.goal.enu is not None or self.goal.geo is not None
 
     def route_points(self) -> tuple[RoutePoint, ...]:
         """The configured route, or the goal as its only point."""
@@ -693,9 +697,11 @@ def _vehicle(r: _Reader) -> VehicleConfig | None:
         goal = route[-1].point
     elif not goal_given and mission != "autopilot":
         r.error("goal", "is required (or give route, or mission = \"autopilot\")")
+    elif not goal_given:
+        goal = Point()  # held where it is until its mission is downloaded
     v = VehicleConfig(
         system_id=sysid or 0,
-        goal=goal or Point(enu=(0.0, 0.0, 0.0)),
+        goal=goal if goal is not None else Point(enu=(0.0, 0.0, 0.0)),
         link=r.string("link", ""),
         component_id=r.integer("component_id", 1, lo=1, hi=255),
         name=r.string("name", ""),
@@ -706,7 +712,6 @@ def _vehicle(r: _Reader) -> VehicleConfig | None:
         faults=_faults(r.sub("faults")),
         route=route,
         mission=mission,
-        goal_given=goal_given or bool(route),
     )
     if v.link:
         try:
@@ -714,7 +719,7 @@ def _vehicle(r: _Reader) -> VehicleConfig | None:
         except ValueError as exc:
             r.error("link", str(exc))
     r.done()
-    return v if sysid is not None and (goal is not None or not v.goal_given) else None
+    return v if sysid is not None and goal is not None else None
 
 
 def route_point(r: _Reader) -> RoutePoint | None:
@@ -917,7 +922,7 @@ def parse_config(text: str, file: str = "<config>") -> Config:
     fence_text = data.get("fence")
     if isinstance(fence_text, str):  # fence = "autopilot": downloaded from the vehicles
         root.used.add("fence")
-        src = fence_text if fence_text == "autopilot" else ""
+        src: MissionSource = "autopilot" if fence_text == "autopilot" else ""
         if not src:
             ctx.error("fence", f'expected a table or "autopilot", got {fence_text!r}')
         geometry = _geometry(None, obstacle_readers, src)
@@ -1153,6 +1158,46 @@ def point_problem(p: tuple[float, float], forbidden: list[tuple[str, Any]], fenc
     if fence is not None and not fence.contains(here):
         return "outside the fence"
     return ""
+
+
+def parse_route_points(points: Any, file: str = "<route>",
+                       text: str = "") -> tuple[RoutePoint, ...]:
+    """A route given as a list of point tables (a route file's ``route``, a command's points).
+
+    Raises ConfigErrors (one line per problem, with the line in ``text`` when given).
+    """
+    ctx = _Context(file, text)
+    r = _Reader(ctx, {"route": points}, "")
+    pts = [p for p in (route_point(t) for t in r.tables("route")) if p is not None]
+    if (not isinstance(points, list) or not points) and not ctx.errors:
+        ctx.error("route", "expected at least one point")
+    if ctx.errors:
+        raise ConfigErrors(ctx.errors)
+    return tuple(pts)
+
+
+def load_route_file(path: str | Path) -> list[Any]:
+    """A route file (TOML: ``route = [{...}]`` or ``[[route]]`` tables): its points, checked."""
+    p = Path(path)
+    try:
+        text = p.read_text(encoding="utf-8")
+        data = tomllib.loads(text)
+    except OSError as exc:
+        raise ConfigErrors([ConfigError(str(p), "", f"cannot read: {exc.strerror}")]) from None
+    except UnicodeDecodeError:
+        raise ConfigErrors([ConfigError(str(p), "", "not UTF-8 text")]) from None
+    except tomllib.TOMLDecodeError as exc:
+        m = re.search(r"line (\d+)", str(exc))
+        raise ConfigErrors([ConfigError(str(p), "", f"not valid TOML: {exc}",
+                                        int(m.group(1)) if m else None)]) from None
+    unknown = sorted(set(data) - {"route"})
+    if unknown:
+        raise ConfigErrors([ConfigError(str(p), unknown[0], "unknown key (a route file has "
+                                        "only route)", _Lines(text).line(unknown[0]))])
+    points = data.get("route")
+    parse_route_points(points, str(p), text)
+    assert isinstance(points, list)
+    return points
 
 
 def load_config(path: str | Path) -> Config:

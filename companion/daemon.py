@@ -29,11 +29,12 @@ from typing import Any, ClassVar
 import numpy as np
 
 from companion import mavlink as mc
-from companion.config import Config, link_key, load_config
+from companion.config import Config, GeometryConfig, link_key, load_config
 from companion.errors import ConfigError, ConfigErrors, LinkError, ServiceError
 from companion.fleet import Fleet, LinkState, Note, Outgoing, Snapshot
 from companion.flightlog import SCHEMA_VERSION, FlightLog
 from companion.geodesy import enu_to_ned
+from companion.mission.service import MissionService
 from companion.planner import NO_TARGET, FleetInput, Planner, PlanOutput
 from companion.scenario import obstacles_of, shapes_meta, shapes_of
 from companion.sdnotify import Notifier
@@ -177,6 +178,7 @@ def _command_encoder(o: Outgoing) -> Callable[[mc.MavlinkPeer], bytes]:
 # --- The sans-IO core -------------------------------------------------------------------------
 
 Datagram = tuple[str, Any, bytes]  # (link name, peer key on that link, bytes to write)
+_MISSION_EVENTS = frozenset({mc.MissionCount, mc.MissionItem, mc.MissionAck, mc.MissionCurrent})
 
 
 class DaemonCore:
@@ -224,6 +226,8 @@ class DaemonCore:
             self.links[name] = link
             self._slot_link[[slot_of[vid] for vid in vids]] = len(self._links_by_index)
             self._links_by_index.append(link)
+        self.missions = MissionService(cfg, self.fleet, self._send_to, self._event,
+                                       self._apply_geometry)
 
     def _make_link(self, name: str, signing: mc.Signing | None, n_vehicles: int) -> LinkCore:
         return LinkCore(name, self._peer_factory(signing), n_vehicles)
@@ -254,7 +258,23 @@ class DaemonCore:
         self._now = now
         handle = self.fleet.handle
         for ev in self.links[link].receive(data, peer, now):
-            handle(ev, now, link)
+            if type(ev) in _MISSION_EVENTS:
+                self.missions.receive(ev, now, link)  # type: ignore[arg-type]
+            else:
+                handle(ev, now, link)
+
+    def _send_to(self, v: Any, encode: Callable[[mc.MavlinkPeer], bytes]) -> None:
+        """Queue one frame for vehicle ``v`` on its link (the mission protocol's requests)."""
+        self._links_by_index[int(self._slot_link[v.slot])].send(v.sysid, encode)
+
+    def _apply_geometry(self, g: GeometryConfig) -> None:
+        """A fence downloaded from the autopilot replaces the fence and exclusion zones."""
+        geo = dataclasses.replace(self.cfg.geometry, fence=g.fence, exclusions=g.exclusions)
+        self.cfg = dataclasses.replace(self.cfg, geometry=geo)
+        self.missions.cfg = self.cfg
+        if self.planner is not None and self.fleet.frame is not None:
+            self.planner.reconfigure(self.cfg.planner, obstacles_of(self.cfg, self.fleet.frame),
+                                     shapes_of(self.cfg, self.fleet.frame))
 
     def tick(self, now: float, dt_s: float | None = None) -> list[Datagram]:
         """One control tick at ``now`` (s since start); the datagrams to write, oldest first."""
@@ -307,6 +327,8 @@ class DaemonCore:
         f = self.fleet
         d = self.cfg.daemon
         f.update(now)
+        if self.missions.active:
+            self.missions.poll(now)
         snap = f.snapshot(now)
         out: PlanOutput | None = None
         ctrl = snap.controllable
@@ -361,19 +383,24 @@ class DaemonCore:
         """This tick's setpoints, one batch per link: the planner's, or zero (held, arrived)."""
         vs = snap.vehicles
         was = np.array([v.arrived for v in vs], dtype=bool)
-        for j in np.flatnonzero(out.arrived & ~was).tolist():
+        routes = self.fleet.routes
+        at_end = out.arrived & routes.done(snap.slots)  # a waypoint on the way is no arrival
+        for j in np.flatnonzero(at_end & ~was).tolist():
             vs[j].arrived = True
             self._event(vs[j].vid, "arrived", f"at {np.round(snap.pos[j], 1).tolist()}")
-        arrived = was | out.arrived
+        arrived = was | at_end
         ctrl = snap.controllable
         stream = np.zeros_like(ctrl)  # PX4 wants a setpoint stream before it takes OFFBOARD
         if self.cfg.daemon.auto_takeoff:
             stream = ~ctrl & snap.healthy & self.fleet.takeoff_stream[snap.slots]
         v_ned = enu_to_ned(out.v_cmd)
         brake = snap.brake  # stale: brake rather than leave it flying its last target
-        stop = held | stream | brake
-        if self.cfg.daemon.on_arrival != "hold":
-            stop |= arrived
+        stop = held | stream | brake | (arrived & self.fleet.stop_on_arrival[snap.slots])
+        cap = routes.speed_mps[snap.slots]
+        if not np.isnan(cap).all():  # a leg's speed (route speed_mps, DO_CHANGE_SPEED)
+            h = np.hypot(v_ned[:, 0], v_ned[:, 1])
+            scale = np.where(np.isfinite(cap) & (h > cap), cap / np.maximum(h, 1e-9), 1.0)
+            v_ned[:, :2] *= scale[:, None]
         v_ned[stop] = 0.0
         yaw = np.full(len(vs), np.nan)
         if self.cfg.daemon.setpoint_mask == "velocity+yaw":
@@ -480,8 +507,10 @@ class DaemonCore:
                 for k, ov in zip(who(self.cfg), self.cfg.vehicles, strict=True))
             new = dataclasses.replace(new, vehicles=vehicles)
         new = dataclasses.replace(new, origin=self.cfg.origin)
+        new = self.missions.carry(new)
         self.cfg = new
         self.fleet.reconfigure(new)
+        self.missions.reload(new, self._now)
         if self.planner is not None and self.fleet.frame is not None:
             self.planner.reconfigure(new.planner, obstacles_of(new, self.fleet.frame),
                                      shapes_of(new, self.fleet.frame))
@@ -515,7 +544,7 @@ class DaemonCore:
         frame = self.fleet.frame
 
         def enu(p: Any) -> Any:
-            if p is None:
+            if p is None or (p.enu is None and p.geo is None):
                 return None
             if p.enu is not None:
                 return list(p.enu)

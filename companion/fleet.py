@@ -21,10 +21,10 @@ import numpy as np
 from numpy.typing import NDArray
 
 from companion import mavlink as mc
-from companion.config import Config, DaemonConfig, GeoPoint, VehicleConfig, link_key
+from companion.config import Config, DaemonConfig, GeoPoint, RoutePoint, VehicleConfig, link_key
 from companion.geodesy import EnuFrame, ned_to_enu
+from companion.mission.route import RouteTable, resolve_route
 from companion.replay import BootTimeline, HeartbeatConfirm
-from companion.scenario import resolve_point
 from companion.takeoff import AutoTakeoff, Command, TakeoffState
 
 log = logging.getLogger(__name__)
@@ -59,6 +59,7 @@ DEAD_RECKON_DECEL_MPS2 = 2.5
 # room for the autopilot flying it on for its hold time (FleetInput.hold_s).
 LOSSY_FIX_AGE_S = 0.35
 TRAVELLED_FILE = "travelled.json"
+MISSION_CURRENT_INTERVAL_US = 1e6  # MISSION_CURRENT (its total) at 1 Hz: a changed plan is seen
 
 
 class LinkState(enum.Enum):
@@ -138,6 +139,7 @@ class Vehicle:
     arrival_acked: bool = False
     arrival_next_s: float = 0.0
     was_flying: bool = False
+    on_arrival: str = ""  # "": the config's; a route's last point may say "land" or "rtl"
     mode: str = ""
     armed: bool = False
     notes: list[Note] = field(default_factory=list)
@@ -179,6 +181,8 @@ class Vehicle:
         plan = [(float(mc.MSG_GLOBAL_POSITION_INT), float(round(1e6 / tick_rate_hz)))]
         if self.hb is not None and self.hb.autopilot == mc.MAV_AUTOPILOT_PX4:
             plan += [(float(m), MSG_INTERVAL_DISABLE) for m in PX4_QUIET_IDS]
+        if self.cfg.mission == "autopilot":
+            plan.append((float(mc.MSG_MISSION_CURRENT), MISSION_CURRENT_INTERVAL_US))
         return plan
 
     def on_interval_ack(self, result: int, tick_rate_hz: float) -> None:
@@ -296,6 +300,9 @@ class Fleet:
         self.takeoff_stream = np.zeros(n, dtype=bool)
         self.travelled = np.zeros(n)
         self.goals = np.zeros((n, 3))
+        self.routes = RouteTable(self.goals)  # each vehicle's route; writes the goal rows
+        self.hold_here = np.zeros(n, dtype=bool)  # no target yet: hold at the first fix
+        self.stop_on_arrival = np.zeros(n, dtype=bool)  # arrival hands over (LAND / RTL)
         self.unknown_systems: set[tuple[str, int]] = set()  # (link, sysid) already noted
         self.rejected: Counter[str] = Counter()  # events refused here, by reason (STATUS=)
         self.notes: list[Note] = []
@@ -316,15 +323,60 @@ class Fleet:
     # Config
 
     def _resolve_goals(self) -> None:
+        """Every vehicle's configured route (its goal as one point); mission vehicles keep theirs."""
         assert self.frame is not None
+        tol = self.cfg.planner.arrival_tolerance_m
         for v in self.vehicles.values():
-            self.goals[v.slot] = resolve_point(v.cfg.goal, self.frame)
+            s = v.slot
+            if v.cfg.mission == "autopilot" and self.routes.routes[s] is not None \
+                    and self.routes.routes[s].source == "autopilot":  # type: ignore[union-attr]
+                continue  # a reload downloads it again (never leaving it without a target)
+            if not v.cfg.goal_given:
+                self.goals[s] = np.nan
+                self.hold_here[s] = True
+                continue
+            self.routes.assign(s, resolve_route(v.cfg.route_points(), self.frame, tol,
+                                                "config"), 0.0)
+        self.routes.notes.clear()  # the configured routes are in the meta record
+
+    def set_route(self, v: Vehicle, points: tuple[RoutePoint, ...], source: str,
+                  now: float) -> None:
+        """Fly ``points`` from the first (a mission, a route or goto command); fly again."""
+        assert self.frame is not None
+        route = resolve_route(points, self.frame, self.cfg.planner.arrival_tolerance_m, source)
+        self.hold_here[v.slot] = False
+        self.routes.assign(v.slot, route, now)
+        self._fly_again(v)
+
+    def _fly_again(self, v: Vehicle) -> None:
+        v.arrived = False
+        v.arrival_acked = False
+        v.on_arrival = ""
+        self.stop_on_arrival[v.slot] = self.d.on_arrival != "hold"
+
+    def position_of(self, v: Vehicle) -> FloatArray | None:
+        """The vehicle's last fix in ENU (None: none yet)."""
+        p = self._last_enu[v.slot]
+        return None if np.isnan(p).any() else p.copy()
+
+    def _route_notes(self) -> None:
+        """Route events as notes; a last point that says LAND or RTL hands the vehicle over."""
+        for rn in self.routes.notes:
+            v = self.by_slot[rn.slot]
+            self.notes.append(Note(v.vid, rn.event, rn.detail))
+            if rn.event == "route_done" and self.routes.action(rn.slot) != "waypoint":
+                v.on_arrival = self.routes.action(rn.slot)
+                v.arrived = True
+                self.stop_on_arrival[rn.slot] = True
+                self.notes.append(Note(v.vid, "arrived", f"handed over: {v.on_arrival}"))
+        self.routes.notes.clear()
 
     def _vehicle_arrays(self) -> None:
         for v in self.by_slot:
             self.sysid[v.slot] = v.cfg.system_id
             self.compid[v.slot] = v.cfg.component_id
             self.depart_after_s[v.slot] = v.cfg.depart_after_s
+            self.stop_on_arrival[v.slot] = (v.on_arrival or self.d.on_arrival) != "hold"
 
     def reconfigure(self, cfg: Config) -> None:
         """Take new goals and daemon settings (SIGHUP); vehicles and links stay as they are."""
@@ -333,9 +385,8 @@ class Fleet:
             v = self.by_link.get((link_key(vc.link), vc.system_id))
             if v is not None:
                 v.cfg = vc
-                if v.arrived:
-                    v.arrived = False  # a new goal: fly again
-                    v.arrival_acked = False
+                if v.arrived and v.cfg.mission != "autopilot":
+                    self._fly_again(v)  # a new goal: fly again
         self._vehicle_arrays()
         if self.frame is not None:
             self._resolve_goals()
@@ -452,11 +503,12 @@ class Fleet:
         """Commands due now, for every vehicle."""
         out: list[Outgoing] = []
         rate = self.cfg.planner.tick_rate_hz
-        hold = self.d.on_arrival == "hold"
         for v in self.vehicles.values():
             # Most vehicles, most ticks: interval acknowledged, take-off over and its notes
             # drained, no arrival action pending: nothing to ask for and nothing to step.
             t = v.takeoff
+            action = v.on_arrival or self.d.on_arrival
+            hold = action == "hold"
             if v.interval_acked and (t is None or not (t.in_progress or t.notes)) \
                     and (hold or not v.arrived or v.arrival_acked):
                 continue
@@ -464,7 +516,7 @@ class Fleet:
             if v.arrived and not v.arrival_acked and now >= v.arrival_next_s \
                     and v.state is LinkState.HEALTHY and not hold:
                 v.arrival_next_s = now + ARRIVAL_RETRY_S
-                cmd = mc.MAV_CMD_NAV_LAND if self.d.on_arrival == "land" \
+                cmd = mc.MAV_CMD_NAV_LAND if action == "land" \
                     else mc.MAV_CMD_NAV_RETURN_TO_LAUNCH
                 out.append(Outgoing(v.vid, v.sysid, v.compid, Command(cmd)))
         return out
@@ -485,6 +537,8 @@ class Fleet:
 
     def drain_notes(self) -> list[Note]:
         """Every note since the last call (fleet's and vehicles'), oldest first."""
+        if self.routes.notes:
+            self._route_notes()
         notes, self.notes = self.notes, []
         for v in self.vehicles.values():
             if v.notes:
@@ -519,6 +573,13 @@ class Fleet:
             pos, vel = dead_reckon(pos, vel, np.where(healthy, 0.0, age), self._hold_s[slots])
             brake = self._brakes(slots, healthy, now)
         hold = np.where(age > LOSSY_FIX_AGE_S, self._hold_s[slots], 0.0)
+        if self.hold_here[slots].any():  # no target yet: where it is now
+            here = self.hold_here[slots]
+            self.goals[slots[here]] = pos[here]
+            self.hold_here[slots[here]] = False
+        self.routes.step(slots, pos, now)
+        if self.routes.notes:
+            self._route_notes()
         return Snapshot(ids, pos, vel, self.goals[slots].copy(), self.travelled[slots].copy(),
                         ctrl, extra, vs, slots, healthy, age, brake, hold)
 

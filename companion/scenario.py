@@ -90,7 +90,8 @@ def shapes_of(cfg: Config, frame: EnuFrame) -> Shapes:
 
 def goals_of(cfg: Config, frame: EnuFrame) -> FloatArray:
     """Goals (N, 3) ENU, rows in config order."""
-    return np.array([resolve_point(v.goal, frame) for v in cfg.vehicles], dtype=np.float64)
+    return np.array([resolve_point(v.goal, frame) if v.goal_given else np.full(3, np.nan)
+                     for v in cfg.vehicles], dtype=np.float64)
 
 
 def scenario_of(cfg: Config, origin: GeoPoint | None = None) -> Scenario:

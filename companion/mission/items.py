@@ -11,7 +11,14 @@ import math
 from dataclasses import dataclass
 
 from companion import mavlink as mc
-from companion.config import GeoPoint, GeometryConfig, Point, RoutePoint, ZoneConfig
+from companion.config import (
+    GeometryConfig,
+    GeoPoint,
+    Point,
+    RoutePoint,
+    WaypointAction,
+    ZoneConfig,
+)
 
 # MAV_CMD values a companion flies (mavlink-facts.md, "Mission protocol").
 NAV_WAYPOINT = 16
@@ -101,7 +108,7 @@ def mission_plan(items: list[mc.MissionItem], *, home_amsl_m: float, auto_takeof
                 bad.append(Unflyable(it.seq, c, "take-off needs [daemon] auto_takeoff"))
             continue
         if c in (NAV_LAND, NAV_RETURN_TO_LAUNCH):
-            action = "land" if c == NAV_LAND else "rtl"
+            action: WaypointAction = "land" if c == NAV_LAND else "rtl"
             if c == NAV_LAND and _has_position(it):
                 where = _point(it, home_amsl_m)
                 if isinstance(where, str):

@@ -63,8 +63,10 @@ class StatusService:
         self._http_sock: Any = None
 
     def handlers(self) -> dict[str, Handler]:
-        """The control socket's commands (issue-14 commands are added here)."""
-        return {"status": self._status}
+        """The control socket's commands: status, and re-tasking (companion.mission.commands)."""
+        from companion.mission.commands import retask_handlers
+
+        return {"status": self._status, **retask_handlers(self.daemon)}
 
     def open(self) -> None:
         """Bind the sockets now, so a listener that cannot be had stops the start."""

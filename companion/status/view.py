@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -28,7 +28,7 @@ if TYPE_CHECKING:
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
 
-LEG_SINGLE_GOAL = "1/1"  # one goal per vehicle until routes exist
+LEG_SINGLE_GOAL = "1/1"  # a view built without route progress (tests)
 RATE_SAMPLE_PERIOD_S = 1.0  # setpoint-rate samples are taken this often
 RATE_SAMPLES = 3  # rates are over the last (RATE_SAMPLES - 1) sample periods
 POS_DECIMALS = 2  # centimetres: enough for a map and a table
@@ -64,6 +64,8 @@ class FleetView:
     danger_radius_m: float
     warning_band_m: float
     obstacle_warning_band_m: float
+    legs: list[str] = field(default_factory=list)  # "k/n" per row ("paused k/n" on hold)
+    routes: list[dict[str, Any]] = field(default_factory=list)  # [{id, points, leg}]
 
     @property
     def live(self) -> BoolArray:
@@ -120,7 +122,25 @@ def fleet_view(core: DaemonCore, now: float) -> FleetView:
         escaping=mask(core._prev["escape"]), setpoints=core.setpoints_by_slot.copy(),
         obstacles=obstacles, traffic=traffic, origin=origin, danger_radius_m=p.danger_radius_m,
         warning_band_m=p.warning_band_m, obstacle_warning_band_m=p.obstacle_warning_band_m,
+        legs=[_leg(f, v.slot) for v in vs], routes=_routes(f),
     )
+
+
+def _leg(f: Any, s: int) -> str:
+    """``k/n`` of a slot's route, ``paused k/n`` while `companion hold` holds it."""
+    text = str(f.routes.leg_text(s))
+    return f"paused {text}" if f.routes.paused(s) else text
+
+
+def _routes(f: Any) -> list[dict[str, Any]]:
+    """Every route of more than one point, ENU metres, with the leg being flown (0-based)."""
+    out = []
+    for v in f.by_slot:
+        r = f.routes.routes[v.slot]
+        if r is not None and r.legs > 1:
+            out.append({"id": v.vid, "points": np.round(r.points, POS_DECIMALS).tolist(),
+                        "leg": int(f.routes.leg[v.slot])})
+    return out
 
 
 class SetpointRate:
@@ -176,7 +196,8 @@ def status_result(view: FleetView, rates_hz: FloatArray, fleet: dict[str, Any]) 
         vehicles.append({
             "id": int(view.ids[j]), "sysid": int(view.sysids[j]), "name": view.names[j],
             "link": view.links[j], "state": view.states[j], "mode": view.modes[j],
-            "armed": view.armed[j], "leg": LEG_SINGLE_GOAL,
+            "armed": view.armed[j],
+            "leg": view.legs[j] if view.legs else LEG_SINGLE_GOAL,
             "goal_distance_m": _num(float(dist[j]), 1), "arrived": view.arrived[j],
             "yielding": bool(view.yielding[j]), "escaping": bool(view.escaping[j]),
             "data_age_s": _num(float(view.age_s[j]), 2), "setpoint_hz": round(float(rates_hz[j]), 1),
@@ -219,7 +240,7 @@ def map_snapshot(view: FleetView) -> dict[str, Any]:
         "obstacles": view.obstacles,
         "polygons": [],  # [{name, points: [[e, n], ...]}]: keep-out polygons, metres
         "fence": [],  # [{kind: "inclusion" | "exclusion", points: [[e, n], ...]}]
-        "routes": [],  # [{id, points: [[e, n, u], ...], leg}]
+        "routes": view.routes,  # [{id, points: [[e, n, u], ...], leg}]
         "traffic": view.traffic,  # [{id, label, online, e, n, u}]: swarm neighbours, metres
     }
 
