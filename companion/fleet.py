@@ -573,10 +573,10 @@ class Fleet:
             pos, vel = dead_reckon(pos, vel, np.where(healthy, 0.0, age), self._hold_s[slots])
             brake = self._brakes(slots, healthy, now)
         hold = np.where(age > LOSSY_FIX_AGE_S, self._hold_s[slots], 0.0)
-        if self.hold_here[slots].any():  # no target yet: where it is now
+        if self.hold_here[slots].any():  # no target yet: where it is (kept from when it flies)
             here = self.hold_here[slots]
             self.goals[slots[here]] = pos[here]
-            self.hold_here[slots[here]] = False
+            self.hold_here[slots[here & ctrl]] = False
         self.routes.step(slots, pos, now)
         if self.routes.notes:
             self._route_notes()
