@@ -401,6 +401,9 @@ class _Lines:
         while key:
             if key in self.index:
                 return self.index[key]
+            if key.endswith("]") and "[" in key:  # an item of an inline array: the array's key
+                key = key[:key.rindex("[")]
+                continue
             key = key.rpartition(".")[0] if "." in key else ""
         return None
 
@@ -1060,7 +1063,7 @@ def _geometry(fence_r: _Reader | None, obstacle_readers: list[_Reader],
             fence_r.table = {k: v for k, v in fence_r.table.items() if k != "exclusion"}
             fence = _zone(fence_r)
         exclusions = [z for z in (_zone(t) for t in exclusion_readers) if z is not None]
-    return GeometryConfig(polygons, fence, tuple(exclusions))
+    return GeometryConfig(polygons, fence, tuple(exclusions), fence_source)
 
 
 def _geometry_uses_geo(g: GeometryConfig) -> bool:
