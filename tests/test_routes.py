@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from companion import mavlink as mc
-from companion.config import RoutePoint, parse_config, parse_route_points
+from companion.config import Point, RoutePoint, parse_config, parse_route_points
 from companion.errors import ConfigErrors
 from companion.geodesy import EnuFrame
 from companion.mission.items import fence_geometry, mission_plan
@@ -165,7 +165,5 @@ def test_the_route_table_walks_the_legs_with_holds_and_pauses() -> None:
     assert t.done(s)[0] and t.notes[-1].event == "route_done" and t.action(0) == "land"
 
 
-def pt(e: float, n: float) -> object:
-    from companion.config import Point
-
+def pt(e: float, n: float) -> Point:
     return Point(enu=(float(e), float(n), 0.0))
