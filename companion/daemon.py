@@ -367,6 +367,8 @@ class DaemonCore:
                 log.debug("%s: command %d %s", f.label(o.vid), o.command.command, o.command.params)
         for n in f.drain_notes():
             self._note(n)
+        if f.routes.assigned:
+            self._log_legs()
         if self.flight_log is not None and snap.ids.shape[0]:
             self._log_step(snap, out, now)
         if d.state_dir and now - self._last_save >= STATE_SAVE_PERIOD_S:
@@ -561,6 +563,20 @@ class DaemonCore:
                          for v, vid in zip(cfg.vehicles, cfg.vehicle_ids(), strict=True)],
             **(shapes_meta(shapes_of(cfg, frame)) if frame is not None else {}),
         }
+
+    def _log_legs(self) -> None:
+        """A ``legs`` record for every route assigned since the last (plots mark the legs)."""
+        routes = self.fleet.routes
+        slots, routes.assigned = routes.assigned, []
+        if self.flight_log is None:
+            return
+        for s in slots:
+            r = routes.routes[s]
+            if r is not None:
+                self.flight_log.write({
+                    "type": "legs", "id": self.fleet.by_slot[s].vid, "source": r.source,
+                    "points": np.round(r.points, 2).tolist(), "hold_s": r.hold_s.tolist(),
+                    "seq": list(r.seqs)}, self._now)
 
     def _log_step(self, snap: Snapshot, out: PlanOutput | None, now: float) -> None:
         assert self.flight_log is not None

@@ -29,9 +29,10 @@ def plot_tracks(
     escaped: NDArray[np.bool_] | None = None,
     shapes: Shapes | None = None,
     routes: dict[int, NDArray[np.float64]] | None = None,
+    legs: dict[int, list[NDArray[np.float64]]] | None = None,
 ) -> None:
     """Draw trajectories, starts, goals, obstacles (danger disk, warning ring), polygons, the
-    fence and each vehicle's guide route to a PNG."""
+    fence, each vehicle's guide route and its waypoint routes (legs numbered) to a PNG."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -72,6 +73,14 @@ def plot_tracks(
             # The guide's route from where it was planned (dashed) to the goal.
             ax.plot(route[:, 0], route[:, 1], ls="--", marker=".", color=col, lw=0.9, alpha=0.8,
                     zorder=2)
+        for k, pts in enumerate((legs or {}).get(int(tracks.ids[n]), [])):
+            # A route given to the vehicle (config, mission, command): its points numbered by
+            # leg; a later route (re-tasked) is drawn fainter than none before it.
+            ax.plot(pts[:, 0], pts[:, 1], ls=":", marker="s", ms=5, color=col, lw=0.9,
+                    alpha=1.0 if k == 0 else 0.6, zorder=2)
+            for j, (e, nn) in enumerate(pts[:, :2].tolist()):
+                ax.annotate(str(j + 1), (e, nn), textcoords="offset points", xytext=(4, 4),
+                            fontsize=7, color=col, zorder=5)
         s = tracks.starts[n, :2]
         if not np.all(np.isfinite(s)) and ok.any():
             s = p[ok][0]
@@ -105,6 +114,16 @@ def routes_from_log(path: str | Path) -> dict[int, NDArray[np.float64]]:
     for rec in read_flight_log(path):
         if rec.get("type") == "route" and rec.get("points"):
             out.setdefault(_vid(rec), np.asarray(rec["points"], dtype=np.float64).reshape(-1, 2))
+    return out
+
+
+def legs_from_log(path: str | Path) -> dict[int, list[NDArray[np.float64]]]:
+    """Every route of more than one point given to each vehicle (``legs`` records), in order."""
+    out: dict[int, list[NDArray[np.float64]]] = {}
+    for rec in read_flight_log(path):
+        if rec.get("type") == "legs" and len(rec.get("points") or []) > 1:
+            out.setdefault(_vid(rec), []).append(
+                np.asarray(rec["points"], dtype=np.float64).reshape(-1, 3))
     return out
 
 
@@ -167,6 +186,6 @@ def main(args: argparse.Namespace) -> int:
         raise CompanionError(f"{args.log}: malformed flight log ({exc})") from None
     title = f"{Path(args.log).name} ({meta.get('source', '')})"
     plot_tracks(tracks, obstacles, cfg, args.output, title=title, shapes=shapes_from_meta(meta),
-                routes=routes_from_log(args.log))
+                routes=routes_from_log(args.log), legs=legs_from_log(args.log))
     print(args.output)
     return 0

@@ -25,6 +25,7 @@ from companion.config import parse_config
 from companion.demo import free_udp_ports, stack_config, stop_process, tracks_from_truth
 from companion.flightlog import read_flight_log
 from companion.geodesy import EnuFrame
+from companion.plot import legs_from_log
 from companion.report import compute_report
 from companion.scenario import scenario_of
 from sitl_stub.truth import read_truth_log
@@ -200,3 +201,22 @@ def test_no_danger_entry_and_the_fence_is_kept(
     assert arrived == set(STARTS)
     assert math.isfinite(s["min_separation_m"])
 
+
+
+def test_the_flight_log_has_the_legs_and_the_plot_marks_them(
+        flight: tuple[Path, list[dict[str, Any]], str], tmp_path: Path) -> None:
+    truth_path, records, _ = flight
+    legs = [r for r in records if r["type"] == "legs"]
+    got = {r["id"]: (r["source"], [p[:2] for p in r["points"]], r["seq"], r["hold_s"])
+           for r in legs}
+    for k, wps in WAYPOINTS.items():
+        src, pts, seq, hold = got[k]
+        assert src == "autopilot" and seq == [1, 3, 4] and hold == [HOLD_S, 0.0, 0.0]
+        assert np.allclose(pts, wps, atol=0.05)
+    log = truth_path.parent / "flight.jsonl"
+    assert {k: len(v) for k, v in legs_from_log(log).items()} == {1: 1, 2: 1}
+    out = tmp_path / "plot.png"
+    r = subprocess.run([str(BIN / "companion"), "plot", str(log), "-o", str(out)], check=False,
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and out.stat().st_size > 10_000

@@ -151,12 +151,16 @@ def test_goto_hold_resume_and_refusals_on_a_flying_vehicle(tmp_path: Path) -> No
     retasks = [r["detail"] for r in recs if r["type"] == "event" and r["event"] == "retask"]
     assert retasks == ["goto [150.0, 300.0, 20.0]", retasks[1], "resume leg 1/1",
                        "route of 2 points"], retasks  # the refused ones left no trace
-    # goto: the next tick's command turns left (towards the new goal, north of the track).
+    # goto: the next tick's command changes (the new goal lies 90 degrees or more off the
+    # track, so the planner brakes before it turns), and the turn follows.
     g = event(recs, "goto")
     b, a = steps_around(recs, g["t"])
-    assert math.hypot(b[0], b[1]) > 5.0  # it was cruising east
+    assert math.hypot(b[0], b[1]) > 5.0 and abs(b[1]) < 0.5  # it was cruising east
     turn = math.degrees(math.atan2(a[1], a[0]) - math.atan2(b[1], b[0]))
-    assert turn > 1.0, (b, a)
+    assert turn > 1.0 or math.hypot(a[0], a[1]) < math.hypot(b[0], b[1]) - 0.1, (b, a)
+    later = [r["vehicles"][0]["cmd"] for r in recs if r["type"] == "step"
+             and g["t"] + 3.0 < r["t"] < g["t"] + 4.0 and r["vehicles"][0]["cmd"]]
+    assert later and all(c[1] > 0.5 * math.hypot(c[0], c[1]) for c in later), later
     # hold: the next tick's command is slower, and a few seconds later it has stopped.
     h = event(recs, "hold")
     b, a = steps_around(recs, h["t"])

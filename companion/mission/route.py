@@ -89,6 +89,7 @@ class RouteTable:
         self.speed_mps = np.full(n, np.nan)  # the current leg's speed cap
         self.accept_m = np.zeros(n)
         self.notes: list[RouteNote] = []
+        self.assigned: list[int] = []  # slots given a route since the last take (flight log)
 
     # The one place a slot's state changes.
 
@@ -118,6 +119,7 @@ class RouteTable:
     def assign(self, s: int, route: ResolvedRoute, now: float) -> None:
         """Fly ``route`` from its first point (replacing whatever slot ``s`` flew)."""
         self.routes[s] = route
+        self.assigned.append(s)
         self.leg[s] = 0
         self._to(s, LegState.FLYING, now)
         self.notes.append(RouteNote(s, "leg", self.leg_text(s)))
