@@ -132,3 +132,34 @@ async def test_mavsdk_px4_offboard_velocity(tmp_path: Path) -> None:
     first_off = track.mode.index("OFFBOARD")
     moved = track.enu[k, :2] - track.enu[first_off, :2]
     assert np.hypot(*moved) > 4.0
+
+
+@pytest.mark.parametrize("autopilot", ["ardupilot", "px4"])
+async def test_mavsdk_mission_raw_uploads_and_downloads_a_mission_and_a_fence(
+        tmp_path: Path, autopilot: str) -> None:
+    from mavsdk.asyncio.plugins.mission_raw import MissionItem, MissionRawAsync
+
+    def item(seq: int, command: int, p1: float, x: int, y: int, z: float, mtype: int,
+             frame: int = 6) -> MissionItem:
+        return MissionItem(seq=seq, frame=frame, command=command, current=int(seq == 0),
+                           autocontinue=1, param1=p1, param2=0.0, param3=0.0, param4=0.0,
+                           x=x, y=y, z=z, mission_type=mtype)
+
+    lat, lon = -353632610, 1491652300
+    mission = [item(0, 16, 0.0, lat, lon, 20.0, 0), item(1, 16, 5.0, lat + 500, lon, 20.0, 0),
+               item(2, 178, 1.0, 0, 0, 0.0, 0), item(3, 21, 0.0, lat + 900, lon, 0.0, 0)]
+    fence = [item(0, 5003, 300.0, lat, lon, 0.0, 1, frame=0)]
+    args, out, _ = stub_args(autopilot, tmp_path)
+    with StubProcess(args) as stub:
+        m, system = await connect(out)
+        try:
+            async with asyncio.timeout(TEST_TIMEOUT_S):
+                raw = MissionRawAsync(system)
+                await retry(lambda: raw.upload_mission(mission))
+                await retry(lambda: raw.upload_geofence(fence))
+                got = await raw.download_mission()
+        finally:
+            m.destroy()
+        assert stub.stop() == 0
+    assert [(i.seq, i.command, i.param1, i.x, i.y, i.z) for i in got] == \
+        [(i.seq, i.command, i.param1, i.x, i.y, i.z) for i in mission]
