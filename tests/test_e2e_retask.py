@@ -125,10 +125,10 @@ def test_goto_hold_resume_and_refusals_on_a_flying_vehicle(tmp_path: Path) -> No
             assert r.returncode == 78 and "route[1].nort_m: unknown key" in r.stderr, r.stderr
             r = client(cfg, "resume")
             assert r.returncode == 1 and "no vehicle is on hold" in r.stderr
-            # goto: north of where it flies east.
-            r = client(cfg, "goto", "--vehicle", "1", "150", "300", "20")
+            # goto: ahead and to the left (within the planner's brake angle: it turns at once).
+            r = client(cfg, "goto", "--vehicle", "1", "600", "300", "20")
             assert r.returncode == 0 and r.stdout.strip() == \
-                "sysid 1: goal [150.0, 300.0, 20.0] (leg 1/1)", (r.stdout, r.stderr)
+                "sysid 1: goal [600.0, 300.0, 20.0] (leg 1/1)", (r.stdout, r.stderr)
             time.sleep(4.0)
             r = client(cfg, "hold", "--vehicle", "1")
             assert r.returncode == 0 and r.stdout.startswith("sysid 1: holding at"), r.stderr
@@ -149,18 +149,18 @@ def test_goto_hold_resume_and_refusals_on_a_flying_vehicle(tmp_path: Path) -> No
             stop_process(stub)
     recs = records(tmp_path)
     retasks = [r["detail"] for r in recs if r["type"] == "event" and r["event"] == "retask"]
-    assert retasks == ["goto [150.0, 300.0, 20.0]", retasks[1], "resume leg 1/1",
+    assert retasks == ["goto [600.0, 300.0, 20.0]", retasks[1], "resume leg 1/1",
                        "route of 2 points"], retasks  # the refused ones left no trace
-    # goto: the next tick's command changes (the new goal lies 90 degrees or more off the
-    # track, so the planner brakes before it turns), and the turn follows.
+    # goto: the next tick's command turns left, towards the new goal (at the planner's
+    # turn rate), and keeps turning until it points there.
     g = event(recs, "goto")
     b, a = steps_around(recs, g["t"])
     assert math.hypot(b[0], b[1]) > 5.0 and abs(b[1]) < 0.5  # it was cruising east
     turn = math.degrees(math.atan2(a[1], a[0]) - math.atan2(b[1], b[0]))
-    assert turn > 1.0 or math.hypot(a[0], a[1]) < math.hypot(b[0], b[1]) - 0.1, (b, a)
+    assert 1.0 < turn <= 30.0 * TICK_S + 0.5, (b, a)
     later = [r["vehicles"][0]["cmd"] for r in recs if r["type"] == "step"
-             and g["t"] + 3.0 < r["t"] < g["t"] + 4.0 and r["vehicles"][0]["cmd"]]
-    assert later and all(c[1] > 0.5 * math.hypot(c[0], c[1]) for c in later), later
+             and g["t"] + 2.0 < r["t"] < g["t"] + 3.5 and r["vehicles"][0]["cmd"]]
+    assert later and all(c[1] > 0.3 * math.hypot(c[0], c[1]) for c in later), later
     # hold: the next tick's command is slower, and a few seconds later it has stopped.
     h = event(recs, "hold")
     b, a = steps_around(recs, h["t"])
