@@ -16,6 +16,8 @@ from numpy.typing import NDArray
 from companion.config import Config, PlannerConfig, load_config
 from companion.errors import CompanionError
 from companion.flightlog import SCHEMA_VERSION, FlightLog
+from companion.geodesy import EnuFrame
+from companion.mission.route import ResolvedRoute, RouteTable, resolve_route
 from companion.planner import FleetInput, Planner
 from companion.report import Tracks, compute_report, format_table
 from companion.scenario import Scenario, scenario_of, shapes_meta
@@ -66,6 +68,22 @@ class SimResult:
     routes: dict[int, FloatArray] = dataclasses.field(default_factory=dict)  # first guide route
 
 
+def cap_speed(v: FloatArray, cap: FloatArray) -> FloatArray:
+    """Horizontal speed limited to ``cap`` per row (NaN: no limit), as the daemon does."""
+    h = np.hypot(v[:, 0], v[:, 1])
+    scale = np.where(np.isfinite(cap) & (h > cap), cap / np.maximum(h, 1e-9), 1.0)
+    out = v.copy()
+    out[:, :2] *= scale[:, None]
+    return out
+
+
+def config_legs(cfg: Config) -> dict[int, list[FloatArray]]:
+    """Each configured route of more than one point in ENU (the plot marks the legs)."""
+    frame = EnuFrame(scenario_of(cfg).origin)
+    return {vid: [resolve_route(v.route, frame, 0.0, "config").points]
+            for v, vid in zip(cfg.vehicles, cfg.vehicle_ids(), strict=True) if len(v.route) > 1}
+
+
 def run_simulation(
     cfg: Config,
     *,
@@ -80,7 +98,14 @@ def run_simulation(
     if np.isnan(sc.starts).any():
         missing = [int(i) for i, s in zip(sc.ids, sc.starts, strict=True) if np.isnan(s).any()]
         raise CompanionError(f"{cfg.path}: simulate needs a start for every vehicle; missing: {missing}")
-    return simulate_scenario(sc, pc, cfg.sim.duration_s, cfg.sim.step_s, log=log, model=model)
+    if any(not v.goal_given for v in cfg.vehicles):
+        raise CompanionError(f"{cfg.path}: simulate needs a goal or route for every vehicle "
+                             '(mission = "autopilot" is flown by companion run)')
+    frame = EnuFrame(sc.origin)
+    legs = [resolve_route(v.route_points(), frame, pc.arrival_tolerance_m, "config")
+            for v in cfg.vehicles] if any(v.route for v in cfg.vehicles) else None
+    return simulate_scenario(sc, pc, cfg.sim.duration_s, cfg.sim.step_s, log=log, model=model,
+                             legs=legs)
 
 
 def simulate_scenario(
@@ -91,9 +116,19 @@ def simulate_scenario(
     *,
     log: FlightLog | None = None,
     model: VehicleModel | None = None,
+    legs: list[ResolvedRoute] | None = None,
 ) -> SimResult:
-    """The simulation loop: planner at its tick rate, kinematics at ``step_s``."""
+    """The simulation loop: planner at its tick rate, kinematics at ``step_s``.
+
+    ``legs`` (one route per vehicle): flown leg by leg as `companion run` flies them (the leg's
+    point is the goal row, holds, speed caps, arrival only at the end).
+    """
     n = sc.ids.shape[0]
+    goals = sc.goals.copy()
+    table = RouteTable(goals)
+    slots = np.arange(n, dtype=np.int64)
+    for s, r in enumerate(legs or []):
+        table.assign(s, r, 0.0)
     planner = Planner(pc, sc.obstacles, sc.shapes)
     fleet = PointMassFleet(sc.starts.copy(), model)
     tick = 1.0 / pc.tick_rate_hz
@@ -112,18 +147,27 @@ def simulate_scenario(
     prev_a = np.zeros(n, dtype=bool)
     if log is not None:
         log.write(_meta(sc, pc), 0.0)
+        for vid, r in zip(sc.ids.tolist(), legs or [], strict=False):
+            log.write({"type": "legs", "id": vid, "sysid": vid, "source": r.source,
+                       "points": np.round(r.points, 2).tolist(), "hold_s": r.hold_s.tolist(),
+                       "seq": list(r.seqs)}, 0.0)
     total_steps = round(duration_s / dt)
     settle_steps = round(SETTLE_AFTER_ARRIVAL_S / dt)
     all_arrived_at: int | None = None
     for k in range(total_steps):
         t = k * dt
         if k % steps_per_tick == 0:
+            if legs:
+                table.step(slots, fleet.pos, t)
             out = planner.step(
-                FleetInput(sc.ids, fleet.pos, fleet.vel, sc.goals, travelled,
+                FleetInput(sc.ids, fleet.pos, fleet.vel, goals, travelled,
                            controllable=sc.depart_s <= t),
                 tick,
             )
             v_cmd = out.v_cmd
+            if legs:
+                out = dataclasses.replace(out, arrived=out.arrived & table.done(slots))
+                v_cmd = cap_speed(v_cmd, table.speed_mps)
             for vid, route in planner.update_guide():
                 routes.setdefault(vid, route)
                 if log is not None:
@@ -248,7 +292,8 @@ def main(args: argparse.Namespace) -> int:
         sc = scenario_of(cfg)
         plot_tracks(res.tracks, sc.obstacles, apply_variant(cfg.planner, args.variant), args.plot,
                     title=f"{Path(args.file).stem} ({args.variant})",
-                    yielded=res.yielded, escaped=res.escaped, shapes=sc.shapes, routes=res.routes)
+                    yielded=res.yielded, escaped=res.escaped, shapes=sc.shapes, routes=res.routes,
+                    legs=config_legs(cfg))
     if args.json:
         json.dump(res.report, sys.stdout, indent=2)
         sys.stdout.write("\n")

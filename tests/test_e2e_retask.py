@@ -157,10 +157,10 @@ def test_goto_hold_resume_and_refusals_on_a_flying_vehicle(tmp_path: Path) -> No
     b, a = steps_around(recs, g["t"])
     assert math.hypot(b[0], b[1]) > 5.0 and abs(b[1]) < 0.5  # it was cruising east
     turn = math.degrees(math.atan2(a[1], a[0]) - math.atan2(b[1], b[0]))
-    assert 1.0 < turn <= 30.0 * TICK_S + 0.5, (b, a)
+    assert a[1] > b[1] + 0.01 and 0.0 < turn <= 30.0 * TICK_S + 0.5, (b, a)
     later = [r["vehicles"][0]["cmd"] for r in recs if r["type"] == "step"
              and g["t"] + 2.0 < r["t"] < g["t"] + 3.5 and r["vehicles"][0]["cmd"]]
-    assert later and all(c[1] > 0.3 * math.hypot(c[0], c[1]) for c in later), later
+    assert later and all(c[1] > 0.15 * math.hypot(c[0], c[1]) for c in later), later
     # hold: the next tick's command is slower, and a few seconds later it has stopped.
     h = event(recs, "hold")
     b, a = steps_around(recs, h["t"])

@@ -167,3 +167,31 @@ def test_the_route_table_walks_the_legs_with_holds_and_pauses() -> None:
 
 def pt(e: float, n: float) -> Point:
     return Point(enu=(float(e), float(n), 0.0))
+
+
+def test_simulate_flies_a_config_route_in_order_with_the_hold_and_the_speed() -> None:
+    from companion.simulate import config_legs, run_simulation
+
+    cfg = parse_config("""
+[[vehicle]]
+system_id = 1
+start = { east_m = 0.0, north_m = 0.0, up_m = 20.0 }
+route = [{ east_m = 100.0, north_m = 0.0, up_m = 20.0, hold_s = 4.0 },
+         { east_m = 100.0, north_m = 100.0, up_m = 20.0, speed_mps = 4.0 },
+         { east_m = 0.0, north_m = 100.0, up_m = 20.0 }]
+""", "r.toml")
+    res = run_simulation(cfg)
+    assert res.report["system"]["all_reached"]
+    p, t = res.tracks.pos[:, 0, :2], res.tracks.t
+    d = [np.hypot(p[:, 0] - e, p[:, 1] - n) for e, n in ((100, 0), (100, 100), (0, 100))]
+    first = [int(np.flatnonzero(di <= 2.0)[0]) for di in d]
+    assert first[0] < first[1] < first[2]
+    near = d[0][first[0]:] <= 4.0
+    left = first[0] + int(np.argmin(near))
+    assert t[left] - t[first[0]] >= 4.0  # held there
+    leg2 = slice(left, first[1])
+    step = np.hypot(*np.diff(p[leg2], axis=0).T) / np.diff(t[leg2])
+    assert step.max() <= 4.0 + 0.05  # the speed of the leg to the second point
+    leg3 = slice(first[1], first[2])
+    assert (np.hypot(*np.diff(p[leg3], axis=0).T) / np.diff(t[leg3])).max() > 6.0
+    assert list(config_legs(cfg)) == [1] and config_legs(cfg)[1][0].shape == (3, 3)
