@@ -354,10 +354,18 @@ class Fleet:
         v.on_arrival = ""
         self.stop_on_arrival[v.slot] = self.d.on_arrival != "hold"
 
-    def position_of(self, v: Vehicle) -> FloatArray | None:
-        """The vehicle's last fix in ENU (None: none yet)."""
+    def stopping_point(self, v: Vehicle, decel_mps2: float) -> FloatArray | None:
+        """Where the vehicle stops braking at ``decel_mps2`` from its last fix (None: no fix).
+
+        A hold there is flown straight to a stop, not overshot and flown back to.
+        """
         p = self._last_enu[v.slot]
-        return None if np.isnan(p).any() else p.copy()
+        if np.isnan(p).any():
+            return None
+        vel = ned_to_enu(self._vel_ned[v.slot][None, :])[0]
+        vel[2] = 0.0
+        out: FloatArray = p + vel * float(np.hypot(vel[0], vel[1])) / (2.0 * decel_mps2)
+        return out
 
     def _route_notes(self) -> None:
         """Route events as notes; a last point that says LAND or RTL hands the vehicle over."""

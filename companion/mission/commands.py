@@ -11,8 +11,6 @@ from __future__ import annotations
 from collections.abc import Mapping
 from typing import TYPE_CHECKING, Any
 
-import numpy as np
-
 from companion.config import Point, RoutePoint, parse_route_points
 from companion.control import Handler, Refused
 from companion.errors import ConfigErrors
@@ -54,11 +52,16 @@ def _points(core: DaemonCore, raw: Any) -> tuple[RoutePoint, ...]:
     return pts
 
 
+def _xyz(p: Any) -> list[float]:
+    """ENU metres to one decimal, as answers and events show them (no "-0.0")."""
+    return [round(float(x), 1) + 0.0 for x in p]
+
+
 def _where(core: DaemonCore, p: Point) -> list[float]:
     from companion.scenario import resolve_point
 
     assert core.fleet.frame is not None
-    return [round(float(x), 1) for x in resolve_point(p, core.fleet.frame)]
+    return _xyz(resolve_point(p, core.fleet.frame))
 
 
 def retask_handlers(core: DaemonCore) -> dict[str, Handler]:
@@ -84,12 +87,12 @@ def retask_handlers(core: DaemonCore) -> dict[str, Handler]:
     def hold(args: Mapping[str, Any]) -> str:
         v = _vehicle(core, args)
         f = core.fleet
-        here = f.position_of(v)
+        here = f.stopping_point(v, core.cfg.planner.max_accel_mps2)
         if here is None:
             raise Refused(f"{f.label(v.vid)} has no position yet")
         f.routes.pause(v.slot, here, core._now)
-        core._event(v.vid, "retask", f"hold at {np.round(here, 1).tolist()}")
-        return f"{f.label(v.vid)}: holding at {np.round(here, 1).tolist()} " \
+        core._event(v.vid, "retask", f"hold at {_xyz(here)}")
+        return f"{f.label(v.vid)}: holding at {_xyz(here)} " \
             f"(resume continues leg {f.routes.leg_text(v.slot)})"
 
     def resume(args: Mapping[str, Any]) -> str:
