@@ -156,11 +156,12 @@ def test_retask_commands_refuse_with_a_reason_and_change_nothing() -> None:
     fix(core, (0.0, 0.0, 20.0), 0.0)
     core.tick(0.0)
     before = core.fleet.goals.copy()
-    for args, why in [({"vehicle": 7, "east_m": 1.0, "north_m": 1.0}, "unknown vehicle 7"),
+    bad: list[tuple[dict[str, Any], str]] = [({"vehicle": 7, "east_m": 1.0, "north_m": 1.0}, "unknown vehicle 7"),
                       ({"vehicle": "1", "east_m": 1.0, "north_m": 1.0}, "must be a vehicle id"),
                       ({"vehicle": 1, "east_m": 200.0, "north_m": 5.0}, "inside an obstacle"),
                       ({"vehicle": 1, "east_m": "x", "north_m": 5.0}, "expected a number"),
-                      ({"vehicle": 1, "north_m": 5.0}, "east_m: is required")]:
+                      ({"vehicle": 1, "north_m": 5.0}, "east_m: is required")]
+    for args, why in bad:
         with pytest.raises(Refused, match=why):
             h["goto"](args)
     with pytest.raises(Refused, match="expected at least one point"):
