@@ -156,7 +156,8 @@ def test_retask_commands_refuse_with_a_reason_and_change_nothing() -> None:
     fix(core, (0.0, 0.0, 20.0), 0.0)
     core.tick(0.0)
     before = core.fleet.goals.copy()
-    bad: list[tuple[dict[str, Any], str]] = [({"vehicle": 7, "east_m": 1.0, "north_m": 1.0}, "unknown vehicle 7"),
+    bad: list[tuple[dict[str, Any], str]] = [
+                      ({"vehicle": 7, "east_m": 1.0, "north_m": 1.0}, "unknown vehicle 7"),
                       ({"vehicle": "1", "east_m": 1.0, "north_m": 1.0}, "must be a vehicle id"),
                       ({"vehicle": 1, "east_m": 200.0, "north_m": 5.0}, "inside an obstacle"),
                       ({"vehicle": 1, "east_m": "x", "north_m": 5.0}, "expected a number"),
