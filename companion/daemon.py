@@ -61,6 +61,7 @@ YAW_MIN_SPEED_MPS = 0.5  # slower than this the track has no direction: keep the
 LATENCY_SAMPLES = 100_000
 SIGNING_KEY_BYTES = 32
 PREVIOUS_LOG_SUFFIX = ".1"  # the flight log of the run before (kept once, on start)
+STATUS_LEGS_MAX = 8  # STATUS= names the legs of this many vehicles on routes, then counts the rest
 
 
 def _first_leaf(eg: BaseExceptionGroup[Any]) -> BaseException:
@@ -673,7 +674,20 @@ class DaemonCore:
                 f"rejected {rej} bad_crc {c.bad_crc} bad_sig {c.bad_signature} "
                 f"unknown_id {c.unknown_id} ingress_dropped {ingress}"
                 + (f" [{by_reason}]" if by_reason else "")
+                + self._legs_status()
                 + (f"; {self.swarm.status_line()}" if self.swarm is not None else ""))
+
+    def _legs_status(self) -> str:
+        """``; legs ID:k/n ...`` for vehicles on a route of more than one point or on hold."""
+        rt = self.fleet.routes
+        on = [v for v in self.fleet.by_slot if rt.paused(v.slot)
+              or (rt.routes[v.slot] is not None and rt.routes[v.slot].legs > 1)]  # type: ignore[union-attr]
+        if not on:
+            return ""
+        shown = " ".join(f"{v.vid}:{'paused ' if rt.paused(v.slot) else ''}{rt.leg_text(v.slot)}"
+                         for v in on[:STATUS_LEGS_MAX])
+        more = len(on) - STATUS_LEGS_MAX
+        return f"; legs {shown}" + (f" +{more} more" if more > 0 else "")
 
 
 

@@ -177,3 +177,24 @@ def test_retask_commands_refuse_with_a_reason_and_change_nothing() -> None:
     assert np.allclose(core.fleet.goals[0], [0.0, 0.0, 20.0], atol=0.01)
     assert h["resume"]({}) == "resumed sysid 1 (leg 1/1)"
     assert core.fleet.goals[0].tolist() == [30.0, 40.0, 25.0]
+
+
+def test_sighup_downloads_again_and_status_shows_the_legs(tmp_path: Any) -> None:
+    from companion.config import load_config
+
+    path = tmp_path / "c.toml"
+    path.write_text(header() + f"""
+[[vehicle]]
+system_id = 1
+link = "{udpout(14551)}"
+mission = "autopilot"
+""")
+    core = DaemonCore(load_config(path))
+    fix(core, (0.0, 0.0, 20.0), 0.0)
+    serve(core, PLAN, 0.0)
+    assert core.status_line().endswith("; legs 1:1/3")
+    core.reload()
+    assert [m.get_type() for m in mission_requests(core._take())] == ["MISSION_REQUEST_LIST"]
+    assert np.allclose(core.fleet.goals[0], [50.0, 50.0, 20.0], atol=0.05)  # kept meanwhile
+    retask_handlers(core)["hold"]({"vehicle": 1})
+    assert core.status_line().endswith("; legs 1:paused 1/3")
