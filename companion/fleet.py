@@ -354,8 +354,9 @@ class Fleet:
         v.on_arrival = ""
         self.stop_on_arrival[v.slot] = self.d.on_arrival != "hold"
 
-    def stopping_point(self, v: Vehicle, decel_mps2: float) -> FloatArray | None:
-        """Where the vehicle stops braking at ``decel_mps2`` from its last fix (None: no fix).
+    def stopping_point(self, v: Vehicle, decel_mps2: float, lag_s: float) -> FloatArray | None:
+        """Where the vehicle stops from its last fix: ``lag_s`` at its speed (the autopilot's
+        response), then braking at ``decel_mps2`` (None: no fix yet).
 
         A hold there is flown straight to a stop, not overshot and flown back to.
         """
@@ -364,7 +365,8 @@ class Fleet:
             return None
         vel = ned_to_enu(self._vel_ned[v.slot][None, :])[0]
         vel[2] = 0.0
-        out: FloatArray = p + vel * float(np.hypot(vel[0], vel[1])) / (2.0 * decel_mps2)
+        speed = float(np.hypot(vel[0], vel[1]))
+        out: FloatArray = p + vel * (lag_s + speed / (2.0 * decel_mps2))
         return out
 
     def _route_notes(self) -> None:

@@ -165,6 +165,11 @@ def test_goto_hold_resume_and_refusals_on_a_flying_vehicle(tmp_path: Path) -> No
     h = event(recs, "hold")
     b, a = steps_around(recs, h["t"])
     assert math.hypot(a[0], a[1]) < math.hypot(b[0], b[1]) - 0.1, (b, a)
-    later = [r["vehicles"][0] for r in recs if r["type"] == "step" and h["t"] + 6.0 < r["t"]
+    after = [r["vehicles"][0] for r in recs if r["type"] == "step" and h["t"] < r["t"]
              < h["t"] + 8.0]
-    assert later and all(math.hypot(v["vel"][0], v["vel"][1]) < 0.5 for v in later)
+    speed = [math.hypot(v["vel"][0], v["vel"][1]) for v in after]
+    stop = next(k for k, s in enumerate(speed) if s < 0.5)  # StopIteration: it never stopped
+    assert stop * TICK_S < 6.0
+    held_at = after[stop]["pos"]
+    assert all(math.dist(v["pos"][:2], held_at[:2]) < 3.0 and s < 1.0
+               for v, s in zip(after[stop:], speed[stop:], strict=True)), speed[stop:]

@@ -84,6 +84,8 @@ def test_a_whole_download(wire: Wire) -> None:
     assert wire.feed(ITEM_2, 0.4) == [SendAck(MISSION_ACCEPTED, 0)]
     assert dl.state is DownloadState.DONE
     assert [i.command for i in dl.items] == [16, 16, 178]
+    assert [i.seq for i in dl.take(0.5)] == [0, 1, 2]
+    assert not dl.busy and dl.items == [] and dl.poll(9.0) == []
 
 
 def test_a_lost_item_is_requested_again(wire: Wire) -> None:

@@ -87,7 +87,8 @@ def retask_handlers(core: DaemonCore) -> dict[str, Handler]:
     def hold(args: Mapping[str, Any]) -> str:
         v = _vehicle(core, args)
         f = core.fleet
-        here = f.stopping_point(v, core.cfg.planner.max_accel_mps2)
+        pc = core.cfg.planner
+        here = f.stopping_point(v, pc.max_accel_mps2, pc.safety_lag_s)
         if here is None:
             raise Refused(f"{f.label(v.vid)} has no position yet")
         f.routes.pause(v.slot, here, core._now)

@@ -186,6 +186,13 @@ class MissionDownload:
             return [SendAck(MISSION_ACCEPTED, self.mission_type)]
         return self._to(DownloadState.ITEMS, now)
 
+    def take(self, now: float) -> list[mc.MissionItem]:
+        """Back to IDLE once DONE or FAILED; the items downloaded (none after a failure)."""
+        items = self.items if self.state is DownloadState.DONE else []
+        self._to(DownloadState.IDLE, now)
+        self.items = []
+        return items
+
     def changed(self, now: float) -> list[Request]:
         """The plan changed during the download (MISSION_CURRENT total, a new count): restart."""
         if not self.busy:

@@ -184,17 +184,17 @@ class MissionService:
     def _settle(self, v: Vehicle, plan: _Plan, kind: str, now: float) -> None:
         dl = plan.dl
         if dl.state is DownloadState.FAILED:
-            dl.state = DownloadState.IDLE
+            dl.take(now)
             plan.next_try_s = now + DOWNLOAD_RETRY_S
             self._event(v.vid, kind, f"download failed: {dl.reason}; keeps its target, "
                         f"trying again in {DOWNLOAD_RETRY_S:g} s")
         elif dl.state is DownloadState.DONE:
-            dl.state = DownloadState.IDLE
             plan.total = dl.count
+            items = dl.take(now)
             if kind == "mission":
-                self._mission(v, plan, list(dl.items), now)
+                self._mission(v, plan, items, now)
             else:
-                self._fence(plan, list(dl.items))
+                self._fence(plan, items)
 
     def _report(self, vid: int, plan: _Plan, bad: tuple[Unflyable, ...], what: str) -> None:
         for u in bad:
