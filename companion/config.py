@@ -141,14 +141,6 @@ class RoutePoint:
 
 
 @dataclass(frozen=True)
-class Route:
-    """A vehicle's waypoints in order (at least one); ``source`` names where it came from."""
-
-    points: tuple[RoutePoint, ...]
-    source: str = "config"
-
-
-@dataclass(frozen=True)
 class VehicleConfig:
     """One vehicle: system id, its MAVLink link (as the daemon sees it), goal and start."""
 

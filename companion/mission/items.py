@@ -1,4 +1,4 @@
-"""MISSION_ITEM_INT events -> our Route and fence dataclasses, once, at the edge.
+"""MISSION_ITEM_INT events -> our route points and fence dataclasses, once, at the edge.
 
 A mission (type 0) becomes ``config.RoutePoint`` s (geodetic points, altitudes AMSL) and the
 items the daemon cannot fly, by seq and command; a fence (type 1) becomes a

@@ -1,0 +1,897 @@
+"""`companion run`: fly the configured vehicles over their MAVLink links (the service).
+
+``DaemonCore`` is everything done per tick, sans-IO (bytes and times in, datagrams out).
+``Daemon``, its asyncio layer, only moves bytes and keeps time: one TaskGroup with named
+tasks (one per link, the control loop, our HEARTBEAT, STATUS) feeding the core the loop's
+clock.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import contextlib
+import dataclasses
+import gc
+import hashlib
+import logging
+import math
+import os
+import signal
+import stat
+import sys
+import time
+from collections import Counter, deque
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any, ClassVar
+
+import numpy as np
+
+from companion import mavlink as mc
+from companion.config import Config, GeometryConfig, link_key, load_config
+from companion.errors import ConfigError, ConfigErrors, LinkError, ServiceError
+from companion.fleet import Fleet, LinkState, Note, Outgoing, Snapshot
+from companion.flightlog import SCHEMA_VERSION, FlightLog
+from companion.geodesy import enu_to_ned
+from companion.mission.service import MissionService
+from companion.planner import NO_TARGET, FleetInput, Planner, PlanOutput
+from companion.scenario import obstacles_of, shapes_meta, shapes_of
+from companion.sdnotify import Notifier
+from companion.status.service import StatusService
+from companion.status.view import FleetView, fleet_view
+from companion.swarm.node import SwarmNode, own_rows
+from companion.swarm.security import broker_settings
+from companion.takeoff import Command
+from companion.transport import Link, LinkCore
+
+log = logging.getLogger("companion.daemon")
+
+HEARTBEAT_PERIOD_S = 1.0  # our own HEARTBEAT (mavlink-facts.md: about 1 Hz)
+CONTROL_HEALTHY_S = 1.0  # no finished tick for this long: stop sending HEARTBEAT
+STATUS_PERIOD_S = 2.0  # STATUS= for systemctl status
+STATUS_LOG_EVERY = 5  # every 5th STATUS= also goes to the log (counters over time, soak)
+TICK_WINDOW = 100  # tick-time percentiles in STATUS= are over the last this many ticks
+WATCHDOG_DEFAULT_S = 1.0  # ping rate when WATCHDOG_USEC is not given
+STATE_SAVE_PERIOD_S = 5.0  # travelled distance persisted this often
+STOP_BRAKE_REPEATS = 3  # zero setpoints sent this many times on SIGTERM (UDP may drop one)
+STOP_BRAKE_GAP_S = 0.05
+STOP_DRAIN_S = 0.3  # time given to stream links to push the last bytes out
+YAW_MIN_SPEED_MPS = 0.5  # slower than this the track has no direction: keep the last yaw
+LATENCY_SAMPLES = 100_000
+SIGNING_KEY_BYTES = 32
+PREVIOUS_LOG_SUFFIX = ".1"  # the flight log of the run before (kept once, on start)
+STATUS_LEGS_MAX = 8  # STATUS= names the legs of this many vehicles on routes, then counts the rest
+
+
+def _first_leaf(eg: BaseExceptionGroup[Any]) -> BaseException:
+    e: BaseException = eg
+    while isinstance(e, BaseExceptionGroup):
+        e = e.exceptions[0]
+    return e
+
+
+class _Stop(Exception):
+    """Raised inside the TaskGroup to end every task after a clean shutdown."""
+
+
+# --- Setup helpers ----------------------------------------------------------------------------
+
+
+def setup_logging(level: str, env: dict[str, str] | None = None) -> None:
+    """One line per event; under systemd (JOURNAL_STREAM) no timestamps, syslog level prefixes."""
+    e = os.environ if env is None else env
+    journal = bool(e.get("JOURNAL_STREAM"))
+    handler = logging.StreamHandler(sys.stderr)
+    if journal:
+        handler.setFormatter(_JournalFormatter("%(name)s: %(message)s"))
+    else:
+        handler.setFormatter(
+            logging.Formatter("%(asctime)s %(levelname)-7s %(name)s: %(message)s"))
+    root = logging.getLogger()
+    root.handlers[:] = [handler]
+    root.setLevel(level.upper())
+
+
+class _JournalFormatter(logging.Formatter):
+    """Prefix ``<N>`` (sd-daemon(3) syslog levels) so journald keeps the level."""
+
+    _levels: ClassVar[dict[int, int]] = {
+        logging.DEBUG: 7, logging.INFO: 6, logging.WARNING: 4, logging.ERROR: 3, logging.CRITICAL: 2,
+    }
+
+    def format(self, record: logging.LogRecord) -> str:
+        return f"<{self._levels.get(record.levelno, 6)}>{super().format(record)}"
+
+
+def load_signing_key(path: str, file: str, key_name: str) -> bytes:
+    """Read a signing key: mode 0600 or stricter; 32 raw bytes, 64 hex digits or a passphrase."""
+    p = Path(path)
+    try:
+        st = p.stat()
+        raw = p.read_bytes()
+    except OSError as exc:
+        raise ConfigErrors([ConfigError(file, key_name, f"cannot read key file: {exc.strerror}")]) \
+            from None
+    if st.st_mode & (stat.S_IRWXG | stat.S_IRWXO):
+        raise ConfigErrors([ConfigError(
+            file, key_name,
+            f"key file {path} is readable by others (mode {stat.S_IMODE(st.st_mode):04o}); "
+            "chmod 0600")])
+    if len(raw) == SIGNING_KEY_BYTES:
+        return raw
+    text = raw.decode("utf-8", "replace").strip()
+    if len(text) == 2 * SIGNING_KEY_BYTES and all(c in "0123456789abcdefABCDEF" for c in text):
+        return bytes.fromhex(text)
+    if not text:
+        raise ConfigErrors([ConfigError(file, key_name, "key file is empty")])
+    # MAVProxy's "signing setup PASSPHRASE": the key is SHA-256 of the passphrase.
+    return hashlib.sha256(text.encode()).digest()
+
+
+def keep_previous_log(path: Path) -> None:
+    """Move a non-empty log to ``<name>.1``: a restart after a crash must not overwrite it."""
+    if path.exists() and path.stat().st_size:
+        os.replace(path, path.with_name(path.name + PREVIOUS_LOG_SUFFIX))
+
+
+def plan_links(cfg: Config) -> dict[str, tuple[list[int], mc.Signing | None]]:
+    """Group vehicle ids by link (normalised string) with that link's signing; ConfigErrors if bad."""
+    errors: list[ConfigError] = []
+    groups: dict[str, list[int]] = {}
+    keys: dict[str, tuple[str, bytes, bool]] = {}
+    for i, (v, vid) in enumerate(zip(cfg.vehicles, cfg.vehicle_ids(), strict=True)):
+        if not v.link:
+            errors.append(ConfigError(cfg.path, f"vehicle[{i}].link", "is required for companion run"))
+            continue
+        name = link_key(v.link)
+        groups.setdefault(name, []).append(vid)
+        if v.signing_key_file:
+            try:
+                key = load_signing_key(v.signing_key_file, cfg.path, f"vehicle[{i}].signing_key_file")
+            except ConfigErrors as exc:
+                errors += exc.errors
+                continue
+            prev = keys.get(name)
+            if prev is not None and prev[1] != key:
+                errors.append(ConfigError(cfg.path, f"vehicle[{i}].signing_key_file",
+                                          f"differs from the key of another vehicle on {name}"))
+            keys[name] = (v.signing_key_file, key, v.signing_required or
+                          (prev[2] if prev else False))
+        elif v.signing_required:
+            errors.append(ConfigError(cfg.path, f"vehicle[{i}].signing_required",
+                                      "needs signing_key_file"))
+    if errors:
+        raise ConfigErrors(errors)
+    out: dict[str, tuple[list[int], mc.Signing | None]] = {}
+    for name, ids in groups.items():
+        k = keys.get(name)
+        out[name] = (ids, mc.Signing(k[1], k[2]) if k else None)
+    return out
+
+
+def _command_encoder(o: Outgoing) -> Callable[[mc.MavlinkPeer], bytes]:
+    """Encode ``o`` as a COMMAND_LONG with the peer that reaches its vehicle."""
+    def encode(p: mc.MavlinkPeer) -> bytes:
+        return p.command_long(o.sysid, o.compid, o.command.command, o.command.params)
+    return encode
+
+
+# --- The sans-IO core -------------------------------------------------------------------------
+
+Datagram = tuple[str, Any, bytes]  # (link name, peer key on that link, bytes to write)
+_MISSION_EVENTS = frozenset({mc.MissionCount, mc.MissionItem, mc.MissionAck, mc.MissionCurrent})
+
+
+class DaemonCore:
+    """Everything the daemon does per tick, sans-IO: bytes and times in, datagrams out.
+
+    ``receive`` takes what arrived on a link (with the time it arrived), ``tick`` runs one
+    control tick and returns the datagrams to write; time is whatever the caller says, so a
+    test can run it against simulated vehicles faster than real time.
+    """
+
+    def __init__(self, cfg: Config, *, wall_clock: Callable[[], float] = time.time) -> None:
+        self.cfg = cfg
+        self._wall = wall_clock  # only for MAVLink signing timestamps
+        self.fleet = Fleet(cfg)
+        self.fleet.load_travelled(cfg.daemon.state_dir)
+        self.links: dict[str, LinkCore] = {}
+        self.planner: Planner | None = None
+        self.swarm: SwarmNode | None = None
+        if cfg.swarm.enabled:
+            self.swarm = SwarmNode(cfg, broker_settings(cfg))  # ConfigErrors: exit 78
+            self.swarm.on_event = self._event
+        self.flight_log: FlightLog | None = None
+        self._now = 0.0  # the latest time passed in (flight-log timestamps)
+        self.finished = False  # exit_when_arrived and every vehicle has arrived
+        self._last_tick_done = -math.inf
+        n = len(cfg.vehicles)
+        self._released_at = np.full(n, np.nan)  # per slot: first controllable time (depart_after_s)
+        self._commanded_t = np.full(n, -np.inf)  # per slot: last setpoint time
+        self._prev: dict[str, set[int]] = {"yield": set(), "escape": set()}
+        self._yaw = np.full(n, np.nan)  # per slot: last commanded yaw (NED rad), NaN: none yet
+        self._last_save = 0.0
+        self.ticks = 0
+        self.overruns = 0  # counted by the clock owner
+        self.latency_s: deque[float] = deque(maxlen=LATENCY_SAMPLES)
+        self.tick_s: deque[float] = deque(maxlen=LATENCY_SAMPLES)  # compute time, by the clock owner
+        self.tick_cpu_s: deque[float] = deque(maxlen=LATENCY_SAMPLES)  # its CPU time (no waits)
+        self.setpoints_sent = 0
+        self._rejected_seen: Counter[str] = Counter()  # as of the last rejections_line()
+        self.setpoints_by_slot = np.zeros(n, dtype=np.int64)  # per slot (status: setpoint rate)
+        self._links_by_index: list[LinkCore] = []
+        self._slot_link = np.zeros(n, dtype=np.int64)  # per slot: index into _links_by_index
+        slot_of = {v.vid: v.slot for v in self.fleet.by_slot}
+        for name, (vids, signing) in plan_links(cfg).items():
+            link = self._make_link(name, signing, len(vids))
+            self.links[name] = link
+            self._slot_link[[slot_of[vid] for vid in vids]] = len(self._links_by_index)
+            self._links_by_index.append(link)
+        self.missions = MissionService(cfg, self.fleet, self._send_to, self._event,
+                                       self._apply_geometry)
+
+    def _make_link(self, name: str, signing: mc.Signing | None, n_vehicles: int) -> LinkCore:
+        return LinkCore(name, self._peer_factory(signing), n_vehicles)
+
+    def _peer_factory(self, signing: mc.Signing | None) -> Any:
+        def make() -> mc.MavlinkPeer:
+            return mc.MavlinkPeer(signing=signing, now_unix_s=self._wall())
+        return make
+
+    def open_flight_log(self) -> None:
+        """Open ``[daemon] flight_log`` (if set) and write its meta record at t = 0."""
+        if self.cfg.daemon.flight_log:
+            path = Path(self.cfg.daemon.flight_log)
+            keep_previous_log(path)
+            self.flight_log = FlightLog(path)
+            self.flight_log.write(self._meta(), 0.0)
+
+    def close(self) -> None:
+        """Persist travelled distances and close the flight log."""
+        self.fleet.save_travelled(self.cfg.daemon.state_dir)
+        if self.flight_log is not None:
+            self.flight_log.close()
+
+    # Bytes in, bytes out
+
+    def receive(self, link: str, peer: Any, data: bytes, now: float) -> None:
+        """Bytes that arrived at ``now`` (s since start) from ``peer`` on ``link``."""
+        self._now = now
+        handle = self.fleet.handle
+        for ev in self.links[link].receive(data, peer, now):
+            if type(ev) in _MISSION_EVENTS:
+                self.missions.receive(ev, now, link)  # type: ignore[arg-type]
+            else:
+                handle(ev, now, link)
+
+    def _send_to(self, v: Any, encode: Callable[[mc.MavlinkPeer], bytes]) -> None:
+        """Queue one frame for vehicle ``v`` on its link (the mission protocol's requests)."""
+        self._links_by_index[int(self._slot_link[v.slot])].send(v.sysid, encode)
+
+    def _apply_geometry(self, g: GeometryConfig) -> None:
+        """A fence downloaded from the autopilot replaces the fence and exclusion zones."""
+        geo = dataclasses.replace(self.cfg.geometry, fence=g.fence, exclusions=g.exclusions)
+        self.cfg = dataclasses.replace(self.cfg, geometry=geo)
+        self.missions.cfg = self.cfg
+        if self.planner is not None and self.fleet.frame is not None:
+            self.planner.reconfigure(self.cfg.planner, obstacles_of(self.cfg, self.fleet.frame),
+                                     shapes_of(self.cfg, self.fleet.frame))
+
+    def tick(self, now: float, dt_s: float | None = None) -> list[Datagram]:
+        """One control tick at ``now`` (s since start); the datagrams to write, oldest first."""
+        self._now = now
+        self._tick(now, dt_s if dt_s is not None else 1.0 / self.cfg.planner.tick_rate_hz)
+        self._last_tick_done = now
+        return self._take()
+
+    def heartbeat(self, now: float) -> list[Datagram]:
+        """Our HEARTBEAT on every link, only while the control loop is healthy."""
+        self._now = now
+        if now - self._last_tick_done < CONTROL_HEALTHY_S:
+            wall = self._wall()
+            for link in self.links.values():
+                link.set_time(wall)
+                link.broadcast(lambda p: p.heartbeat())
+        return self._take()
+
+    def last_setpoint_s(self, vid: int) -> float:
+        """When vehicle ``vid`` last got a setpoint queued (-inf: never)."""
+        return float(self._commanded_t[self.fleet.vehicles[vid].slot])
+
+    def recently_commanded(self, now: float) -> list[int]:
+        """Vehicle ids that got a setpoint in the last 2 s (the ones to brake on a stop)."""
+        recent = np.flatnonzero(now - self._commanded_t < 2.0).tolist()
+        return [self.fleet.by_slot[s].vid for s in recent]
+
+    def brake(self, vids: list[int], now: float) -> list[Datagram]:
+        """One zero-velocity setpoint to each of ``vids`` (holding the last yaw in yaw mode)."""
+        self._now = now
+        vs = self.fleet.vehicles
+        slots = np.array([vs[vid].slot for vid in vids if vid in vs], dtype=np.int64)
+        # Keep the commanded heading: with yaw ignored ArduCopter picks its own.
+        yaw = self._yaw[slots] if self.cfg.daemon.setpoint_mask == "velocity+yaw" \
+            else np.full(slots.shape[0], np.nan)
+        self._send_rows(slots, np.zeros((slots.shape[0], 3)), yaw, now)
+        return self._take()
+
+    def hand_over(self, vids: list[int]) -> list[Datagram]:
+        """PX4 vehicles of ``vids`` in OFFBOARD: DO_SET_MODE AUTO.LOITER (Hold), before silence.
+
+        A stopping daemon's setpoints end; PX4 would take its offboard-loss failsafe
+        COM_OF_LOSS_T later. Hold is where that failsafe would go anyway, without the
+        failsafe. ArduCopter needs nothing: GUIDED holds once the zero target times out.
+        """
+        f = self.fleet
+        for vid in vids:
+            v = f.vehicles.get(vid)
+            if v is None or v.hb is None or v.hb.autopilot != mc.MAV_AUTOPILOT_PX4 \
+                    or not v.hb.accepts_setpoints:
+                continue
+            link = self._links_by_index[int(self._slot_link[v.slot])]
+            hold = Command(mc.MAV_CMD_DO_SET_MODE, (float(mc.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED),
+                                                    float(mc.PX4_MAIN_AUTO),
+                                                    float(mc.PX4_AUTO_LOITER)))
+            link.send(v.sysid, _command_encoder(Outgoing(vid, v.sysid, v.compid, hold)))
+        return self._take()
+
+    def _take(self) -> list[Datagram]:
+        out: list[Datagram] = []
+        for name, link in self.links.items():
+            if link.outbox:
+                out += [(name, key, data) for key, data in link.take()]
+        return out
+
+    # The tick
+
+    def _tick(self, now: float, dt_s: float) -> None:
+        """Telemetry -> planner -> setpoints (queued on the links)."""
+        f = self.fleet
+        d = self.cfg.daemon
+        f.update(now)
+        if self.missions.active:
+            self.missions.poll(now)
+        snap = f.snapshot(now)
+        out: PlanOutput | None = None
+        ctrl = snap.controllable
+        held = np.zeros_like(ctrl)
+        if snap.ids.shape[0]:
+            if self.planner is None:
+                assert f.frame is not None
+                self.planner = Planner(self.cfg.planner, obstacles_of(self.cfg, f.frame),
+                                       shapes_of(self.cfg, f.frame))
+            rel = self._released_at[snap.slots]
+            first = ctrl & np.isnan(rel)
+            self._released_at[snap.slots[first]] = now
+            rel = np.where(first, now, rel)
+            held = ctrl & (now - rel < f.depart_after_s[snap.slots])
+            plan_ctrl = ctrl & ~held
+            inp = FleetInput(snap.ids, snap.pos, snap.vel, snap.goals, snap.travelled_m,
+                             plan_ctrl, snap.extra_radius_m,
+                             snap.hold_s if snap.hold_s.any() else None)
+            if self.swarm is not None:  # neighbours appended; own rows braked on silence
+                inp, brake = self.swarm.plan_input(inp, time.time())
+                held |= brake
+            out = own_rows(self.planner.step(inp, dt_s), snap.ids.shape[0])
+            self._send_all(snap, out, held, now)
+            # The global guide runs after the setpoints are out (bounded work per tick).
+            for vid, route in self.planner.update_guide():
+                if self.flight_log is not None:
+                    self.flight_log.write({"type": "route", "id": vid, "points": route}, now)
+            self._decisions(snap, out, inp.ids)
+            if self.swarm is not None:
+                self.swarm.publish_snapshot(snap, held)
+        for o in f.poll(now):
+            v = f.vehicles.get(o.vid)
+            if v is not None:
+                link = self._links_by_index[int(self._slot_link[v.slot])]
+                link.send(o.sysid, _command_encoder(o))
+                log.debug("%s: command %d %s", f.label(o.vid), o.command.command, o.command.params)
+        for n in f.drain_notes():
+            self._note(n)
+        if f.routes.assigned:
+            self._log_legs()
+        if self.flight_log is not None and snap.ids.shape[0]:
+            self._log_step(snap, out, now)
+        if d.state_dir and now - self._last_save >= STATE_SAVE_PERIOD_S:
+            self._last_save = now
+            f.save_travelled(d.state_dir)
+        if d.exit_when_arrived and f.vehicles and all(v.arrived for v in f.vehicles.values()):
+            if not self.finished:
+                log.info("every vehicle has arrived: exiting")
+            self.finished = True
+        self.ticks += 1
+
+    def _send_all(self, snap: Snapshot, out: PlanOutput, held: np.ndarray[Any, Any],
+                  now: float) -> None:
+        """This tick's setpoints, one batch per link: the planner's, or zero (held, arrived)."""
+        vs = snap.vehicles
+        was = np.array([v.arrived for v in vs], dtype=bool)
+        routes = self.fleet.routes
+        at_end = out.arrived & routes.done(snap.slots)  # a waypoint on the way is no arrival
+        for j in np.flatnonzero(at_end & ~was).tolist():
+            vs[j].arrived = True
+            self._event(vs[j].vid, "arrived", f"at {np.round(snap.pos[j], 1).tolist()}")
+        arrived = was | at_end
+        ctrl = snap.controllable
+        stream = np.zeros_like(ctrl)  # PX4 wants a setpoint stream before it takes OFFBOARD
+        if self.cfg.daemon.auto_takeoff:
+            stream = ~ctrl & snap.healthy & self.fleet.takeoff_stream[snap.slots]
+        v_ned = enu_to_ned(out.v_cmd)
+        brake = snap.brake  # stale: brake rather than leave it flying its last target
+        stop = held | stream | brake | (arrived & self.fleet.stop_on_arrival[snap.slots])
+        cap = routes.speed_mps[snap.slots]
+        if not np.isnan(cap).all():  # a leg's speed (route speed_mps, DO_CHANGE_SPEED)
+            h = np.hypot(v_ned[:, 0], v_ned[:, 1])
+            scale = np.where(np.isfinite(cap) & (h > cap), cap / np.maximum(h, 1e-9), 1.0)
+            v_ned[:, :2] *= scale[:, None]
+        v_ned[stop] = 0.0
+        yaw = np.full(len(vs), np.nan)
+        if self.cfg.daemon.setpoint_mask == "velocity+yaw":
+            yaw[ctrl] = self._track_yaw(snap.slots[ctrl], v_ned[ctrl])
+            yaw[brake] = self._yaw[snap.slots[brake]]  # hold the commanded heading
+        rows = np.flatnonzero(ctrl | stream | brake)
+        sent = self._send_rows(snap.slots[rows], v_ned[rows], yaw[rows], now)
+        flying = ctrl[rows] & sent
+        self.latency_s.extend(snap.age_s[rows[flying]].tolist())
+
+    def _track_yaw(self, slots: np.ndarray[Any, Any],
+                   v_ned: np.ndarray[Any, Any]) -> np.ndarray[Any, Any]:
+        """Yaw along the track (NED: 0 north, clockwise); slow: keep the last or current heading."""
+        last = self._yaw[slots]
+        moving = np.hypot(v_ned[:, 0], v_ned[:, 1]) >= YAW_MIN_SPEED_MPS
+        hdg = self.fleet.headings(slots)
+        yaw = np.where(moving, np.arctan2(v_ned[:, 1], v_ned[:, 0]),
+                       np.where(np.isnan(last), hdg, last))
+        self._yaw[slots] = yaw
+        return yaw
+
+    def _send_rows(self, slots: np.ndarray[Any, Any], v_ned: np.ndarray[Any, Any],
+                   yaw: np.ndarray[Any, Any], now: float) -> np.ndarray[Any, Any]:
+        """Queue one setpoint per row (vehicle slot) on its link; which rows could be sent."""
+        boot_ms = int(now * 1000.0)  # time_boot_ms: ms since the daemon started
+        sent = np.zeros(slots.shape[0], dtype=bool)
+        link = self._slot_link[slots]
+        order = np.argsort(link, kind="stable")
+        cuts = np.flatnonzero(np.diff(link[order])) + 1
+        for rows in np.split(order, cuts) if order.size else []:
+            core = self._links_by_index[int(link[rows[0]])]
+            s = slots[rows]
+            sent[rows] = core.send_setpoints(self.fleet.sysid[s], self.fleet.compid[s], boot_ms,
+                                             v_ned[rows], yaw[rows])
+        done = slots[sent]
+        self._commanded_t[done] = now
+        self.setpoints_sent += int(done.shape[0])
+        self.setpoints_by_slot[done] += 1
+        return sent
+
+    def _decisions(self, snap: Snapshot, out: PlanOutput, planned_ids: np.ndarray[Any, Any]) -> None:
+        """Every yield / escape decision, start and end, to the log and the flight log.
+
+        ``planned_ids``: the ids of the planner's input rows (own vehicles, then swarm
+        neighbours), which escape targets on UAVs refer to.
+        """
+        n_own = snap.ids.shape[0]
+        for key, arr in (("yield", out.yielding), ("escape", out.escaping)):
+            rows = np.flatnonzero(arr)
+            row_of = dict(zip(snap.ids[rows].tolist(), rows.tolist(), strict=True))
+            now_set = set(row_of)
+            prev = self._prev[key]
+            for vid in sorted(now_set - prev):
+                j = row_of[vid]
+                if key == "yield":
+                    detail = f"f_u {np.round(out.f_uav[j, :2], 2).tolist()}"
+                else:
+                    target = int(out.escape_target[j])
+                    detail = f"around {self._target_name(target, planned_ids, n_own)}"
+                self._event(vid, key, detail)
+            for vid in sorted(prev - now_set):
+                self._event(vid, f"{key}_end", "")
+            self._prev[key] = now_set
+
+    def _target_name(self, target: int, planned_ids: np.ndarray[Any, Any], n_own: int) -> str:
+        """An escape target as a log reader knows it (PlanOutput.escape_target's coding)."""
+        if target >= 0:
+            obs = self.cfg.obstacles
+            name = obs[target].name if target < len(obs) else ""
+            return f"obstacle {name or target}"
+        if target == NO_TARGET:
+            return "no target"
+        row = -2 - target
+        vid = int(planned_ids[row])
+        return self.fleet.label(vid) if row < n_own else f"swarm neighbour {vid}"
+
+    # Reload
+
+    def reload(self) -> None:
+        """SIGHUP: take new gains, goals, obstacles; a bad file is refused and the old one flies."""
+        path = self.cfg.path
+        try:
+            new = load_config(path)
+            plan_links(new)  # key files and links must still be valid
+        except ConfigErrors as exc:
+            for e in exc.errors:
+                log.error("reload refused: %s", e.one_line())
+            self._event(None, "reload", {"ok": False, "errors": [e.one_line() for e in exc.errors]})
+            return
+        kept = []
+
+        def who(cfg: Config) -> list[tuple[str, int]]:
+            return [(link_key(v.link), v.system_id) for v in cfg.vehicles]
+
+        if who(new) != who(self.cfg):
+            kept.append("vehicles/links (restart to change)")
+        if new.origin != self.cfg.origin:
+            kept.append("origin (restart to change)")
+        if kept:
+            # Links stay as they are: keep the old vehicle list, take new goals where they match.
+            by_key = dict(zip(who(new), new.vehicles, strict=True))
+            vehicles = tuple(
+                dataclasses.replace(by_key[k], link=ov.link) if k in by_key else ov
+                for k, ov in zip(who(self.cfg), self.cfg.vehicles, strict=True))
+            new = dataclasses.replace(new, vehicles=vehicles)
+        new = dataclasses.replace(new, origin=self.cfg.origin)
+        new = self.missions.carry(new)
+        self.cfg = new
+        self.fleet.reconfigure(new)
+        self.missions.reload(new, self._now)
+        if self.planner is not None and self.fleet.frame is not None:
+            self.planner.reconfigure(new.planner, obstacles_of(new, self.fleet.frame),
+                                     shapes_of(new, self.fleet.frame))
+        msg = "config reloaded" + (f"; unchanged: {', '.join(kept)}" if kept else "")
+        log.info("%s", msg)
+        self._event(None, "reload", {"ok": True, "kept": kept})
+
+    # Logs
+
+    def _note(self, n: Note) -> None:
+        level = logging.INFO
+        if n.event == "link":
+            new_state = n.detail.partition(" -> ")[2].partition(" ")[0]
+            if new_state in (LinkState.STALE.value, LinkState.LOST.value):
+                level = logging.WARNING
+        log.log(level, "%s: %s: %s", self.fleet.label(n.vid), n.event, n.detail)
+        self._log_event(n.vid, n.event, n.detail)
+
+    def _event(self, vid: int | None, event: str, detail: Any) -> None:
+        log.info("%s: %s%s", self.fleet.label(vid), event, f": {detail}" if detail else "")
+        self._log_event(vid, event, detail)
+
+    def _log_event(self, vid: int | None, event: str, detail: Any) -> None:
+        if self.flight_log is not None:
+            v = self.fleet.vehicles.get(vid) if vid is not None else None
+            self.flight_log.write({"type": "event", "sysid": v.sysid if v else None,
+                                   "id": vid, "event": event, "detail": detail}, self._now)
+
+    def _meta(self) -> dict[str, Any]:
+        cfg = self.cfg
+        frame = self.fleet.frame
+
+        def enu(p: Any) -> Any:
+            if p is None or (p.enu is None and p.geo is None):
+                return None
+            if p.enu is not None:
+                return list(p.enu)
+            return frame.point(p.geo).tolist() if frame is not None else None
+
+        return {
+            "type": "meta", "version": SCHEMA_VERSION, "source": "run",
+            "origin": dataclasses.asdict(cfg.origin) if cfg.origin else None,
+            "planner": dataclasses.asdict(cfg.planner),
+            "obstacles": [{"name": o.name, "center": (enu(o.center) or [0, 0])[:2],
+                           "danger_radius_m": o.danger_radius_m} for o in cfg.obstacles],
+            "vehicles": [{"sysid": v.system_id, "id": vid, "link": link_key(v.link),
+                          "start": enu(v.start), "goal": enu(v.goal)}
+                         for v, vid in zip(cfg.vehicles, cfg.vehicle_ids(), strict=True)],
+            **(shapes_meta(shapes_of(cfg, frame)) if frame is not None else {}),
+        }
+
+    def _log_legs(self) -> None:
+        """A ``legs`` record for every route assigned since the last (plots mark the legs)."""
+        routes = self.fleet.routes
+        slots, routes.assigned = routes.assigned, []
+        if self.flight_log is None:
+            return
+        for s in slots:
+            r = routes.routes[s]
+            if r is not None:
+                self.flight_log.write({
+                    "type": "legs", "id": self.fleet.by_slot[s].vid, "source": r.source,
+                    "points": np.round(r.points, 2).tolist(), "hold_s": r.hold_s.tolist(),
+                    "seq": list(r.seqs)}, self._now)
+
+    def _log_step(self, snap: Snapshot, out: PlanOutput | None, now: float) -> None:
+        assert self.flight_log is not None
+        vs = snap.vehicles
+        n = len(vs)
+        sent = (self._commanded_t[snap.slots] == now).tolist()
+        if out is None:
+            z = np.full((n, 3), np.nan)
+            forces, yielding, escaping = (z, z, z), [False] * n, [False] * n
+            sent = [False] * n
+            cmd = z
+        else:
+            forces = (out.f_attract, out.f_uav, out.f_obstacle)
+            yielding, escaping = out.yielding.tolist(), out.escaping.tolist()
+            cmd = out.v_cmd
+        floats = np.hstack([snap.pos, snap.vel, cmd, *forces, snap.travelled_m[:, None]])
+        self.flight_log.write_step(
+            now, [v.sysid for v in vs], [v.vid for v in vs], floats, sent,
+            [(yielding[j], escaping[j], v.arrived) for j, v in enumerate(vs)],
+            [v.state.value for v in vs])
+
+    def _rejections(self) -> Counter[str]:
+        """Every input refused so far, by reason (link counters and the fleet's)."""
+        c = mc.LinkCounters()
+        ingress = 0
+        for link in self.links.values():
+            c.merge(link.counters)
+            ingress += link.ingress_dropped
+        reasons = c.rejected + self.fleet.rejected
+        reasons.update({f"sig_{k}": n for k, n in c.signing.items()})
+        reasons.update({k: n for k, n in (("bad_crc", c.bad_crc), ("unknown_id", c.unknown_id),
+                                          ("ingress_dropped", ingress)) if n})
+        return reasons
+
+    def rejections_line(self) -> str:
+        """What was refused since the last call, one line by reason ('' if nothing).
+
+        The log gets this once per STATUS_LOG_EVERY status periods at most: hostile input
+        costs one line per period, however much of it there is.
+        """
+        now = self._rejections()
+        new = now - self._rejected_seen
+        self._rejected_seen = now
+        return ", ".join(f"{k}={n}" for k, n in sorted(new.items()))
+    def status_view(self, now: float) -> FleetView:
+        """Every vehicle as `companion status` and the live map show it (read between ticks)."""
+        return fleet_view(self, now)
+
+    def status_line(self) -> str:
+        """STATUS= text: vehicle counts by state, flying, counters of rejected input."""
+        counts = {s: 0 for s in LinkState}
+        flying = 0
+        for v in self.fleet.vehicles.values():
+            counts[v.state] += 1
+            flying += v.controllable()
+        c = mc.LinkCounters()
+        ingress = 0
+        for link in self.links.values():
+            c.merge(link.counters)
+            ingress += link.ingress_dropped
+        reasons = c.rejected + self.fleet.rejected
+        reasons.update({f"sig_{k}": n for k, n in c.signing.items()})
+        rej = sum(reasons.values())
+        recent = sorted(list(self.tick_s)[-TICK_WINDOW:])
+        p50, p99 = ((recent[len(recent) // 2], recent[min(len(recent) - 1,
+                                                           int(len(recent) * 0.99))])
+                    if recent else (0.0, 0.0))
+        by_reason = ",".join(f"{k}={n}" for k, n in sorted(reasons.items()))
+        return (f"{len(self.fleet.vehicles)} vehicles: "
+                + ", ".join(f"{n} {s.value}" for s, n in counts.items())
+                + f"; {flying} commanded; ticks {self.ticks} overruns {self.overruns} "
+                f"tick_p50_ms {p50 * 1e3:.2f} tick_p99_ms {p99 * 1e3:.2f}; "
+                f"rejected {rej} bad_crc {c.bad_crc} bad_sig {c.bad_signature} "
+                f"unknown_id {c.unknown_id} ingress_dropped {ingress}"
+                + (f" [{by_reason}]" if by_reason else "")
+                + self._legs_status()
+                + (f"; {self.swarm.status_line()}" if self.swarm is not None else ""))
+
+    def _legs_status(self) -> str:
+        """``; legs ID:k/n ...`` for vehicles on a route of more than one point or on hold."""
+        rt = self.fleet.routes
+        on = [v for v in self.fleet.by_slot if rt.paused(v.slot)
+              or (rt.routes[v.slot] is not None and rt.routes[v.slot].legs > 1)]  # type: ignore[union-attr]
+        if not on:
+            return ""
+        shown = " ".join(f"{v.vid}:{'paused ' if rt.paused(v.slot) else ''}{rt.leg_text(v.slot)}"
+                         for v in on[:STATUS_LEGS_MAX])
+        more = len(on) - STATUS_LEGS_MAX
+        return f"; legs {shown}" + (f" +{more} more" if more > 0 else "")
+
+
+
+# --- The asyncio service ------------------------------------------------------------------------
+
+
+class Daemon(DaemonCore):
+    """The service: ``run()`` opens the links and drives the core with the loop's clock."""
+
+    def __init__(self, cfg: Config, *, notifier: Notifier | None = None) -> None:
+        self.notifier = notifier or Notifier()
+        self._io: dict[str, Link] = {}
+        super().__init__(cfg)
+        self._t0 = 0.0
+        self._stop = asyncio.Event()
+        self._reload = False
+        self.exit_code = 0
+        self._last_watchdog = -math.inf
+        self._frozen_heard = -1  # vehicles heard when the heap was last frozen
+
+    def _make_link(self, name: str, signing: mc.Signing | None, n_vehicles: int) -> LinkCore:
+        link = Link(name, self._on_bytes, self._peer_factory(signing), n_vehicles)
+        self._io[name] = link
+        return link
+
+    def now(self) -> float:
+        """Seconds since the daemon started (monotonic, the loop's clock)."""
+        return asyncio.get_running_loop().time() - self._t0
+
+    def _on_bytes(self, link: Link, key: Any, data: bytes) -> None:
+        """Received bytes (called from the transports, on the loop): to the core, stamped now."""
+        self.receive(link.name, key, data, self.now())
+
+    def _write(self, out: list[Datagram]) -> None:
+        io = self._io
+        for name, key, data in out:
+            io[name].write(data, key)
+
+    # Lifecycle
+
+    async def run(self) -> int:
+        """Run until SIGTERM/SIGINT (or every vehicle arrived with exit_when_arrived)."""
+        loop = asyncio.get_running_loop()
+        self._t0 = loop.time()
+        self.open_flight_log()
+        for sig in (signal.SIGTERM, signal.SIGINT):
+            loop.add_signal_handler(sig, self._stop.set)
+        loop.add_signal_handler(signal.SIGHUP, self._request_reload)
+        try:
+            async with asyncio.TaskGroup() as tg:
+                for name, link in self._io.items():
+                    tg.create_task(link.run(), name=f"link {name}")
+                tg.create_task(self._supervise(), name="supervisor")
+        except BaseExceptionGroup as eg:
+            _, rest = eg.split(_Stop)
+            if rest is not None:
+                link_errors, _ = rest.split((LinkError, ServiceError, ConfigErrors))
+                if link_errors is not None:  # e.g. a UDP port in use: one line, exit 1
+                    raise _first_leaf(link_errors) from None
+                raise
+        finally:
+            for sig in (signal.SIGTERM, signal.SIGINT, signal.SIGHUP):
+                loop.remove_signal_handler(sig)
+            self._close()
+        return self.exit_code
+
+    async def _supervise(self) -> None:
+        """Wait for the links, announce READY, run the loops, and stop cleanly."""
+        for link in self._io.values():
+            await link.started.wait()
+        log.info("links open: %s", ", ".join(self.links))
+        status = StatusService(self)  # control socket, live map, metrics: bound before READY
+        status.open()
+        self.notifier.notify("READY=1", f"STATUS={self.status_line()}")
+        async with asyncio.TaskGroup() as tg:
+            control = tg.create_task(self._control_loop(), name="control")
+            tg.create_task(self._heartbeat_loop(), name="heartbeat")
+            tg.create_task(self._status_loop(), name="status")
+            status.start(tg)
+            if self.swarm is not None:
+                tg.create_task(self.swarm.run(), name="swarm")
+            await self._stop.wait()
+            control.cancel()
+            await self._shutdown()
+            raise _Stop
+
+    async def _shutdown(self) -> None:
+        """Brake every vehicle we were commanding, then let the bytes out."""
+        self.notifier.notify("STOPPING=1")
+        recent = self.recently_commanded(self.now())
+        log.info("stopping: zero velocity to %d vehicle(s)", len(recent))
+        for k in range(STOP_BRAKE_REPEATS):
+            self._write(self.brake(recent, self.now()))
+            if k + 1 < STOP_BRAKE_REPEATS:
+                await asyncio.sleep(STOP_BRAKE_GAP_S)
+        for _ in range(STOP_BRAKE_REPEATS):  # UDP may drop one; a repeated mode change is harmless
+            self._write(self.hand_over(recent))
+        self._event(None, "stop", f"braked {sorted(recent)}")
+        await asyncio.sleep(STOP_DRAIN_S if any(
+            ln.endpoint.kind in ("tcp", "serial") for ln in self._io.values()) else 0.0)
+
+    def _close(self) -> None:
+        self.close()
+        self.notifier.close()
+        for h in logging.getLogger().handlers:
+            h.flush()
+
+    def _request_reload(self) -> None:
+        self._reload = True
+
+    # Loops
+
+    async def _control_loop(self) -> None:
+        loop = asyncio.get_running_loop()
+        next_t = loop.time()
+        while True:
+            period = 1.0 / self.cfg.planner.tick_rate_hz
+            if self._reload:
+                self._reload = False
+                self.reload()
+            t_start, cpu_start = loop.time(), time.thread_time()
+            self._write(self.tick(t_start - self._t0, period))
+            t_end = loop.time()
+            self.tick_s.append(t_end - t_start)
+            self.tick_cpu_s.append(time.thread_time() - cpu_start)
+            self._last_tick_done = t_end - self._t0
+            self._watchdog(t_end - self._t0)
+            self._freeze_heap()
+            if self.finished:
+                self._stop.set()
+            if self._stop.is_set():
+                return
+            next_t += period
+            if next_t < t_end:
+                self.overruns += 1
+                next_t = t_end  # do not try to catch up with a burst of ticks
+            await asyncio.sleep(next_t - t_end)
+
+    async def _heartbeat_loop(self) -> None:
+        while True:
+            self._write(self.heartbeat(self.now()))
+            await asyncio.sleep(HEARTBEAT_PERIOD_S)
+
+    async def _status_loop(self) -> None:
+        k = 0
+        while True:
+            await asyncio.sleep(STATUS_PERIOD_S)
+            line = self.status_line()
+            self.notifier.notify(f"STATUS={line}")
+            k += 1
+            if k % STATUS_LOG_EVERY == 0:
+                log.info("status: %s", line)
+                refused = self.rejections_line()
+                if refused:
+                    log.warning("input refused in the last %.0f s: %s",
+                                STATUS_LOG_EVERY * STATUS_PERIOD_S, refused)
+
+    def _freeze_heap(self) -> None:
+        """Exempt long-lived state from the cyclic GC each time more vehicles have been heard.
+
+        Parsers, routes and planner memory appear when a vehicle is first heard and live as
+        long as the daemon; a full collection walking them at 1000 vehicles costs a tick's
+        whole budget (benchmarks/bench_stack.py prints it), while what a tick allocates is
+        freed by reference counting.
+        """
+        heard = self.fleet.heard()
+        if heard > self._frozen_heard:
+            self._frozen_heard = heard
+            gc.freeze()
+
+    def _watchdog(self, now: float) -> None:
+        """WATCHDOG=1 only from here: a hung control loop gets the service restarted."""
+        interval = self.notifier.watchdog_interval_s or WATCHDOG_DEFAULT_S
+        if now - self._last_watchdog >= interval:
+            self._last_watchdog = now
+            self.notifier.notify("WATCHDOG=1")
+
+
+# --- CLI --------------------------------------------------------------------------------------
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    """Register the command's arguments."""
+    p.add_argument("--config", "-c", required=True, help="config file (TOML)")
+    p.add_argument("--log-level", default=os.environ.get("COMPANION_LOG_LEVEL", "info"),
+                   choices=["debug", "info", "warning", "error"], help="default: info")
+
+
+def main(args: argparse.Namespace) -> int:
+    """Load the config (ConfigErrors propagate: exit 78) and run until SIGTERM; 0 on a clean stop."""
+    setup_logging(args.log_level)
+    cfg = load_config(args.config)
+    try:
+        return asyncio.run(_amain(cfg))
+    except LinkError:
+        raise
+    except KeyboardInterrupt:  # pragma: no cover - signal handler normally wins
+        return 0
+
+
+async def _amain(cfg: Config) -> int:
+    daemon = Daemon(cfg)
+    code = await daemon.run()
+    log.info("stopped: %s", daemon.status_line())
+    with contextlib.suppress(Exception):
+        sys.stderr.flush()
+    return code

@@ -1,0 +1,1217 @@
+"""The APF planner of docs/apf-spec.md: pure numpy, vectorised over vehicles, SI units, ENU.
+
+Horizontal guidance is the paper's planar APF; altitude is held towards the goal's altitude
+by a separate bounded proportional law (the paper is two-dimensional).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.spatial import cKDTree
+
+from companion.config import PlannerConfig
+from companion.geometry.guide import Guide
+from companion.geometry.shapes import ShapeIndex, Shapes
+
+FloatArray = NDArray[np.float64]
+IntArray = NDArray[np.int64]
+BoolArray = NDArray[np.bool_]
+
+_EPS = 1e-9
+_GOLDEN_ANGLE_RAD = 2.399963229728653  # spreads coincident pairs deterministically by id
+SIDE_LEFT = 1  # counter-clockwise rotation
+SIDE_RIGHT = -1  # clockwise: the fixed side when exactly collinear (as the rules of the air)
+NO_TARGET = -1
+_NO_COL = np.iinfo(np.int64).max
+ARRIVAL_HYSTERESIS = 2.0  # an arrived vehicle stays arrived within this many tolerances
+UAV_ESCAPE_RADIUS_FACTOR = 2.0  # a UAV target's disk spans both danger radii (it moves)
+PREDICT_HORIZON_S = 10.0  # closest approaches further ahead than this are taken at 10 s
+PREDICT_MIN_REL_SPEED_MPS = 0.5  # below this relative speed the pair is treated as static
+# Neighbour lists are searched this far beyond the reach and reused until some vehicle has
+# moved far enough to bring a new pair into range (a Verlet list): at 10 m/s and 10 Hz one
+# search serves about five ticks. The pairs in range are the same as a fresh search's.
+NEIGHBOUR_SKIN_M = 10.0
+GUIDE_ROUTES_PER_UPDATE = 4  # routes planned per update_guide call (the rest wait a tick) ...
+GUIDE_EDGES_PER_UPDATE = 100_000  # ... fewer on a large graph: about this many edges searched
+GUIDE_PAIRS_PER_UPDATE = 2000  # candidate edges tested per call while the graph is built
+GUIDE_CAPTURE_M = 10.0  # a route point this close is passed: aim at the next one
+
+
+@dataclass(frozen=True)
+class Obstacles:
+    """Circular obstacles: centres (M, 2) in ENU metres and danger radii r_o (M,)."""
+
+    centers: FloatArray
+    radii: FloatArray
+
+    @staticmethod
+    def none() -> Obstacles:
+        """No obstacles."""
+        return Obstacles(np.zeros((0, 2)), np.zeros(0))
+
+    def __post_init__(self) -> None:
+        c = np.asarray(self.centers, dtype=np.float64).reshape(-1, 2)
+        r = np.asarray(self.radii, dtype=np.float64).reshape(-1)
+        if c.shape[0] != r.shape[0]:
+            raise ValueError("obstacle centres and radii differ in length")
+        object.__setattr__(self, "centers", c)
+        object.__setattr__(self, "radii", r)
+
+    @property
+    def m(self) -> int:
+        """Number of obstacles."""
+        return int(self.radii.shape[0])
+
+
+@dataclass(frozen=True)
+class FleetInput:
+    """One tick's view of the fleet (ENU metres and m/s); rows are vehicles."""
+
+    ids: IntArray
+    pos: FloatArray
+    vel: FloatArray
+    goals: FloatArray
+    travelled_m: FloatArray
+    controllable: BoolArray | None = None  # False: no command, never yields, still repels
+    extra_radius_m: FloatArray | None = None  # growth of a stale vehicle's danger radius
+    # Seconds the autopilot may fly this tick's command on if it is the last one it hears
+    # (GUID_TIMEOUT, COM_OF_LOSS_T): the safety filter keeps room for it. None: 0 for all.
+    hold_s: FloatArray | None = None
+
+    @property
+    def n(self) -> int:
+        """Number of vehicles."""
+        return int(self.ids.shape[0])
+
+
+@dataclass(frozen=True)
+class PlanOutput:
+    """Commanded velocities (N, 3) ENU m/s and the decisions and forces behind them."""
+
+    v_cmd: FloatArray
+    arrived: BoolArray
+    yielding: BoolArray
+    escaping: BoolArray
+    f_attract: FloatArray
+    f_uav: FloatArray
+    f_obstacle: FloatArray
+    escape_target: IntArray  # obstacle index, or -2 - j for UAV row j, or -1
+
+
+@dataclass
+class _Memory:
+    """Per-vehicle state between ticks, rows aligned with ``ids``."""
+
+    ids: IntArray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    prev_cmd: FloatArray = field(default_factory=lambda: np.zeros((0, 3)))
+    had_cmd: BoolArray = field(default_factory=lambda: np.zeros(0, dtype=bool))
+    side: IntArray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    target: IntArray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    arrived: BoolArray = field(default_factory=lambda: np.zeros(0, dtype=bool))
+    window_t0: FloatArray = field(default_factory=lambda: np.zeros(0))
+    window_dist: FloatArray = field(default_factory=lambda: np.zeros(0))
+    goal: FloatArray = field(default_factory=lambda: np.zeros((0, 3)))
+    # Global guide: the route point aimed at, the route length beyond it, and a re-plan flag.
+    wp: FloatArray = field(default_factory=lambda: np.zeros((0, 2)))
+    wp_rest: FloatArray = field(default_factory=lambda: np.zeros(0))
+    has_wp: BoolArray = field(default_factory=lambda: np.zeros(0, dtype=bool))
+    need_route: BoolArray = field(default_factory=lambda: np.zeros(0, dtype=bool))
+    settled: BoolArray = field(default_factory=lambda: np.zeros(0, dtype=bool))  # arrived once
+
+    def align(self, ids: IntArray, now: float, goals: FloatArray, d_goal: FloatArray) -> None:
+        """Re-key the memory to ``ids``: known vehicles keep their state, new ones start fresh."""
+        if self.ids.shape == ids.shape and np.array_equal(self.ids, ids):
+            return
+        n = ids.shape[0]
+        new = _Memory(
+            ids=ids.copy(),
+            prev_cmd=np.zeros((n, 3)),
+            had_cmd=np.zeros(n, dtype=bool),
+            side=np.zeros(n, dtype=np.int64),
+            target=np.full(n, NO_TARGET, dtype=np.int64),
+            arrived=np.zeros(n, dtype=bool),
+            window_t0=np.full(n, now),
+            window_dist=d_goal.copy(),
+            goal=goals.copy(),
+            wp=np.zeros((n, 2)),
+            wp_rest=np.zeros(n),
+            has_wp=np.zeros(n, dtype=bool),
+            need_route=np.ones(n, dtype=bool),
+            settled=np.zeros(n, dtype=bool),
+        )
+        if self.ids.size:
+            order = np.argsort(self.ids)
+            k = np.searchsorted(self.ids[order], ids)
+            k = np.clip(k, 0, self.ids.size - 1)
+            found = self.ids[order][k] == ids
+            src = order[k[found]]
+            for name in ("prev_cmd", "had_cmd", "side", "target", "arrived", "window_t0",
+                         "window_dist", "goal", "wp", "wp_rest", "has_wp", "need_route", "settled"):
+                getattr(new, name)[found] = getattr(self, name)[src]
+            # Escape targets that name UAV rows are positional: forget them on re-keying.
+            new.target[new.target <= -2] = NO_TARGET
+        self.__dict__.update(new.__dict__)
+
+
+# The small helpers below call ndarray methods directly: at the planner's array sizes the
+# Python-level wrappers of np.take / np.flatnonzero / np.stack cost as much as the work.
+
+
+def _take(v: FloatArray, rows: IntArray) -> FloatArray:
+    """Rows of a 2-D array: take is several times faster than fancy indexing here."""
+    out: FloatArray = v.take(rows, axis=0)
+    return out
+
+
+def _true(mask: BoolArray) -> IntArray:
+    """Indices where a 1-D boolean array is true."""
+    out: IntArray = mask.nonzero()[0]
+    return out
+
+
+def _pair(x: FloatArray, y: FloatArray) -> FloatArray:
+    """Stack two (M,) arrays into an (M, 2) array of rows (x, y)."""
+    out: FloatArray = np.empty((x.shape[0], 2))
+    out[:, 0] = x
+    out[:, 1] = y
+    return out
+
+
+def _dot(u: FloatArray, v: FloatArray) -> FloatArray:
+    """Row-wise dot product of two (M, 2) arrays (several times faster than einsum here)."""
+    out: FloatArray = u[:, 0] * v[:, 0] + u[:, 1] * v[:, 1]
+    return out
+
+
+def _norm(v: FloatArray) -> FloatArray:
+    if v.ndim == 2 and v.shape[1] == 2:
+        out: FloatArray = np.sqrt(_dot(v, v))
+    else:
+        out = np.sqrt(np.einsum("...i,...i->...", v, v))
+    return out
+
+
+def _rotate(v: FloatArray, ang: FloatArray) -> FloatArray:
+    c, s = np.cos(ang), np.sin(ang)
+    return _pair(c * v[:, 0] - s * v[:, 1], s * v[:, 0] + c * v[:, 1])
+
+
+def _cap(f: FloatArray, cap: float) -> FloatArray:
+    n = _norm(f)
+    return f * np.where(n > cap, cap / np.maximum(n, _EPS), 1.0)[:, None]
+
+
+def attraction(cfg: PlannerConfig, p: FloatArray, g: FloatArray) -> FloatArray:
+    """f_a of [4]: k_a (g - p) inside r_g, constant magnitude k_a r_g outside."""
+    dg = g - p
+    return _attraction(cfg, dg, _norm(dg))
+
+
+def _attraction(cfg: PlannerConfig, dg: FloatArray, d: FloatArray) -> FloatArray:
+    """f_a of [4] from the vectors to the goals and their lengths."""
+    far = d > cfg.goal_radius_m
+    scale = np.where(far, cfg.goal_radius_m / np.maximum(d, _EPS), 1.0)
+    return cfg.attraction_gain_per_s * dg * scale[:, None]
+
+
+def uav_repulsion_magnitude(
+    cfg: PlannerConfig, d: FloatArray, r: FloatArray, band: FloatArray | None = None
+) -> FloatArray:
+    """|f_ij| of [6] for centre distances d and danger radii r (R = r + s); capped, finite."""
+    R = r + (cfg.warning_band_m if band is None else band)
+    D = d * d
+    cap = cfg.max_repulsion_mps
+    if cfg.uav_repulsion_form == "corrected":
+        # f_ij = 4 k_r (R^2 - r^2)(R^2 - D) / (D - r^2)^3 * (p_i - p_j): Stipanovic et al.
+        num = 4.0 * cfg.uav_repulsion_gain_m2ps * (R * R - r * r) * (R * R - D) * d
+        den = np.maximum(D - r * r, _EPS) ** 3
+    else:
+        # As printed: k_r (R^2 - r^2) / (d^3 - R^3), infinite at the OUTER edge d = R.
+        num = cfg.uav_repulsion_gain_m2ps * (R * R - r * r)
+        den = np.maximum(np.abs(d**3 - R**3), _EPS)
+    out: FloatArray = np.where(d <= r, cap, np.where(d <= R, np.minimum(num / den, cap), 0.0))
+    return out
+
+
+def uav_potential(cfg: PlannerConfig, d: FloatArray, r: FloatArray) -> FloatArray:
+    """U_ij of [5] (corrected form): k_r ((D - R^2)/(D - r^2))^2 inside the ring, else 0."""
+    R = r + cfg.warning_band_m
+    D = d * d
+    ring = (d > r) & (d <= R)
+    u = cfg.uav_repulsion_gain_m2ps * ((D - R * R) / np.maximum(D - r * r, _EPS)) ** 2
+    return np.where(ring, u, 0.0)
+
+
+def obstacle_repulsion_magnitude(
+    cfg: PlannerConfig, d: FloatArray, r_o: FloatArray
+) -> FloatArray:
+    """|f_o| of [8] at centre distance d from obstacles of radius r_o; capped, finite."""
+    t = cfg.obstacle_warning_band_m
+    k = cfg.obstacle_repulsion_gain_m4ps
+    if cfg.obstacle_form == "clearance":
+        # c = d - r_o: f = k (1/c - 1/t) / c^2, infinite as c -> 0 (the default, see spec).
+        c = d - r_o
+        cc = np.maximum(c, _EPS)
+        val = np.minimum(k * (1.0 / cc - 1.0 / t) / (cc * cc), cfg.max_repulsion_mps)
+        out: FloatArray = np.where(c > t, 0.0, np.where(c <= 0.0, cfg.max_repulsion_mps, val))
+    else:
+        out = np.zeros_like(d)
+        # As printed: rho = r_o + t, f = k (1/d - 1/rho) / d^2, finite at the danger edge.
+        rho = r_o + t
+        ring = d <= rho
+        dd = np.maximum(d, _EPS)
+        val = k * (1.0 / dd - 1.0 / rho) / (dd * dd)
+        out[ring] = np.minimum(val[ring], cfg.max_repulsion_mps)
+    return out
+
+
+def clearance_repulsion_magnitude(cfg: PlannerConfig, c: FloatArray) -> FloatArray:
+    """|f_o| of [8] in the clearance form for clearances c (negative: inside); capped, finite."""
+    t = cfg.obstacle_warning_band_m
+    k = cfg.obstacle_repulsion_gain_m4ps
+    cc = np.maximum(c, _EPS)
+    val = np.minimum(k * (1.0 / cc - 1.0 / t) / (cc * cc), cfg.max_repulsion_mps)
+    out: FloatArray = np.where(c > t, 0.0, np.where(c <= 0.0, cfg.max_repulsion_mps, val))
+    return out
+
+
+def obstacle_potential(cfg: PlannerConfig, d: FloatArray, r_o: FloatArray) -> FloatArray:
+    """U_o of [7]: 1/2 k_r (1/x - 1/b)^2 with x, b = clearance, t (default) or d, rho (paper)."""
+    t = cfg.obstacle_warning_band_m
+    k = cfg.obstacle_repulsion_gain_m4ps
+    if cfg.obstacle_form == "clearance":
+        x, b = d - r_o, np.full_like(d, t)
+        inside = (x > 0.0) & (x <= b)
+    else:
+        x, b = d, r_o + t
+        inside = (x > 0.0) & (x <= b)
+    u = 0.5 * k * (1.0 / np.maximum(x, _EPS) - 1.0 / b) ** 2
+    return np.where(inside, u, 0.0)
+
+
+def _rows(f: FleetInput, keep: BoolArray) -> FleetInput:
+    """The sub-fleet of rows where ``keep`` is true."""
+    return FleetInput(
+        ids=np.asarray(f.ids)[keep],
+        pos=np.asarray(f.pos).reshape(-1, 3)[keep],
+        vel=np.asarray(f.vel).reshape(-1, 3)[keep],
+        goals=np.asarray(f.goals).reshape(-1, 3)[keep],
+        travelled_m=np.asarray(f.travelled_m)[keep],
+        controllable=None if f.controllable is None else np.asarray(f.controllable)[keep],
+        extra_radius_m=None if f.extra_radius_m is None else np.asarray(f.extra_radius_m)[keep],
+        hold_s=None if f.hold_s is None else np.asarray(f.hold_s)[keep],
+    )
+
+
+def _tree(p: FloatArray) -> cKDTree:
+    """A KD-tree rebuilt every tick: unbalanced, uncompacted builds twice as fast here."""
+    return cKDTree(p, balanced_tree=False, compact_nodes=False)
+
+
+def _argmax_per_row(
+    rows: IntArray, cols: IntArray, w: FloatArray, n: int
+) -> tuple[IntArray, FloatArray]:
+    """For each row 0..n-1 the col of its largest positive w (ties: the lowest col; else -1)."""
+    top = np.zeros(n)
+    keep = _true(w > 0.0)
+    if not keep.size:
+        return np.full(n, NO_TARGET, dtype=np.int64), top
+    rows, cols, w = rows[keep], cols[keep], w[keep]
+    np.maximum.at(top, rows, w)
+    win = _true(w >= top[rows])
+    # Among equal maxima pick the lowest col: deterministic whatever the pair order.
+    choice = np.full(n, _NO_COL, dtype=np.int64)
+    np.minimum.at(choice, rows[win], cols[win])
+    best: IntArray = np.where(choice == _NO_COL, NO_TARGET, choice)
+    return best, top
+
+
+def _unit_or_spread(
+    delta: FloatArray, dist: FloatArray, ids: IntArray | tuple[IntArray, IntArray]
+) -> FloatArray:
+    """delta / dist, or for coincident points a direction fixed by the id (deterministic).
+
+    ``ids`` may be a pair of id arrays: the lower of the two is used (a UAV pair's spread).
+    """
+    unit = delta / np.maximum(dist, _EPS)[:, None]
+    tiny = dist < 1e-6
+    if tiny.any():
+        tid = np.minimum(ids[0][tiny], ids[1][tiny]) if isinstance(ids, tuple) else ids[tiny]
+        ang = tid.astype(np.float64) * _GOLDEN_ANGLE_RAD
+        unit[tiny] = np.stack([np.cos(ang), np.sin(ang)], axis=-1)
+    return unit
+
+
+_Constraint = tuple[IntArray, FloatArray, FloatArray]  # rows, unit normal to me, allowed m/s
+
+
+@dataclass(frozen=True)
+class _Candidates:
+    """Neighbour candidates found at ``anchor``: UAV pairs (a < b) and vehicle-obstacle pairs."""
+
+    ids: IntArray
+    anchor: FloatArray  # (N, 2) positions at the search
+    reach_u: float  # UAV pairs within this distance at the anchor are in (a, b)
+    a: IntArray
+    b: IntArray
+    reach_o: float  # vehicle-obstacle pairs within this centre distance are in (i, k)
+    i: IntArray
+    k: IntArray
+    obstacles: bool  # there were obstacles to search (else vehicle motion alone decides)
+    # Polygons (rows pi near polygons pk) and the fence (rows fr near it) within reach_p.
+    reach_p: float = 0.0
+    pi: IntArray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    pk: IntArray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    fr: IntArray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+
+    def serves(self, ids: IntArray, p: FloatArray, reach_u: float, reach_o: float,
+               reach_p: float = 0.0) -> bool:
+        """True if every pair now within reach_u / reach_o is among the candidates."""
+        if self.ids.shape != ids.shape or not np.array_equal(self.ids, ids):
+            return False
+        if not ids.size:
+            return True
+        step = p - self.anchor
+        moved = float(_norm(step).max())
+        # A pair's distance changed by at most |step_a - step_b| <= |step_a - c| + |step_b - c|
+        # for any c: with c the middle of the steps, a fleet that moves together (a formation
+        # in transit) keeps its UAV pairs however far it flies. Obstacles stay where they are.
+        c = 0.5 * (step.max(axis=0) + step.min(axis=0))
+        spread = float(_norm(step - c).max())
+        return reach_u + 2.0 * spread <= self.reach_u and (
+            not self.obstacles or (reach_o + moved <= self.reach_o
+                                   and (self.reach_p == 0.0 or reach_p + moved <= self.reach_p)))
+
+
+@dataclass(frozen=True)
+class _Pairs:
+    """This tick's neighbour pairs (rows a, b), unit vectors b -> a, and who yields."""
+
+    a: IntArray
+    b: IntArray
+    unit: FloatArray
+    d: FloatArray
+    r: FloatArray
+    a_yields: BoolArray
+    b_yields: BoolArray
+    closing: FloatArray  # closing speed along unit (m/s, >= 0)
+
+
+class Planner:
+    """Computes velocity setpoints for a fleet each tick; deterministic, no I/O, no clock."""
+
+    def __init__(
+        self, cfg: PlannerConfig, obstacles: Obstacles | None = None, shapes: Shapes | None = None
+    ) -> None:
+        self.cfg = cfg
+        self._mem = _Memory()
+        self._hold: FloatArray | None = None  # this tick's FleetInput.hold_s
+        self._t = 0.0
+        self._pairs: _Pairs | None = None
+        self._obs_pairs: tuple[IntArray, FloatArray, FloatArray] | None = None
+        self._last: tuple[IntArray, FloatArray, FloatArray, BoolArray] | None = None
+        self._set_geometry(obstacles or Obstacles.none(), shapes or Shapes())
+
+    def _set_geometry(self, obstacles: Obstacles, shapes: Shapes) -> None:
+        self.obstacles = obstacles
+        self.shapes = shapes
+        self._tree_o = cKDTree(obstacles.centers) if obstacles.m else None
+        self._index = None if shapes.empty else ShapeIndex(shapes)
+        self._cand: _Candidates | None = None
+        self._reach_o = self._max_obstacle_reach()
+        # Polygons and the fence repel within the band t of their boundary.
+        self._reach_p = 0.0 if self._index is None else self.cfg.obstacle_warning_band_m
+        idx = self._index
+        self._disk_c = (obstacles.centers if idx is None
+                        else np.concatenate([obstacles.centers, idx.disk_centers]))
+        self._disk_r = obstacles.radii if idx is None else np.concatenate([obstacles.radii, idx.disk_radii])
+        self._guide: Guide | None = None  # built at the first route needed
+        self._routes: dict[int, tuple[FloatArray, FloatArray, int]] = {}
+        self._mem.need_route[:] = True
+        self._mem.has_wp[:] = False
+
+    def reconfigure(self, cfg: PlannerConfig, obstacles: Obstacles, shapes: Shapes | None = None) -> None:
+        """Swap gains and obstacles (SIGHUP) keeping per-vehicle memory; routes are planned anew."""
+        self.cfg = cfg
+        self._set_geometry(obstacles, shapes or Shapes())
+        self._mem.target[self._mem.target >= 0] = NO_TARGET
+
+    # -- the global guide (called beside the tick, never inside it) ------------------------
+
+    def update_guide(self, max_routes: int = GUIDE_ROUTES_PER_UPDATE) -> list[tuple[int, FloatArray]]:
+        """Plan the routes asked for since the last tick and move each route point on.
+
+        Call it after ``step`` (the daemon and simulate do, once per tick); it plans at most
+        ``max_routes`` routes per call so its cost per tick stays bounded. Returns the routes
+        planned in this call as (vehicle id, points (K, 2) ending at the goal).
+        """
+        if (not self.cfg.global_guide or self._last is None
+                or (self._tree_o is None and self._index is None)):
+            return []
+        ids, p, g, active = self._last
+        mem = self._mem
+        if mem.ids.shape != ids.shape:
+            return []
+        if self._guide is None:
+            self._guide = Guide(self.obstacles.centers, self.obstacles.radii, self.shapes,
+                                self.cfg.guide_margin_m, extent=np.concatenate([p, g]))
+        guide = self._guide
+        planned: list[tuple[int, FloatArray]] = []
+        if not guide.build(GUIDE_PAIRS_PER_UPDATE):
+            return planned  # still preparing the graph: APF alone meanwhile
+        budget = max(1, min(max_routes, GUIDE_EDGES_PER_UPDATE // max(1, guide.edges.shape[0])))
+        due = _true(mem.need_route & active)[:budget]
+        if due.size:
+            mem.need_route[due] = False
+            blocked = guide.blocked(_take(p, due), _take(g, due))
+            for row, blk in zip(due.tolist(), blocked.tolist(), strict=True):
+                vid = int(ids[row])
+                route = guide.route(p[row], g[row]) if blk else None
+                if route is None or route.shape[0] < 2:
+                    self._routes.pop(vid, None)  # in sight of the goal, or no way round: APF alone
+                    mem.has_wp[row] = False
+                    continue
+                seg = _norm(np.diff(route, axis=0))
+                rest = np.concatenate([np.cumsum(seg[::-1])[::-1], [0.0]])
+                self._routes[vid] = (route, rest, 0)
+                planned.append((vid, route))
+                mem.window_t0[row] = self._t  # a new route is not a stall
+                mem.window_dist[row] = float(np.hypot(*(route[0] - p[row]))) + rest[0]
+        self._advance_routes(ids, p, active)
+        return planned
+
+    def _advance_routes(self, ids: IntArray, p: FloatArray, active: BoolArray) -> None:
+        """Aim each routed vehicle at its route point in sight; drop routes whose goal is in sight."""
+        mem = self._mem
+        guide = self._guide
+        assert guide is not None
+        rows = [r for r, vid in enumerate(ids.tolist()) if vid in self._routes and active[r]]
+        if not rows:
+            return
+        entries = [self._routes[int(ids[r])] for r in rows]
+        cur = np.array([e[0][e[2]] for e in entries])
+        nxt = np.array([e[0][min(e[2] + 1, e[0].shape[0] - 1)] for e in entries])
+        pr = p[rows]
+        close = np.hypot(*(cur - pr).T) < GUIDE_CAPTURE_M
+        sight = guide.visible(pr, nxt)
+        for j, r in enumerate(rows):
+            route, rest, k = entries[j]
+            if (close[j] or sight[j]) and k + 1 < route.shape[0]:
+                k += 1
+            vid = int(ids[r])
+            if k >= route.shape[0] - 1:
+                del self._routes[vid]  # the goal itself is next: plain attraction
+                mem.has_wp[r] = False
+                continue
+            self._routes[vid] = (route, rest, k)
+            mem.wp[r] = route[k]
+            mem.wp_rest[r] = rest[k]
+            mem.has_wp[r] = True
+
+    @property
+    def routes_held(self) -> int:
+        """How many vehicles follow a guide route now."""
+        return len(self._routes)
+
+    def route_of(self, vid: int) -> FloatArray | None:
+        """The route points still ahead of vehicle ``vid`` (K, 2), or None without a route."""
+        e = self._routes.get(vid)
+        if e is None:
+            return None
+        route, _, k = e
+        out: FloatArray = route[k:]
+        return out
+
+    def _max_obstacle_reach(self) -> float:
+        """Centre distance within which some obstacle repels: the largest r_o + t."""
+        if not self.obstacles.m:
+            return 0.0
+        return float(np.max(self.obstacles.radii)) + self.cfg.obstacle_warning_band_m
+
+    # -- the tick ---------------------------------------------------------------------------
+
+    def step(self, fleet: FleetInput, dt_s: float) -> PlanOutput:
+        """Return the setpoints for this tick (dt_s is the tick period) and update memory.
+
+        Rows with a non-finite position, velocity, goal or travelled distance get a zero
+        command and take no part in the tick (they are the caller's bug or a hostile input,
+        and must not poison the neighbours' forces).
+        """
+        n = fleet.n
+        total = float(np.sum(fleet.pos) + np.sum(fleet.vel) + np.sum(fleet.goals)
+                      + np.sum(fleet.travelled_m))
+        if fleet.extra_radius_m is not None:
+            total += float(np.sum(fleet.extra_radius_m))
+        if math.isfinite(total):  # every value finite (an overflow only takes the slow path)
+            return self._step(fleet, dt_s)
+        valid = (
+            np.isfinite(np.asarray(fleet.pos, dtype=np.float64).reshape(n, 3)).all(axis=1)
+            & np.isfinite(np.asarray(fleet.vel, dtype=np.float64).reshape(n, 3)).all(axis=1)
+            & np.isfinite(np.asarray(fleet.goals, dtype=np.float64).reshape(n, 3)).all(axis=1)
+            & np.isfinite(np.asarray(fleet.travelled_m, dtype=np.float64).reshape(n))
+        )
+        if fleet.extra_radius_m is not None:
+            valid &= np.isfinite(np.asarray(fleet.extra_radius_m, dtype=np.float64))
+        if valid.all():
+            return self._step(fleet, dt_s)
+        sub = self._step(_rows(fleet, valid), dt_s)
+        z3 = np.zeros((n, 3))
+        out = PlanOutput(
+            v_cmd=z3.copy(),
+            arrived=np.zeros(n, dtype=bool),
+            yielding=np.zeros(n, dtype=bool),
+            escaping=np.zeros(n, dtype=bool),
+            f_attract=z3.copy(),
+            f_uav=z3.copy(),
+            f_obstacle=z3.copy(),
+            escape_target=np.full(n, NO_TARGET, dtype=np.int64),
+        )
+        for name in ("v_cmd", "arrived", "yielding", "escaping", "f_attract", "f_uav", "f_obstacle",
+                     "escape_target"):
+            getattr(out, name)[valid] = getattr(sub, name)
+        return out
+
+    def _step(self, fleet: FleetInput, dt_s: float) -> PlanOutput:
+        cfg = self.cfg
+        n = fleet.n
+        self._t += dt_s
+        ids = np.asarray(fleet.ids, dtype=np.int64)
+        pos = np.asarray(fleet.pos, dtype=np.float64).reshape(n, 3)
+        vel = np.asarray(fleet.vel, dtype=np.float64).reshape(n, 3)
+        goals = np.asarray(fleet.goals, dtype=np.float64).reshape(n, 3)
+        travelled = np.asarray(fleet.travelled_m, dtype=np.float64).reshape(n)
+        ctrl = (
+            np.ones(n, dtype=bool)
+            if fleet.controllable is None
+            else np.asarray(fleet.controllable, dtype=bool)
+        )
+        extra = (
+            np.zeros(n) if fleet.extra_radius_m is None else np.asarray(fleet.extra_radius_m)
+        )
+        self._hold = None if fleet.hold_s is None else np.asarray(fleet.hold_s, dtype=np.float64)
+        # Contiguous copies: numpy on strided (N, 2) views of (N, 3) rows is several times slower.
+        p, g = np.ascontiguousarray(pos[:, :2]), np.ascontiguousarray(goals[:, :2])
+        to_g = g - p
+        d_goal = _norm(to_g)
+        mem = self._mem
+        mem.align(ids, self._t, goals, d_goal)
+        moved_goal = np.zeros(n, dtype=bool)
+        if not np.array_equal(mem.goal, goals):
+            moved_goal = _norm(mem.goal - goals) > _EPS
+        if moved_goal.any():
+            mem.arrived[moved_goal] = False
+            mem.side[moved_goal] = 0
+            mem.need_route[moved_goal] = True
+            mem.settled[moved_goal] = False
+            mem.has_wp[moved_goal] = False
+            mem.window_t0[moved_goal] = self._t
+            mem.window_dist[moved_goal] = d_goal[moved_goal]
+            mem.goal = goals.copy()
+
+        tol = cfg.arrival_tolerance_m
+        arrived = ctrl & ((d_goal <= tol) | (mem.arrived & (d_goal <= ARRIVAL_HYSTERESIS * tol)))
+        active = ctrl & ~arrived
+
+        f_a = _attraction(cfg, to_g, d_goal)
+        # Global guide: aim at the route point in sight; [4] with the remaining route length
+        # as d_g, so intermediate points are passed at cruise speed.
+        to_t, d_route = to_g, d_goal
+        routed = _true(mem.has_wp & active) if mem.has_wp.any() else None
+        if routed is not None and routed.size:
+            to_t, d_route = to_g.copy(), d_goal.copy()
+            to_t[routed] = _take(mem.wp, routed) - _take(p, routed)
+            d_wp = _norm(_take(to_t, routed))
+            d_route[routed] = d_wp + mem.wp_rest[routed]
+            scale = np.minimum(d_route[routed], cfg.goal_radius_m) / np.maximum(d_wp, _EPS)
+            f_a[routed] = cfg.attraction_gain_per_s * _take(to_t, routed) * scale[:, None]
+        cand = self._candidates(ids, p, extra)
+        vel_h = np.ascontiguousarray(vel[:, :2])
+        f_u, yielding, uav_best = self._uav_forces(
+            cand, p, ids, travelled, active, extra, vel_h, d_goal, arrived, mem.settled & ctrl
+        )
+        f_o, obs_best, obs_best_mag, obs_best_unit = self._obstacle_forces(cand, p)
+        if cfg.obstacle_priority and (self.obstacles.m or self._index is not None):
+            # Another UAV's push never drives a UAV towards the obstacle it is closest to:
+            # the component of f_u into that obstacle is removed (a yielder must not be
+            # herded into a danger disk by a non-yielding UAV behind it).
+            has = _true(obs_best >= 0)
+            circ = obs_best[has] < self.obstacles.m
+            oi = np.where(circ, obs_best[has], 0)
+            away = _take(p, has) - (_take(self.obstacles.centers, oi) if self.obstacles.m
+                                    else np.zeros((has.size, 2)))
+            nrm = _unit_or_spread(away, _norm(away), ids[has])
+            # A polygon's push direction is its boundary normal (the strongest pair's unit).
+            nrm = np.where(circ[:, None], nrm, _take(obs_best_unit, has))
+            into = np.minimum(_dot(_take(f_u, has), nrm), 0.0)
+            f_u[has] -= into[:, None] * nrm
+        f = f_a + f_u + f_o
+
+        escaping = np.zeros(n, dtype=bool)
+        target = np.full(n, NO_TARGET, dtype=np.int64)
+        if cfg.escape_enabled and n:
+            f, escaping, target = self._escape(
+                p, to_t, ids, f_a, f_u, f_o, f, active, uav_best, obs_best, obs_best_mag, extra,
+                d_route,
+            )
+
+        repelled = (_norm(f_u) + _norm(f_o)) > 0.0
+        # A holding UAV that steps aside for a settling one flies (filtered) instead of braking.
+        pushed = yielding & arrived
+        moving = active | pushed
+        limit = self._speed_limits(vel_h, moving) if cfg.safety_filter else None
+        prev_h = np.ascontiguousarray(mem.prev_cmd[:, :2])
+        v_h = self._shape(f, d_route, prev_h, vel_h, mem.had_cmd, dt_s, repelled, limit)
+        v_h = np.where((arrived & ~pushed)[:, None], self._brake(prev_h, dt_s), v_h)
+        # np.minimum/np.maximum rather than np.clip: the same values at a fraction of the cost.
+        vz = np.minimum(np.maximum(cfg.vertical_gain_per_s * (goals[:, 2] - pos[:, 2]),
+                                   -cfg.max_climb_mps), cfg.max_climb_mps)
+        prev_z = np.where(mem.had_cmd, mem.prev_cmd[:, 2], vel[:, 2])
+        dz = cfg.max_accel_mps2 * dt_s
+        vz = np.minimum(np.maximum(vz, prev_z - dz), prev_z + dz)
+        v_cmd = np.concatenate([v_h, vz[:, None]], axis=1)
+        v_cmd = np.where(ctrl[:, None], v_cmd, 0.0)
+
+        # Stall window for Algorithm 2's third trigger.
+        due = self._t - mem.window_t0 >= cfg.stall_window_s
+        if due.any():
+            mem.window_t0[due] = self._t
+            mem.window_dist[due] = d_route[due]
+
+        mem.prev_cmd = v_cmd.copy()
+        mem.had_cmd = ctrl.copy()
+        mem.arrived = arrived
+        mem.settled |= arrived
+        self._last = (ids, p, g, active)
+        zero = ~active
+        yielding &= active
+        escaping &= active
+        f_a = np.where(zero[:, None], 0.0, f_a)
+        return PlanOutput(
+            v_cmd=v_cmd,
+            arrived=arrived,
+            yielding=yielding,
+            escaping=escaping,
+            f_attract=np.concatenate([f_a, np.zeros((n, 1))], axis=1),
+            f_uav=np.concatenate([f_u, np.zeros((n, 1))], axis=1),
+            f_obstacle=np.concatenate([f_o, np.zeros((n, 1))], axis=1),
+            escape_target=target,
+        )
+
+    # -- forces -----------------------------------------------------------------------------
+
+    def _uav_reach(self, extra: FloatArray) -> float:
+        cfg = self.cfg
+        reach = cfg.danger_radius_m + cfg.warning_band_m + (float(extra.max()) if extra.size else 0.0)
+        return min(reach, cfg.communication_range_m)
+
+    def _candidates(self, ids: IntArray, p: FloatArray, extra: FloatArray) -> _Candidates:
+        """This tick's neighbour candidates: last tick's if nobody moved far, else searched anew."""
+        reach_u, reach_o, reach_p = self._uav_reach(extra), self._reach_o, self._reach_p
+        c = self._cand
+        if c is not None and c.serves(ids, p, reach_u, reach_o, reach_p):
+            return c
+        z = np.zeros(0, dtype=np.int64)
+        a = b = i = k = z
+        n = p.shape[0]
+        if n:
+            tree = _tree(p)
+            if n >= 2:
+                pairs = tree.query_pairs(reach_u + NEIGHBOUR_SKIN_M, output_type="ndarray")
+                a, b = pairs[:, 0].astype(np.int64), pairs[:, 1].astype(np.int64)
+            if self._tree_o is not None:
+                # The ndarray form keeps zero distances, so a vehicle on a centre is not lost.
+                sdm = tree.sparse_distance_matrix(self._tree_o, reach_o + NEIGHBOUR_SKIN_M,
+                                                  output_type="ndarray")
+                i, k = sdm["i"].astype(np.int64), sdm["j"].astype(np.int64)
+        c = _Candidates(ids.copy(), p.copy(), reach_u + NEIGHBOUR_SKIN_M, a, b,
+                        reach_o + NEIGHBOUR_SKIN_M, i, k,
+                        self._tree_o is not None or self._index is not None)
+        if self._index is not None and n:
+            reach = reach_p + NEIGHBOUR_SKIN_M
+            pi, pk = self._index.polygon_pairs(p, reach)
+            fr = self._index.fence_rows(p, reach)
+            c = dataclasses.replace(c, reach_p=reach, pi=pi, pk=pk, fr=fr)
+        self._cand = c
+        return c
+
+    def _uav_forces(
+        self,
+        cand: _Candidates,
+        p: FloatArray,
+        ids: IntArray,
+        travelled: FloatArray,
+        active: BoolArray,
+        extra: FloatArray,
+        vel: FloatArray | None = None,
+        d_goal: FloatArray | None = None,
+        holding: BoolArray | None = None,
+        settled: BoolArray | None = None,
+    ) -> tuple[FloatArray, BoolArray, IntArray]:
+        """Sum of f_ij over neighbours per Algorithm 1; also each vehicle's strongest neighbour."""
+        cfg = self.cfg
+        n = p.shape[0]
+        f = np.zeros((n, 2))
+        yielding = np.zeros(n, dtype=bool)
+        best = np.full(n, NO_TARGET, dtype=np.int64)
+        self._pairs = None
+        if n < 2 or cand.a.size == 0:
+            return f, yielding, best
+        a, b = cand.a, cand.b
+        delta = _take(p, a) - _take(p, b)
+        d2 = delta[:, 0] * delta[:, 0] + delta[:, 1] * delta[:, 1]
+        if extra.any():
+            r = cfg.danger_radius_m + np.maximum(extra[a], extra[b])
+            lim = np.minimum(r + cfg.warning_band_m, cfg.communication_range_m)
+            sel = _true(d2 <= lim * lim)
+            r = r[sel]
+        else:
+            lim_s = min(cfg.danger_radius_m + cfg.warning_band_m, cfg.communication_range_m)
+            sel = _true(d2 <= lim_s * lim_s)
+            r = np.full(sel.shape[0], cfg.danger_radius_m)
+        a, b, delta, d = a[sel], b[sel], _take(delta, sel), np.sqrt(d2[sel])
+        mag = uav_repulsion_magnitude(cfg, d, r)
+        unit = _unit_or_spread(delta, d, (ids[a], ids[b]))
+
+        # Tight: too close already, or the closest approach at current velocities is inside
+        # r_u and too soon for one UAV to clear alone.
+        tight = d < cfg.mutual_yield_distance_m
+        vel = np.zeros((n, 2)) if vel is None else vel
+        dv = _take(vel, a) - _take(vel, b)
+        vv = _dot(dv, dv)
+        t_cpa = -_dot(delta, dv) / np.maximum(vv, _EPS)
+        miss = delta + dv * np.minimum(np.maximum(t_cpa, 0.0), PREDICT_HORIZON_S)[:, None]
+        if cfg.mutual_yield_time_s > 0.0:
+            tight |= (t_cpa > 0.0) & (t_cpa < cfg.mutual_yield_time_s) & (_norm(miss) < r)
+
+        # Algorithm 1: the UAV with the shorter travelled distance yields; ties (within
+        # yield_tie_m) go to the lower system id; a vehicle that cannot act never yields.
+        ds = travelled[a] - travelled[b]
+        tie = np.abs(ds) <= cfg.yield_tie_m
+        a_first = np.where(tie, ids[a] < ids[b], ds < 0.0)
+        if cfg.yield_rule == "symmetric":
+            a_yields = np.ones(d.shape, dtype=bool)
+            b_yields = np.ones(d.shape, dtype=bool)
+        else:
+            a_yields = a_first.copy()
+            b_yields = ~a_first
+            # If the chosen one cannot act (arrived, stale, pilot in control), the other must.
+            a_yields |= b_yields & ~active[b]
+            b_yields |= a_yields & ~active[a]
+            if cfg.mutual_yield_distance_m > 0.0 or cfg.mutual_yield_time_s > 0.0:
+                a_yields |= tight
+                b_yields |= tight
+        movable = active
+        both = None
+        if cfg.settle_right_of_way and settled is not None and d_goal is not None:
+            # Right of way among UAVs at their goals (docs/tuning.md): a UAV still coming to
+            # its goal goes before one that has settled on its own (arrived there once), and
+            # of two settled UAVs the one further from its goal goes first. The other steps
+            # aside within the tight distance only, even when tight (the safety filter keeps
+            # the gap), and its goal's attraction brings it back. Settling is for good, so a
+            # settled UAV never blocks one still coming, and the settled UAV with the most
+            # left to fly always makes progress: a grid of goals fills up instead of locking.
+            pair_settled = settled[a] | settled[b]
+            both = pair_settled & (movable | settled)[a] & (movable | settled)[b]
+            if both.any():
+                dd = d_goal[a] - d_goal[b]
+                a_near = np.where(np.abs(dd) <= cfg.yield_tie_m, ids[a] < ids[b], dd < 0.0)
+                # Unsettled before settled; between settled ones, further from the goal first.
+                a_gives = np.where(settled[a] & ~settled[b], True,
+                                   np.where(settled[b] & ~settled[a], False, a_near))
+                a_yields = np.where(both, a_gives, a_yields)
+                b_yields = np.where(both, ~a_gives, b_yields)
+                a_first = np.where(both, a_gives, a_first)
+                movable = active | settled
+            else:
+                both = None
+        a_yields &= movable[a]
+        b_yields &= movable[b]
+        if holding is not None and (holding[a] | holding[b]).any():
+            # A UAV holding on its goal is a static obstacle: its warning ring is the obstacle
+            # band t, not the band s sized for UAVs closing at speed.
+            t_band = np.full(d.shape, cfg.obstacle_warning_band_m)
+            mag = np.where(holding[a] | holding[b], uav_repulsion_magnitude(cfg, d, r, t_band), mag)
+        mag_a = mag_b = mag
+        if cfg.goal_fade and d_goal is not None:
+            # Near its own goal a UAV's repulsion fades (x (d_g / r_g)^2), so it can settle on a
+            # goal beside a holding UAV; never when the pair is tight.
+            fade = np.minimum(1.0, d_goal / cfg.goal_radius_m) ** 2
+            if holding is not None:
+                # A UAV holding on its goal does not move: inside its own goal radius a UAV
+                # only keeps the tight distance from it (the safety filter does the rest).
+                near = d_goal <= cfg.goal_radius_m
+                fade_ab = np.where(holding[b] & near[a], 0.0, fade[a])
+                fade_ba = np.where(holding[a] & near[b], 0.0, fade[b])
+            else:
+                fade_ab, fade_ba = fade[a], fade[b]
+            mag_a = np.where(tight, mag, mag * fade_ab)
+            mag_b = np.where(tight, mag, mag * fade_ba)
+            if both is not None:
+                # Right of way decides: the UAV stepping aside is pushed in full within the
+                # tight distance (R = mutual_yield_distance_m), however near its goal it is.
+                band = np.full(d.shape, max(cfg.mutual_yield_distance_m - cfg.danger_radius_m, 0.0))
+                aside = uav_repulsion_magnitude(cfg, d, r, band)
+                mag_a = np.where(both, aside, mag_a)
+                mag_b = np.where(both, aside, mag_b)
+        closing = np.maximum(-_dot(dv, unit), 0.0)
+        self._pairs = _Pairs(a, b, unit, d, r, a_yields, b_yields, closing)
+        push_a = unit
+        if cfg.predictive_repulsion:
+            # Algorithm 1's choice passes behind the other; when both yield, the other is
+            # pushed the opposite way (ahead), so the two never both brake into an orbit.
+            # Once tight, the quickest separation is straight apart; a pair that is not
+            # closing keeps the push along the line between them.
+            sel = _true(
+                ~tight & (t_cpa > 0.0) & (vv > PREDICT_MIN_REL_SPEED_MPS**2))
+            if sel.size:
+                first = a_first[sel]
+                passer = np.where(first, 1.0, -1.0)
+                v_other = _take(vel, np.where(first, b[sel], a[sel]))
+                behind = self._predictive_direction(_take(dv, sel), vv[sel], _take(miss, sel),
+                                                    passer, v_other)
+                push_a = unit.copy()
+                push_a[sel] = passer[:, None] * behind
+        # Each pair acts on both rows: a pushed along push_a, b the opposite way, each with
+        # its own magnitude and only if it yields.
+        wa = mag_a * a_yields
+        wb = mag_b * b_yields
+        rows = np.concatenate([a, b])
+        cols = np.concatenate([b, a])
+        w = np.concatenate([wa, wb])
+        ux = np.ascontiguousarray(push_a[:, 0])
+        uy = np.ascontiguousarray(push_a[:, 1])
+        f[:, 0] = np.bincount(rows, weights=np.concatenate([ux * wa, -ux * wb]), minlength=n)
+        f[:, 1] = np.bincount(rows, weights=np.concatenate([uy * wa, -uy * wb]), minlength=n)
+        yielding[rows[w > 0.0]] = True
+        # Strongest applied neighbour per vehicle (for the head-on escape).
+        best, _ = _argmax_per_row(rows, cols, w, n)
+        return f, yielding, best
+
+    def _predictive_direction(
+        self,
+        dv: FloatArray,
+        vv: FloatArray,
+        miss: FloatArray,
+        passer: FloatArray,
+        v_other: FloatArray,
+    ) -> FloatArray:
+        """Push direction for the passer of each closing pair: the predicted miss at closest approach.
+
+        A yielder pushed along the line between the pair now is herded along by a crossing
+        neighbour; pushed along the predicted miss vector it opens the miss instead, and on
+        an exact collision course it passes behind the other (or to the right, head-on).
+        ``passer`` is +1 where row a passes (b -> a frame) and -1 where row b does.
+        """
+        s = passer[:, None]
+        rel = s * dv / np.sqrt(np.maximum(vv, _EPS))[:, None]
+        right = _pair(rel[:, 1], -rel[:, 0])  # right of the passer's relative motion
+        # Of the two perpendiculars take the one against the other's velocity (behind it).
+        behind = -_dot(right, v_other)
+        side = np.where(np.abs(behind) > 1e-6, np.sign(behind), 1.0)[:, None] * right
+        blend = s * miss + side * self.cfg.danger_radius_m
+        out: FloatArray = blend / np.maximum(_norm(blend), _EPS)[:, None]
+        return out
+
+    def _obstacle_forces(
+        self, cand: _Candidates, p: FloatArray
+    ) -> tuple[FloatArray, IntArray, FloatArray, FloatArray]:
+        """Sum of f_o over obstacles, polygons and the fence in range; each vehicle's strongest.
+
+        Returns the force, the strongest obstacle's code (circle k, polygon m + j; the fence is
+        never a target), its magnitude and the unit pointing away from it.
+        """
+        cfg = self.cfg
+        n = p.shape[0]
+        f = np.zeros((n, 2))
+        best = np.full(n, NO_TARGET, dtype=np.int64)
+        best_mag = np.zeros(n)
+        best_unit = np.zeros((n, 2))
+        obs = self.obstacles
+        self._obs_pairs = None
+        rows: list[IntArray] = []
+        codes: list[IntArray] = []
+        clear: list[FloatArray] = []
+        units: list[FloatArray] = []
+        mags: list[FloatArray] = []
+        if cand.i.size:
+            i, k = cand.i, cand.k
+            delta = _take(p, i) - _take(obs.centers, k)
+            d = _norm(delta)
+            near = _true(d <= self._reach_o)
+            i, k, delta, d = i[near], k[near], _take(delta, near), d[near]
+            rows.append(i)
+            codes.append(k)
+            clear.append(d - obs.radii[k])
+            units.append(_unit_or_spread(delta, d, k))
+            mags.append(obstacle_repulsion_magnitude(cfg, d, obs.radii[k]))
+        index = self._index
+        if index is not None and (cand.pi.size or cand.fr.size):
+            # Polygons and the fence: the clearance to the boundary drives the clearance form
+            # of [7]-[8] (the centre-distance form has no meaning for a polygon).
+            c_p, u_p = index.polygon_clearance(_take(p, cand.pi), cand.pk)
+            c_f, u_f = index.fence_clearance(_take(p, cand.fr))
+            c_all = np.concatenate([c_p, c_f])
+            keep = _true(c_all <= cfg.obstacle_warning_band_m)
+            r_all = np.concatenate([cand.pi, cand.fr])[keep]
+            k_all = np.concatenate([obs.m + cand.pk,
+                                    np.full(cand.fr.size, obs.m + index.n_polygons)])[keep]
+            c_all = c_all[keep]
+            rows.append(r_all)
+            codes.append(k_all)
+            clear.append(c_all)
+            units.append(np.concatenate([u_p, u_f])[keep])
+            mags.append(clearance_repulsion_magnitude(cfg, c_all))
+        if not rows:
+            return f, best, best_mag, best_unit
+        i = np.concatenate(rows)
+        k = np.concatenate(codes)
+        unit = np.concatenate(units)
+        mag = np.concatenate(mags)
+        fv = unit * mag[:, None]
+        for c in range(2):
+            f[:, c] = np.bincount(i, weights=fv[:, c], minlength=n)
+        fence_code = obs.m + (index.n_polygons if index is not None else 0)
+        target = _true(k < fence_code) if index is not None and index.has_fence else None
+        if target is None:
+            best, best_mag = _argmax_per_row(i, k, mag, n)
+        else:
+            best, best_mag = _argmax_per_row(i[target], k[target], mag[target], n)
+        has = best >= 0
+        if has.any():
+            # The unit of each vehicle's strongest pair (codes are unique per vehicle).
+            sel = _true(has[i] & (k == best[i]))
+            best_unit[i[sel]] = unit[sel]
+        self._obs_pairs = (i, np.concatenate(clear), unit)
+        return f, best, best_mag, best_unit
+
+    # -- Algorithm 2 ------------------------------------------------------------------------
+
+    def _escape(
+        self,
+        p: FloatArray,
+        to_g: FloatArray,
+        ids: IntArray,
+        f_a: FloatArray,
+        f_u: FloatArray,
+        f_o: FloatArray,
+        f: FloatArray,
+        active: BoolArray,
+        uav_best: IntArray,
+        obs_best: IntArray,
+        obs_best_mag: FloatArray,
+        extra: FloatArray,
+        d_goal: FloatArray,
+    ) -> tuple[FloatArray, BoolArray, IntArray]:
+        """Detect local minima and rotate the direction of travel by omega (Algorithm 2)."""
+        cfg = self.cfg
+        mem = self._mem
+        cos_tol = math.cos(math.radians(cfg.escape_tolerance_deg))
+        na = _norm(f_a)
+
+        # Target: the strongest obstacle, else the strongest yielded-to UAV (head-on stall).
+        has_obs = obs_best >= 0
+        has_uav = (uav_best >= 0) & ~has_obs
+        ui = np.maximum(uav_best, 0)
+        # Another UAV: the disk both danger radii span (it moves, so the tangent to its own
+        # danger disk alone would graze it).
+        centre = np.where(has_uav[:, None], _take(p, ui), 0.0)
+        radius = np.where(has_uav, UAV_ESCAPE_RADIUS_FACTOR * self.cfg.danger_radius_m + extra[ui],
+                          0.0)
+        if self._disk_r.size:
+            # Circles are their own disks; a polygon's is its smallest enclosing circle.
+            oi = np.maximum(obs_best, 0)
+            centre = np.where(has_obs[:, None], _take(self._disk_c, oi), centre)
+            radius = np.where(has_obs, self._disk_r[oi], radius)
+        f_t = np.where(has_obs[:, None], f_o, np.where(has_uav[:, None], f_u, 0.0))
+        tgt_code = np.where(has_obs, obs_best, np.where(has_uav, -2 - uav_best, NO_TARGET))
+        has_t = (has_obs | has_uav) & active
+        nt = _norm(f_t)
+
+        # Trigger 1: f_a and the target's repulsion (nearly) opposite.
+        cosang = _dot(f_a, f_t) / np.maximum(na * nt, _EPS)
+        opposite = has_t & (nt > _EPS) & (cosang <= -cos_tol)
+        # Trigger 2: a (nearly) zero resultant away from the goal.
+        weak = has_t & (_norm(f) < cfg.escape_min_resultant_mps) & (d_goal > cfg.goal_radius_m / 5)
+        # Trigger 3: no progress over the stall window while something repels.
+        stalled = (
+            has_t
+            & (self._t - mem.window_t0 >= cfg.stall_window_s)
+            & (mem.window_dist - d_goal < cfg.stall_min_progress_m)
+        )
+        trig = opposite | weak | stalled
+        # The stall detector also asks the global guide for a new route from here.
+        mem.need_route |= stalled
+
+        # Sticky side: keep it while the same target has not been passed.
+        to_t = centre - p
+        passed = _dot(to_t, to_g) <= 0.0
+        keep = (mem.side != 0) & (mem.target == tgt_code) & ~passed & has_t
+        cross = to_t[:, 0] * to_g[:, 1] - to_t[:, 1] * to_g[:, 0]
+        # Goal left of the line UAV->target: pass the target on its right, i.e. turn left.
+        # Exactly collinear (|sin| <= 1e-6): the fixed right side.
+        scale = np.maximum(_norm(to_t) * np.maximum(d_goal, _EPS), _EPS)
+        fresh_side = np.where(cross > 1e-6 * scale, SIDE_LEFT, SIDE_RIGHT)
+        side = np.where(keep, mem.side, fresh_side).astype(np.int64)
+        mem.side = np.where(keep | trig, side, 0)
+        mem.target = np.where(keep | trig, tgt_code, NO_TARGET)
+
+        out = f.copy()
+        idx = np.nonzero(trig)[0]
+        if idx.size:
+            d_t = np.maximum(_norm(_take(to_t, idx)), _EPS)
+            theta = np.arcsin(np.minimum(np.maximum(radius[idx] / d_t, 0.0), 1.0))
+            phi = cfg.max_turn_rad
+            omega = np.where(theta <= phi, theta, phi) * side[idx].astype(np.float64)
+            fa_i, ft_i = _take(f_a, idx), _take(f_t, idx)
+            rotated = _rotate(fa_i, omega)
+            # theta <= phi: f_i = f_a (rotated); theta > phi: f_i = f_a (rotated) + f_o. The
+            # other kind of repulsion (UAVs for an obstacle target, obstacles for a UAV) stays.
+            others = _take(f, idx) - fa_i - ft_i
+            out[idx] = others + np.where((theta <= phi)[:, None], rotated, rotated + ft_i)
+            mem.window_t0[idx[stalled[idx]]] = self._t
+            mem.window_dist[idx[stalled[idx]]] = d_goal[idx[stalled[idx]]]
+        return out, trig, np.where(trig, tgt_code, NO_TARGET)
+
+    # -- force -> velocity --------------------------------------------------------------------
+
+    def _shape(
+        self,
+        f: FloatArray,
+        d_goal: FloatArray,
+        prev: FloatArray,
+        vel: FloatArray,
+        had_cmd: BoolArray,
+        dt_s: float,
+        repelled: BoolArray,
+        limit: _Constraint | None = None,
+    ) -> FloatArray:
+        """Speed clamp, turn-rate limit phi*dt, then acceleration limit a*dt (spec, 1-4)."""
+        cfg = self.cfg
+        # Vehicles we did not command last tick start from what they are doing now.
+        base = np.where(had_cmd[:, None], prev, vel)
+        speed = _norm(f)
+        lo = np.where(d_goal <= cfg.goal_radius_m, 0.0, cfg.min_speed_mps)
+        if cfg.floor_in_free_flight_only:
+            # Pushed by a neighbour or an obstacle, a multirotor may slow below v_min.
+            lo = np.where(repelled, 0.0, lo)
+        h_des = np.arctan2(f[:, 1], f[:, 0])
+        s_prev = _norm(base)
+        h_prev = np.arctan2(base[:, 1], base[:, 0])
+        dh = (h_des - h_prev + math.pi) % (2.0 * math.pi) - math.pi
+        max_dh = cfg.max_turn_rad * dt_s
+        moving = s_prev > 0.1
+        h = np.where(moving, h_prev + np.minimum(np.maximum(dh, -max_dh), max_dh), h_des)
+        # A multirotor brakes rather than cruising on while it turns towards a resultant far
+        # off its heading: the speed is |f| projected on the new heading, and the floor v_min
+        # is released beyond brake_angle (a departure from the paper's fixed-wing-like range).
+        err = np.abs((h_des - h + math.pi) % (2.0 * math.pi) - math.pi)
+        proj = speed * np.maximum(np.cos(err), 0.0)
+        lo = np.where(err > math.radians(cfg.brake_angle_deg), 0.0, lo)
+        s_des = np.minimum(np.maximum(proj, lo), cfg.max_speed_mps)
+        hv = _pair(np.cos(h), np.sin(h))
+        if limit is not None:
+            s_des = np.minimum(s_des, self._speed_cap(hv, limit))
+        cand = hv * s_des[:, None]
+        dv = cand - base
+        ndv = _norm(dv)
+        lim = cfg.max_accel_mps2 * dt_s
+        out: FloatArray = base + dv * np.where(ndv > lim, lim / np.maximum(ndv, _EPS), 1.0)[:, None]
+        # Only a measured start above v_max can leave the ball; the bound is absolute.
+        return _cap(out, cfg.max_speed_mps)
+
+    def _speed_limits(self, vel: FloatArray, active: BoolArray) -> _Constraint | None:
+        """Constraints (rows, normal, allowance) of the stopping-distance safety filter.
+
+        Only constraints that can bind are kept: an allowance at or above v_max never lowers
+        a speed that is clamped to v_max anyway.
+        """
+        cfg = self.cfg
+        dec = cfg.safety_decel_mps2
+        rows: list[IntArray] = []
+        nrms: list[FloatArray] = []
+        allows: list[FloatArray] = []
+        if self._obs_pairs is not None:
+            # Every obstacle in range, not only the strongest: a UAV squeezed between two
+            # obstacles must not be let into the second.
+            i, clr, nrm_o = self._obs_pairs
+            # The vehicle lags its command: what it will still fly towards the hazard before
+            # it answers comes off the gap.
+            vi = _take(vel, i)
+            lag = np.maximum(-(vi[:, 0] * nrm_o[:, 0] + vi[:, 1] * nrm_o[:, 1]), 0.0)
+            clearance = clr - cfg.safety_margin_m - lag * cfg.safety_lag_s
+            allow = self._stop_speed(clearance, dec, i)
+            sel = _true((allow < cfg.max_speed_mps) & active[i])
+            rows.append(i[sel])
+            nrms.append(_take(nrm_o, sel))
+            allows.append(allow[sel])
+        pr = self._pairs
+        if pr is not None and pr.a.size:
+            gap = pr.d - pr.r - cfg.safety_margin_m - pr.closing * cfg.safety_lag_s
+            room = self._stop_speed(gap, dec, pr.a, pr.b)
+            # Both yield: each takes half of the room.
+            share = np.where(pr.a_yields & pr.b_yields, 0.5, 1.0) * room
+            sides: tuple[tuple[IntArray, IntArray, float, BoolArray], ...] = (
+                (pr.a, pr.b, 1.0, pr.a_yields),
+                (pr.b, pr.a, -1.0, pr.b_yields),
+            )
+            for me, other, sign, yields in sides:
+                sel = _true(yields & active[me])
+                nrm = sign * _take(pr.unit, sel)  # points from the other towards me
+                # The other's own approach speed uses up part of the allowed closing speed.
+                vo = _take(vel, other[sel])
+                other_in = vo[:, 0] * nrm[:, 0] + vo[:, 1] * nrm[:, 1]
+                allow = np.maximum(share[sel] - np.maximum(other_in, 0.0), 0.0)
+                bind = _true(allow < cfg.max_speed_mps)
+                rows.append(me[sel[bind]])
+                nrms.append(nrm[bind])
+                allows.append(allow[bind])
+                if cfg.safety_non_yielders:
+                    # Algorithm 1 lets the non-yielder fly on as if the other were not there;
+                    # as a last resort it is still held to the whole stopping room, so that a
+                    # yielder that cannot get away (boxed in, slower) is not run into.
+                    sel = _true(~yields & active[me])
+                    nrm = sign * _take(pr.unit, sel)
+                    allow = room[sel]
+                    bind = _true(allow < cfg.max_speed_mps)
+                    rows.append(me[sel[bind]])
+                    nrms.append(nrm[bind])
+                    allows.append(allow[bind])
+        if not rows:
+            return None
+        return np.concatenate(rows), np.concatenate(nrms), np.concatenate(allows)
+
+    def _stop_speed(self, gap: FloatArray, dec: float, *rows: IntArray) -> FloatArray:
+        """Speed from which ``gap`` metres are enough to stop: v^2 / 2a, plus v h if held.
+
+        h, the longest hold of ``rows`` (FleetInput.hold_s), is what the autopilot flies on
+        before braking if this command is the last it hears: v h + v^2 / 2a <= gap.
+        """
+        g = np.maximum(gap, 0.0)
+        if self._hold is None:
+            return np.sqrt(2.0 * dec * g)
+        h = np.max([self._hold[r] for r in rows], axis=0)
+        ah = dec * h
+        out: FloatArray = np.sqrt(ah * ah + 2.0 * dec * g) - ah
+        return out
+
+    def _speed_cap(self, heading: FloatArray, constraint: _Constraint) -> FloatArray:
+        """Largest speed along ``heading`` keeping every approach within its stopping distance."""
+        rows, nrm, allow = constraint
+        cap = np.full(heading.shape[0], np.inf)
+        h = _take(heading, rows)
+        inward = -(h[:, 0] * nrm[:, 0] + h[:, 1] * nrm[:, 1])  # speed fraction towards it
+        closing = _true(inward > 1e-6)
+        np.minimum.at(cap, rows[closing], allow[closing] / inward[closing])
+        return cap
+
+    def _brake(self, prev: FloatArray, dt_s: float) -> FloatArray:
+        """Hold on arrival: decelerate to zero within the acceleration limit."""
+        s = _norm(prev)
+        lim = self.cfg.max_accel_mps2 * dt_s
+        out: FloatArray = prev * np.where(s > lim, 1.0 - lim / np.maximum(s, _EPS), 0.0)[:, None]
+        return out

@@ -1,0 +1,300 @@
+"""What the status surfaces show, read from the daemon's arrays outside the control tick.
+
+``fleet_view(core, now)`` copies the fleet's per-slot arrays (no side effects on the fleet,
+no work inside the tick); ``status_result`` is the control socket's ``status`` answer (one
+record per vehicle), ``map_snapshot`` the live map's frame (columns per vehicle, so 1000
+vehicles encode fast). Geometry the map draws is a list per kind (``obstacles``,
+``polygons``, ``fence``, ``routes``, ``traffic``): a new kind is one more list.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.spatial import cKDTree
+
+from companion.fleet import LinkState
+from companion.geodesy import ned_to_enu
+from companion.scenario import obstacles_of
+
+if TYPE_CHECKING:
+    from companion.daemon import DaemonCore
+
+FloatArray = NDArray[np.float64]
+BoolArray = NDArray[np.bool_]
+
+LEG_SINGLE_GOAL = "1/1"  # a view built without route progress (tests)
+RATE_SAMPLE_PERIOD_S = 1.0  # setpoint-rate samples are taken this often
+RATE_SAMPLES = 3  # rates are over the last (RATE_SAMPLES - 1) sample periods
+POS_DECIMALS = 2  # centimetres: enough for a map and a table
+MAX_CLEARANCE_CANDIDATES = 16  # nearest obstacle centres checked per vehicle before brute force
+_STATE_NAMES = [s.value for s in LinkState]  # by the fleet's state code
+
+
+@dataclass(frozen=True)
+class FleetView:
+    """Every configured vehicle at one moment (rows in slot order; NaN where not known)."""
+
+    t_s: float
+    ids: NDArray[np.int64]
+    sysids: NDArray[np.int64]
+    names: list[str]
+    links: list[str]
+    states: list[str]
+    modes: list[str]
+    armed: list[bool]
+    arrived: list[bool]
+    has_pos: BoolArray
+    pos: FloatArray  # (N, 3) ENU m, the last fix
+    vel: FloatArray  # (N, 3) ENU m/s
+    geo: FloatArray  # (N, 3) lat deg, lon deg, alt m
+    goals: FloatArray  # (N, 3) ENU m
+    age_s: FloatArray  # age of the last fix (inf: none yet)
+    yielding: BoolArray
+    escaping: BoolArray
+    setpoints: NDArray[np.int64]  # setpoints sent to each vehicle so far
+    obstacles: list[dict[str, Any]]
+    traffic: list[dict[str, Any]]  # swarm neighbours heard over MQTT
+    origin: dict[str, float] | None
+    danger_radius_m: float
+    warning_band_m: float
+    obstacle_warning_band_m: float
+    legs: list[str] = field(default_factory=list)  # "k/n" per row ("paused k/n" on hold)
+    routes: list[dict[str, Any]] = field(default_factory=list)  # [{id, points, leg}]
+
+    @property
+    def live(self) -> BoolArray:
+        """Rows with a position that is not lost (healthy or stale)."""
+        lost = np.array([s == LinkState.LOST.value for s in self.states], dtype=bool)
+        out: BoolArray = self.has_pos & ~lost
+        return out
+
+
+def fleet_view(core: DaemonCore, now: float) -> FleetView:
+    """Copy the daemon's per-slot state at ``now`` (s since start); reads, never writes."""
+    f = core.fleet
+    n = len(f.by_slot)
+    has = f._has_pos.copy()
+    pos = np.full((n, 3), np.nan)
+    if f.frame is not None and has.any():
+        g = f._geo[has]
+        pos[has] = f.frame.from_geodetic(g[:, 0], g[:, 1], g[:, 2])
+    vel = np.where(has[:, None], ned_to_enu(f._vel_ned), np.nan)
+    geo = np.where(has[:, None], f._geo, np.nan)
+    slot_of = {v.vid: v.slot for v in f.by_slot}
+
+    def mask(vids: set[int]) -> BoolArray:
+        m = np.zeros(n, dtype=bool)
+        m[[slot_of[v] for v in vids if v in slot_of]] = True
+        return m
+
+    obstacles: list[dict[str, Any]] = []
+    if f.frame is not None and core.cfg.obstacles:
+        obs = obstacles_of(core.cfg, f.frame)
+        obstacles = [{"name": o.name, "center": [round(float(c[0]), POS_DECIMALS),
+                                                  round(float(c[1]), POS_DECIMALS)],
+                      "danger_radius_m": float(r)}
+                     for o, c, r in zip(core.cfg.obstacles, obs.centers, obs.radii, strict=True)]
+    traffic: list[dict[str, Any]] = []
+    if core.swarm is not None:
+        for sysid, e in sorted(core.swarm.table._entries.items()):
+            p3 = np.asarray(e.pos, dtype=np.float64).reshape(-1)
+            traffic.append({"id": int(sysid), "label": f"swarm {sysid}", "online": e.online,
+                            "e": round(float(p3[0]), POS_DECIMALS), "n": round(float(p3[1]), POS_DECIMALS),
+                            "u": round(float(p3[2]), POS_DECIMALS)})
+    origin = None
+    if f.frame is not None:
+        o = f.frame.origin
+        origin = {"lat_deg": o.lat_deg, "lon_deg": o.lon_deg, "alt_m": o.alt_m}
+    p = core.cfg.planner
+    vs = f.by_slot
+    return FleetView(
+        t_s=now, ids=f._vid.copy(), sysids=f.sysid.copy(), names=[v.cfg.name for v in vs],
+        links=[v.link for v in vs], states=[_STATE_NAMES[c] for c in f._state.tolist()],
+        modes=[v.mode for v in vs], armed=[v.armed for v in vs], arrived=[v.arrived for v in vs],
+        has_pos=has, pos=pos, vel=vel, geo=geo, goals=f.goals.copy(),
+        age_s=np.where(has, now - f._pos_t, np.inf), yielding=mask(core._prev["yield"]),
+        escaping=mask(core._prev["escape"]), setpoints=core.setpoints_by_slot.copy(),
+        obstacles=obstacles, traffic=traffic, origin=origin, danger_radius_m=p.danger_radius_m,
+        warning_band_m=p.warning_band_m, obstacle_warning_band_m=p.obstacle_warning_band_m,
+        legs=[_leg(f, v.slot) for v in vs], routes=_routes(f),
+    )
+
+
+def _leg(f: Any, s: int) -> str:
+    """``k/n`` of a slot's route, ``paused k/n`` while `companion hold` holds it."""
+    text = str(f.routes.leg_text(s))
+    return f"paused {text}" if f.routes.paused(s) else text
+
+
+def _routes(f: Any) -> list[dict[str, Any]]:
+    """Every route of more than one point, ENU metres, with the leg being flown (0-based)."""
+    out = []
+    for v in f.by_slot:
+        r = f.routes.routes[v.slot]
+        if r is not None and r.legs > 1:
+            out.append({"id": v.vid, "points": np.round(r.points, POS_DECIMALS).tolist(),
+                        "leg": int(f.routes.leg[v.slot])})
+    return out
+
+
+class SetpointRate:
+    """Per-vehicle setpoint rate from counts sampled every RATE_SAMPLE_PERIOD_S."""
+
+    def __init__(self) -> None:
+        self._samples: deque[tuple[float, NDArray[np.int64]]] = deque(maxlen=RATE_SAMPLES)
+
+    def sample(self, t_s: float, counts: NDArray[np.int64]) -> None:
+        """Record the counts at ``t_s``."""
+        self._samples.append((t_s, counts.copy()))
+
+    def rates_hz(self, view: FleetView) -> FloatArray:
+        """Setpoints per second to each vehicle over the last few seconds (0 before a sample)."""
+        if not self._samples:
+            return np.zeros(view.ids.shape[0])
+        t0, c0 = self._samples[0]
+        dt = view.t_s - t0
+        if dt <= 0.0 or c0.shape != view.setpoints.shape:
+            return np.zeros(view.ids.shape[0])
+        out: FloatArray = (view.setpoints - c0) / dt
+        return out
+
+
+def _num(x: float, decimals: int = POS_DECIMALS) -> float | None:
+    """A float for JSON: rounded; None where not finite (JSON has no NaN)."""
+    return round(x, decimals) if math.isfinite(x) else None
+
+
+def _ints(a: FloatArray, scale: float) -> list[int]:
+    """A column for JSON as integers of 1/scale units (0 where not finite).
+
+    Integers encode several times faster than floats, which matters for a 1000-vehicle frame
+    built on the loop the control tick runs on; ``has_pos`` tells a real 0 from none.
+    """
+    out: list[int] = np.where(np.isfinite(a), np.round(a * scale), 0.0).astype(np.int64).tolist()
+    return out
+
+
+def goal_distance_m(view: FleetView) -> FloatArray:
+    """Straight-line distance from each vehicle's last fix to its goal (NaN: no fix)."""
+    out: FloatArray = np.linalg.norm(view.goals - view.pos, axis=1)
+    return out
+
+
+def status_result(view: FleetView, rates_hz: FloatArray, fleet: dict[str, Any]) -> dict[str, Any]:
+    """The control socket's ``status`` answer: one record per vehicle and the fleet's counters."""
+    dist = goal_distance_m(view)
+    vehicles = []
+    for j in range(view.ids.shape[0]):
+        e, n, u = view.pos[j].tolist()
+        lat, lon, alt = view.geo[j].tolist()
+        vehicles.append({
+            "id": int(view.ids[j]), "sysid": int(view.sysids[j]), "name": view.names[j],
+            "link": view.links[j], "state": view.states[j], "mode": view.modes[j],
+            "armed": view.armed[j],
+            "leg": view.legs[j] if view.legs else LEG_SINGLE_GOAL,
+            "goal_distance_m": _num(float(dist[j]), 1), "arrived": view.arrived[j],
+            "yielding": bool(view.yielding[j]), "escaping": bool(view.escaping[j]),
+            "data_age_s": _num(float(view.age_s[j]), 2), "setpoint_hz": round(float(rates_hz[j]), 1),
+            "east_m": _num(e), "north_m": _num(n), "up_m": _num(u),
+            "lat_deg": _num(lat, 7), "lon_deg": _num(lon, 7), "alt_m": _num(alt),
+        })
+    return {"t_s": round(view.t_s, 3), "vehicles": vehicles, "fleet": fleet}
+
+
+def map_snapshot(view: FleetView) -> dict[str, Any]:
+    """The live map's frame: vehicles as columns, geometry as lists (see the module doc).
+
+    Vehicle columns are integers with their unit in the key (``east_cm``, ``lat_e7``: degrees
+    times 1e7 as in GLOBAL_POSITION_INT, ``age_ms``); a row without ``has_pos`` has no position.
+    Links are indices into ``links``.
+    """
+    dist = goal_distance_m(view)
+    links = sorted(set(view.links))
+    index = {name: k for k, name in enumerate(links)}
+    return {
+        "t_s": round(view.t_s, 3),
+        "origin": view.origin,
+        "radii": {"danger_m": view.danger_radius_m,
+                  "warning_m": view.danger_radius_m + view.warning_band_m,
+                  "obstacle_warning_band_m": view.obstacle_warning_band_m},
+        "links": links,
+        "vehicles": {
+            "id": view.ids.tolist(), "sysid": view.sysids.tolist(), "name": view.names,
+            "link": [index[name] for name in view.links], "state": view.states,
+            "mode": view.modes, "armed": view.armed, "has_pos": view.has_pos.tolist(),
+            "east_cm": _ints(view.pos[:, 0], 100.0), "north_cm": _ints(view.pos[:, 1], 100.0),
+            "up_cm": _ints(view.pos[:, 2], 100.0),
+            "lat_e7": _ints(view.geo[:, 0], 1e7), "lon_e7": _ints(view.geo[:, 1], 1e7),
+            "goal_east_cm": _ints(view.goals[:, 0], 100.0),
+            "goal_north_cm": _ints(view.goals[:, 1], 100.0),
+            "goal_distance_cm": _ints(dist, 100.0), "age_ms": _ints(view.age_s, 1000.0),
+            "yielding": view.yielding.tolist(), "escaping": view.escaping.tolist(),
+            "arrived": view.arrived,
+        },
+        "obstacles": view.obstacles,
+        "polygons": [],  # [{name, points: [[e, n], ...]}]: keep-out polygons, metres
+        "fence": [],  # [{kind: "inclusion" | "exclusion", points: [[e, n], ...]}]
+        "routes": view.routes,  # [{id, points: [[e, n, u], ...], leg}]
+        "traffic": view.traffic,  # [{id, label, online, e, n, u}]: swarm neighbours, metres
+    }
+
+
+# --- Safety figures for the metrics ------------------------------------------------------------
+
+
+def min_separation_m(pos2d: FloatArray) -> float:
+    """Smallest horizontal distance between two of the given positions (inf: fewer than two)."""
+    if pos2d.shape[0] < 2:
+        return math.inf
+    d, _ = cKDTree(pos2d).query(pos2d, k=2)
+    return float(np.min(d[:, 1]))
+
+
+def min_clearance_m(pos2d: FloatArray, centers: FloatArray, radii: FloatArray) -> float:
+    """Smallest horizontal distance from a position to an obstacle's danger disk (inf: none).
+
+    The nearest centres are checked first; a vehicle whose farthest candidate could still hide
+    a larger obstacle that is nearer to its edge is checked against every obstacle.
+    """
+    if pos2d.shape[0] == 0 or centers.shape[0] == 0:
+        return math.inf
+    k = min(MAX_CLEARANCE_CANDIDATES, centers.shape[0])
+    d, idx = cKDTree(centers).query(pos2d, k=k)
+    d, idx = d.reshape(pos2d.shape[0], k), idx.reshape(pos2d.shape[0], k)
+    best = np.min(d - radii[idx], axis=1)
+    if k < centers.shape[0]:
+        unsure = d[:, -1] - radii.max() < best
+        for j in np.flatnonzero(unsure).tolist():
+            best[j] = np.min(np.hypot(*(centers - pos2d[j]).T) - radii)
+    return float(np.min(best))
+
+
+class SafetyWindow:
+    """The minimum separation and clearance over the last ``window_s`` of samples."""
+
+    def __init__(self, window_s: float) -> None:
+        self.window_s = window_s
+        self._samples: deque[tuple[float, float, float]] = deque()
+
+    def add(self, t_s: float, separation_m: float, clearance_m: float) -> None:
+        """One sample at ``t_s``; samples older than the window are dropped."""
+        self._samples.append((t_s, separation_m, clearance_m))
+        while self._samples and self._samples[0][0] < t_s - self.window_s:
+            self._samples.popleft()
+
+    def minimum(self) -> tuple[float, float]:
+        """(separation, clearance) minima over the window (inf: no sample)."""
+        if not self._samples:
+            return math.inf, math.inf
+        return (min(s[1] for s in self._samples), min(s[2] for s in self._samples))
+
+    def sample(self, view: FleetView, centers: FloatArray, radii: FloatArray) -> None:
+        """Add the separation and clearance of ``view``'s live vehicles."""
+        p = view.pos[view.live, :2]
+        self.add(view.t_s, min_separation_m(p), min_clearance_m(p, centers, radii))

@@ -1,0 +1,272 @@
+"""The asyncio edge of swarm mode: moves state bytes to and from the broker and keeps time.
+
+One MQTT connection per own vehicle, because MQTT allows one last will per connection and
+each vehicle's ``status`` topic needs its own "offline" will; the first one also subscribes.
+A lost broker is retried for ever with capped, jittered exponential backoff; while it is
+away states are dropped, not queued (an old state is worse than none).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import random
+import socket
+import time
+from collections.abc import Callable, Sequence
+from types import TracebackType
+
+import aiomqtt
+
+from companion.swarm.codec import OFFLINE, ONLINE, Topics, VehicleState, encode_state
+from companion.swarm.security import BrokerSettings
+
+log = logging.getLogger("companion.swarm")
+
+RECONNECT_BASE_S = 0.5  # first retry after 0.25-0.5 s
+RECONNECT_CAP_S = 5.0  # never wait longer than this between attempts (a radio link comes back)
+CONNECT_TIMEOUT_S = 5.0  # TCP + TLS + CONNACK
+KEEPALIVE_S = 5  # the broker notices a silent companion (and sends its will) after 1.5x this
+OFFLINE_PUBLISH_TIMEOUT_S = 1.0  # on a clean stop, time given to the retained "offline"
+STOP_TIMEOUT_S = 2.0
+STATE_QOS = 0  # at the planner rate the next state replaces a lost one
+STATUS_QOS = 1  # presence is retained and must arrive
+
+# States are small and periodic: send each at once rather than let Nagle hold it ~40 ms.
+SOCKET_OPTIONS = ((socket.IPPROTO_TCP, socket.TCP_NODELAY, 1),)
+
+Receiver = Callable[[str, bytes, float], None]  # topic, payload, receive time (UTC s)
+
+
+def backoff_s(attempt: int, rng: random.Random) -> float:
+    """Delay before reconnect ``attempt`` (0-based): half fixed, half jitter, capped."""
+    ceiling = min(RECONNECT_CAP_S, RECONNECT_BASE_S * (2.0 ** min(attempt, 30)))
+    # Equal jitter: never a zero wait (no hammering), yet daemons that lost the broker
+    # together do not all come back in the same millisecond.
+    return ceiling / 2.0 + rng.uniform(0.0, ceiling / 2.0)
+
+
+class SwarmClient:
+    """Publish own vehicles' states, deliver everyone's messages to ``receiver``.
+
+    Run it with ``async with SwarmClient(...)`` (it owns its TaskGroup) or by awaiting
+    ``run()`` as a named task in the caller's TaskGroup (cancel it to stop).
+    """
+
+    def __init__(
+        self,
+        settings: BrokerSettings,
+        topics: Topics,
+        own_ids: Sequence[int],
+        receiver: Receiver,
+        *,
+        rng: random.Random | None = None,
+        clock: Callable[[], float] = time.time,
+    ) -> None:
+        if not own_ids:
+            raise ValueError("a swarm client needs at least one own system id")
+        self.settings = settings
+        self.topics = topics
+        self.own_ids = tuple(own_ids)
+        self.receiver = receiver
+        self.rng = rng or random.Random()
+        self.clock = clock
+        self._latest: dict[int, bytes] = {}
+        self._wake = {sysid: asyncio.Event() for sysid in self.own_ids}
+        self._connected: dict[int, bool] = dict.fromkeys(self.own_ids, False)
+        self._subscribed = asyncio.Event()
+        self._up = asyncio.Event()
+        self._stopping = asyncio.Event()
+        self._tg: asyncio.TaskGroup | None = None
+        self._main: asyncio.Task[None] | None = None
+        self.published = 0
+        self.dropped = 0
+        self.received = 0
+        self.connects = 0
+        self.failures = 0
+
+    # -- API ----------------------------------------------------------------------------------
+
+    @property
+    def connected(self) -> bool:
+        """True while every own vehicle's connection is up."""
+        return all(self._connected.values())
+
+    async def wait_connected(self) -> None:
+        """Return once every own vehicle's connection is up."""
+        await self._up.wait()
+
+    async def wait_subscribed(self) -> None:
+        """Return once the receiving connection has subscribed (after a reconnect too)."""
+        await self._subscribed.wait()
+
+    def publish(self, s: VehicleState) -> bool:
+        """Queue the latest state of an own vehicle (replacing an unsent one); False if dropped."""
+        if s.sysid not in self._wake:
+            raise ValueError(f"sysid {s.sysid} is not one of ours {self.own_ids}")
+        if not self._connected[s.sysid]:
+            self.dropped += 1
+            return False
+        self._latest[s.sysid] = encode_state(s)
+        self._wake[s.sysid].set()
+        return True
+
+    async def run(self) -> None:
+        """Keep one connection per own vehicle up until cancelled (or stop() is called)."""
+        async with asyncio.TaskGroup() as tg:
+            for i, sysid in enumerate(self.own_ids):
+                tg.create_task(self._connection(sysid, subscribe=i == 0), name=f"mqtt {sysid}")
+
+    def stop(self) -> None:
+        """Ask every connection to publish "offline" and disconnect cleanly."""
+        self._stopping.set()
+        for ev in self._wake.values():
+            ev.set()
+
+    async def __aenter__(self) -> SwarmClient:
+        self._tg = asyncio.TaskGroup()
+        await self._tg.__aenter__()
+        self._main = self._tg.create_task(self.run(), name="swarm client")
+        return self
+
+    async def __aexit__(
+        self, et: type[BaseException] | None, e: BaseException | None, tb: TracebackType | None
+    ) -> None:
+        assert self._tg is not None and self._main is not None
+        self.stop()
+        try:
+            async with asyncio.timeout(STOP_TIMEOUT_S):
+                await asyncio.shield(self._main)
+        except TimeoutError:
+            self._main.cancel()
+        finally:
+            # The body's own exception propagates unwrapped; only task errors form a group.
+            await self._tg.__aexit__(None, None, None)
+
+    # -- connections --------------------------------------------------------------------------
+
+    async def _connection(self, sysid: int, *, subscribe: bool) -> None:
+        attempt = 0
+        status = self.topics.status(sysid)
+        while not self._stopping.is_set():
+            lost: str | None = None
+            try:
+                async with asyncio.timeout(CONNECT_TIMEOUT_S):
+                    client = self._client(sysid, status)
+                    await client.__aenter__()
+            except (aiomqtt.MqttError, TimeoutError) as exc:
+                lost = f"connect failed: {_describe(exc)}"
+            else:
+                try:
+                    attempt = 0
+                    self.connects += 1
+                    lost = await self._session(client, sysid, status, subscribe)
+                finally:
+                    self._set_connected(sysid, False)
+                    if subscribe:
+                        self._subscribed.clear()
+                    with contextlib.suppress(aiomqtt.MqttError, TimeoutError):
+                        async with asyncio.timeout(OFFLINE_PUBLISH_TIMEOUT_S):
+                            await client.__aexit__(None, None, None)
+            if lost is None:
+                return
+            self.failures += 1
+            delay = backoff_s(attempt, self.rng)
+            attempt += 1
+            log.warning("sysid %d: broker %s:%d %s; retry in %.1f s", sysid, self.settings.host,
+                        self.settings.port, lost, delay)
+            with contextlib.suppress(TimeoutError):
+                async with asyncio.timeout(delay):
+                    await self._stopping.wait()
+
+    def _set_connected(self, sysid: int, up: bool) -> None:
+        self._connected[sysid] = up
+        if self.connected:
+            self._up.set()
+        else:
+            self._up.clear()
+
+    def _client(self, sysid: int, status: str) -> aiomqtt.Client:
+        s = self.settings
+        ident = f"companion-{self.topics.prefix}-{self.topics.swarm}-{sysid}".replace("/", "-")
+        return aiomqtt.Client(
+            s.host, s.port,
+            username=s.credentials.username, password=s.credentials.password,
+            identifier=ident,
+            protocol=aiomqtt.ProtocolVersion.V5,
+            will=aiomqtt.Will(status, OFFLINE, qos=STATUS_QOS, retain=True),
+            tls_context=s.tls,
+            keepalive=KEEPALIVE_S,
+            socket_options=SOCKET_OPTIONS,
+            timeout=CONNECT_TIMEOUT_S,
+            logger=logging.getLogger("companion.swarm.mqtt"),
+        )
+
+    async def _session(self, client: aiomqtt.Client, sysid: int, status: str,
+                       subscribe: bool) -> str | None:
+        """One connected period; returns why it ended (None: a clean stop)."""
+        lost: str | None = None
+        try:
+            self._set_connected(sysid, True)  # publish() may queue from now on
+            await client.publish(status, ONLINE, qos=STATUS_QOS, retain=True)
+            if subscribe:
+                await client.subscribe([(self.topics.all_states(), STATE_QOS),
+                                        (self.topics.all_statuses(), STATUS_QOS)])
+                self._subscribed.set()
+            log.info("sysid %d: connected to broker %s:%d", sysid, self.settings.host,
+                     self.settings.port)
+            async with asyncio.TaskGroup() as tg:
+                inbound = tg.create_task(self._inbound(client), name=f"mqtt {sysid} in") \
+                    if subscribe else None
+                await self._outbound(client, sysid)
+                if inbound is not None:
+                    inbound.cancel()
+        except aiomqtt.MqttError as exc:
+            lost = f"lost: {_describe(exc)}"
+        except BaseExceptionGroup as eg:  # from the inner TaskGroup
+            mqtt, rest = eg.split(aiomqtt.MqttError)
+            if mqtt is None or rest is not None:
+                raise
+            lost = f"lost: {_describe(_first_leaf(mqtt))}"
+        except asyncio.CancelledError:
+            await self._say_offline(client, status)
+            raise
+        if lost is None:
+            await self._say_offline(client, status)
+        return lost
+
+    async def _outbound(self, client: aiomqtt.Client, sysid: int) -> None:
+        wake = self._wake[sysid]
+        topic = self.topics.state(sysid)
+        while True:
+            await wake.wait()
+            wake.clear()
+            if self._stopping.is_set():
+                return
+            payload = self._latest.pop(sysid, None)
+            if payload is not None:
+                await client.publish(topic, payload, qos=STATE_QOS)
+                self.published += 1
+
+    async def _inbound(self, client: aiomqtt.Client) -> None:
+        async for m in client.messages:
+            self.received += 1
+            payload = m.payload if isinstance(m.payload, bytes | bytearray) else b""
+            self.receiver(m.topic.value, bytes(payload), self.clock())
+
+    async def _say_offline(self, client: aiomqtt.Client, status: str) -> None:
+        # A clean DISCONNECT suppresses the will, so say it ourselves before leaving.
+        with contextlib.suppress(aiomqtt.MqttError, TimeoutError):
+            async with asyncio.timeout(OFFLINE_PUBLISH_TIMEOUT_S):
+                await client.publish(status, OFFLINE, qos=STATUS_QOS, retain=True)
+
+
+def _first_leaf(eg: BaseException) -> BaseException:
+    while isinstance(eg, BaseExceptionGroup):
+        eg = eg.exceptions[0]
+    return eg
+
+
+def _describe(exc: BaseException) -> str:
+    return str(exc) or type(exc).__name__

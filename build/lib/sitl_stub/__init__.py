@@ -1,0 +1,1 @@
+"""sitl_stub: a MAVLink kinematic vehicle simulator with ArduCopter and PX4 personalities."""
