@@ -29,11 +29,12 @@ from typing import Any, ClassVar
 import numpy as np
 
 from companion import mavlink as mc
-from companion.config import Config, link_key, load_config
+from companion.config import Config, GeometryConfig, link_key, load_config
 from companion.errors import ConfigError, ConfigErrors, LinkError, ServiceError
 from companion.fleet import Fleet, LinkState, Note, Outgoing, Snapshot
 from companion.flightlog import SCHEMA_VERSION, FlightLog
 from companion.geodesy import enu_to_ned
+from companion.mission.service import MissionService
 from companion.planner import NO_TARGET, FleetInput, Planner, PlanOutput
 from companion.scenario import obstacles_of, shapes_meta, shapes_of
 from companion.sdnotify import Notifier
@@ -60,6 +61,7 @@ YAW_MIN_SPEED_MPS = 0.5  # slower than this the track has no direction: keep the
 LATENCY_SAMPLES = 100_000
 SIGNING_KEY_BYTES = 32
 PREVIOUS_LOG_SUFFIX = ".1"  # the flight log of the run before (kept once, on start)
+STATUS_LEGS_MAX = 8  # STATUS= names the legs of this many vehicles on routes, then counts the rest
 
 
 def _first_leaf(eg: BaseExceptionGroup[Any]) -> BaseException:
@@ -178,6 +180,7 @@ def _command_encoder(o: Outgoing) -> Callable[[mc.MavlinkPeer], bytes]:
 # --- The sans-IO core -------------------------------------------------------------------------
 
 Datagram = tuple[str, Any, bytes]  # (link name, peer key on that link, bytes to write)
+_MISSION_EVENTS = frozenset({mc.MissionCount, mc.MissionItem, mc.MissionAck, mc.MissionCurrent})
 
 
 class DaemonCore:
@@ -225,6 +228,8 @@ class DaemonCore:
             self.links[name] = link
             self._slot_link[[slot_of[vid] for vid in vids]] = len(self._links_by_index)
             self._links_by_index.append(link)
+        self.missions = MissionService(cfg, self.fleet, self._send_to, self._event,
+                                       self._apply_geometry)
 
     def _make_link(self, name: str, signing: mc.Signing | None, n_vehicles: int) -> LinkCore:
         return LinkCore(name, self._peer_factory(signing), n_vehicles)
@@ -255,7 +260,23 @@ class DaemonCore:
         self._now = now
         handle = self.fleet.handle
         for ev in self.links[link].receive(data, peer, now):
-            handle(ev, now, link)
+            if type(ev) in _MISSION_EVENTS:
+                self.missions.receive(ev, now, link)  # type: ignore[arg-type]
+            else:
+                handle(ev, now, link)
+
+    def _send_to(self, v: Any, encode: Callable[[mc.MavlinkPeer], bytes]) -> None:
+        """Queue one frame for vehicle ``v`` on its link (the mission protocol's requests)."""
+        self._links_by_index[int(self._slot_link[v.slot])].send(v.sysid, encode)
+
+    def _apply_geometry(self, g: GeometryConfig) -> None:
+        """A fence downloaded from the autopilot replaces the fence and exclusion zones."""
+        geo = dataclasses.replace(self.cfg.geometry, fence=g.fence, exclusions=g.exclusions)
+        self.cfg = dataclasses.replace(self.cfg, geometry=geo)
+        self.missions.cfg = self.cfg
+        if self.planner is not None and self.fleet.frame is not None:
+            self.planner.reconfigure(self.cfg.planner, obstacles_of(self.cfg, self.fleet.frame),
+                                     shapes_of(self.cfg, self.fleet.frame))
 
     def tick(self, now: float, dt_s: float | None = None) -> list[Datagram]:
         """One control tick at ``now`` (s since start); the datagrams to write, oldest first."""
@@ -328,6 +349,8 @@ class DaemonCore:
         f = self.fleet
         d = self.cfg.daemon
         f.update(now)
+        if self.missions.active:
+            self.missions.poll(now)
         snap = f.snapshot(now)
         out: PlanOutput | None = None
         ctrl = snap.controllable
@@ -366,6 +389,8 @@ class DaemonCore:
                 log.debug("%s: command %d %s", f.label(o.vid), o.command.command, o.command.params)
         for n in f.drain_notes():
             self._note(n)
+        if f.routes.assigned:
+            self._log_legs()
         if self.flight_log is not None and snap.ids.shape[0]:
             self._log_step(snap, out, now)
         if d.state_dir and now - self._last_save >= STATE_SAVE_PERIOD_S:
@@ -382,19 +407,24 @@ class DaemonCore:
         """This tick's setpoints, one batch per link: the planner's, or zero (held, arrived)."""
         vs = snap.vehicles
         was = np.array([v.arrived for v in vs], dtype=bool)
-        for j in np.flatnonzero(out.arrived & ~was).tolist():
+        routes = self.fleet.routes
+        at_end = out.arrived & routes.done(snap.slots)  # a waypoint on the way is no arrival
+        for j in np.flatnonzero(at_end & ~was).tolist():
             vs[j].arrived = True
             self._event(vs[j].vid, "arrived", f"at {np.round(snap.pos[j], 1).tolist()}")
-        arrived = was | out.arrived
+        arrived = was | at_end
         ctrl = snap.controllable
         stream = np.zeros_like(ctrl)  # PX4 wants a setpoint stream before it takes OFFBOARD
         if self.cfg.daemon.auto_takeoff:
             stream = ~ctrl & snap.healthy & self.fleet.takeoff_stream[snap.slots]
         v_ned = enu_to_ned(out.v_cmd)
         brake = snap.brake  # stale: brake rather than leave it flying its last target
-        stop = held | stream | brake
-        if self.cfg.daemon.on_arrival != "hold":
-            stop |= arrived
+        stop = held | stream | brake | (arrived & self.fleet.stop_on_arrival[snap.slots])
+        cap = routes.speed_mps[snap.slots]
+        if not np.isnan(cap).all():  # a leg's speed (route speed_mps, DO_CHANGE_SPEED)
+            h = np.hypot(v_ned[:, 0], v_ned[:, 1])
+            scale = np.where(np.isfinite(cap) & (h > cap), cap / np.maximum(h, 1e-9), 1.0)
+            v_ned[:, :2] *= scale[:, None]
         v_ned[stop] = 0.0
         yaw = np.full(len(vs), np.nan)
         if self.cfg.daemon.setpoint_mask == "velocity+yaw":
@@ -501,8 +531,10 @@ class DaemonCore:
                 for k, ov in zip(who(self.cfg), self.cfg.vehicles, strict=True))
             new = dataclasses.replace(new, vehicles=vehicles)
         new = dataclasses.replace(new, origin=self.cfg.origin)
+        new = self.missions.carry(new)
         self.cfg = new
         self.fleet.reconfigure(new)
+        self.missions.reload(new, self._now)
         if self.planner is not None and self.fleet.frame is not None:
             self.planner.reconfigure(new.planner, obstacles_of(new, self.fleet.frame),
                                      shapes_of(new, self.fleet.frame))
@@ -536,7 +568,7 @@ class DaemonCore:
         frame = self.fleet.frame
 
         def enu(p: Any) -> Any:
-            if p is None:
+            if p is None or (p.enu is None and p.geo is None):
                 return None
             if p.enu is not None:
                 return list(p.enu)
@@ -553,6 +585,20 @@ class DaemonCore:
                          for v, vid in zip(cfg.vehicles, cfg.vehicle_ids(), strict=True)],
             **(shapes_meta(shapes_of(cfg, frame)) if frame is not None else {}),
         }
+
+    def _log_legs(self) -> None:
+        """A ``legs`` record for every route assigned since the last (plots mark the legs)."""
+        routes = self.fleet.routes
+        slots, routes.assigned = routes.assigned, []
+        if self.flight_log is None:
+            return
+        for s in slots:
+            r = routes.routes[s]
+            if r is not None:
+                self.flight_log.write({
+                    "type": "legs", "id": self.fleet.by_slot[s].vid, "source": r.source,
+                    "points": np.round(r.points, 2).tolist(), "hold_s": r.hold_s.tolist(),
+                    "seq": list(r.seqs)}, self._now)
 
     def _log_step(self, snap: Snapshot, out: PlanOutput | None, now: float) -> None:
         assert self.flight_log is not None
@@ -628,7 +674,20 @@ class DaemonCore:
                 f"rejected {rej} bad_crc {c.bad_crc} bad_sig {c.bad_signature} "
                 f"unknown_id {c.unknown_id} ingress_dropped {ingress}"
                 + (f" [{by_reason}]" if by_reason else "")
+                + self._legs_status()
                 + (f"; {self.swarm.status_line()}" if self.swarm is not None else ""))
+
+    def _legs_status(self) -> str:
+        """``; legs ID:k/n ...`` for vehicles on a route of more than one point or on hold."""
+        rt = self.fleet.routes
+        on = [v for v in self.fleet.by_slot if rt.paused(v.slot)
+              or (rt.routes[v.slot] is not None and rt.routes[v.slot].legs > 1)]  # type: ignore[union-attr]
+        if not on:
+            return ""
+        shown = " ".join(f"{v.vid}:{'paused ' if rt.paused(v.slot) else ''}{rt.leg_text(v.slot)}"
+                         for v in on[:STATUS_LEGS_MAX])
+        more = len(on) - STATUS_LEGS_MAX
+        return f"; legs {shown}" + (f" +{more} more" if more > 0 else "")
 
 
 

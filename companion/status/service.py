@@ -61,8 +61,10 @@ class StatusService:
         self._http_sock: socket.socket | None = None
 
     def handlers(self) -> dict[str, Handler]:
-        """The control socket's commands (re-tasking commands join ``status`` here)."""
-        return {"status": self._status}
+        """The control socket's commands: status, and re-tasking (companion.mission.commands)."""
+        from companion.mission.commands import retask_handlers
+
+        return {"status": self._status, **retask_handlers(self.daemon)}
 
     def open(self) -> None:
         """Bind the sockets now, so a listener that cannot be had stops the start."""
