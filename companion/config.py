@@ -23,6 +23,7 @@ YieldRule = Literal["shorter-path", "symmetric"]
 SetpointMask = Literal["velocity", "velocity+yaw"]
 ArrivalAction = Literal["hold", "land", "rtl"]
 AutopilotKind = Literal["ardupilot", "px4"]
+TrafficAction = Literal["descend", "hold"]
 
 
 @dataclass(frozen=True)
@@ -89,11 +90,51 @@ class PlannerConfig:
     global_guide: bool = True  # attraction towards the next visibility-graph route point in sight
     guide_margin_m: float = 20.0  # routes keep this far outside every danger disk and polygon
     settle_right_of_way: bool = True  # a UAV settling on its goal does not yield to one further out
+    # The third dimension (docs/tuning.md): keep these together.
+    vertical_danger_band_m: float = 10.0  # a pair is in danger if |dz| is below this too
+    vertical_warning_band_m: float = 10.0  # UAV pairs repel within band + this of height
+    min_altitude_m: float = -1e4  # altitude hold floor (ENU up, metres); default: none
+    max_altitude_m: float = 1e5  # altitude hold ceiling (the fence's ceiling lowers it)
 
     @property
     def max_turn_rad(self) -> float:
         """Phi in radians (per second)."""
         return math.radians(self.max_turn_deg)
+
+
+@dataclass(frozen=True)
+class TrafficConfig:
+    """`[adsb]`: manned traffic as moving obstacles (defaults as ArduPilot's AP_Avoidance)."""
+
+    enabled: bool = True
+    protect_horizontal_m: float = 300.0  # AVD_F_DIST_XY
+    protect_vertical_m: float = 100.0  # AVD_F_DIST_Z
+    lookahead_s: float = 30.0  # AVD_F_TIME: the predicted track's length in time
+    timeout_s: float = 5.0  # a report older than this (tslc plus our own age) is dropped
+    warning_band_m: float = 200.0  # the repulsion ring outside the protection volume
+    action: TrafficAction = "descend"  # inside the predicted volume: descend, or hold
+
+
+@dataclass(frozen=True)
+class TrafficAircraftConfig:
+    """`[[traffic]]`: one simulated aircraft flying at constant velocity (the stub, simulate)."""
+
+    icao: int
+    start: Point
+    velocity_enu_mps: tuple[float, float, float]
+    callsign: str = ""
+
+
+@dataclass(frozen=True)
+class AdsbSimConfig:
+    """`[adsb_sim]`: random aircraft as ArduPilot's SIM_ADSB_COUNT, _RADIUS and _ALT."""
+
+    count: int = 0
+    radius_m: float = 10_000.0
+    alt_m: float = 1000.0  # ENU up of the random aircraft
+    speed_mps: float = 60.0
+    seed: int = 0
+    rate_hz: float = 2.0  # ADSB_VEHICLE reports per aircraft per second (1-5 Hz)
 
 
 @dataclass(frozen=True)
@@ -274,6 +315,9 @@ class Config:
     swarm: SwarmConfig
     geometry: GeometryConfig = field(default_factory=GeometryConfig)
     status: StatusConfig = field(default_factory=StatusConfig)
+    adsb: TrafficConfig = field(default_factory=TrafficConfig)
+    traffic: tuple[TrafficAircraftConfig, ...] = ()
+    adsb_sim: AdsbSimConfig = field(default_factory=AdsbSimConfig)
 
     def vehicle(self, system_id: int) -> VehicleConfig:
         """Return the first vehicle with this system id (KeyError if none)."""
@@ -596,6 +640,7 @@ def _planner(r: _Reader | None) -> PlannerConfig:
         tick_rate_hz=r.number("tick_rate_hz", d.tick_rate_hz, lo=1.0, hi=100.0),
     )
     p = _guide_keys(r, p)
+    p = _vertical_keys(r, p)
     if p.min_speed_mps > p.max_speed_mps:
         r.error(
             "min_speed_mps",
@@ -613,6 +658,83 @@ def _guide_keys(r: _Reader, p: PlannerConfig) -> PlannerConfig:
         guide_margin_m=r.number("guide_margin_m", p.guide_margin_m, lo=0.0, hi=1000.0),
         settle_right_of_way=r.boolean("settle_right_of_way", p.settle_right_of_way),
     )
+
+
+def _vertical_keys(r: _Reader, p: PlannerConfig) -> PlannerConfig:
+    """The third dimension's planner keys: vertical bands and the altitude limits."""
+    out = dataclasses.replace(
+        p,
+        vertical_danger_band_m=r.number("vertical_danger_band_m", p.vertical_danger_band_m,
+                                        lo=0.0, lo_open=True),
+        vertical_warning_band_m=r.number("vertical_warning_band_m", p.vertical_warning_band_m,
+                                         lo=0.0),
+        min_altitude_m=r.number("min_altitude_m", p.min_altitude_m, lo=-1e4, hi=1e5),
+        max_altitude_m=r.number("max_altitude_m", p.max_altitude_m, lo=-1e4, hi=1e5),
+    )
+    if out.min_altitude_m > out.max_altitude_m:
+        r.error("min_altitude_m", f"expected <= max_altitude_m ({out.max_altitude_m:g}), "
+                f"got {out.min_altitude_m:g}")
+    return out
+
+
+def _adsb(r: _Reader | None) -> TrafficConfig:
+    """`[adsb]`: how manned traffic is avoided."""
+    d = TrafficConfig()
+    if r is None:
+        return d
+    c = TrafficConfig(
+        enabled=r.boolean("enabled", d.enabled),
+        protect_horizontal_m=r.number("protect_horizontal_m", d.protect_horizontal_m,
+                                      lo=0.0, lo_open=True, hi=1e5),
+        protect_vertical_m=r.number("protect_vertical_m", d.protect_vertical_m,
+                                    lo=0.0, lo_open=True, hi=1e5),
+        lookahead_s=r.number("lookahead_s", d.lookahead_s, lo=0.0, hi=600.0),
+        timeout_s=r.number("timeout_s", d.timeout_s, lo=0.0, lo_open=True, hi=600.0),
+        warning_band_m=r.number("warning_band_m", d.warning_band_m, lo=0.0, lo_open=True,
+                                hi=1e5),
+        action=r.choice("action", d.action, ("descend", "hold")),
+    )
+    r.done()
+    return c
+
+
+def _traffic_aircraft(r: _Reader) -> TrafficAircraftConfig | None:
+    """One `[[traffic]]` table."""
+    icao = r.required_integer("icao", lo=1, hi=0xFFFFFF)
+    callsign = r.string("callsign", "")
+    if len(callsign) > 8:
+        r.error("callsign", f"expected at most 8 characters, got {len(callsign)}")
+    start = _point(r.sub("start"), horizontal=False)
+    if "start" not in r.table:
+        r.error("start", "is required")
+    vel = (0.0, 0.0, 0.0)
+    vr = r.sub("velocity")
+    if vr is not None:
+        vel = (vr.number("east_mps", 0.0, lo=-400.0, hi=400.0),
+               vr.number("north_mps", 0.0, lo=-400.0, hi=400.0),
+               vr.number("up_mps", 0.0, lo=-100.0, hi=100.0))
+        vr.done()
+    r.done()
+    if icao is None or start is None:
+        return None
+    return TrafficAircraftConfig(icao, start, vel, callsign)
+
+
+def _adsb_sim(r: _Reader | None) -> AdsbSimConfig:
+    """`[adsb_sim]`: the stub's random aircraft."""
+    d = AdsbSimConfig()
+    if r is None:
+        return d
+    c = AdsbSimConfig(
+        count=r.integer("count", d.count, lo=0, hi=1000),
+        radius_m=r.number("radius_m", d.radius_m, lo=0.0, lo_open=True, hi=1e6),
+        alt_m=r.number("alt_m", d.alt_m, lo=-1e4, hi=1e5),
+        speed_mps=r.number("speed_mps", d.speed_mps, lo=0.0, hi=400.0),
+        seed=r.integer("seed", d.seed, lo=0, hi=2**31 - 1),
+        rate_hz=r.number("rate_hz", d.rate_hz, lo=1.0, hi=5.0),
+    )
+    r.done()
+    return c
 
 
 def _faults(r: _Reader | None) -> FaultConfig:
@@ -843,6 +965,9 @@ def parse_config(text: str, file: str = "<config>") -> Config:
     stub = _stub(root.sub("stub"))
     swarm = _swarm(root.sub("swarm"))
     status = _status(root.sub("status"))
+    adsb = _adsb(root.sub("adsb"))
+    traffic = [a for a in (_traffic_aircraft(t) for t in root.tables("traffic")) if a is not None]
+    adsb_sim = _adsb_sim(root.sub("adsb_sim"))
     root.done()
 
     # A vehicle is (link, system id): the same system id on two links is two vehicles.
@@ -880,7 +1005,8 @@ def parse_config(text: str, file: str = "<config>") -> Config:
         p is not None and p.geo is not None
         for v in vehicles
         for p in (v.goal, v.start)
-    ) or any(o.center.geo is not None for o in obstacles) or _geometry_uses_geo(geometry)
+    ) or any(o.center.geo is not None for o in obstacles) or _geometry_uses_geo(geometry) \
+        or any(a.start.geo is not None for a in traffic)
     if geo_used and origin is None:
         ctx.error("origin", "positions given as lat/lon need an explicit origin")
     if not ctx.errors:
@@ -899,6 +1025,9 @@ def parse_config(text: str, file: str = "<config>") -> Config:
         swarm=swarm,
         geometry=geometry,
         status=status,
+        adsb=adsb,
+        traffic=tuple(traffic),
+        adsb_sim=adsb_sim,
     )
 
 

@@ -46,9 +46,10 @@ SIGN_LINK_TS = struct.Struct("<BQ")  # link id + timestamp; the top two bytes ar
 MSG_HEARTBEAT = 0
 MSG_GLOBAL_POSITION_INT = 33
 MSG_COMMAND_ACK = 77
+MSG_ADSB_VEHICLE = 246
 MSG_STATUSTEXT = 253
 WANTED_IDS: frozenset[int] = frozenset(
-    {MSG_HEARTBEAT, MSG_GLOBAL_POSITION_INT, MSG_COMMAND_ACK, MSG_STATUSTEXT}
+    {MSG_HEARTBEAT, MSG_GLOBAL_POSITION_INT, MSG_COMMAND_ACK, MSG_ADSB_VEHICLE, MSG_STATUSTEXT}
 )
 KNOWN_IDS: frozenset[int] = frozenset(mavlink.mavlink_map)
 
@@ -227,11 +228,45 @@ class StatusText:
     text: str
 
 
-Event = Heartbeat | GlobalPosition | CommandAck | StatusText
+# ADSB_VEHICLE (#246) flags (mavlink-facts.md "Manned traffic"): which fields are valid.
+ADSB_FLAGS_VALID_COORDS = 0x01
+ADSB_FLAGS_VALID_ALTITUDE = 0x02
+ADSB_FLAGS_VALID_HEADING = 0x04
+ADSB_FLAGS_VALID_VELOCITY = 0x08
+ADSB_MAX_ICAO = 0xFFFFFF  # a 24-bit address
+ADSB_MAX_HEADING_CDEG = 36000
+
+
+@dataclass(frozen=True, slots=True)
+class AdsbVehicle:
+    """ADSB_VEHICLE (#246): one manned aircraft heard by a vehicle; SI units, None if invalid.
+
+    Position and altitude are WGS-84 degrees and metres above MSL; heading is the course
+    over ground (radians clockwise from north); speeds in m/s, vertical positive up.
+    """
+
+    sysid: int  # the vehicle whose receiver heard it
+    compid: int
+    icao: int
+    lat_deg: float | None
+    lon_deg: float | None
+    alt_m: float | None
+    heading_rad: float | None
+    speed_h_mps: float | None
+    climb_mps: float | None
+    callsign: str
+    emitter_type: int
+    tslc_s: int  # seconds since the receiver last heard the aircraft
+    flags: int
+    squawk: int
+
+
+Event = Heartbeat | GlobalPosition | CommandAck | StatusText | AdsbVehicle
 
 # Plausibility limits for telemetry (reject, count, never crash).
 MAX_ABS_ALT_M = 100_000.0
 MAX_ABS_SPEED_MPS = 200.0
+MAX_ABS_TRAFFIC_SPEED_MPS = 400.0  # manned aircraft (hor_velocity tops out at 655 m/s)
 
 
 class RejectedError(ValueError):
@@ -270,6 +305,42 @@ def position_event(sysid: int, compid: int, time_boot_ms: int, lat_e7: int, lon_
     return GlobalPosition(sysid, compid, time_boot_ms, lat, lon, alt, rel, vel, hdg)
 
 
+def adsb_event(sysid: int, compid: int, icao: int, lat_e7: int, lon_e7: int, alt_mm: int,
+               heading_cdeg: int, hor_cms: int, ver_cms: int, callsign: bytes | str,
+               emitter_type: int, tslc_s: int, flags: int, squawk: int) -> AdsbVehicle:
+    """ADSB_VEHICLE's wire fields (integer units) as an AdsbVehicle in SI units.
+
+    A field whose flag is clear is None; a flagged field out of range rejects the report
+    (RejectedError), as does a report without a valid position or an ICAO address of 0.
+    """
+    if not 0 < icao <= ADSB_MAX_ICAO:
+        raise RejectedError("adsb_icao_range")
+    if not flags & ADSB_FLAGS_VALID_COORDS:
+        raise RejectedError("adsb_no_position")  # nothing to avoid without a position
+    lat, lon = lat_e7 * 1e-7, lon_e7 * 1e-7
+    if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0):
+        raise RejectedError("adsb_latlon_range")
+    alt = None
+    if flags & ADSB_FLAGS_VALID_ALTITUDE:
+        alt = alt_mm * 1e-3
+        if abs(alt) > MAX_ABS_ALT_M:
+            raise RejectedError("adsb_alt_range")
+    hdg = None
+    if flags & ADSB_FLAGS_VALID_HEADING:
+        if heading_cdeg >= ADSB_MAX_HEADING_CDEG:
+            raise RejectedError("adsb_heading_range")
+        hdg = math.radians(heading_cdeg * 0.01)
+    speed = climb = None
+    if flags & ADSB_FLAGS_VALID_VELOCITY:
+        speed, climb = hor_cms * 0.01, ver_cms * 0.01
+        if speed > MAX_ABS_TRAFFIC_SPEED_MPS or abs(climb) > MAX_ABS_TRAFFIC_SPEED_MPS:
+            raise RejectedError("adsb_speed_range")
+    raw = callsign.encode("latin-1", "replace") if isinstance(callsign, str) else bytes(callsign)
+    text = raw.split(b"\x00", 1)[0].decode("ascii", "replace").strip()
+    return AdsbVehicle(sysid, compid, icao, lat, lon, alt, hdg, speed, climb, text,
+                       emitter_type, tslc_s, flags, squawk)
+
+
 def convert(msg: Any) -> Event | None:
     """Turn a decoded pymavlink message into an event; raise RejectedError for hostile values."""
     mid = msg.get_msgId()
@@ -289,6 +360,10 @@ def convert(msg: Any) -> Event | None:
             sysid, compid, msg.command, msg.result,
             getattr(msg, "target_system", 0), getattr(msg, "target_component", 0),
         )
+    if mid == MSG_ADSB_VEHICLE:
+        return adsb_event(sysid, compid, msg.ICAO_address, msg.lat, msg.lon, msg.altitude,
+                          msg.heading, msg.hor_velocity, msg.ver_velocity, msg.callsign,
+                          msg.emitter_type, msg.tslc, msg.flags, msg.squawk)
     if mid == MSG_STATUSTEXT:
         raw = msg.text
         text = raw.decode("utf-8", "replace") if isinstance(raw, bytes | bytearray) else str(raw)

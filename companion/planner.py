@@ -1,7 +1,10 @@
 """The APF planner of docs/apf-spec.md: pure numpy, vectorised over vehicles, SI units, ENU.
 
 Horizontal guidance is the paper's planar APF; altitude is held towards the goal's altitude
-by a separate bounded proportional law (the paper is two-dimensional).
+by a separate bounded proportional law (the paper is two-dimensional), within the altitude
+limits. UAV pairs further apart in height than the vertical bands do not repel. Manned
+traffic (companion.traffic) is a moving obstacle: the clearance to its predicted protection
+volume drives the clearance form of [7]-[8] and the safety filter, as an obstacle's does.
 """
 
 from __future__ import annotations
@@ -14,9 +17,10 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.spatial import cKDTree
 
-from companion.config import PlannerConfig
+from companion.config import PlannerConfig, TrafficConfig
 from companion.geometry.guide import Guide
 from companion.geometry.shapes import ShapeIndex, Shapes
+from companion.traffic import TrafficTracks, segment_clearance, vertical_gap
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -40,6 +44,7 @@ GUIDE_ROUTES_PER_UPDATE = 4  # routes planned per update_guide call (the rest wa
 GUIDE_EDGES_PER_UPDATE = 100_000  # ... fewer on a large graph: about this many edges searched
 GUIDE_PAIRS_PER_UPDATE = 2000  # candidate edges tested per call while the graph is built
 GUIDE_CAPTURE_M = 10.0  # a route point this close is passed: aim at the next one
+TRAFFIC_VERTICAL_MARGIN_M = 10.0  # "descend" goes this far below the protection volume
 
 
 @dataclass(frozen=True)
@@ -406,9 +411,15 @@ class Planner:
     """Computes velocity setpoints for a fleet each tick; deterministic, no I/O, no clock."""
 
     def __init__(
-        self, cfg: PlannerConfig, obstacles: Obstacles | None = None, shapes: Shapes | None = None
+        self, cfg: PlannerConfig, obstacles: Obstacles | None = None, shapes: Shapes | None = None,
+        traffic_cfg: TrafficConfig | None = None,
     ) -> None:
         self.cfg = cfg
+        self.traffic_cfg = traffic_cfg or TrafficConfig()
+        # This tick's traffic constraints for the safety filter: rows, clearance, unit away,
+        # the aircraft's own approach speed along it.
+        self._traffic_pairs: tuple[IntArray, FloatArray, FloatArray, FloatArray] | None = None
+        self._traffic: TrafficTracks | None = None  # this tick's aircraft (step's argument)
         self._mem = _Memory()
         self._hold: FloatArray | None = None  # this tick's FleetInput.hold_s
         self._t = 0.0
@@ -435,9 +446,12 @@ class Planner:
         self._mem.need_route[:] = True
         self._mem.has_wp[:] = False
 
-    def reconfigure(self, cfg: PlannerConfig, obstacles: Obstacles, shapes: Shapes | None = None) -> None:
+    def reconfigure(self, cfg: PlannerConfig, obstacles: Obstacles, shapes: Shapes | None = None,
+                    traffic_cfg: TrafficConfig | None = None) -> None:
         """Swap gains and obstacles (SIGHUP) keeping per-vehicle memory; routes are planned anew."""
         self.cfg = cfg
+        if traffic_cfg is not None:
+            self.traffic_cfg = traffic_cfg
         self._set_geometry(obstacles, shapes or Shapes())
         self._mem.target[self._mem.target >= 0] = NO_TARGET
 
@@ -535,13 +549,16 @@ class Planner:
 
     # -- the tick ---------------------------------------------------------------------------
 
-    def step(self, fleet: FleetInput, dt_s: float) -> PlanOutput:
+    def step(self, fleet: FleetInput, dt_s: float,
+             traffic: TrafficTracks | None = None) -> PlanOutput:
         """Return the setpoints for this tick (dt_s is the tick period) and update memory.
 
-        Rows with a non-finite position, velocity, goal or travelled distance get a zero
-        command and take no part in the tick (they are the caller's bug or a hostile input,
-        and must not poison the neighbours' forces).
+        ``traffic``: the manned aircraft to keep clear of this tick (None: none). Rows with a
+        non-finite position, velocity, goal or travelled distance get a zero command and take
+        no part in the tick (they are the caller's bug or a hostile input, and must not poison
+        the neighbours' forces).
         """
+        self._traffic = traffic if traffic is not None and traffic.k else None
         n = fleet.n
         total = float(np.sum(fleet.pos) + np.sum(fleet.vel) + np.sum(fleet.goals)
                       + np.sum(fleet.travelled_m))
@@ -632,7 +649,8 @@ class Planner:
         cand = self._candidates(ids, p, extra)
         vel_h = np.ascontiguousarray(vel[:, :2])
         f_u, yielding, uav_best = self._uav_forces(
-            cand, p, ids, travelled, active, extra, vel_h, d_goal, arrived, mem.settled & ctrl
+            cand, p, ids, travelled, active, extra, vel_h, d_goal, arrived, mem.settled & ctrl,
+            pos[:, 2],
         )
         f_o, obs_best, obs_best_mag, obs_best_unit = self._obstacle_forces(cand, p)
         if cfg.obstacle_priority and (self.obstacles.m or self._index is not None):
@@ -650,6 +668,13 @@ class Planner:
             into = np.minimum(_dot(_take(f_u, has), nrm), 0.0)
             f_u[has] -= into[:, None] * nrm
         f = f_a + f_u + f_o
+        self._traffic_pairs = None
+        in_traffic = None
+        z_below = np.full(n, np.inf)
+        if self._traffic is not None:
+            f_t, in_traffic, z_below = self._traffic_forces(self._traffic, p, pos[:, 2])
+            f_o = f_o + f_t  # reported with the obstacles' push: traffic is a moving obstacle
+            f = f + f_t
 
         escaping = np.zeros(n, dtype=bool)
         target = np.full(n, NO_TARGET, dtype=np.int64)
@@ -667,8 +692,17 @@ class Planner:
         prev_h = np.ascontiguousarray(mem.prev_cmd[:, :2])
         v_h = self._shape(f, d_route, prev_h, vel_h, mem.had_cmd, dt_s, repelled, limit)
         v_h = np.where((arrived & ~pushed)[:, None], self._brake(prev_h, dt_s), v_h)
+        # The altitude hold aims at the goal's height within the altitude limits.
+        z_goal = np.minimum(np.maximum(goals[:, 2], cfg.min_altitude_m), cfg.max_altitude_m)
+        if in_traffic is not None and in_traffic.any():
+            # Inside an aircraft's predicted protection volume: the configured way out.
+            if self.traffic_cfg.action == "hold":
+                v_h = np.where(in_traffic[:, None], self._brake(prev_h, dt_s), v_h)
+            else:
+                z_goal = np.where(in_traffic, np.maximum(np.minimum(z_goal, z_below),
+                                                         cfg.min_altitude_m), z_goal)
         # np.minimum/np.maximum rather than np.clip: the same values at a fraction of the cost.
-        vz = np.minimum(np.maximum(cfg.vertical_gain_per_s * (goals[:, 2] - pos[:, 2]),
+        vz = np.minimum(np.maximum(cfg.vertical_gain_per_s * (z_goal - pos[:, 2]),
                                    -cfg.max_climb_mps), cfg.max_climb_mps)
         prev_z = np.where(mem.had_cmd, mem.prev_cmd[:, 2], vel[:, 2])
         dz = cfg.max_accel_mps2 * dt_s
@@ -751,8 +785,13 @@ class Planner:
         d_goal: FloatArray | None = None,
         holding: BoolArray | None = None,
         settled: BoolArray | None = None,
+        z: FloatArray | None = None,
     ) -> tuple[FloatArray, BoolArray, IntArray]:
-        """Sum of f_ij over neighbours per Algorithm 1; also each vehicle's strongest neighbour."""
+        """Sum of f_ij over neighbours per Algorithm 1; also each vehicle's strongest neighbour.
+
+        Pairs further apart in height than the vertical danger and warning bands (``z``, ENU
+        up) do not repel: they pass over each other.
+        """
         cfg = self.cfg
         n = p.shape[0]
         f = np.zeros((n, 2))
@@ -773,6 +812,11 @@ class Planner:
             lim_s = min(cfg.danger_radius_m + cfg.warning_band_m, cfg.communication_range_m)
             sel = _true(d2 <= lim_s * lim_s)
             r = np.full(sel.shape[0], cfg.danger_radius_m)
+        if z is not None and sel.size:
+            dz = np.abs(z[a[sel]] - z[b[sel]])
+            level = _true(dz < cfg.vertical_danger_band_m + cfg.vertical_warning_band_m)
+            if level.size < sel.size:
+                sel, r = sel[level], r[level]
         a, b, delta, d = a[sel], b[sel], _take(delta, sel), np.sqrt(d2[sel])
         mag = uav_repulsion_magnitude(cfg, d, r)
         unit = _unit_or_spread(delta, d, (ids[a], ids[b]))
@@ -989,6 +1033,57 @@ class Planner:
         self._obs_pairs = (i, np.concatenate(clear), unit)
         return f, best, best_mag, best_unit
 
+    def _traffic_forces(
+        self, tr: TrafficTracks, p: FloatArray, z: FloatArray
+    ) -> tuple[FloatArray, BoolArray, FloatArray]:
+        """Repulsion from the aircraft's predicted protection volumes; who is inside one.
+
+        The volume of aircraft k is the horizontal capsule of radius protect_h around its
+        track over the look-ahead, in the heights the track spans plus protect_v. Its
+        clearance drives the clearance form of [7]-[8] with every length scaled by the ratio
+        of the bands (the traffic band is wider: an aircraft closes at 60 m/s, not 0). Also
+        stores the safety filter's constraints. Returns the force (N, 2), inside (N,) and the
+        height (N,) below every volume a UAV is inside (for the "descend" action).
+        """
+        cfg, tc = self.cfg, self.traffic_cfg
+        n = p.shape[0]
+        f = np.zeros((n, 2))
+        inside = np.zeros(n, dtype=bool)
+        z_below = np.full(n, np.inf)
+        ok = np.asarray(np.isfinite(tr.pos[:, :2]).all(axis=1) & np.isfinite(tr.vel).all(axis=1),
+                        dtype=bool)
+        kk = _true(ok)
+        if not kk.size or not n:
+            return f, inside, z_below
+        # Every (UAV, aircraft) pair: K is a handful, so N K stays small.
+        i = np.repeat(np.arange(n, dtype=np.int64), kk.size)
+        k = np.tile(kk, n)
+        a = _take(tr.pos[:, :2], k)
+        ab = _take(tr.vel[:, :2], k) * tr.horizon_s
+        d, unit, _ = segment_clearance(_take(p, i), a, ab)
+        z0 = tr.pos[k, 2]
+        gap = vertical_gap(z[i], z0, tr.vel[k, 2] * tr.horizon_s)
+        # An aircraft of unknown height is at every height.
+        level = np.where(np.isnan(gap), True, gap < tr.protect_v_m)
+        c = d - tr.protect_h_m
+        near = _true(level & (c <= tc.warning_band_m))
+        if not near.size:
+            return f, inside, z_below
+        i, k, c, unit = i[near], k[near], c[near], _take(unit, near)
+        scale = cfg.obstacle_warning_band_m / tc.warning_band_m
+        mag = clearance_repulsion_magnitude(cfg, c * scale)
+        for col in range(2):
+            f[:, col] = np.bincount(i, weights=unit[:, col] * mag, minlength=n)
+        vt = _take(tr.vel[:, :2], k)
+        approach = np.maximum(vt[:, 0] * unit[:, 0] + vt[:, 1] * unit[:, 1], 0.0)
+        self._traffic_pairs = (i, c, unit, approach)
+        inn = c <= 0.0
+        inside[i[inn]] = True
+        low = np.minimum(z0[near], z0[near] + tr.vel[k, 2] * tr.horizon_s)
+        floor = np.where(np.isnan(low), np.inf, low - tr.protect_v_m - TRAFFIC_VERTICAL_MARGIN_M)
+        np.minimum.at(z_below, i[inn], floor[inn])
+        return f, inside, z_below
+
     # -- Algorithm 2 ------------------------------------------------------------------------
 
     def _escape(
@@ -1148,6 +1243,18 @@ class Planner:
             sel = _true((allow < cfg.max_speed_mps) & active[i])
             rows.append(i[sel])
             nrms.append(_take(nrm_o, sel))
+            allows.append(allow[sel])
+        if self._traffic_pairs is not None:
+            # The predicted protection volume of an aircraft is kept out of as an obstacle's
+            # danger disk is; its front end comes towards us at the aircraft's speed.
+            i, clr, nrm_t, approach = self._traffic_pairs
+            vi = _take(vel, i)
+            lag = np.maximum(-(vi[:, 0] * nrm_t[:, 0] + vi[:, 1] * nrm_t[:, 1]), 0.0)
+            clearance = clr - cfg.safety_margin_m - lag * cfg.safety_lag_s
+            allow = np.maximum(self._stop_speed(clearance, dec, i) - approach, 0.0)
+            sel = _true((allow < cfg.max_speed_mps) & active[i])
+            rows.append(i[sel])
+            nrms.append(_take(nrm_t, sel))
             allows.append(allow[sel])
         pr = self._pairs
         if pr is not None and pr.a.size:

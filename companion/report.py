@@ -13,7 +13,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from companion.config import PlannerConfig
+from companion.config import PlannerConfig, TrafficConfig
 from companion.geometry.shapes import ShapeIndex, Shapes
 from companion.planner import Obstacles
 
@@ -33,6 +33,9 @@ class Tracks:
     ids: NDArray[np.int64]
     starts: FloatArray  # (N, 3)
     goals: FloatArray  # (N, 3)
+    # Manned aircraft sampled at the same times: (T, K, 3) ENU, and their ICAO addresses.
+    traffic: FloatArray | None = None
+    traffic_icao: NDArray[np.int64] | None = None
 
 
 def _cross_track(p: FloatArray, a: FloatArray, b: FloatArray) -> FloatArray:
@@ -65,15 +68,22 @@ def compute_report(
     *,
     shapes: Shapes | None = None,
     extra: dict[str, Any] | None = None,
+    adsb: TrafficConfig | None = None,
 ) -> dict[str, Any]:
     """Return the report dict: ``vehicles`` (per-vehicle metrics) and ``system`` totals.
 
-    A danger entry is a UAV pair closer than r_u, a UAV inside an obstacle's danger disk or
-    polygon, or a UAV outside the fence; the clearance counts polygons and the fence too.
+    A danger entry is a UAV pair closer than r_u horizontally and than the vertical danger
+    band in height, a UAV inside an obstacle's danger disk or polygon, or a UAV outside the
+    fence; the clearance counts polygons and the fence too. The separation is the horizontal
+    distance of pairs within the vertical band (pairs in different layers pass over each
+    other). With aircraft in ``tracks``, an entry into an aircraft's protection volume
+    (``adsb``'s distances, horizontal and vertical) is a traffic entry; it counts as danger.
     """
     t, pos = tracks.t, tracks.pos
     T, N = pos.shape[0], pos.shape[1]
     xy = pos[:, :, :2]
+    zz = pos[:, :, 2]
+    band = cfg.vertical_danger_band_m
     r_u = cfg.danger_radius_m
     tol = cfg.arrival_tolerance_m
 
@@ -87,7 +97,10 @@ def compute_report(
         for s in range(0, T, chunk):
             seg = xy[s : s + chunk]
             d = np.hypot(seg[:, iu, 0] - seg[:, ju, 0], seg[:, iu, 1] - seg[:, ju, 1])
-            dm = np.where(np.isnan(d), np.inf, d)
+            zs = zz[s : s + chunk]
+            # Pairs apart by the vertical band or more are in different layers: no danger.
+            layered = np.abs(zs[:, iu] - zs[:, ju]) >= band
+            dm = np.where(np.isnan(d) | layered, np.inf, d)
             per_pair = dm.min(axis=0)
             np.minimum.at(sep_min, iu, per_pair)
             np.minimum.at(sep_min, ju, per_pair)
@@ -117,6 +130,7 @@ def compute_report(
         clear_min = np.minimum(clear_min, c.min(axis=0))
         obs_entries += _entries(c < 0.0)
     judged = bool(obstacles.m) or has_shapes
+    traffic_rows, traffic_entries = _traffic_judge(tracks, adsb or TrafficConfig())
 
     vehicles: list[dict[str, Any]] = []
     path_total = 0.0
@@ -170,7 +184,7 @@ def compute_report(
         "all_reached": all(v["reached_goal"] for v in vehicles),
         "min_separation_m": _nan_or(float(sep_min.min())) if N >= 2 else None,
         "min_obstacle_clearance_m": _nan_or(float(clear_min.min())) if judged else None,
-        "danger_entries": uav_entries + obs_entries,
+        "danger_entries": uav_entries + obs_entries + traffic_entries,
         "danger_entries_uav": uav_entries,
         "danger_entries_obstacle": obs_entries,
         "path_length_m": round(path_total, 3),
@@ -179,10 +193,44 @@ def compute_report(
         "energy_turn_weight_m_per_rad": w,
         "duration_s": round(float(t[-1] - t[0]), 3) if T else 0.0,
     }
+    if traffic_rows is not None:
+        system["danger_entries_traffic"] = traffic_entries
+        system["min_traffic_distance_m"] = _nan_or(
+            min((r["min_horizontal_m"] or math.inf for r in traffic_rows), default=math.inf))
     out: dict[str, Any] = {"vehicles": vehicles, "system": system}
+    if traffic_rows is not None:
+        out["traffic"] = traffic_rows
     if extra:
         out.update(extra)
     return out
+
+
+def _traffic_judge(tracks: Tracks, adsb: TrafficConfig) -> tuple[list[dict[str, Any]] | None, int]:
+    """Per aircraft: protection-volume entries and the closest horizontal distance in it.
+
+    The closest distance counts samples within the vertical protection distance only (an
+    aircraft 150 m above is no threat however close it passes over). None without aircraft.
+    """
+    tr = tracks.traffic
+    if tr is None or tr.shape[1] == 0:
+        return None, 0
+    icao = tracks.traffic_icao if tracks.traffic_icao is not None else np.arange(tr.shape[1])
+    pos = tracks.pos
+    rows: list[dict[str, Any]] = []
+    total = 0
+    for k in range(tr.shape[1]):
+        a = tr[:, k, :]
+        h = np.hypot(pos[:, :, 0] - a[:, None, 0], pos[:, :, 1] - a[:, None, 1])
+        v = np.abs(pos[:, :, 2] - a[:, None, 2])
+        level = v < adsb.protect_vertical_m
+        hm = np.where(level & ~np.isnan(h), h, np.inf)
+        entries = _entries(hm < adsb.protect_horizontal_m)
+        total += entries
+        vm = np.where(np.isnan(v), np.inf, v)
+        rows.append({"icao": int(icao[k]), "entries": entries,
+                     "min_horizontal_m": _nan_or(float(hm.min(initial=np.inf))),
+                     "min_vertical_m": _nan_or(float(vm.min(initial=np.inf)))})
+    return rows, total
 
 
 def format_table(report: dict[str, Any]) -> str:

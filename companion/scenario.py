@@ -31,6 +31,11 @@ class Scenario:
     obstacle_names: tuple[str, ...]
     depart_s: FloatArray  # (N,) launch delay of each vehicle
     shapes: Shapes = field(default_factory=Shapes)  # polygons, polygon exclusions, the fence
+    # `[[traffic]]`: ICAO addresses (K,), starts (K, 3) ENU m and constant velocities (K, 3).
+    traffic_icao: NDArray[np.int64] = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    traffic_starts: FloatArray = field(default_factory=lambda: np.zeros((0, 3)))
+    traffic_vel: FloatArray = field(default_factory=lambda: np.zeros((0, 3)))
+    traffic_callsigns: tuple[str, ...] = ()
 
 
 def resolve_point(p: Point, frame: EnuFrame) -> FloatArray:
@@ -113,6 +118,12 @@ def scenario_of(cfg: Config, origin: GeoPoint | None = None) -> Scenario:
         obstacle_names=obstacle_names_of(cfg),
         depart_s=np.array([v.depart_after_s for v in cfg.vehicles], dtype=np.float64),
         shapes=shapes_of(cfg, frame),
+        traffic_icao=np.array([a.icao for a in cfg.traffic], dtype=np.int64),
+        traffic_starts=np.array([resolve_point(a.start, frame) for a in cfg.traffic],
+                                dtype=np.float64).reshape(-1, 3),
+        traffic_vel=np.array([a.velocity_enu_mps for a in cfg.traffic],
+                             dtype=np.float64).reshape(-1, 3),
+        traffic_callsigns=tuple(a.callsign for a in cfg.traffic),
     )
 
 

@@ -13,12 +13,13 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from companion.config import Config, PlannerConfig, load_config
+from companion.config import Config, PlannerConfig, TrafficConfig, load_config
 from companion.errors import CompanionError
 from companion.flightlog import SCHEMA_VERSION, FlightLog
 from companion.planner import FleetInput, Planner
 from companion.report import Tracks, compute_report, format_table
 from companion.scenario import Scenario, scenario_of, shapes_meta
+from companion.traffic import TrafficTracker, report_of
 from sitl_stub.kinematics import PointMassFleet, VehicleModel
 
 FloatArray = NDArray[np.float64]
@@ -26,6 +27,7 @@ FloatArray = NDArray[np.float64]
 VARIANTS = ("default", "no-guide", "symmetric", "no-escape", "paper")
 SETTLE_AFTER_ARRIVAL_S = 1.0  # keep simulating this long once every vehicle has arrived
 RECORD_EVERY_S = 0.1  # trajectory sample spacing kept for the report and the plot
+TRAFFIC_REPORT_S = 0.5  # `[[traffic]]` aircraft are heard at 2 Hz, as the stub sends them
 
 
 def apply_variant(cfg: PlannerConfig, variant: str) -> PlannerConfig:
@@ -80,7 +82,8 @@ def run_simulation(
     if np.isnan(sc.starts).any():
         missing = [int(i) for i, s in zip(sc.ids, sc.starts, strict=True) if np.isnan(s).any()]
         raise CompanionError(f"{cfg.path}: simulate needs a start for every vehicle; missing: {missing}")
-    return simulate_scenario(sc, pc, cfg.sim.duration_s, cfg.sim.step_s, log=log, model=model)
+    return simulate_scenario(sc, pc, cfg.sim.duration_s, cfg.sim.step_s, log=log, model=model,
+                             adsb=cfg.adsb)
 
 
 def simulate_scenario(
@@ -91,10 +94,20 @@ def simulate_scenario(
     *,
     log: FlightLog | None = None,
     model: VehicleModel | None = None,
+    adsb: TrafficConfig | None = None,
 ) -> SimResult:
-    """The simulation loop: planner at its tick rate, kinematics at ``step_s``."""
+    """The simulation loop: planner at its tick rate, kinematics at ``step_s``.
+
+    The scenario's aircraft fly at constant velocity; the planner hears them as ADS-B
+    reports every TRAFFIC_REPORT_S (through a TrafficTracker, as the daemon does).
+    """
     n = sc.ids.shape[0]
-    planner = Planner(pc, sc.obstacles, sc.shapes)
+    tcfg = adsb or TrafficConfig()
+    planner = Planner(pc, sc.obstacles, sc.shapes, tcfg)
+    tracker = TrafficTracker(tcfg)
+    n_air = sc.traffic_icao.shape[0]
+    air: list[FloatArray] = [sc.traffic_starts.copy()]
+    next_report = 0.0
     fleet = PointMassFleet(sc.starts.copy(), model)
     tick = 1.0 / pc.tick_rate_hz
     steps_per_tick = max(1, round(tick / step_s))
@@ -118,10 +131,19 @@ def simulate_scenario(
     for k in range(total_steps):
         t = k * dt
         if k % steps_per_tick == 0:
+            traffic = None
+            if n_air and tcfg.enabled:
+                if t >= next_report:
+                    next_report += TRAFFIC_REPORT_S
+                    now_air = sc.traffic_starts + sc.traffic_vel * t
+                    for j in range(n_air):
+                        tracker.report(report_of(int(sc.traffic_icao[j]), sc.traffic_vel[j],
+                                                 float(now_air[j, 2]), sc.traffic_callsigns[j]), now_air[j], t)
+                traffic = tracker.tracks(t)
             out = planner.step(
                 FleetInput(sc.ids, fleet.pos, fleet.vel, sc.goals, travelled,
                            controllable=sc.depart_s <= t),
-                tick,
+                tick, traffic,
             )
             v_cmd = out.v_cmd
             for vid, route in planner.update_guide():
@@ -143,14 +165,17 @@ def simulate_scenario(
         if (k + 1) % record_every == 0:
             times.append((k + 1) * dt)
             samples.append(fleet.pos.copy())
+            air.append(sc.traffic_starts + sc.traffic_vel * ((k + 1) * dt))
         if all_arrived_at is not None and k - all_arrived_at >= settle_steps:
             break
-    tracks = Tracks(np.array(times), np.stack(samples), sc.ids, sc.starts, sc.goals)
+    tracks = Tracks(np.array(times), np.stack(samples), sc.ids, sc.starts, sc.goals,
+                    np.stack(air) if n_air else None, sc.traffic_icao if n_air else None)
     report = compute_report(
         tracks,
         pc,
         sc.obstacles,
         shapes=sc.shapes,
+        adsb=tcfg,
         extra={"yielded": [int(i) for i in sc.ids[yielded]], "escaped": [int(i) for i in sc.ids[escaped]]},
     )
     for v, y, e in zip(report["vehicles"], yielded, escaped, strict=True):

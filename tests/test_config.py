@@ -53,7 +53,7 @@ def test_example_documents_every_key() -> None:
     keys |= {h.rsplit(".", 1)[-1] for h in re.findall(r"^\[+([a-z_.]+)\]+", text, re.M)}
     classes = (cfgmod.PlannerConfig, cfgmod.DaemonConfig, cfgmod.StubConfig, cfgmod.SwarmConfig,
                cfgmod.SimConfig, cfgmod.FaultConfig, cfgmod.VehicleConfig, cfgmod.ObstacleConfig,
-               cfgmod.ZoneConfig, cfgmod.StatusConfig)
+               cfgmod.ZoneConfig, cfgmod.StatusConfig, cfgmod.TrafficConfig, cfgmod.AdsbSimConfig)
     for cls in classes:
         for f in dataclasses.fields(cls):
             assert f.name in keys, f"{cls.__name__}.{f.name} missing from the example config"
