@@ -41,6 +41,7 @@ from companion.status.service import StatusService
 from companion.status.view import FleetView, fleet_view
 from companion.swarm.node import SwarmNode, own_rows
 from companion.swarm.security import broker_settings
+from companion.traffic import TrafficTracker
 from companion.transport import Link, LinkCore
 
 log = logging.getLogger("companion.daemon")
@@ -199,6 +200,7 @@ class DaemonCore:
             self.swarm = SwarmNode(cfg, broker_settings(cfg))  # ConfigErrors: exit 78
             self.swarm.on_event = self._event
         self.flight_log: FlightLog | None = None
+        self.traffic = TrafficTracker(cfg.adsb)  # manned aircraft heard on any vehicle link
         self._now = 0.0  # the latest time passed in (flight-log timestamps)
         self.finished = False  # exit_when_arrived and every vehicle has arrived
         self._last_tick_done = -math.inf
@@ -254,7 +256,30 @@ class DaemonCore:
         self._now = now
         handle = self.fleet.handle
         for ev in self.links[link].receive(data, peer, now):
-            handle(ev, now, link)
+            if isinstance(ev, mc.AdsbVehicle):
+                self._on_adsb(ev, now, link)
+            else:
+                handle(ev, now, link)
+
+    def _on_adsb(self, ev: mc.AdsbVehicle, now: float, link: str) -> None:
+        """An aircraft one of our vehicles heard: tracked, and logged as a `traffic` record."""
+        f = self.fleet
+        if f.find(link, ev.sysid) is None:
+            f.rejected["adsb_unknown_sysid"] += 1  # only our own autopilots relay traffic
+            return
+        if f.frame is None or ev.lat_deg is None or ev.lon_deg is None:
+            f.rejected["adsb_no_origin"] += 1  # no frame to place it in before the first fix
+            return
+        alt = ev.alt_m if ev.alt_m is not None else f.frame.origin.alt_m
+        enu = f.frame.from_geodetic(np.array(ev.lat_deg), np.array(ev.lon_deg), np.array(alt))
+        if self.traffic.report(ev, enu, now, link) and self.flight_log is not None:
+            self.flight_log.write({
+                "type": "traffic", "icao": ev.icao, "callsign": ev.callsign, "sysid": ev.sysid,
+                "enu": [float(enu[0]), float(enu[1]), float(enu[2]) if ev.alt_m is not None
+                        else None],
+                "heading_deg": None if ev.heading_rad is None else math.degrees(ev.heading_rad),
+                "speed_h_mps": ev.speed_h_mps, "climb_mps": ev.climb_mps, "tslc_s": ev.tslc_s,
+                "flags": ev.flags}, now)
 
     def tick(self, now: float, dt_s: float | None = None) -> list[Datagram]:
         """One control tick at ``now`` (s since start); the datagrams to write, oldest first."""
@@ -315,7 +340,7 @@ class DaemonCore:
             if self.planner is None:
                 assert f.frame is not None
                 self.planner = Planner(self.cfg.planner, obstacles_of(self.cfg, f.frame),
-                                       shapes_of(self.cfg, f.frame))
+                                       shapes_of(self.cfg, f.frame), self.cfg.adsb)
             rel = self._released_at[snap.slots]
             first = ctrl & np.isnan(rel)
             self._released_at[snap.slots[first]] = now
@@ -328,13 +353,16 @@ class DaemonCore:
             if self.swarm is not None:  # neighbours appended; own rows braked on silence
                 inp, brake = self.swarm.plan_input(inp, time.time())
                 held |= brake
-            out = own_rows(self.planner.step(inp, dt_s), snap.ids.shape[0])
+            traffic = self.traffic.tracks(now) if self.cfg.adsb.enabled else None
+            out = own_rows(self.planner.step(inp, dt_s, traffic), snap.ids.shape[0])
             self._send_all(snap, out, held, now)
             # The global guide runs after the setpoints are out (bounded work per tick).
             for vid, route in self.planner.update_guide():
                 if self.flight_log is not None:
                     self.flight_log.write({"type": "route", "id": vid, "points": route}, now)
             self._decisions(snap, out, inp.ids)
+            if traffic is not None and traffic.k:
+                self._threats(traffic, snap)
             if self.swarm is not None:
                 self.swarm.publish_snapshot(snap, held)
         for o in f.poll(now):
@@ -484,12 +512,28 @@ class DaemonCore:
         self.fleet.reconfigure(new)
         if self.planner is not None and self.fleet.frame is not None:
             self.planner.reconfigure(new.planner, obstacles_of(new, self.fleet.frame),
-                                     shapes_of(new, self.fleet.frame))
+                                     shapes_of(new, self.fleet.frame), new.adsb)
+        self.traffic.cfg = new.adsb
         msg = "config reloaded" + (f"; unchanged: {', '.join(kept)}" if kept else "")
         log.info("%s", msg)
         self._event(None, "reload", {"ok": True, "kept": kept})
 
     # Logs
+
+    def _threats(self, traffic: Any, snap: Snapshot) -> None:
+        """Log every aircraft once, when it first threatens one of ours (closest approach)."""
+        for a in self.traffic.new_threats(traffic, snap.ids, snap.pos, snap.vel):
+            cs = self.traffic.callsign(a.icao)
+            detail = {"icao": f"{a.icao:06X}", "callsign": cs, "in_s": round(a.t_s, 1),
+                      "horizontal_m": round(a.horizontal_m, 1),
+                      "vertical_m": round(a.vertical_m, 1) if math.isfinite(a.vertical_m)
+                      else None}
+            log.warning("%s: traffic %06X%s: closest predicted approach %.0f m horizontal, %s "
+                        "vertical in %.1f s", self.fleet.label(a.vid), a.icao,
+                        f" ({cs})" if cs else "", a.horizontal_m,
+                        f"{a.vertical_m:.0f} m" if math.isfinite(a.vertical_m) else "unknown",
+                        a.t_s)
+            self._log_event(a.vid, "traffic", detail)
 
     def _note(self, n: Note) -> None:
         level = logging.INFO

@@ -45,6 +45,7 @@ GUIDE_EDGES_PER_UPDATE = 100_000  # ... fewer on a large graph: about this many 
 GUIDE_PAIRS_PER_UPDATE = 2000  # candidate edges tested per call while the graph is built
 GUIDE_CAPTURE_M = 10.0  # a route point this close is passed: aim at the next one
 TRAFFIC_VERTICAL_MARGIN_M = 10.0  # "descend" goes this far below the protection volume
+TRAFFIC_DESCEND_FLOOR_M = 5.0  # "descend" never aims lower than this above the origin
 
 
 @dataclass(frozen=True)
@@ -699,8 +700,10 @@ class Planner:
             if self.traffic_cfg.action == "hold":
                 v_h = np.where(in_traffic[:, None], self._brake(prev_h, dt_s), v_h)
             else:
-                z_goal = np.where(in_traffic, np.maximum(np.minimum(z_goal, z_below),
-                                                         cfg.min_altitude_m), z_goal)
+                # Below the volume, but never below the floor (nor the altitude limit).
+                floor = max(cfg.min_altitude_m, TRAFFIC_DESCEND_FLOOR_M)
+                z_goal = np.where(in_traffic, np.maximum(np.minimum(z_goal, z_below), floor),
+                                  z_goal)
         # np.minimum/np.maximum rather than np.clip: the same values at a fraction of the cost.
         vz = np.minimum(np.maximum(cfg.vertical_gain_per_s * (z_goal - pos[:, 2]),
                                    -cfg.max_climb_mps), cfg.max_climb_mps)

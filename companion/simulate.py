@@ -137,8 +137,9 @@ def simulate_scenario(
                     next_report += TRAFFIC_REPORT_S
                     now_air = sc.traffic_starts + sc.traffic_vel * t
                     for j in range(n_air):
-                        tracker.report(report_of(int(sc.traffic_icao[j]), sc.traffic_vel[j],
-                                                 float(now_air[j, 2]), sc.traffic_callsigns[j]), now_air[j], t)
+                        ev = report_of(int(sc.traffic_icao[j]), sc.traffic_vel[j],
+                                       float(now_air[j, 2]), sc.traffic_callsigns[j])
+                        tracker.report(ev, now_air[j], t)
                 traffic = tracker.tracks(t)
             out = planner.step(
                 FleetInput(sc.ids, fleet.pos, fleet.vel, sc.goals, travelled,

@@ -113,23 +113,20 @@ class Approach:
 
 
 def closest_approach(tracks: TrafficTracks, ids: IntArray, pos: FloatArray,
-                     vel: FloatArray) -> list[Approach]:
-    """Each aircraft's closest predicted approach to each UAV (both at constant velocity)."""
-    out: list[Approach] = []
-    if not tracks.k or not ids.size:
-        return out
-    for k in range(tracks.k):
-        rel = pos - tracks.pos[k]
-        dv = vel - tracks.vel[k]
-        vv = dv[:, 0] ** 2 + dv[:, 1] ** 2
-        t = np.where(vv > _EPS, -(rel[:, 0] * dv[:, 0] + rel[:, 1] * dv[:, 1]) / np.maximum(vv, _EPS), 0.0)
-        t = np.minimum(np.maximum(t, 0.0), tracks.horizon_s)
-        miss = rel + dv * t[:, None]
-        h = np.hypot(miss[:, 0], miss[:, 1])
-        for j in range(ids.shape[0]):
-            out.append(Approach(int(tracks.icao[k]), int(ids[j]), float(t[j]), float(h[j]),
-                                float(abs(miss[j, 2]))))
-    return out
+                     vel: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Closest predicted approach of every aircraft (rows) to every UAV (columns), both flying
+    on at constant velocity within the look-ahead: its time, horizontal and vertical miss (K, N).
+
+    The time is that of the horizontal closest approach; the vertical miss is taken then.
+    """
+    rel = pos[None, :, :] - tracks.pos[:, None, :]
+    dv = vel[None, :, :] - tracks.vel[:, None, :]
+    vv = dv[..., 0] ** 2 + dv[..., 1] ** 2
+    t = np.where(vv > _EPS, -(rel[..., 0] * dv[..., 0] + rel[..., 1] * dv[..., 1])
+                 / np.maximum(vv, _EPS), 0.0)
+    t = np.minimum(np.maximum(t, 0.0), tracks.horizon_s)
+    miss = rel + dv * t[..., None]
+    return t, np.hypot(miss[..., 0], miss[..., 1]), np.abs(miss[..., 2])
 
 
 @dataclass
@@ -140,7 +137,8 @@ class _Aircraft:
     pos: FloatArray  # ENU at contact time
     vel: FloatArray  # ENU m/s (zero when the report's heading or velocity is invalid)
     contact_s: float  # receive time minus tslc: when some receiver last heard it
-    links: set[str]
+    links: set[str]  # every link it was heard on
+    source: str  # the link of the report kept
 
 
 class TrafficTracker:
@@ -159,11 +157,12 @@ class TrafficTracker:
         self.reports = 0
         self.duplicates = 0  # reports of an aircraft already heard more recently elsewhere
 
-    def report(self, ev: AdsbVehicle, enu: FloatArray, now: float, link: str = "") -> None:
+    def report(self, ev: AdsbVehicle, enu: FloatArray, now: float, link: str = "") -> bool:
         """One ADSB_VEHICLE received at ``now`` (s); ``enu`` is its position in our frame.
 
-        A report without a valid altitude keeps the previous report's height, else it is
-        taken as level with nothing (NaN): the planner then treats it as at every height.
+        Returns False for a duplicate: a report no newer than what another vehicle (or link)
+        already gave. A report without a valid altitude keeps the previous report's height,
+        else its height is unknown (NaN): the planner then treats it as at every height.
         """
         self.reports += 1
         contact = now - float(ev.tslc_s)
@@ -177,16 +176,18 @@ class TrafficTracker:
         old = self._by_icao.get(ev.icao)
         if old is not None:
             old.links.add(link)
-            if contact < old.contact_s:
-                self.duplicates += 1  # an older hearing relayed by another vehicle
-                return
+            same_source = (old.report.sysid, old.source) == (ev.sysid, link)
+            if contact < old.contact_s or (contact == old.contact_s and not same_source):
+                self.duplicates += 1  # the same hearing relayed by another vehicle
+                return False
             if ev.alt_m is None:
                 # Keep the last known height, moved on by the last known climb.
                 pos[2] = old.pos[2] + old.vel[2] * (contact - old.contact_s)
         elif ev.alt_m is None:
             pos[2] = math.nan
         self._by_icao[ev.icao] = _Aircraft(ev, pos, vel, contact,
-                                           old.links if old is not None else {link})
+                                           old.links if old is not None else {link}, link)
+        return True
 
     def expire(self, now: float) -> list[int]:
         """Forget aircraft not heard for ``timeout_s``; return their ICAO addresses."""
@@ -208,22 +209,30 @@ class TrafficTracker:
         pos = np.array([a.pos for a in ac]) + vel * age[:, None]
         return tracks_of(self.cfg, icao, pos, vel)
 
-    def new_threats(self, approaches: list[Approach]) -> list[Approach]:
-        """The closest approach of each aircraft that now threatens a UAV for the first time.
+    def new_threats(self, tracks: TrafficTracks, ids: IntArray, pos: FloatArray,
+                    vel: FloatArray) -> list[Approach]:
+        """The closest approach of each aircraft that threatens a UAV for the first time.
 
-        A threat is a predicted approach inside the protection volume within the look-ahead.
+        A threat is a predicted approach inside the protection volume within the look-ahead
+        (UAVs ``ids`` at ``pos`` flying ``vel``, ENU); each aircraft is reported once for as
+        long as it is tracked.
         """
-        worst: dict[int, Approach] = {}
-        for a in approaches:
-            if a.icao in self._threats:
-                continue
-            if a.horizontal_m < self.cfg.protect_horizontal_m and (
-                    not math.isfinite(a.vertical_m) or a.vertical_m < self.cfg.protect_vertical_m):
-                w = worst.get(a.icao)
-                if w is None or a.horizontal_m < w.horizontal_m:
-                    worst[a.icao] = a
-        self._threats.update(worst)
-        return list(worst.values())
+        out: list[Approach] = []
+        if not tracks.k or not ids.size:
+            return out
+        fresh = np.array([int(i) not in self._threats for i in tracks.icao], dtype=bool)
+        if not fresh.any():
+            return out
+        t, h, v = closest_approach(tracks, ids, pos, vel)
+        # An aircraft of unknown height (NaN) is at every height.
+        hit = (h < self.cfg.protect_horizontal_m) & ~(v >= self.cfg.protect_vertical_m)
+        for k in np.nonzero(fresh & hit.any(axis=1))[0]:
+            j = int(np.argmin(np.where(hit[k], h[k], np.inf)))
+            icao = int(tracks.icao[k])
+            self._threats.add(icao)
+            out.append(Approach(icao, int(ids[j]), float(t[k, j]), float(h[k, j]),
+                                float(v[k, j])))
+        return out
 
     def callsign(self, icao: int) -> str:
         """The callsign last reported for ``icao`` ('' if none or unknown)."""
