@@ -29,7 +29,7 @@ from companion.flightlog import read_flight_log
 from companion.geodesy import EnuFrame
 from companion.report import Tracks, compute_report
 from companion.scenario import obstacles_of
-from sitl_stub.truth import read_truth_log
+from sitl_stub.truth import read_truth_log, read_truth_traffic
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIOS = ROOT / "config" / "scenarios"
@@ -212,8 +212,35 @@ def tracks_from_truth(truth: Path, cfg_path: Path) -> tuple[Tracks, Any, Any]:
         return list(p.enu) if p.enu is not None else frame.point(p.geo).tolist()
     starts = np.array([enu(v.start) if v.start else [np.nan] * 3 for v in cfg.vehicles])
     goals = np.array([enu(v.goal) for v in cfg.vehicles])
-    tracks = Tracks(t, pos, np.array(ids, dtype=np.int64), starts, goals)
+    air = read_truth_traffic(truth)
+    traffic = icao = None
+    if air:
+        # Manned aircraft on the same clock (the stub writes them beside the vehicles).
+        icao = np.array(sorted(air), dtype=np.int64)
+        traffic = np.stack([air[int(k)].at(t) for k in icao], axis=1)
+    tracks = Tracks(t, pos, np.array(ids, dtype=np.int64), starts, goals, traffic, icao)
     return tracks, cfg.planner, obstacles_of(cfg, frame)
+
+
+def fly_config(cfg: Path, out_dir: Path, *, timeout_s: float = 400.0) -> list[int]:
+    """Fly an already flyable config (ports, auto take-off, exit on arrival) with no faults.
+
+    Writes truth.jsonl and daemon.log into ``out_dir``; returns the daemon's exit statuses
+    (a timeout is one SIGTERM: status 0 or the signal's).
+    """
+    out_dir.mkdir(parents=True, exist_ok=True)
+    n = len(tomllib.loads(cfg.read_text())["vehicle"])
+    stub = _start_stub(cfg, out_dir / "truth.jsonl", [], n)
+    daemon = _start_daemon(cfg, out_dir / "daemon.log")
+    try:
+        deadline = time.monotonic() + timeout_s
+        while daemon.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.2)
+        if daemon.poll() is None:
+            daemon.send_signal(signal.SIGTERM)
+        return [daemon.wait(10)]
+    finally:
+        stop_processes(daemon, stub)
 
 
 def fly(src: Path, cell: Cell, out_dir: Path, *, scale: float = 1.0, timeout_s: float = 400.0,

@@ -26,6 +26,7 @@ from companion.geometry.shapes import Shapes
 from companion.links import Endpoint, parse_connection_string
 from companion.scenario import obstacles_of, shapes_of
 from sitl_stub.server import FloatArray, StubServer, VehicleSpec
+from sitl_stub.traffic import TrafficSim
 from sitl_stub.vehicle import load_signing_key
 
 EX_OK = 0
@@ -220,13 +221,25 @@ def _hazards(config: str | None, frame: EnuFrame) -> tuple[FloatArray, FloatArra
     return obs.centers, obs.radii, shapes_of(cfg, frame)
 
 
+def _traffic(config: str | None, frame: EnuFrame) -> TrafficSim | None:
+    """The config's `[[traffic]]` and `[adsb_sim]` aircraft (None without any)."""
+    if not config:
+        return None
+    cfg = load_config(config)
+    if not cfg.traffic and not cfg.adsb_sim.count:
+        return None
+    return TrafficSim(frame, cfg.traffic, cfg.adsb_sim)
+
+
 async def _serve(frame: EnuFrame, specs: list[VehicleSpec], stub: StubConfig, truth: str,
-                 hazards: tuple[FloatArray, FloatArray, Shapes] | None = None) -> None:
+                 hazards: tuple[FloatArray, FloatArray, Shapes] | None = None,
+                 traffic: TrafficSim | None = None) -> None:
     stop = asyncio.Event()
     loop = asyncio.get_running_loop()
     for sig in (signal.SIGTERM, signal.SIGINT):
         loop.add_signal_handler(sig, stop.set)
-    async with StubServer(frame, specs, stub, truth_log=truth, hazards=hazards) as server:
+    async with StubServer(frame, specs, stub, truth_log=truth, hazards=hazards,
+                          traffic=traffic) as server:
         await server.run(stop)
 
 
@@ -236,12 +249,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         frame, specs, stub = resolve(args)
         hazards = _hazards(args.config, frame)
+        traffic = _traffic(args.config, frame)
     except ConfigErrors as exc:
         for e in exc.errors:
             print(e.one_line(), file=sys.stderr)
         return EX_CONFIG
     try:
-        asyncio.run(_serve(frame, specs, stub, args.truth_log, hazards))
+        asyncio.run(_serve(frame, specs, stub, args.truth_log, hazards, traffic))
     except OSError as exc:
         # A port already taken is a user-level problem: one line, no traceback.
         print(f"sitl-stub: {exc}", file=sys.stderr)

@@ -23,6 +23,7 @@ from companion.config import FaultConfig, StubConfig
 from companion.geodesy import EnuFrame
 from companion.geometry.shapes import Shapes
 from companion.links import Endpoint
+from sitl_stub.traffic import TrafficSim, format_traffic_records
 from sitl_stub.truth import TruthWriter, format_records
 from sitl_stub.vehicle import HANDLED_TARGET_OFFSET, PeerKey, Personality, Vehicle
 from sitl_stub.world import World
@@ -139,6 +140,7 @@ class StubServer:
         truth_log: str = "",
         log: TextIO = sys.stderr,
         hazards: tuple[FloatArray, FloatArray, Shapes] | None = None,
+        traffic: TrafficSim | None = None,
     ) -> None:
         self.frame = frame
         self.specs = specs
@@ -149,6 +151,8 @@ class StubServer:
         if hazards is not None:
             self.world.set_hazards(*hazards)
         self.vehicles: list[Vehicle] = []
+        self.traffic = traffic if traffic is not None and traffic.k else None
+        self._next_adsb_s = 0.0  # stub time of the next ADSB_VEHICLE round
         self._udp: dict[str, _UdpLink] = {}
         self._tcp_servers: list[asyncio.Server] = []
         self._tcp_links: dict[str, list[Vehicle]] = {}
@@ -311,6 +315,19 @@ class StubServer:
             )
         )
 
+    def _traffic_step(self, now_s: float) -> None:
+        """Aircraft into the truth log every step; ADSB_VEHICLE on every link when due."""
+        tr = self.traffic
+        assert tr is not None
+        t = now_s - self._start_s
+        if self._truth is not None:
+            self._truth.write(format_traffic_records(t, tr.state(t)))
+        if t >= self._next_adsb_s:
+            self._next_adsb_s = t + 1.0 / tr.rate_hz
+            reports = tr.reports(t)
+            for v in self.vehicles:
+                v.forward_traffic(reports, now_s)
+
     async def run(self, stop: asyncio.Event) -> None:
         """Run until ``stop`` is set: one TaskGroup holding the physics task."""
         async with asyncio.TaskGroup() as tg:
@@ -333,6 +350,8 @@ class StubServer:
                     self._report_danger()
                 for v in vehicles:
                     v.tick(now)
+                if self.traffic is not None:
+                    self._traffic_step(now)
                 self.flush(vehicles)
                 if self._truth is not None:
                     self._write_truth(now)

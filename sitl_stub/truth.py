@@ -96,6 +96,8 @@ def read_truth_log(path: str | Path) -> dict[int, TruthTrack]:
                 rec = json.loads(line)
             except json.JSONDecodeError:
                 continue  # the stub may be mid-write
+            if "icao" in rec:
+                continue  # a manned aircraft (read_truth_traffic)
             # Logs written before vehicle ids have no "id": their system ids were unique.
             vid = int(rec.get("id", rec["sysid"]))
             rows.setdefault(vid, []).append(rec)
@@ -115,3 +117,42 @@ def read_truth_log(path: str | Path) -> dict[int, TruthTrack]:
             armed=np.array([bool(r["armed"]) for r in rs], dtype=bool),
         )
     return out
+
+
+@dataclass(frozen=True)
+class TruthAircraft:
+    """One simulated aircraft's true track: t (T,) s since stub start, enu/vel (T, 3)."""
+
+    icao: int
+    callsign: str
+    t: FloatArray
+    enu: FloatArray
+    vel: FloatArray
+
+    def at(self, t_s: FloatArray) -> FloatArray:
+        """ENU positions (M, 3) linearly interpolated at times ``t_s`` (M,)."""
+        return np.stack([np.interp(t_s, self.t, self.enu[:, k]) for k in range(3)], axis=-1)
+
+
+def read_truth_traffic(path: str | Path) -> dict[int, TruthAircraft]:
+    """The aircraft records of a truth log, one TruthAircraft per ICAO address."""
+    rows: dict[int, list[dict[str, object]]] = {}
+    with Path(path).open(encoding="utf-8") as f:
+        for line in f:
+            if '"icao"' not in line:
+                continue
+            try:
+                rec = json.loads(line)
+            except json.JSONDecodeError:
+                continue  # the stub may be mid-write
+            rows.setdefault(int(rec["icao"]), []).append(rec)
+    return {
+        icao: TruthAircraft(
+            icao=icao,
+            callsign=str(rs[0].get("callsign", "")),
+            t=np.array([r["t"] for r in rs], dtype=np.float64),
+            enu=np.array([r["enu"] for r in rs], dtype=np.float64).reshape(-1, 3),
+            vel=np.array([r["vel"] for r in rs], dtype=np.float64).reshape(-1, 3),
+        )
+        for icao, rs in rows.items()
+    }

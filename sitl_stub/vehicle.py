@@ -456,6 +456,16 @@ class Vehicle:
         self.send(peer, peer.mav.command_ack_encode(
             command, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()))
 
+    # -- manned traffic (sitl_stub/traffic.py) ----------------------------------------------
+
+    def forward_traffic(self, reports: list[tuple[int | bytes, ...]], now_s: float) -> None:
+        """ADSB_VEHICLE to every peer for each report (its receiver heard them), if running."""
+        if now_s < self._down_until:
+            return
+        for peer in self.peers.values():
+            for fields in reports:
+                self.send(peer, peer.mav.adsb_vehicle_encode(*fields))
+
     def statustext(self, text: str, severity: int) -> None:
         """STATUSTEXT to every peer."""
         self.statustexts.append(text)
