@@ -9,13 +9,15 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from companion.config import PlannerConfig
+from companion.config import PlannerConfig, TrafficConfig
 from companion.errors import CompanionError
 from companion.flightlog import read_flight_log
 from companion.geometry.shapes import Shapes
 from companion.planner import Obstacles
 from companion.report import Tracks
 from companion.scenario import shapes_from_meta
+
+TRAFFIC_VIEW_MARGIN_M = 600.0  # aircraft tracks are drawn this far around the UAVs' area
 
 
 def plot_tracks(
@@ -82,6 +84,7 @@ def plot_tracks(
             ax.add_patch(
                 Circle(end, cfg.danger_radius_m, fill=False, color=col, lw=0.8, ls=":", zorder=2)
             )
+    _plot_traffic(ax, tracks)
     ax.set_aspect("equal")
     ax.autoscale_view()
     ax.set_xlabel("east (m)")
@@ -92,6 +95,54 @@ def plot_tracks(
     fig.tight_layout()
     fig.savefig(out)
     plt.close(fig)
+
+
+def _plot_traffic(ax: Any, tracks: Tracks) -> None:
+    """Manned aircraft: their tracks near the UAVs, and the protection radius at the closest one."""
+    from matplotlib.patches import Circle
+
+    air = tracks.traffic
+    if air is None or not air.shape[1]:
+        return
+    uav = tracks.pos[:, :, :2].reshape(-1, 2)
+    uav = uav[~np.isnan(uav[:, 0])]
+    if not uav.size:
+        return
+    lo, hi = uav.min(axis=0) - TRAFFIC_VIEW_MARGIN_M, uav.max(axis=0) + TRAFFIC_VIEW_MARGIN_M
+    icao = tracks.traffic_icao if tracks.traffic_icao is not None else np.arange(air.shape[1])
+    for k in range(air.shape[1]):
+        a = air[:, k, :2]
+        near = ~np.isnan(a[:, 0]) & np.all((a >= lo) & (a <= hi), axis=1)
+        if not near.any():
+            continue
+        ax.plot(a[near, 0], a[near, 1], color="0.35", lw=1.2, ls="-.",
+                label=f"aircraft {int(icao[k]):06X}", zorder=2)
+        d = np.hypot(*(tracks.pos[:, :, :2] - a[:, None, :]).transpose(2, 0, 1))
+        d = np.where(np.isnan(d), np.inf, d).min(axis=1)
+        j = int(np.argmin(d))
+        ax.add_patch(Circle((float(a[j, 0]), float(a[j, 1])), TrafficConfig().protect_horizontal_m,
+                            fill=False, color="0.35", lw=0.8, ls="--", zorder=1))
+
+
+def _traffic_from_log(path: str | Path, times: NDArray[np.float64]) -> tuple[
+        NDArray[np.float64] | None, NDArray[np.int64] | None]:
+    """The `traffic` records of a flight log interpolated at ``times`` (T, K, 3), ICAO (K,)."""
+    seen: dict[int, list[tuple[float, list[float]]]] = {}
+    for rec in read_flight_log(path):
+        if rec.get("type") == "traffic" and rec.get("enu"):
+            e = [np.nan if x is None else float(x) for x in rec["enu"]]
+            seen.setdefault(int(rec["icao"]), []).append((float(rec["t"]), e))
+    if not seen or not times.size:
+        return None, None
+    icao = np.array(sorted(seen), dtype=np.int64)
+    out = np.full((times.shape[0], icao.shape[0], 3), np.nan)
+    for k, i in enumerate(icao.tolist()):
+        rows = sorted(seen[i])
+        t = np.array([r[0] for r in rows])
+        p = np.array([r[1] for r in rows])
+        for c in range(3):
+            out[:, k, c] = np.interp(times, t, p[:, c], left=np.nan, right=np.nan)
+    return out, icao
 
 
 def _vid(rec: dict[str, Any]) -> int:
@@ -147,7 +198,9 @@ def tracks_from_log(path: str | Path) -> tuple[Tracks, Obstacles, PlannerConfig,
     pmeta = meta.get("planner", {})
     fields = PlannerConfig.__dataclass_fields__
     cfg = PlannerConfig(**{k: v for k, v in pmeta.items() if k in fields})
-    tracks = Tracks(np.array(times), pos, np.array(ids, dtype=np.int64), starts, goals)
+    t_arr = np.array(times)
+    air, icao = _traffic_from_log(path, t_arr)
+    tracks = Tracks(t_arr, pos, np.array(ids, dtype=np.int64), starts, goals, air, icao)
     return tracks, obstacles, cfg, meta
 
 

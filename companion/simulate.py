@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import math
 import sys
 from dataclasses import dataclass
 from pathlib import Path
@@ -139,7 +140,13 @@ def simulate_scenario(
                     for j in range(n_air):
                         ev = report_of(int(sc.traffic_icao[j]), sc.traffic_vel[j],
                                        float(now_air[j, 2]), sc.traffic_callsigns[j])
-                        tracker.report(ev, now_air[j], t)
+                        if tracker.report(ev, now_air[j], t) and log is not None:
+                            log.write({"type": "traffic", "icao": ev.icao,
+                                       "callsign": ev.callsign, "sysid": None,
+                                       "enu": now_air[j], "heading_deg": math.degrees(
+                                           ev.heading_rad or 0.0),
+                                       "speed_h_mps": ev.speed_h_mps, "climb_mps": ev.climb_mps,
+                                       "tslc_s": 0, "flags": ev.flags}, t)
                 traffic = tracker.tracks(t)
             out = planner.step(
                 FleetInput(sc.ids, fleet.pos, fleet.vel, sc.goals, travelled,

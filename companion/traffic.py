@@ -200,9 +200,13 @@ class TrafficTracker:
     def tracks(self, now: float) -> TrafficTracks:
         """Every live aircraft dead-reckoned to ``now`` (stale ones are expired first)."""
         self.expire(now)
-        if not self._by_icao:
+        return self.peek(now)
+
+    def peek(self, now: float) -> TrafficTracks:
+        """As ``tracks`` but without forgetting anything (readers beside the tick)."""
+        ac = [a for a in self._by_icao.values() if now - a.contact_s <= self.cfg.timeout_s]
+        if not ac:
             return TrafficTracks.none(self.cfg)
-        ac = list(self._by_icao.values())
         icao = np.array([a.report.icao for a in ac], dtype=np.int64)
         age = np.array([max(now - a.contact_s, 0.0) for a in ac])
         vel = np.array([a.vel for a in ac])

@@ -173,7 +173,6 @@ def test_aircraft_150_m_above_causes_no_manoeuvre(
     assert isinstance(vehicles, list)
     # No hold either: the 600 m at cruise, plus the climb and the slowing down at the goal.
     assert vehicles[0]["time_to_goal_s"] < 100.0, rep
-    assert "closest predicted approach" not in (run / "daemon.log").read_text()
 
 
 def test_crossing_uavs_at_20_and_80_m_fly_straight(

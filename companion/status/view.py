@@ -59,7 +59,7 @@ class FleetView:
     escaping: BoolArray
     setpoints: NDArray[np.int64]  # setpoints sent to each vehicle so far
     obstacles: list[dict[str, Any]]
-    traffic: list[dict[str, Any]]  # swarm neighbours heard over MQTT
+    traffic: list[dict[str, Any]]  # swarm neighbours heard over MQTT, ADS-B aircraft
     origin: dict[str, float] | None
     danger_radius_m: float
     warning_band_m: float
@@ -105,6 +105,17 @@ def fleet_view(core: DaemonCore, now: float) -> FleetView:
             traffic.append({"id": int(sysid), "label": f"swarm {sysid}", "online": e.online,
                             "e": round(float(p3[0]), POS_DECIMALS), "n": round(float(p3[1]), POS_DECIMALS),
                             "u": round(float(p3[2]), POS_DECIMALS)})
+    air = core.traffic.peek(now)
+    for k in range(air.k):
+        icao = int(air.icao[k])
+        cs = core.traffic.callsign(icao)
+        p3 = air.pos[k]
+        traffic.append({"id": icao, "label": f"ADS-B {icao:06X}" + (f" {cs}" if cs else ""),
+                        "online": True, "kind": "adsb",
+                        "e": round(float(p3[0]), POS_DECIMALS), "n": round(float(p3[1]), POS_DECIMALS),
+                        "u": None if math.isnan(p3[2]) else round(float(p3[2]), POS_DECIMALS),
+                        "vel": [round(float(x), POS_DECIMALS) for x in air.vel[k]],
+                        "protect_h_m": air.protect_h_m})
     origin = None
     if f.frame is not None:
         o = f.frame.origin
@@ -220,7 +231,9 @@ def map_snapshot(view: FleetView) -> dict[str, Any]:
         "polygons": [],  # [{name, points: [[e, n], ...]}]: keep-out polygons, metres
         "fence": [],  # [{kind: "inclusion" | "exclusion", points: [[e, n], ...]}]
         "routes": [],  # [{id, points: [[e, n, u], ...], leg}]
-        "traffic": view.traffic,  # [{id, label, online, e, n, u}]: swarm neighbours, metres
+        # [{id, label, online, e, n, u}]: swarm neighbours, and ADS-B aircraft (kind "adsb",
+        # id the ICAO address, with vel [e, n, u] m/s and protect_h_m), metres
+        "traffic": view.traffic,
     }
 
 

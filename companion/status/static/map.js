@@ -105,6 +105,11 @@ function drawGeometry(mpp) {
   for (const t of frame.traffic) {
     const g = el("g", { class: "traffic", transform: `translate(${t.e},${-t.n})` }, layers.traffic);
     el("circle", { r: MARKER_PX * mpp * 0.8, "stroke-width": mpp }, g);
+    if (t.kind === "adsb") {
+      // A manned aircraft: its protection radius and where it will be in 30 s.
+      el("circle", { class: "protect", r: t.protect_h_m, "stroke-width": mpp }, g);
+      el("line", { class: "protect", x1: 0, y1: 0, x2: 30 * t.vel[0], y2: -30 * t.vel[1], "stroke-width": mpp }, g);
+    }
     el("text", { x: MARKER_PX * mpp * 1.3, y: -MARKER_PX * mpp, "font-size": 11 * mpp }, g).textContent = t.label || t.id;
   }
 }
