@@ -73,6 +73,8 @@ def run_one(task: Task) -> dict[str, Any]:
         "danger_entries": int(s["danger_entries"]),
         "danger_entries_uav": int(s["danger_entries_uav"]),
         "danger_entries_obstacle": int(s["danger_entries_obstacle"]),
+        "danger_entries_traffic": int(s.get("danger_entries_traffic", 0)),
+        "min_traffic_distance_m": s.get("min_traffic_distance_m"),
         "min_separation_m": s["min_separation_m"],
         "min_obstacle_clearance_m": s["min_obstacle_clearance_m"],
         "path_ratio": [v["path_length_m"] / max(v["straight_line_m"], 1e-9) for v in veh],
@@ -119,6 +121,7 @@ def summarise(records: Sequence[dict[str, Any]]) -> dict[str, Any]:
     seps = [r["min_separation_m"] for r in records if r["min_separation_m"] is not None]
     clear = [r["min_obstacle_clearance_m"] for r in records if r["min_obstacle_clearance_m"] is not None]
     straight = sum(r["straight_line_m"] for r in records)
+    air = [r["min_traffic_distance_m"] for r in records if r.get("min_traffic_distance_m") is not None]
     return {
         "scenarios": n,
         "success_rate": round(sum(r["all_reached"] for r in records) / n, 4) if n else None,
@@ -134,6 +137,8 @@ def summarise(records: Sequence[dict[str, Any]]) -> dict[str, Any]:
         "min_separation_m": round(min(seps), 3) if seps else None,
         "median_min_separation_m": _median(seps),
         "min_obstacle_clearance_m": round(min(clear), 3) if clear else None,
+        "danger_entries_traffic": int(sum(r.get("danger_entries_traffic", 0) for r in records)),
+        "min_traffic_distance_m": round(min(air), 3) if air else None,
     }
 
 

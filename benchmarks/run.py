@@ -63,7 +63,9 @@ def collect(quick: bool, *, workers: int = 2, per_family: int | None = None,
     t0 = time.perf_counter()
     variants = quality.all_variants()
     scenarios = suite(quick, per_family)
-    tasks = [(f, s, n_max, v) for (f, s, n_max) in scenarios for v in variants]
+    # ORCA has no notion of a non-cooperative aircraft: it is not flown on the traffic family.
+    tasks = [(f, s, n_max, v) for (f, s, n_max) in scenarios for v in variants
+             if not (v == "orca" and f in NO_ORCA_FAMILIES)]
     records = quality.run_tasks(tasks, workers)
     t_quality = time.perf_counter() - t0
     sizes = sizes if sizes is not None else (QUICK_SIZES if quick else FULL_SIZES)
@@ -96,6 +98,9 @@ def collect(quick: bool, *, workers: int = 2, per_family: int | None = None,
 
 
 # -- Markdown ----------------------------------------------------------------------------------
+
+
+NO_ORCA_FAMILIES = ("traffic",)
 
 
 def fmt(x: Any, digits: int = 3) -> str:
@@ -156,6 +161,21 @@ def markdown(res: dict[str, Any]) -> str:
             cells = [fmt(q[v]["by_family"].get(f, {}).get(key)) for v in variants]
             lines.append(f"| {f} | " + " | ".join(cells) + f" | {_orca_better(q, f, key)} |")
         lines.append("")
+    lines += ["## Manned traffic and altitude layers (3D danger: horizontal < r_u and vertical < "
+              "the vertical band; traffic: inside 300 m / 100 m of an aircraft)", "",
+              "| family | variant | success rate | danger entries | traffic entries | "
+              "min traffic distance m | min separation m | median path / straight |",
+              "|---|---|---:|---:|---:|---:|---:|---:|"]
+    for f in ("traffic", "layered"):
+        for v in variants:
+            e = q[v]["by_family"].get(f)
+            if not e:
+                continue
+            lines.append(f"| {f} | {v} | {fmt(e['success_rate'])} | {fmt(e['danger_entries'])} | "
+                         f"{fmt(e.get('danger_entries_traffic'))} | "
+                         f"{fmt(e.get('min_traffic_distance_m'))} | {fmt(e['min_separation_m'])} | "
+                         f"{fmt(e['median_path_ratio'])} |")
+    lines.append("")
     lines += ["## Speed: planner tick against ORCA doStep (same positions, same run)", "",
               "| N | planner tick ms | ORCA doStep ms | ratio | target <= 0.5 |", "|---:|---:|---:|---:|---|"]
     for n, ms in res["planner_tick_ms"].items():

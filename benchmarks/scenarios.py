@@ -1,4 +1,4 @@
-"""Seeded benchmark scenarios: pairs, circle swaps, dense fields, pockets, polygons, fences, crowds.
+"""Seeded benchmark scenarios: pairs, circles, fields, pockets, polygons, fences, crowds, traffic, layers.
 
 Every scenario is a pure function of (family, seed): ``make(Spec)`` rebuilds it anywhere, so a
 failing case is reproduced from the two numbers printed in the results.
@@ -6,6 +6,7 @@ failing case is reproduced from the two numbers printed in the results.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -20,7 +21,8 @@ from companion.scenario import DEFAULT_HOME, Scenario
 
 FloatArray = NDArray[np.float64]
 
-FAMILIES = ("crossing", "head-on", "circle", "dense", "pocket", "polygons", "fenced", "crowded")
+FAMILIES = ("crossing", "head-on", "circle", "dense", "pocket", "polygons", "fenced", "crowded",
+            "traffic", "layered")
 ALT_M = 20.0
 MIN_GAP_M = 50.0  # starts (and goals) at least this far apart: well outside r_u = 15 m
 CIRCLE_ARC_M = 50.0  # neighbouring circle-swap starts at least this far apart along the circle
@@ -28,9 +30,17 @@ MAX_TRIES = 2000  # rejection sampling attempts per point before the field is re
 
 # Counts per family of the two runs; the full run has at least 500 scenarios (the issue).
 FULL_COUNTS = {"crossing": 150, "head-on": 130, "circle": 60, "dense": 180,
-               "pocket": 40, "polygons": 40, "fenced": 40, "crowded": 40}
+               "pocket": 40, "polygons": 40, "fenced": 40, "crowded": 40, "traffic": 40,
+               "layered": 40}
 QUICK_COUNTS = {"crossing": 8, "head-on": 8, "circle": 4, "dense": 8,
-                "pocket": 4, "polygons": 4, "fenced": 4, "crowded": 4}
+                "pocket": 4, "polygons": 4, "fenced": 4, "crowded": 4, "traffic": 4, "layered": 4}
+# Manned traffic and altitude layers (docs/benchmarks.md).
+AIRCRAFT_SPEED_MPS = (50.0, 70.0)
+AIRCRAFT_SAFE_ABOVE_M = (150.0, 300.0)  # "safe height" aircraft fly this far above the swarm
+# An aircraft is first heard this long before it reaches the area (a 300 m side step at
+# 10 m/s takes 30 s, the look-ahead is 30 s): UAVs anywhere in the area can keep clear.
+AIRCRAFT_LEAD_S = (60.0, 90.0)
+LAYER_GAP_M = 60.0  # the layered family's layers are this far apart in height
 QUICK_CIRCLE_MAX_N = 16  # the quick run keeps its circles small to stay within its budget
 
 
@@ -65,10 +75,12 @@ def _rng(family: str, seed: int) -> np.random.Generator:
 
 
 def _scenario(starts: FloatArray, goals: FloatArray, obstacles: Obstacles,
-              depart: FloatArray | None = None, shapes: Shapes | None = None) -> Scenario:
+              depart: FloatArray | None = None, shapes: Shapes | None = None,
+              alts: FloatArray | None = None) -> Scenario:
     n = starts.shape[0]
-    s3 = np.column_stack([starts, np.full(n, ALT_M)])
-    g3 = np.column_stack([goals, np.full(n, ALT_M)])
+    up = np.full(n, ALT_M) if alts is None else alts
+    s3 = np.column_stack([starts, up])
+    g3 = np.column_stack([goals, up])
     return Scenario(
         origin=DEFAULT_HOME,
         ids=np.arange(1, n + 1, dtype=np.int64),
@@ -348,6 +360,66 @@ def crowded(seed: int) -> tuple[Spec, Scenario]:
     return spec, _scenario(starts, goals, Obstacles.none())
 
 
+def traffic(seed: int) -> tuple[Spec, Scenario]:
+    """2-6 UAVs crossing a 600-1000 m square; 1-2 aircraft at 50-70 m/s cross it too.
+
+    Each aircraft crosses the square's centre from a random direction, heard 60-90 s before
+    it reaches the square (while UAVs are still on their legs or holding at their goals,
+    which are inside the square too); a third of the seeds fly it
+    150-300 m above the swarm (no manoeuvre needed), the rest at the swarm's altitude.
+    """
+    rng = _rng("traffic", seed)
+    for _ in range(100):
+        n = int(rng.integers(2, 7))
+        side = float(rng.uniform(600.0, 1000.0))
+        starts, goals = _place_pairs(rng, n, side, lambda p: True)
+        if len(starts) == n:
+            break
+    else:  # pragma: no cover
+        raise RuntimeError(f"traffic-{seed}: could not place the field")
+    k = int(rng.integers(1, 3))
+    safe = seed % 3 == 2
+    centre = np.full(2, side / 2)
+    icao, pos, vel = [], [], []
+    for j in range(k):
+        speed = float(rng.uniform(*AIRCRAFT_SPEED_MPS))
+        course = float(rng.uniform(0.0, 2 * math.pi))
+        meet = float(rng.uniform(*AIRCRAFT_LEAD_S)) + side / math.sqrt(2.0) / speed
+        u = _unit(course)
+        up = ALT_M + (float(rng.uniform(*AIRCRAFT_SAFE_ABOVE_M)) if safe else 0.0)
+        p0 = centre - u * speed * meet + rng.uniform(-100.0, 100.0, 2)
+        icao.append(0xC00000 + j)
+        pos.append([p0[0], p0[1], up])
+        vel.append([u[0] * speed, u[1] * speed, 0.0])
+    sc = _scenario(np.array(starts), np.array(goals), Obstacles.none())
+    sc = dataclasses.replace(sc, traffic_icao=np.array(icao, dtype=np.int64),
+                             traffic_starts=np.array(pos), traffic_vel=np.array(vel),
+                             traffic_callsigns=tuple(f"T{j}" for j in range(k)))
+    spec = Spec("traffic", seed, n, 0, (("side_m", round(side, 1)), ("aircraft", float(k)),
+                                        ("safe_height", float(safe))))
+    return spec, sc
+
+
+def layered(seed: int) -> tuple[Spec, Scenario]:
+    """4-12 UAVs in two layers 60 m apart: one crosses a square east-west, the other north-south.
+
+    Each layer's UAVs fly parallel lanes; the lanes of the two layers cross over one another,
+    so a planar planner sees head-on crossings everywhere and a layered one none.
+    """
+    rng = _rng("layered", seed)
+    per = int(rng.integers(2, 7))
+    side = float(rng.uniform(400.0, 800.0))
+    lanes = np.linspace(-0.3, 0.3, per) * side + rng.uniform(-10.0, 10.0, per)
+    heading = float(rng.uniform(0.0, 2 * math.pi))
+    u, v = _unit(heading), _unit(heading + math.pi / 2)
+    starts = [-u * side / 2 + v * w for w in lanes] + [-v * side / 2 + u * w for w in lanes]
+    goals = [u * side / 2 + v * w for w in lanes] + [v * side / 2 + u * w for w in lanes]
+    alts = np.concatenate([np.full(per, ALT_M), np.full(per, ALT_M + LAYER_GAP_M)])
+    spec = Spec("layered", seed, 2 * per, 0, (("side_m", round(side, 1)),
+                                              ("layer_gap_m", LAYER_GAP_M)))
+    return spec, _scenario(np.array(starts), np.array(goals), Obstacles.none(), alts=alts)
+
+
 def make(family: str, seed: int, *, circle_max_n: int = 50) -> Case:
     """Build scenario ``family``-``seed`` with its time limit (3x the longest straight leg + 60 s)."""
     if family == "crossing":
@@ -366,6 +438,10 @@ def make(family: str, seed: int, *, circle_max_n: int = 50) -> Case:
         spec, sc = fenced(seed)
     elif family == "crowded":
         spec, sc = crowded(seed)
+    elif family == "traffic":
+        spec, sc = traffic(seed)
+    elif family == "layered":
+        spec, sc = layered(seed)
     else:
         raise ValueError(f"unknown family {family!r}; expected one of {', '.join(FAMILIES)}")
     cfg = PlannerConfig()

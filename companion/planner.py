@@ -671,6 +671,7 @@ class Planner:
         f = f_a + f_u + f_o
         self._traffic_pairs = None
         in_traffic = None
+        f_t: FloatArray | None = None
         z_below = np.full(n, np.inf)
         if self._traffic is not None:
             f_t, in_traffic, z_below = self._traffic_forces(self._traffic, p, pos[:, 2])
@@ -686,8 +687,11 @@ class Planner:
             )
 
         repelled = (_norm(f_u) + _norm(f_o)) > 0.0
-        # A holding UAV that steps aside for a settling one flies (filtered) instead of braking.
+        # A holding UAV that steps aside for a settling one flies (filtered) instead of braking;
+        # so does one an aircraft's predicted volume comes at (traffic never yields).
         pushed = yielding & arrived
+        if f_t is not None:
+            pushed |= arrived & ctrl & ((f_t[:, 0] != 0.0) | (f_t[:, 1] != 0.0))
         moving = active | pushed
         limit = self._speed_limits(vel_h, moving) if cfg.safety_filter else None
         prev_h = np.ascontiguousarray(mem.prev_cmd[:, :2])
