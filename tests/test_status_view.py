@@ -98,3 +98,40 @@ def test_swarm_neighbours_are_traffic() -> None:
     [t] = map_snapshot(fleet_view(core, 1.0))["traffic"]
     assert (t["id"], t["label"], t["online"]) == (7, "swarm 7", True)
     assert (t["e"], t["n"], t["u"]) == pytest.approx((300.0, -20.0, 15.0), abs=0.01)
+
+
+def _adsb_frame(sysid: int, enu: tuple[float, float, float]) -> bytes:
+    from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+    lat, lon, alt = EnuFrame(ORIGIN).to_geodetic(np.array(enu))
+    v = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=1)
+    data: bytes = v.adsb_vehicle_encode(0xABC123, round(float(lat) * 1e7), round(float(lon) * 1e7),
+                                        1, round(float(alt) * 1e3), 9000, 6000, 0, b"N123AB", 1, 0,
+                                        0x1F, 1200).pack(v)
+    return data
+
+
+def test_adsb_aircraft_heard_by_our_vehicle_is_traffic_and_logged(tmp_path: object) -> None:
+    from pathlib import Path
+
+    from companion.flightlog import FlightLog, read_flight_log
+
+    core = core_with_two()
+    path = Path(str(tmp_path)) / "f.jsonl"
+    core.flight_log = FlightLog(path)
+    fix(core, 1, (0.0, 40.0, 10.0), 1.0)
+    link = core.fleet.vehicles[1].link
+    # The same aircraft from vehicle 1, and from a system id we do not fly (refused).
+    core.receive(link, ("127.0.0.1", 14551), _adsb_frame(1, (-900.0, 100.0, 10.0)), 1.0)
+    core.receive(link, ("127.0.0.1", 14551), _adsb_frame(9, (-900.0, 100.0, 10.0)), 1.0)
+    assert core.fleet.rejected["adsb_unknown_sysid"] == 1
+    frame = map_snapshot(fleet_view(core, 2.0))
+    [t] = frame["traffic"]
+    assert (t["id"], t["label"], t["kind"]) == (0xABC123, "ADS-B ABC123 N123AB", "adsb")
+    # Dead-reckoned a second on at 60 m/s east.
+    assert (t["e"], t["n"], t["u"]) == pytest.approx((-840.0, 100.0, 10.0), abs=0.5)
+    assert map_snapshot(fleet_view(core, 20.0))["traffic"] == []  # stale: not shown
+    core.flight_log.close()
+    recs = [r for r in read_flight_log(path) if r.get("type") == "traffic"]
+    assert len(recs) == 1 and recs[0]["icao"] == 0xABC123 and recs[0]["sysid"] == 1
+    assert recs[0]["enu"] == pytest.approx([-900.0, 100.0, 10.0], abs=0.5)
