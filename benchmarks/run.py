@@ -58,11 +58,12 @@ def _version(dist: str) -> str | None:
 
 
 def collect(quick: bool, *, workers: int = 2, per_family: int | None = None,
-            sizes: list[int] | None = None, ticks: int = 30) -> dict[str, Any]:
+            sizes: list[int] | None = None, ticks: int = 30,
+            families: tuple[str, ...] | None = None) -> dict[str, Any]:
     """Run the benchmark and return the results dict written to bench-results.json."""
     t0 = time.perf_counter()
     variants = quality.all_variants()
-    scenarios = suite(quick, per_family)
+    scenarios = [s for s in suite(quick, per_family) if families is None or s[0] in families]
     # ORCA has no notion of a non-cooperative aircraft: it is not flown on the traffic family.
     tasks = [(f, s, n_max, v) for (f, s, n_max) in scenarios for v in variants
              if not (v == "orca" and f in NO_ORCA_FAMILIES)]
@@ -85,7 +86,8 @@ def collect(quick: bool, *, workers: int = 2, per_family: int | None = None,
             "speed_polygon_sides": speed.SPEED_POLYGON_SIDES,
         },
         "scenario_count": len(scenarios),
-        "scenarios_per_family": {f: sum(1 for s in scenarios if s[0] == f) for f in FAMILIES},
+        "scenarios_per_family": {f: sum(1 for s in scenarios if s[0] == f) for f in FAMILIES
+                                 if families is None or f in families},
         "variants": list(variants),
         "quality": quality.aggregate(records, variants),
         "planner_tick_ms": ours,
@@ -314,13 +316,23 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--sizes", default=None, help="tick-time sizes, e.g. 10,100,1000,5000")
     ap.add_argument("--ticks", type=int, default=30, help="timed ticks per size (fewer at large N)")
     ap.add_argument("--no-plots", action="store_true")
+    ap.add_argument("--families", default=None,
+                    help="only these families, e.g. traffic,layered (default: all)")
     args = ap.parse_args(argv)
     if not orca.available():
         print("note: pyrvo not installed, ORCA figures are null (pip install --no-deps pyrvo)",
               file=sys.stderr)
     sizes = [int(s) for s in args.sizes.split(",")] if args.sizes else None
+    families = None
+    if args.families:
+        families = tuple(f.strip() for f in args.families.split(",") if f.strip())
+        unknown = [f for f in families if f not in FAMILIES]
+        if unknown:
+            print(f"unknown families: {', '.join(unknown)}; expected some of "
+                  f"{', '.join(FAMILIES)}", file=sys.stderr)
+            return 2
     res = collect(args.quick, workers=args.workers, per_family=args.per_family, sizes=sizes,
-                  ticks=args.ticks)
+                  ticks=args.ticks, families=families)
     js, md = write(res, Path(args.out), draw=not args.no_plots)
     print(md.read_text(encoding="utf-8"))
     print(f"wrote {js} and {md}", file=sys.stderr)
