@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import math
 import sys
 from dataclasses import dataclass
 from pathlib import Path
@@ -13,7 +14,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from companion.config import Config, PlannerConfig, load_config
+from companion.config import Config, PlannerConfig, TrafficConfig, load_config
 from companion.errors import CompanionError
 from companion.flightlog import SCHEMA_VERSION, FlightLog
 from companion.geodesy import EnuFrame
@@ -21,6 +22,7 @@ from companion.mission.route import ResolvedRoute, RouteTable, resolve_route
 from companion.planner import FleetInput, Planner
 from companion.report import Tracks, compute_report, format_table
 from companion.scenario import Scenario, scenario_of, shapes_meta
+from companion.traffic import TrafficTracker, report_of
 from sitl_stub.kinematics import PointMassFleet, VehicleModel
 
 FloatArray = NDArray[np.float64]
@@ -28,6 +30,7 @@ FloatArray = NDArray[np.float64]
 VARIANTS = ("default", "no-guide", "symmetric", "no-escape", "paper")
 SETTLE_AFTER_ARRIVAL_S = 1.0  # keep simulating this long once every vehicle has arrived
 RECORD_EVERY_S = 0.1  # trajectory sample spacing kept for the report and the plot
+TRAFFIC_REPORT_S = 0.5  # `[[traffic]]` aircraft are heard at 2 Hz, as the stub sends them
 
 
 def apply_variant(cfg: PlannerConfig, variant: str) -> PlannerConfig:
@@ -105,7 +108,7 @@ def run_simulation(
     legs = [resolve_route(v.route_points(), frame, pc.arrival_tolerance_m, "config")
             for v in cfg.vehicles] if any(v.route for v in cfg.vehicles) else None
     return simulate_scenario(sc, pc, cfg.sim.duration_s, cfg.sim.step_s, log=log, model=model,
-                             legs=legs)
+                             legs=legs, adsb=cfg.adsb)
 
 
 def simulate_scenario(
@@ -117,11 +120,14 @@ def simulate_scenario(
     log: FlightLog | None = None,
     model: VehicleModel | None = None,
     legs: list[ResolvedRoute] | None = None,
+    adsb: TrafficConfig | None = None,
 ) -> SimResult:
     """The simulation loop: planner at its tick rate, kinematics at ``step_s``.
 
     ``legs`` (one route per vehicle): flown leg by leg as `companion run` flies them (the leg's
-    point is the goal row, holds, speed caps, arrival only at the end).
+    point is the goal row, holds, speed caps, arrival only at the end). The scenario's aircraft
+    fly at constant velocity; the planner hears them as ADS-B reports every TRAFFIC_REPORT_S
+    (through a TrafficTracker, as the daemon does).
     """
     n = sc.ids.shape[0]
     goals = sc.goals.copy()
@@ -129,7 +135,12 @@ def simulate_scenario(
     slots = np.arange(n, dtype=np.int64)
     for s, r in enumerate(legs or []):
         table.assign(s, r, 0.0)
-    planner = Planner(pc, sc.obstacles, sc.shapes)
+    tcfg = adsb or TrafficConfig()
+    planner = Planner(pc, sc.obstacles, sc.shapes, tcfg)
+    tracker = TrafficTracker(tcfg)
+    n_air = sc.traffic_icao.shape[0]
+    air: list[FloatArray] = [sc.traffic_starts.copy()]
+    next_report = 0.0
     fleet = PointMassFleet(sc.starts.copy(), model)
     tick = 1.0 / pc.tick_rate_hz
     steps_per_tick = max(1, round(tick / step_s))
@@ -159,10 +170,26 @@ def simulate_scenario(
         if k % steps_per_tick == 0:
             if legs:
                 table.step(slots, fleet.pos, t)
+            traffic = None
+            if n_air and tcfg.enabled:
+                if t >= next_report:
+                    next_report += TRAFFIC_REPORT_S
+                    now_air = sc.traffic_starts + sc.traffic_vel * t
+                    for j in range(n_air):
+                        ev = report_of(int(sc.traffic_icao[j]), sc.traffic_vel[j],
+                                       float(now_air[j, 2]), sc.traffic_callsigns[j])
+                        if tracker.report(ev, now_air[j], t) and log is not None:
+                            log.write({"type": "traffic", "icao": ev.icao,
+                                       "callsign": ev.callsign, "sysid": None,
+                                       "enu": now_air[j], "heading_deg": math.degrees(
+                                           ev.heading_rad or 0.0),
+                                       "speed_h_mps": ev.speed_h_mps, "climb_mps": ev.climb_mps,
+                                       "tslc_s": 0, "flags": ev.flags}, t)
+                traffic = tracker.tracks(t)
             out = planner.step(
                 FleetInput(sc.ids, fleet.pos, fleet.vel, goals, travelled,
                            controllable=sc.depart_s <= t),
-                tick,
+                tick, traffic,
             )
             v_cmd = out.v_cmd
             if legs:
@@ -187,14 +214,17 @@ def simulate_scenario(
         if (k + 1) % record_every == 0:
             times.append((k + 1) * dt)
             samples.append(fleet.pos.copy())
+            air.append(sc.traffic_starts + sc.traffic_vel * ((k + 1) * dt))
         if all_arrived_at is not None and k - all_arrived_at >= settle_steps:
             break
-    tracks = Tracks(np.array(times), np.stack(samples), sc.ids, sc.starts, sc.goals)
+    tracks = Tracks(np.array(times), np.stack(samples), sc.ids, sc.starts, sc.goals,
+                    np.stack(air) if n_air else None, sc.traffic_icao if n_air else None)
     report = compute_report(
         tracks,
         pc,
         sc.obstacles,
         shapes=sc.shapes,
+        adsb=tcfg,
         extra={"yielded": [int(i) for i in sc.ids[yielded]], "escaped": [int(i) for i in sc.ids[escaped]]},
     )
     for v, y, e in zip(report["vehicles"], yielded, escaped, strict=True):

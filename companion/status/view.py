@@ -59,7 +59,7 @@ class FleetView:
     escaping: BoolArray
     setpoints: NDArray[np.int64]  # setpoints sent to each vehicle so far
     obstacles: list[dict[str, Any]]
-    traffic: list[dict[str, Any]]  # swarm neighbours heard over MQTT
+    traffic: list[dict[str, Any]]  # swarm neighbours heard over MQTT, ADS-B aircraft
     polygons: list[dict[str, Any]]  # [{name, points}]: keep-out polygons and exclusion zones
     fence: list[dict[str, Any]]  # [{kind: "inclusion", points}]: the zone no vehicle may leave
     origin: dict[str, float] | None
@@ -151,6 +151,17 @@ def fleet_view(core: DaemonCore, now: float) -> FleetView:
                             "e": round(float(p3[0]), POS_DECIMALS), "n": round(float(p3[1]), POS_DECIMALS),
                             "u": round(float(p3[2]), POS_DECIMALS)})
     polygons, fence = shape_geometry(core)
+    air = core.traffic.peek(now)
+    for k in range(air.k):
+        icao = int(air.icao[k])
+        cs = core.traffic.callsign(icao)
+        p3 = air.pos[k]
+        traffic.append({"id": icao, "label": f"ADS-B {icao:06X}" + (f" {cs}" if cs else ""),
+                        "online": True, "kind": "adsb",
+                        "e": round(float(p3[0]), POS_DECIMALS), "n": round(float(p3[1]), POS_DECIMALS),
+                        "u": None if math.isnan(p3[2]) else round(float(p3[2]), POS_DECIMALS),
+                        "vel": [round(float(x), POS_DECIMALS) for x in air.vel[k]],
+                        "protect_h_m": air.protect_h_m})
     origin = None
     if f.frame is not None:
         o = f.frame.origin
@@ -286,7 +297,9 @@ def map_snapshot(view: FleetView) -> dict[str, Any]:
         "polygons": view.polygons,  # [{name, points: [[e, n], ...]}]: keep-out polygons, metres
         "fence": view.fence,  # [{kind: "inclusion" | "exclusion", points: [[e, n], ...]}]
         "routes": view.routes,  # [{id, points: [[e, n, u], ...], leg}]
-        "traffic": view.traffic,  # [{id, label, online, e, n, u}]: swarm neighbours, metres
+        # [{id, label, online, e, n, u}]: swarm neighbours, and ADS-B aircraft (kind "adsb",
+        # id the ICAO address, with vel [e, n, u] m/s and protect_h_m), metres
+        "traffic": view.traffic,
     }
 
 
