@@ -23,8 +23,19 @@ INSTALL_TIMEOUT_S = 600.0  # a venv with numpy, scipy and matplotlib from pip's 
 MY_CONFIG = "# the operator's own config\n"
 
 
+def tree_state(d: Path) -> dict[str, float]:
+    """Every file under ``d`` with its modification time (empty if ``d`` does not exist)."""
+    return {str(p): p.stat().st_mtime for p in d.rglob("*")} if d.exists() else {}
+
+
 @pytest.fixture(scope="module")
-def staged(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, str]:
+def build_before() -> dict[str, float]:
+    """The checkout's build/ before install-service runs (an editable install may have made one)."""
+    return tree_state(REPO / "build")
+
+
+@pytest.fixture(scope="module")
+def staged(tmp_path_factory: pytest.TempPathFactory, build_before: dict[str, float]) -> tuple[Path, str]:
     """The tree install-service stages (an operator's config already in place), and its output."""
     root = tmp_path_factory.mktemp("root")
     (root / "etc/companion").mkdir(parents=True)
@@ -74,8 +85,8 @@ def test_staged_unit_runs_the_venv(staged: tuple[Path, str]) -> None:
     assert r.returncode == 0, r.stderr
 
 
-def test_the_checkout_is_left_clean(staged: tuple[Path, str]) -> None:
-    assert not (REPO / "build").exists()  # the wheel is built from a copy
+def test_the_checkout_is_left_clean(staged: tuple[Path, str], build_before: dict[str, float]) -> None:
+    assert tree_state(REPO / "build") == build_before  # the wheel is built from a copy
 
 
 def test_existing_config_is_kept(staged: tuple[Path, str]) -> None:
