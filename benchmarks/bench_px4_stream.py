@@ -22,14 +22,13 @@ import tempfile
 import time
 from pathlib import Path
 
-from benchmarks.bench_stack import FLYING_FRACTION, MAX_PER_LINK, SETUP_TIMEOUT_S, make_config
+from benchmarks.bench_stack import MAX_PER_LINK, make_config, start_flying
 from benchmarks.faultrun import _start_stub, stop_processes
 from companion.config import load_config
 from companion.daemon import Daemon
 from companion.demo import free_udp_ports
 from companion.fleet import LinkState
 from companion.mavlink import LinkCounters
-from companion.sdnotify import Notifier
 
 
 def px4_config(n: int, ports: list[int], tmp: Path, keep_streams: bool) -> Path:
@@ -55,16 +54,7 @@ async def measure(cfg_path: Path, seconds: float) -> dict[str, float]:
     """Fly the fleet, then count what arrived and what was taken over ``seconds``."""
     cfg = load_config(cfg_path)
     n = len(cfg.vehicles)
-    d = Daemon(cfg, notifier=Notifier({}))
-    run = asyncio.create_task(d.run())
-    t0 = time.monotonic()
-    while sum(v.controllable() for v in d.fleet.vehicles.values()) < FLYING_FRACTION * n:
-        if time.monotonic() - t0 > SETUP_TIMEOUT_S:
-            flying = sum(v.controllable() for v in d.fleet.vehicles.values())
-            d._stop.set()
-            await run
-            raise SystemExit(f"only {flying}/{n} vehicles flying after {SETUP_TIMEOUT_S} s")
-        await asyncio.sleep(0.2)
+    d, run = await start_flying(cfg)
     c0, drop0 = totals(d)
     rej0 = sum(d.fleet.rejected.values()) + sum(c0.rejected.values())
     fixes0 = sum(v.fixes for v in d.fleet.vehicles.values())

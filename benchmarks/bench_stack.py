@@ -143,9 +143,8 @@ def stop_clients(proc: subprocess.Popen[str]) -> dict[str, float]:
     return got
 
 
-async def measure(cfg_path: Path, seconds: float, stub_pid: int) -> dict[str, float]:
-    """Run the daemon against an already running stub; return the figures."""
-    cfg = load_config(cfg_path)
+async def start_flying(cfg: Config) -> tuple[Daemon, asyncio.Task[int]]:
+    """Start the daemon in this process; return once FLYING_FRACTION of the fleet is commanded."""
     n = len(cfg.vehicles)
     d = Daemon(cfg, notifier=Notifier({}))
     run = asyncio.create_task(d.run())
@@ -157,6 +156,14 @@ async def measure(cfg_path: Path, seconds: float, stub_pid: int) -> dict[str, fl
             await run
             raise SystemExit(f"only {flying}/{n} vehicles flying after {SETUP_TIMEOUT_S} s")
         await asyncio.sleep(0.2)
+    return d, run
+
+
+async def measure(cfg_path: Path, seconds: float, stub_pid: int) -> dict[str, float]:
+    """Run the daemon against an already running stub; return the figures."""
+    cfg = load_config(cfg_path)
+    n = len(cfg.vehicles)
+    d, run = await start_flying(cfg)
     viewer = None
     if cfg.status.http_listen:
         viewer = start_clients(f"http://{cfg.status.http_listen}")

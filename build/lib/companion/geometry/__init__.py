@@ -1,1 +1,0 @@
-"""Polygons, the fence and the global guide (shapely inside; numpy arrays at the boundary)."""

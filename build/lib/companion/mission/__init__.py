@@ -1,1 +1,0 @@
-"""Missions: the MAVLink mission protocol (sans-IO), items to routes and fences, route progress."""

@@ -1,1 +1,0 @@
-"""The daemon's status surfaces: `companion status`, the live map and Prometheus metrics."""

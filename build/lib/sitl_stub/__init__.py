@@ -1,1 +1,0 @@
-"""sitl_stub: a MAVLink kinematic vehicle simulator with ArduCopter and PX4 personalities."""
