@@ -90,6 +90,8 @@ class PlannerConfig:
     global_guide: bool = True  # attraction towards the next visibility-graph route point in sight
     guide_margin_m: float = 20.0  # routes keep this far outside every danger disk and polygon
     settle_right_of_way: bool = True  # a UAV settling on its goal does not yield to one further out
+    overdue_after_s: float = 30.0  # no progress for this long: right of way (0 disables)
+    overdue_release_m: float = 100.0  # ... until this much nearer than its best then
     # The third dimension (docs/tuning.md): keep these together.
     vertical_danger_band_m: float = 10.0  # a pair is in danger if |dz| is below this too
     vertical_warning_band_m: float = 10.0  # UAV pairs repel within band + this of height
@@ -703,6 +705,8 @@ def _guide_keys(r: _Reader, p: PlannerConfig) -> PlannerConfig:
         global_guide=r.boolean("global_guide", p.global_guide),
         guide_margin_m=r.number("guide_margin_m", p.guide_margin_m, lo=0.0, hi=1000.0),
         settle_right_of_way=r.boolean("settle_right_of_way", p.settle_right_of_way),
+        overdue_after_s=r.number("overdue_after_s", p.overdue_after_s, lo=0.0),
+        overdue_release_m=r.number("overdue_release_m", p.overdue_release_m, lo=0.0),
     )
 
 

@@ -43,6 +43,9 @@ NEIGHBOUR_SKIN_M = 10.0
 GUIDE_ROUTES_PER_UPDATE = 4  # routes planned per update_guide call (the rest wait a tick) ...
 GUIDE_EDGES_PER_UPDATE = 100_000  # ... fewer on a large graph: about this many edges searched
 GUIDE_PAIRS_PER_UPDATE = 2000  # candidate edges tested per call while the graph is built
+OVERDUE_TIE_S = 1.0  # overdue within this of each other: Algorithm 1 decides
+OVERDUE_GOAL_RADII = 2.0  # no UAV nearer its goal than this many r_g is raised overdue
+OVERDUE_PROGRESS_M = 1.0  # nearer than the best so far by this much is progress (overdue guard)
 GUIDE_CAPTURE_M = 10.0  # a route point this close is passed: aim at the next one
 TRAFFIC_VERTICAL_MARGIN_M = 10.0  # "descend" goes this far below the protection volume
 TRAFFIC_DESCEND_FLOOR_M = 5.0  # "descend" never aims lower than this above the origin
@@ -128,6 +131,13 @@ class _Memory:
     has_wp: BoolArray = field(default_factory=lambda: np.zeros(0, dtype=bool))
     need_route: BoolArray = field(default_factory=lambda: np.zeros(0, dtype=bool))
     settled: BoolArray = field(default_factory=lambda: np.zeros(0, dtype=bool))  # arrived once
+    # Starvation guard (docs/tuning.md, "overdue"): the best remaining distance so far, when it
+    # was reached, and the overdue flag with the distance that releases it.
+    best_d: FloatArray = field(default_factory=lambda: np.zeros(0))
+    best_t: FloatArray = field(default_factory=lambda: np.zeros(0))
+    overdue: BoolArray = field(default_factory=lambda: np.zeros(0, dtype=bool))
+    release_d: FloatArray = field(default_factory=lambda: np.zeros(0))
+    overdue_t: FloatArray = field(default_factory=lambda: np.zeros(0))  # when it was raised
 
     def align(self, ids: IntArray, now: float, goals: FloatArray, d_goal: FloatArray) -> None:
         """Re-key the memory to ``ids``: known vehicles keep their state, new ones start fresh."""
@@ -149,6 +159,11 @@ class _Memory:
             has_wp=np.zeros(n, dtype=bool),
             need_route=np.ones(n, dtype=bool),
             settled=np.zeros(n, dtype=bool),
+            best_d=d_goal.copy(),
+            best_t=np.full(n, now),
+            overdue=np.zeros(n, dtype=bool),
+            release_d=np.zeros(n),
+            overdue_t=np.zeros(n),
         )
         if self.ids.size:
             order = np.argsort(self.ids)
@@ -157,7 +172,8 @@ class _Memory:
             found = self.ids[order][k] == ids
             src = order[k[found]]
             for name in ("prev_cmd", "had_cmd", "side", "target", "arrived", "window_t0",
-                         "window_dist", "goal", "wp", "wp_rest", "has_wp", "need_route", "settled"):
+                         "window_dist", "goal", "wp", "wp_rest", "has_wp", "need_route", "settled",
+                         "best_d", "best_t", "overdue", "release_d", "overdue_t"):
                 getattr(new, name)[found] = getattr(self, name)[src]
             # Escape targets that name UAV rows are positional: forget them on re-keying.
             new.target[new.target <= -2] = NO_TARGET
@@ -497,6 +513,8 @@ class Planner:
                 planned.append((vid, route))
                 mem.window_t0[row] = self._t  # a new route is not a stall
                 mem.window_dist[row] = float(np.hypot(*(route[0] - p[row]))) + rest[0]
+                # A longer way round is not a setback: the overdue clock keeps running.
+                mem.best_d[row] = max(float(mem.best_d[row]), float(mem.window_dist[row]))
         self._advance_routes(ids, p, active)
         return planned
 
@@ -629,6 +647,9 @@ class Planner:
             mem.has_wp[moved_goal] = False
             mem.window_t0[moved_goal] = self._t
             mem.window_dist[moved_goal] = d_goal[moved_goal]
+            mem.best_d[moved_goal] = d_goal[moved_goal]
+            mem.best_t[moved_goal] = self._t
+            mem.overdue[moved_goal] = False
             mem.goal = goals.copy()
 
         tol = cfg.arrival_tolerance_m
@@ -647,11 +668,12 @@ class Planner:
             d_route[routed] = d_wp + mem.wp_rest[routed]
             scale = np.minimum(d_route[routed], cfg.goal_radius_m) / np.maximum(d_wp, _EPS)
             f_a[routed] = cfg.attraction_gain_per_s * _take(to_t, routed) * scale[:, None]
+        overdue = self._overdue(d_route, active)
         cand = self._candidates(ids, p, extra)
         vel_h = np.ascontiguousarray(vel[:, :2])
         f_u, yielding, uav_best = self._uav_forces(
             cand, p, ids, travelled, active, extra, vel_h, d_goal, arrived, mem.settled & ctrl,
-            pos[:, 2],
+            pos[:, 2], overdue,
         )
         f_o, obs_best, obs_best_mag, obs_best_unit = self._obstacle_forces(cand, p)
         if cfg.obstacle_priority and (self.obstacles.m or self._index is not None):
@@ -780,6 +802,38 @@ class Planner:
         self._cand = c
         return c
 
+    def _overdue(self, d_route: FloatArray, active: BoolArray) -> FloatArray | None:
+        """How long each vehicle has been without progress, if that is ``overdue_after_s`` or more.
+
+        Without it, Algorithm 1 can starve one UAV in a crowd: every neighbour it yields to has
+        flown further, so it yields to the next one too (docs/tuning.md, "overdue"). The flag
+        holds until the UAV is ``overdue_release_m`` nearer than its best when it was raised.
+        """
+        cfg = self.cfg
+        mem = self._mem
+        if cfg.overdue_after_s <= 0.0:
+            return None
+        # best_d is a ratchet that moves in steps of OVERDUE_PROGRESS_M (a tick's progress is
+        # smaller than that at cruise speed), so creeping nearer still counts as progress.
+        better = (d_route <= mem.best_d - OVERDUE_PROGRESS_M) | ~active
+        mem.best_d[better] = d_route[better]
+        mem.best_t[better] = self._t
+        # Not near the goal: there the right of way at the goals decides (settle_right_of_way).
+        raise_ = (active & ~mem.overdue & (self._t - mem.best_t >= cfg.overdue_after_s)
+                  & (d_route > OVERDUE_GOAL_RADII * cfg.goal_radius_m))
+        if raise_.any():
+            mem.overdue[raise_] = True
+            mem.release_d[raise_] = mem.best_d[raise_] - cfg.overdue_release_m
+            mem.overdue_t[raise_] = self._t
+        released = mem.overdue & ~(active & (d_route > mem.release_d))
+        if released.any():
+            mem.overdue[released] = False
+            mem.best_t[released] = self._t
+        if not mem.overdue.any():
+            return None
+        out: FloatArray = np.where(mem.overdue, self._t - mem.overdue_t + cfg.overdue_after_s, 0.0)
+        return out
+
     def _uav_forces(
         self,
         cand: _Candidates,
@@ -793,6 +847,7 @@ class Planner:
         holding: BoolArray | None = None,
         settled: BoolArray | None = None,
         z: FloatArray | None = None,
+        overdue: FloatArray | None = None,
     ) -> tuple[FloatArray, BoolArray, IntArray]:
         """Sum of f_ij over neighbours per Algorithm 1; also each vehicle's strongest neighbour.
 
@@ -844,6 +899,12 @@ class Planner:
         ds = travelled[a] - travelled[b]
         tie = np.abs(ds) <= cfg.yield_tie_m
         a_first = np.where(tie, ids[a] < ids[b], ds < 0.0)
+        if overdue is not None:
+            # An overdue UAV goes before one that is not, and of two the one overdue longer
+            # (Algorithm 1 decides between equals: within OVERDUE_TIE_S).
+            dw = overdue[a] - overdue[b]
+            odd = np.abs(dw) > OVERDUE_TIE_S
+            a_first = np.where(odd, dw < 0.0, a_first)
         if cfg.yield_rule == "symmetric":
             a_yields = np.ones(d.shape, dtype=bool)
             b_yields = np.ones(d.shape, dtype=bool)

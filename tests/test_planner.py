@@ -194,6 +194,56 @@ def test_vehicle_that_cannot_act_never_yields_and_the_other_does() -> None:
     assert np.all(out.v_cmd[0] == 0.0)
 
 
+def _starve(cfg: PlannerConfig, seconds: float, goal1: list[float]) -> Planner:
+    """Hold UAV 1 still (no progress) for ``seconds`` while UAV 2 flies on, far away."""
+    planner = Planner(cfg)
+    for k in range(round(seconds * 10)):
+        far = fleet([[0.0, 0.0], [5000.0, 0.1 * k]], [goal1, [5000.0, 900.0]])
+        planner.step(far, 0.1)
+    return planner
+
+
+def _meet(planner: Planner, north_m: float = 0.0) -> list[bool]:
+    # As in crossing(): UAV 1 has flown less and would yield by Algorithm 1.
+    f = fleet([[0.0, north_m], [60.0, north_m]], [[0.0, 900.0], [60.0, -900.0]],
+              travelled_m=np.array([100.0, 300.0]))
+    out: list[bool] = planner.step(f, 0.1).yielding.tolist()
+    return out
+
+
+def test_overdue_uav_goes_first_and_gives_it_up_after_progress() -> None:
+    assert _meet(_starve(CFG, CFG.overdue_after_s - 1.0, [0.0, 900.0])) == [True, False]
+    planner = _starve(CFG, CFG.overdue_after_s + 1.0, [0.0, 900.0])
+    assert _meet(planner) == [False, True]  # overdue: the other steps aside
+    assert _meet(planner, CFG.overdue_release_m - 5.0) == [False, True]  # not yet released
+    assert _meet(planner, CFG.overdue_release_m + 5.0) == [True, False]  # Algorithm 1 again
+
+
+def test_overdue_rule_off_and_not_raised_near_the_goal() -> None:
+    off = dataclasses.replace(CFG, overdue_after_s=0.0)
+    assert _meet(_starve(off, 40.0, [0.0, 900.0])) == [True, False]
+    # Within 2 r_g of its goal the right of way at the goals decides, not the waiting time.
+    near = _starve(CFG, 40.0, [0.0, 1.5 * CFG.goal_radius_m])
+    assert _meet(near) == [True, False]
+
+
+@pytest.mark.parametrize("first_still", [1, 2])
+def test_of_two_overdue_uavs_the_one_waiting_longer_goes_first(first_still: int) -> None:
+    planner = Planner(CFG)
+    goals = [[0.0, 900.0], [5000.0, 900.0]]
+    for k in range(round((CFG.overdue_after_s + 10.0) * 10)):
+        # One UAV never moves; the other flies on for its first 10 s, then stands still too.
+        y = 0.1 * min(k, 100)
+        pos = [[0.0, 0.0], [5000.0, y]] if first_still == 1 else [[0.0, y], [5000.0, 0.0]]
+        planner.step(fleet(pos, goals), 0.1)
+    # Both overdue now, 10 s apart; same goals (a new goal would reset the clock), 60 m apart.
+    # The one waiting longer has flown less: Algorithm 1 alone would make it yield.
+    travelled = [100.0, 300.0] if first_still == 1 else [300.0, 100.0]
+    f = fleet([[0.0, 0.0], [60.0, 0.0]], goals, travelled_m=np.array(travelled))
+    y1, y2 = planner.step(f, 0.1).yielding.tolist()
+    assert (y1, y2) == ((False, True) if first_still == 1 else (True, False))
+
+
 def test_stale_vehicle_radius_grows_its_repulsion() -> None:
     f = fleet([[0.0, 0.0], [130.0, 0.0]], [[0.0, 900.0], [130.0, -900.0]],
               travelled_m=np.array([100.0, 300.0]), controllable=np.array([True, False]))
