@@ -34,8 +34,9 @@ from companion.errors import ConfigError, ConfigErrors, LinkError, ServiceError
 from companion.fleet import Fleet, LinkState, Note, Outgoing, Snapshot
 from companion.flightlog import SCHEMA_VERSION, FlightLog
 from companion.geodesy import enu_to_ned
+from companion.guideworker import GuideRunner, InlineGuideRunner, ThreadGuideRunner
 from companion.mission.service import MissionService
-from companion.planner import NO_TARGET, FleetInput, Planner, PlanOutput
+from companion.planner import NO_TARGET, FleetInput, FloatArray, Planner, PlanOutput
 from companion.scenario import obstacles_of, shapes_meta, shapes_of
 from companion.sdnotify import Notifier
 from companion.status.service import StatusService
@@ -199,6 +200,8 @@ class DaemonCore:
         self.fleet.load_travelled(cfg.daemon.state_dir)
         self.links: dict[str, LinkCore] = {}
         self.planner: Planner | None = None
+        # The sans-IO core runs the global guide inline; the Daemon gives it a worker thread.
+        self.guide_runner: GuideRunner = InlineGuideRunner()
         self.swarm: SwarmNode | None = None
         if cfg.swarm.enabled:
             self.swarm = SwarmNode(cfg, broker_settings(cfg))  # ConfigErrors: exit 78
@@ -250,7 +253,8 @@ class DaemonCore:
             self.flight_log.write(self._meta(), 0.0)
 
     def close(self) -> None:
-        """Persist travelled distances and close the flight log."""
+        """Persist travelled distances, stop the guide's worker and close the flight log."""
+        self.guide_runner.close()
         self.fleet.save_travelled(self.cfg.daemon.state_dir)
         if self.flight_log is not None:
             self.flight_log.close()
@@ -399,8 +403,8 @@ class DaemonCore:
             traffic = self.traffic.tracks(now) if self.cfg.adsb.enabled else None
             out = own_rows(self.planner.step(inp, dt_s, traffic), snap.ids.shape[0])
             self._send_all(snap, out, held, now)
-            # The global guide runs after the setpoints are out (bounded work per tick).
-            for vid, route in self.planner.update_guide():
+            # The global guide runs after the setpoints are out (its worker, if any, meanwhile).
+            for vid, route in self._guide_step(self.planner):
                 if self.flight_log is not None:
                     self.flight_log.write({"type": "route", "id": vid, "points": route}, now)
             self._decisions(snap, out, inp.ids)
@@ -737,6 +741,19 @@ class DaemonCore:
 # --- The asyncio service ------------------------------------------------------------------------
 
 
+    def _guide_step(self, planner: Planner) -> list[tuple[int, FloatArray]]:
+        """Hand the guide its next job, take a finished one, move the routes' aim points on."""
+        runner = self.guide_runner
+        if not runner.busy:
+            job = planner.guide_job()
+            if job is not None:
+                runner.submit(job)
+        done = runner.poll()
+        planned = planner.apply_guide(done) if done is not None else []
+        planner.advance_routes()
+        return planned
+
+
 class Daemon(DaemonCore):
     """The service: ``run()`` opens the links and drives the core with the loop's clock."""
 
@@ -744,6 +761,7 @@ class Daemon(DaemonCore):
         self.notifier = notifier or Notifier()
         self._io: dict[str, Link] = {}
         super().__init__(cfg)
+        self.guide_runner = ThreadGuideRunner()  # the control loop never waits for a route
         self._t0 = 0.0
         self._stop = asyncio.Event()
         self._reload = False

@@ -18,7 +18,7 @@ from numpy.typing import NDArray
 from scipy.spatial import cKDTree
 
 from companion.config import PlannerConfig, TrafficConfig
-from companion.geometry.guide import Guide
+from companion.geometry.guide import Guide, GuideInputs, GuideJob, GuideResult
 from companion.geometry.shapes import ShapeIndex, Shapes
 from companion.traffic import TrafficTracks, segment_clearance, vertical_gap
 
@@ -459,6 +459,7 @@ class Planner:
                         else np.concatenate([obstacles.centers, idx.disk_centers]))
         self._disk_r = obstacles.radii if idx is None else np.concatenate([obstacles.radii, idx.disk_radii])
         self._guide: Guide | None = None  # built at the first route needed
+        self._generation = getattr(self, "_generation", -1) + 1  # GuideJob results check it
         self._routes: dict[int, tuple[FloatArray, FloatArray, int]] = {}
         self._mem.need_route[:] = True
         self._mem.has_wp[:] = False
@@ -501,22 +502,86 @@ class Planner:
             mem.need_route[due] = False
             blocked = guide.blocked(_take(p, due), _take(g, due))
             for row, blk in zip(due.tolist(), blocked.tolist(), strict=True):
-                vid = int(ids[row])
                 route = guide.route(p[row], g[row]) if blk else None
-                if route is None or route.shape[0] < 2:
-                    self._routes.pop(vid, None)  # in sight of the goal, or no way round: APF alone
-                    mem.has_wp[row] = False
-                    continue
-                seg = _norm(np.diff(route, axis=0))
-                rest = np.concatenate([np.cumsum(seg[::-1])[::-1], [0.0]])
-                self._routes[vid] = (route, rest, 0)
-                planned.append((vid, route))
-                mem.window_t0[row] = self._t  # a new route is not a stall
-                mem.window_dist[row] = float(np.hypot(*(route[0] - p[row]))) + rest[0]
-                # A longer way round is not a setback: the overdue clock keeps running.
-                mem.best_d[row] = max(float(mem.best_d[row]), float(mem.window_dist[row]))
+                if self._install_route(row, int(ids[row]), route, p[row]):
+                    assert route is not None
+                    planned.append((int(ids[row]), route))
         self._advance_routes(ids, p, active)
         return planned
+
+    def _install_route(self, row: int, vid: int, route: FloatArray | None, p: FloatArray) -> bool:
+        """Follow ``route`` from position ``p`` (or none: APF alone); True if one is followed."""
+        mem = self._mem
+        if route is None or route.shape[0] < 2:
+            self._routes.pop(vid, None)  # in sight of the goal, or no way round: APF alone
+            mem.has_wp[row] = False
+            return False
+        seg = _norm(np.diff(route, axis=0))
+        rest = np.concatenate([np.cumsum(seg[::-1])[::-1], [0.0]])
+        self._routes[vid] = (route, rest, 0)
+        mem.window_t0[row] = self._t  # a new route is not a stall
+        mem.window_dist[row] = float(np.hypot(*(route[0] - p))) + rest[0]
+        # A longer way round is not a setback: the overdue clock keeps running.
+        mem.best_d[row] = max(float(mem.best_d[row]), float(mem.window_dist[row]))
+        return True
+
+    # The same work split for a daemon that runs the guide in a worker thread: ``guide_job``
+    # and ``apply_guide`` on the loop (cheap), ``GuideJob.run`` in the worker, and
+    # ``advance_routes`` on the loop every tick. ``update_guide`` is the inline form.
+
+    def guide_job(self, max_routes: int = GUIDE_ROUTES_PER_UPDATE) -> GuideJob | None:
+        """The guide work due after this tick's ``step``, or None; marks those routes taken."""
+        if (not self.cfg.global_guide or self._last is None
+                or (self._tree_o is None and self._index is None)):
+            return None
+        ids, p, g, active = self._last
+        mem = self._mem
+        if mem.ids.shape != ids.shape:
+            return None
+        none = np.zeros(0, dtype=np.int64)
+        if self._guide is None:
+            inputs = GuideInputs(self.obstacles.centers, self.obstacles.radii, self.shapes,
+                                 self.cfg.guide_margin_m, np.concatenate([p, g]))
+            return GuideJob(self._generation, inputs, None, none, np.zeros((0, 2)), np.zeros((0, 2)))
+        guide = self._guide
+        budget = max(1, min(max_routes, GUIDE_EDGES_PER_UPDATE // max(1, guide.edges.shape[0])))
+        due = _true(mem.need_route & active)[:budget]
+        if not due.size:
+            return None
+        mem.need_route[due] = False
+        return GuideJob(self._generation, None, guide, ids[due].copy(), _take(p, due), _take(g, due))
+
+    def apply_guide(self, result: GuideResult) -> list[tuple[int, FloatArray]]:
+        """Take a finished job's Guide and routes; returns the routes now followed."""
+        if result.generation != self._generation:
+            return []  # the geometry changed meanwhile: the next job plans on the new one
+        if self._guide is None:
+            self._guide = result.guide
+        mem = self._mem
+        planned: list[tuple[int, FloatArray]] = []
+        if self._last is None or not result.vids.size:
+            return planned
+        p = self._last[1]
+        rows = {int(v): r for r, v in enumerate(mem.ids.tolist())}
+        for vid, goal, route in zip(result.vids.tolist(), result.goals, result.routes, strict=True):
+            row = rows.get(int(vid))
+            if row is None or row >= p.shape[0]:
+                continue  # gone meanwhile
+            if _norm((mem.goal[row, :2] - goal)[None])[0] > _EPS:
+                mem.need_route[row] = True  # the goal moved meanwhile: plan again
+                continue
+            if self._install_route(row, int(vid), route, p[row]):
+                assert route is not None
+                planned.append((int(vid), route))
+        return planned
+
+    def advance_routes(self) -> None:
+        """Move each followed route's aim point on (the loop's part of the guide, per tick)."""
+        if self._guide is None or self._last is None:
+            return
+        ids, p, _, active = self._last
+        if self._mem.ids.shape == ids.shape:
+            self._advance_routes(ids, p, active)
 
     def _advance_routes(self, ids: IntArray, p: FloatArray, active: BoolArray) -> None:
         """Aim each routed vehicle at its route point in sight; drop routes whose goal is in sight."""

@@ -9,6 +9,7 @@ and runs Dijkstra. The graph is built once per geometry; routes are cached per v
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 import shapely
@@ -230,3 +231,57 @@ class Guide:
         pts = np.vstack([self.nodes, ends])[path[::-1]]
         head = [s] if np.hypot(*(s - start)) > _EPS else []
         return np.array([*head, *pts, *tail])
+
+
+@dataclass(frozen=True)
+class GuideInputs:
+    """What a Guide is built from (the planner's geometry when the job was taken)."""
+
+    centers: FloatArray
+    radii: FloatArray
+    shapes: Shapes
+    margin_m: float
+    extent: FloatArray
+
+
+@dataclass(frozen=True)
+class GuideJob:
+    """Guide work taken on the control loop, runnable in another thread (``run``).
+
+    Thread contract: ``run`` builds the Guide (when ``inputs`` is set) and plans routes on
+    its free region only; the loop meanwhile uses only the Guide's ``visible`` (its sight
+    region), a different set of GEOS objects. Nothing of the planner is touched.
+    """
+
+    generation: int  # the planner's geometry generation: a result for an older one is dropped
+    inputs: GuideInputs | None  # build the Guide from these, or ...
+    guide: Guide | None  # ... plan on this one
+    vids: IntArray
+    starts: FloatArray  # (K, 2) ENU m
+    goals: FloatArray  # (K, 2) ENU m
+
+    def run(self) -> GuideResult:
+        """Build the Guide if asked, complete its graph, and plan a route per vehicle."""
+        guide = self.guide
+        if guide is None:
+            assert self.inputs is not None
+            i = self.inputs
+            guide = Guide(i.centers, i.radii, i.shapes, i.margin_m, extent=i.extent)
+        guide.build()
+        routes: list[FloatArray | None] = []
+        if self.vids.size:
+            blocked = guide.blocked(self.starts, self.goals)
+            for k, blk in enumerate(blocked.tolist()):
+                routes.append(guide.route(self.starts[k], self.goals[k]) if blk else None)
+        return GuideResult(self.generation, guide, self.vids, self.goals, routes)
+
+
+@dataclass(frozen=True)
+class GuideResult:
+    """A finished GuideJob: the Guide and a route (or None: in sight, or no way) per vehicle."""
+
+    generation: int
+    guide: Guide
+    vids: IntArray
+    goals: FloatArray  # the goals the routes lead to (a goal changed since: route dropped)
+    routes: list[FloatArray | None]
