@@ -133,3 +133,12 @@ def test_no_geometry_no_job() -> None:
     planner.step(FleetInput(np.array([1]), np.zeros((1, 3)), np.zeros((1, 3)),
                             np.array([[100.0, 0.0, 0.0]]), np.zeros(1)), 0.1)
     assert planner.guide_job() is None
+
+
+def test_bench_guide_runs_both_modes_and_plans_routes() -> None:
+    from benchmarks import bench_guide
+
+    for threaded in (False, True):
+        r = bench_guide.run(100, 60, threaded)
+        assert r["first_route_tick"] >= 0 and int(r["routes_held"]) > 0
+        assert float(r["tick_max_ms"]) >= float(r["tick_median_ms"]) > 0.0
