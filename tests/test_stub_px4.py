@@ -190,6 +190,39 @@ def test_offboard_flies_from_the_ground_in_local_and_body_frames_only() -> None:
     assert v.mode_name == "OFFBOARD"
 
 
+def test_hand_over_to_hold_from_offboard_as_the_stopping_daemon_sends_it() -> None:
+    """DO_SET_MODE(1, 4, 3), the daemon's hand-over: accepted in flight, Hold, no failsafe."""
+    h, g = px4()
+    ready(h, g)
+    h.run(1.2, every=0.1, action=lambda: g.velocity(0, 0, -1.0))
+    assert g.command(MODE, 1, 6, 0) == M.MAV_RESULT_ACCEPTED
+    h.run(4.0, every=0.1, action=lambda: g.velocity(4.0, 0, -1.0))
+    v = h.vehicles[0]
+    assert v.mode_name == "OFFBOARD" and h.world.vel[0, 1] > 3.0  # ENU: north
+    g.take()
+    # The literal parameters the daemon sends (companion.daemon.DaemonCore.hand_over).
+    assert g.command(MODE, 1.0, 4.0, 3.0) == M.MAV_RESULT_ACCEPTED
+    assert v.mode_name == "HOLD" and v.custom_mode == HOLD and v.armed
+    h.run(5.0)  # no setpoints any more: well past COM_OF_LOSS_T (1 s)
+    assert v.mode_name == "HOLD" and v.armed
+    assert abs(h.world.vel[0, 0]) < 0.2 and abs(h.world.vel[0, 1]) < 0.2  # stopped, holding
+    assert "Failsafe: offboard signal lost, holding" not in [t.text for t in g.take("STATUSTEXT")]
+    assert g.take("HEARTBEAT")[-1].custom_mode == HOLD
+
+
+def test_without_the_hand_over_silence_in_offboard_is_the_failsafe() -> None:
+    h, g = px4()
+    ready(h, g)
+    h.run(1.2, every=0.1, action=lambda: g.velocity(0, 0, -1.0))
+    assert g.command(MODE, 1, 6, 0) == M.MAV_RESULT_ACCEPTED
+    g.take()
+    h.run(0.8)
+    assert h.vehicles[0].mode_name == "OFFBOARD"  # inside COM_OF_LOSS_T = 1 s
+    h.run(0.5)
+    assert h.vehicles[0].mode_name == "HOLD"
+    assert "Failsafe: offboard signal lost, holding" in [t.text for t in g.take("STATUSTEXT")]
+
+
 def test_signed_links_carry_the_full_stream_signed() -> None:
     key = bytes(range(32))
     h = Harness(personality=Personality.PX4, signing_key=key)
