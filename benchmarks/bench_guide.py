@@ -19,7 +19,7 @@ import time
 
 from benchmarks.bench_planner import TICK_S, advance, make_fleet
 from companion.config import PlannerConfig
-from companion.guideworker import ThreadGuideRunner
+from companion.guideworker import ThreadGuideRunner, guide_step
 from companion.planner import Planner
 
 DEFAULT_SIZES = (100, 1000)
@@ -40,16 +40,7 @@ def run(n: int, ticks: int, threaded: bool) -> dict[str, float | int]:
             t0 = time.perf_counter()
             planner.step(advance(fleet, k), TICK_S)
             t1 = time.perf_counter()
-            if runner is None:
-                planned = planner.update_guide()
-            else:
-                if not runner.busy:
-                    job = planner.guide_job()
-                    if job is not None:
-                        runner.submit(job)
-                done = runner.poll()
-                planned = planner.apply_guide(done) if done is not None else []
-                planner.advance_routes()
+            planned = planner.update_guide() if runner is None else guide_step(planner, runner)
             t2 = time.perf_counter()
             tick_ms.append((t2 - t0) * 1e3)
             guide_ms.append((t2 - t1) * 1e3)

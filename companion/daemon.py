@@ -34,9 +34,9 @@ from companion.errors import ConfigError, ConfigErrors, LinkError, ServiceError
 from companion.fleet import Fleet, LinkState, Note, Outgoing, Snapshot
 from companion.flightlog import SCHEMA_VERSION, FlightLog
 from companion.geodesy import enu_to_ned
-from companion.guideworker import GuideRunner, InlineGuideRunner, ThreadGuideRunner
+from companion.guideworker import GuideRunner, InlineGuideRunner, ThreadGuideRunner, guide_step
 from companion.mission.service import MissionService
-from companion.planner import NO_TARGET, FleetInput, FloatArray, Planner, PlanOutput
+from companion.planner import NO_TARGET, FleetInput, Planner, PlanOutput
 from companion.scenario import obstacles_of, shapes_meta, shapes_of
 from companion.sdnotify import Notifier
 from companion.status.service import StatusService
@@ -404,7 +404,7 @@ class DaemonCore:
             out = own_rows(self.planner.step(inp, dt_s, traffic), snap.ids.shape[0])
             self._send_all(snap, out, held, now)
             # The global guide runs after the setpoints are out (its worker, if any, meanwhile).
-            for vid, route in self._guide_step(self.planner):
+            for vid, route in guide_step(self.planner, self.guide_runner):
                 if self.flight_log is not None:
                     self.flight_log.write({"type": "route", "id": vid, "points": route}, now)
             self._decisions(snap, out, inp.ids)
@@ -739,19 +739,6 @@ class DaemonCore:
 
 
 # --- The asyncio service ------------------------------------------------------------------------
-
-
-    def _guide_step(self, planner: Planner) -> list[tuple[int, FloatArray]]:
-        """Hand the guide its next job, take a finished one, move the routes' aim points on."""
-        runner = self.guide_runner
-        if not runner.busy:
-            job = planner.guide_job()
-            if job is not None:
-                runner.submit(job)
-        done = runner.poll()
-        planned = planner.apply_guide(done) if done is not None else []
-        planner.advance_routes()
-        return planned
 
 
 class Daemon(DaemonCore):

@@ -14,6 +14,7 @@ from concurrent.futures import Future, ThreadPoolExecutor
 from typing import Protocol
 
 from companion.geometry.guide import GuideJob, GuideResult
+from companion.planner import FloatArray, Planner
 
 log = logging.getLogger("companion.guide")
 
@@ -104,3 +105,18 @@ def _run(job: GuideJob) -> GuideResult | None:
         log.warning("global guide: job failed (%s: %s); APF alone for these vehicles",
                     type(exc).__name__, exc)
         return None
+
+
+def guide_step(planner: Planner, runner: GuideRunner) -> list[tuple[int, FloatArray]]:
+    """One tick's guide work on the loop: hand over the next job, take a finished one, move on.
+
+    Returns the routes taken this tick (vehicle id, points). Call it after ``Planner.step``.
+    """
+    if not runner.busy:
+        job = planner.guide_job()
+        if job is not None:
+            runner.submit(job)
+    done = runner.poll()
+    planned = planner.apply_guide(done) if done is not None else []
+    planner.advance_routes()
+    return planned

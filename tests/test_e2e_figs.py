@@ -15,7 +15,6 @@ import json
 import math
 import subprocess
 import sys
-import time
 from collections.abc import Iterator
 from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
@@ -27,63 +26,25 @@ from companion.config import load_config
 from companion.demo import (
     decisions_from_flight_log,
     embedded_scenario,
-    free_udp_ports,
-    stack_config,
-    stop_process,
     tracks_from_truth,
 )
 from companion.report import compute_report
 from companion.scenario import scenario_of
 from sitl_stub.truth import read_truth_log
+from tests.stack_flight import fly_scenario
 
 pytestmark = pytest.mark.integration
 
 ROOT = Path(__file__).resolve().parent.parent
 SCEN = ROOT / "config" / "scenarios"
-BIN = Path(sys.executable).parent  # the console scripts of this environment
-READY_TIMEOUT_S = 15.0
 
 
 def fly(name: str, tmp: Path) -> dict[str, Any]:
     """Fly config/scenarios/NAME on sitl-stub + companion run; the report on the truth log."""
-    src = SCEN / name
-    cfg = load_config(src)
-    run_cfg = tmp / name
-    run_cfg.write_text(stack_config(src.read_text(), free_udp_ports(len(cfg.vehicles)),
-                                    tmp / "flight.jsonl"))
-    truth = tmp / "truth.jsonl"
-    stub_log = (tmp / "stub.log").open("wb")
-    daemon_log = (tmp / "daemon.log").open("wb")
-    procs: list[subprocess.Popen[bytes]] = []
-    try:
-        stub = subprocess.Popen([str(BIN / "sitl-stub"), "--config", str(run_cfg),
-                                 "--truth-log", str(truth)], stderr=stub_log)
-        procs.append(stub)
-        _wait_for_lines(tmp / "stub.log", "vehicle ", len(cfg.vehicles), stub)
-        daemon = subprocess.Popen([str(BIN / "companion"), "run", "--config", str(run_cfg)],
-                                  stderr=daemon_log)
-        procs.append(daemon)
-        rc = daemon.wait(cfg.sim.duration_s + 30.0)  # TimeoutExpired fails the test
-        assert rc == 0, (tmp / "daemon.log").read_text()[-3000:]
-    finally:
-        for p in reversed(procs):
-            stop_process(p)
-        stub_log.close()
-        daemon_log.close()
-    sc = scenario_of(cfg)
-    rep = compute_report(tracks_from_truth(read_truth_log(truth), sc), cfg.planner, sc.obstacles)
-    rep["yielded"], rep["escaped"] = decisions_from_flight_log(tmp / "flight.jsonl")
+    flown = fly_scenario(SCEN / name, tmp)
+    rep = flown.report
+    rep["yielded"], rep["escaped"] = decisions_from_flight_log(flown.flight_log)
     return rep
-
-
-def _wait_for_lines(path: Path, prefix: str, n: int, proc: subprocess.Popen[bytes]) -> None:
-    deadline = time.monotonic() + READY_TIMEOUT_S
-    while time.monotonic() < deadline:
-        if sum(ln.startswith(prefix) for ln in path.read_text().splitlines()) >= n:
-            return
-        assert proc.poll() is None, f"exited {proc.returncode}: {path.read_text()}"
-        time.sleep(0.1)
-    raise AssertionError(f"not ready: {path.read_text()}")
 
 
 def by_id(rep: dict[str, Any]) -> dict[int, dict[str, Any]]:

@@ -8,9 +8,6 @@ together (one thread each), as in test_e2e_figs.py.
 
 from __future__ import annotations
 
-import subprocess
-import sys
-import time
 from collections.abc import Iterator
 from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
@@ -19,55 +16,21 @@ from typing import Any
 import pytest
 
 from companion.config import load_config
-from companion.demo import free_udp_ports, stack_config, stop_process, tracks_from_truth
 from companion.flightlog import read_flight_log
-from companion.report import compute_report
 from companion.scenario import scenario_of
-from sitl_stub.truth import read_truth_log
+from tests.stack_flight import fly_scenario
 
 pytestmark = pytest.mark.integration
 
 ROOT = Path(__file__).resolve().parent.parent
 SCEN = ROOT / "config" / "scenarios"
-BIN = Path(sys.executable).parent
-READY_TIMEOUT_S = 15.0
 NAMES = ("u-pocket.toml", "polygon-block.toml", "fenced-field.toml")
 
 
 def fly(name: str, tmp: Path) -> tuple[dict[str, Any], str, list[dict[str, Any]]]:
     """Fly config/scenarios/NAME on the stack: the truth report, the stub's log, the flight log."""
-    src = SCEN / name
-    cfg = load_config(src)
-    run_cfg = tmp / name
-    run_cfg.write_text(stack_config(src.read_text(), free_udp_ports(len(cfg.vehicles)),
-                                    tmp / "flight.jsonl"))
-    truth = tmp / "truth.jsonl"
-    stub_log = (tmp / "stub.log").open("wb")
-    daemon_log = (tmp / "daemon.log").open("wb")
-    procs: list[subprocess.Popen[bytes]] = []
-    try:
-        stub = subprocess.Popen([str(BIN / "sitl-stub"), "--config", str(run_cfg),
-                                 "--truth-log", str(truth)], stderr=stub_log)
-        procs.append(stub)
-        deadline = time.monotonic() + READY_TIMEOUT_S
-        while sum(ln.startswith("vehicle ") for ln in (tmp / "stub.log").read_text().splitlines()) \
-                < len(cfg.vehicles):
-            assert stub.poll() is None and time.monotonic() < deadline, (tmp / "stub.log").read_text()
-            time.sleep(0.1)
-        daemon = subprocess.Popen([str(BIN / "companion"), "run", "--config", str(run_cfg)],
-                                  stderr=daemon_log)
-        procs.append(daemon)
-        rc = daemon.wait(cfg.sim.duration_s + 30.0)
-        assert rc == 0, (tmp / "daemon.log").read_text()[-3000:]
-    finally:
-        for p in reversed(procs):
-            stop_process(p)
-        stub_log.close()
-        daemon_log.close()
-    sc = scenario_of(cfg)
-    rep = compute_report(tracks_from_truth(read_truth_log(truth), sc), cfg.planner, sc.obstacles,
-                         shapes=sc.shapes)
-    return rep, (tmp / "stub.log").read_text(), list(read_flight_log(tmp / "flight.jsonl"))
+    flown = fly_scenario(SCEN / name, tmp)
+    return flown.report, flown.stub_log, list(read_flight_log(flown.flight_log))
 
 
 @pytest.fixture(scope="module")

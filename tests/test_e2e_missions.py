@@ -22,7 +22,7 @@ import pytest
 from pymavlink import mavutil
 
 from companion.config import parse_config
-from companion.demo import free_udp_ports, stack_config, stop_process, tracks_from_truth
+from companion.demo import free_udp_ports, stack_config, tracks_from_truth
 from companion.flightlog import read_flight_log
 from companion.geodesy import EnuFrame
 from companion.plot import legs_from_log
@@ -30,11 +30,12 @@ from companion.report import compute_report
 from companion.scenario import scenario_of
 from sitl_stub.truth import read_truth_log
 from tests.configs import ORIGIN
+from tests.stack_flight import Stack
 
 pytestmark = pytest.mark.integration
 
-BIN = Path(sys.executable).parent
-READY_TIMEOUT_S = 15.0
+BIN = Path(sys.executable).parent  # the console scripts of this environment
+FLIGHT_TIMEOUT_S = 240.0  # both routes flown, with the hold, well inside this
 UPLOAD_TIMEOUT_S = 10.0
 HOLD_S = 5.0
 SPEED_MPS = 4.0
@@ -117,30 +118,14 @@ def fly(tmp: Path) -> tuple[Path, list[dict[str, Any]], str]:
     ports = free_udp_ports(len(STARTS))
     cfg_path = tmp / "missions.toml"
     cfg_path.write_text(stack_config(CONFIG, ports, tmp / "flight.jsonl"))
-    truth = tmp / "truth.jsonl"
     frame = EnuFrame(ORIGIN)
-    with (tmp / "stub.log").open("wb") as stub_log, (tmp / "daemon.log").open("wb") as daemon_log:
-        procs: list[subprocess.Popen[bytes]] = []
-        try:
-            stub = subprocess.Popen([str(BIN / "sitl-stub"), "--config", str(cfg_path),
-                                     "--truth-log", str(truth)], stderr=stub_log)
-            procs.append(stub)
-            deadline = time.monotonic() + READY_TIMEOUT_S
-            while sum(ln.startswith("vehicle ") for ln in
-                      (tmp / "stub.log").read_text().splitlines()) < len(STARTS):
-                assert stub.poll() is None and time.monotonic() < deadline
-                time.sleep(0.1)
-            for (k, _), port in zip(STARTS.items(), ports, strict=True):
-                upload(port, k, mission_items(k, frame), 0)
-                upload(port, k, fence_items(frame), 1)
-            daemon = subprocess.Popen([str(BIN / "companion"), "run", "--config", str(cfg_path)],
-                                      stderr=daemon_log)
-            procs.append(daemon)
-            rc = daemon.wait(240.0)
-            assert rc == 0, (tmp / "daemon.log").read_text()[-3000:]
-        finally:
-            for p in reversed(procs):
-                stop_process(p)
+    with Stack(cfg_path, tmp) as stack:
+        stack.start_stub(len(STARTS))
+        for (k, _), port in zip(STARTS.items(), ports, strict=True):
+            upload(port, k, mission_items(k, frame), 0)
+            upload(port, k, fence_items(frame), 1)
+        stack.run_daemon(FLIGHT_TIMEOUT_S)
+    truth = stack.truth
     return truth, list(read_flight_log(tmp / "flight.jsonl")), (tmp / "stub.log").read_text()
 
 
