@@ -354,6 +354,10 @@ class Fleet:
         v.on_arrival = ""
         self.stop_on_arrival[v.slot] = self.d.on_arrival != "hold"
 
+    def fixes(self) -> tuple[NDArray[np.bool_], FloatArray, FloatArray]:
+        """Copies per slot: has a fix, its (lat deg, lon deg, alt m MSL), its velocity NED m/s."""
+        return self._has_pos.copy(), self._geo.copy(), self._vel_ned.copy()
+
     def stopping_point(self, v: Vehicle, decel_mps2: float, lag_s: float) -> FloatArray | None:
         """Where the vehicle stops from its last fix: ``lag_s`` at its speed (the autopilot's
         response), then braking at ``decel_mps2`` (None: no fix yet).

@@ -128,13 +128,13 @@ def fleet_view(core: DaemonCore, now: float) -> FleetView:
     """Copy the daemon's per-slot state at ``now`` (s since start); reads, never writes."""
     f = core.fleet
     n = len(f.by_slot)
-    has = f._has_pos.copy()
+    has, geo_all, vel_ned = f.fixes()
     pos = np.full((n, 3), np.nan)
     if f.frame is not None and has.any():
-        g = f._geo[has]
+        g = geo_all[has]
         pos[has] = f.frame.from_geodetic(g[:, 0], g[:, 1], g[:, 2])
-    vel = np.where(has[:, None], ned_to_enu(f._vel_ned), np.nan)
-    geo = np.where(has[:, None], f._geo, np.nan)
+    vel = np.where(has[:, None], ned_to_enu(vel_ned), np.nan)
+    geo = np.where(has[:, None], geo_all, np.nan)
     slot_of = {v.vid: v.slot for v in f.by_slot}
 
     def mask(vids: set[int]) -> BoolArray:
@@ -145,9 +145,9 @@ def fleet_view(core: DaemonCore, now: float) -> FleetView:
     obstacles = obstacle_geometry(core)[0]
     traffic: list[dict[str, Any]] = []
     if core.swarm is not None:
-        for sysid, e in sorted(core.swarm.table._entries.items()):
-            p3 = np.asarray(e.pos, dtype=np.float64).reshape(-1)
-            traffic.append({"id": int(sysid), "label": f"swarm {sysid}", "online": e.online,
+        for sysid, pos3, online in core.swarm.table.positions():
+            p3 = np.asarray(pos3, dtype=np.float64).reshape(-1)
+            traffic.append({"id": int(sysid), "label": f"swarm {sysid}", "online": online,
                             "e": round(float(p3[0]), POS_DECIMALS), "n": round(float(p3[1]), POS_DECIMALS),
                             "u": round(float(p3[2]), POS_DECIMALS)})
     polygons, fence = shape_geometry(core)

@@ -104,6 +104,10 @@ class NeighbourTable:
         if e is not None:
             e.online = p.presence == "online"
 
+    def positions(self) -> list[tuple[int, FloatArray, bool]]:
+        """Every neighbour heard: (system id, ENU position (3,), online), by system id."""
+        return [(k, self._entries[k].pos, self._entries[k].online) for k in sorted(self._entries)]
+
     def state(self, sysid: int) -> VehicleState | None:
         """The latest accepted state of a neighbour, if any."""
         e = self._entries.get(sysid)
