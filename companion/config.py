@@ -1328,13 +1328,36 @@ def load_route_file(path: str | Path) -> list[Any]:
     return points
 
 
-def load_config(path: str | Path) -> Config:
-    """Read and validate a config file; raise ConfigErrors (one line per problem)."""
-    p = Path(path)
+def _read_text(p: Path) -> str:
     try:
-        text = p.read_text(encoding="utf-8")
+        return p.read_text(encoding="utf-8")
     except OSError as exc:
         raise ConfigErrors([ConfigError(str(p), "", f"cannot read: {exc.strerror}")]) from None
     except UnicodeDecodeError:
         raise ConfigErrors([ConfigError(str(p), "", "not UTF-8 text")]) from None
-    return parse_config(text, str(p))
+
+
+def load_config(path: str | Path) -> Config:
+    """Read and validate a config file; raise ConfigErrors (one line per problem)."""
+    p = Path(path)
+    return parse_config(_read_text(p), str(p))
+
+
+def load_swarm_section(path: str | Path) -> SwarmConfig:
+    """Only the ``[swarm]`` section of a file (a daemon's config, or a ground station's file
+    with nothing else): what a client needs to reach the broker. ConfigErrors if it is missing
+    or wrong; the rest of the file is not looked at."""
+    p = Path(path)
+    text = _read_text(p)
+    ctx = _Context(str(p), text)
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigErrors([ConfigError(str(p), "", f"not valid TOML: {exc}")]) from None
+    r = _Reader(ctx, data, "").sub("swarm")
+    if r is None:
+        ctx.error("swarm", "a [swarm] section (broker_host, credentials_file, ...) is required")
+    s = _swarm(r)
+    if ctx.errors:
+        raise ConfigErrors(ctx.errors)
+    return s

@@ -123,24 +123,33 @@ class ControlCore:
             req = json.loads(line.decode("utf-8"))
         except (UnicodeDecodeError, ValueError):
             return refusal("not a JSON object")
-        if not isinstance(req, dict):
-            return refusal("not a JSON object")
-        name = req.get("command")
-        if not isinstance(name, str):
-            return refusal('missing "command"')
-        handler = self.handlers.get(name)
-        if handler is None:
-            known = ", ".join(sorted(self.handlers))
-            return refusal(f"unknown command {name!r} (known: {known})")
-        args = {k: v for k, v in req.items() if k != "command"}
-        try:
-            result = handler(args)
-        except Refused as exc:
-            return refusal(str(exc))
-        except Exception:  # a bug in one handler must not take the daemon down
-            log.exception("control command %s failed", name)
-            return refusal(f"internal error in {name!r} (see the daemon's log)")
-        return {"ok": True, "result": result}
+        return dispatch(self.handlers, req)
+
+
+def dispatch(handlers: Mapping[str, Handler], req: Any) -> dict[str, Any]:
+    """The answer to one decoded request: the one place a command reaches its handler.
+
+    The control socket (``ControlCore``) and the swarm's MQTT command topics
+    (``companion.swarm.commands``) both come here, so a command means the same on each.
+    """
+    if not isinstance(req, dict):
+        return refusal("not a JSON object")
+    name = req.get("command")
+    if not isinstance(name, str):
+        return refusal('missing "command"')
+    handler = handlers.get(name)
+    if handler is None:
+        known = ", ".join(sorted(handlers))
+        return refusal(f"unknown command {name!r} (known: {known})")
+    args = {k: v for k, v in req.items() if k != "command"}
+    try:
+        result = handler(args)
+    except Refused as exc:
+        return refusal(str(exc))
+    except Exception:  # a bug in one handler must not take the daemon down
+        log.exception("control command %s failed", name)
+        return refusal(f"internal error in {name!r} (see the daemon's log)")
+    return {"ok": True, "result": result}
 
 
 # --- The asyncio server ----------------------------------------------------------------------

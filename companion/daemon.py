@@ -34,6 +34,7 @@ from companion.errors import ConfigError, ConfigErrors, LinkError, ServiceError
 from companion.fleet import Fleet, LinkState, Note, Outgoing, Snapshot
 from companion.flightlog import SCHEMA_VERSION, FlightLog
 from companion.geodesy import enu_to_ned
+from companion.mission.commands import retask_handlers
 from companion.mission.service import MissionService
 from companion.planner import NO_TARGET, FleetInput, Planner, PlanOutput
 from companion.scenario import obstacles_of, shapes_meta, shapes_of
@@ -201,7 +202,9 @@ class DaemonCore:
         self.planner: Planner | None = None
         self.swarm: SwarmNode | None = None
         if cfg.swarm.enabled:
-            self.swarm = SwarmNode(cfg, broker_settings(cfg))  # ConfigErrors: exit 78
+            # The control socket's goto, route, hold, resume, also on the MQTT command topics.
+            self.swarm = SwarmNode(cfg, broker_settings(cfg),  # ConfigErrors: exit 78
+                                   handlers=retask_handlers(self))
             self.swarm.on_event = self._event
         self.flight_log: FlightLog | None = None
         self.traffic = TrafficTracker(cfg.adsb)  # manned aircraft heard on any vehicle link

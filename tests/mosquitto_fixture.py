@@ -91,12 +91,17 @@ def free_ports(n: int) -> list[int]:
             s.close()
 
 
+OPERATOR = "operator"  # may command every vehicle (companion.swarm.acl --operator)
+
+
 def default_users(n: int = 6) -> dict[str, tuple[str, Sequence[int]]]:
-    """vehicle1..vehicleN (each may write only its own sysid's topics) and a read-only ground."""
+    """vehicle1..vehicleN (each may write only its own sysid's topics), a read-only ground and
+    an operator (no system ids of its own: listed in ``Mosquitto.operators``)."""
     users: dict[str, tuple[str, Sequence[int]]] = {
         f"vehicle{i}": (secrets.token_urlsafe(12), [i]) for i in range(1, n + 1)}
     users["ground"] = (secrets.token_urlsafe(12), [])
     users["bench"] = (secrets.token_urlsafe(12), list(range(1, 201)))
+    users[OPERATOR] = (secrets.token_urlsafe(12), [])
     return users
 
 
@@ -108,6 +113,7 @@ class Mosquitto:
     pki: Pki
     users: Mapping[str, tuple[str, Sequence[int]]] = field(default_factory=default_users)
     topics: Topics = TOPICS
+    operators: Sequence[str] = (OPERATOR,)  # users of ``users`` who get the operator's ACL
     port: int = 0
     mtls_port: int = 0
     debug_log: bool = False  # Mosquitto logs ACL denials at debug level only
@@ -125,7 +131,9 @@ class Mosquitto:
                             password], check=True, capture_output=True, timeout=30)
         pw.chmod(0o600)
         acl = self.workdir / "acl"
-        acl.write_text(acl_text(self.topics, {u: ids for u, (_, ids) in self.users.items()}))
+        acl.write_text(acl_text(self.topics, {u: ids for u, (_, ids) in self.users.items()
+                                              if u not in self.operators},
+                                [u for u in self.operators if u in self.users]))
         acl.chmod(0o600)
         tls = (f"cafile {self.pki.ca_crt}\ncertfile {self.pki.server_crt}\n"
                f"keyfile {self.pki.server_key}\n")

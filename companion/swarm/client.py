@@ -3,7 +3,9 @@
 One MQTT connection per own vehicle, because MQTT allows one last will per connection and
 each vehicle's ``status`` topic needs its own "offline" will; the first one also subscribes.
 A lost broker is retried for ever with capped, jittered exponential backoff; while it is
-away states are dropped, not queued (an old state is worse than none).
+away states are dropped, not queued (an old state is worse than none). With a ``commander``
+the first connection also subscribes to the own vehicles' command topics and publishes what
+the commander answers on their result topics (companion.swarm.commands).
 """
 
 from __future__ import annotations
@@ -18,8 +20,10 @@ from collections.abc import Callable, Sequence
 from types import TracebackType
 
 import aiomqtt
+from paho.mqtt.subscribeoptions import SubscribeOptions
 
 from companion.swarm.codec import OFFLINE, ONLINE, Topics, VehicleState, encode_state
+from companion.swarm.commands import COMMAND_QOS, RESULT_QOS
 from companion.swarm.security import BrokerSettings
 
 log = logging.getLogger("companion.swarm")
@@ -32,11 +36,17 @@ OFFLINE_PUBLISH_TIMEOUT_S = 1.0  # on a clean stop, time given to the retained "
 STOP_TIMEOUT_S = 2.0
 STATE_QOS = 0  # at the planner rate the next state replaces a lost one
 STATUS_QOS = 1  # presence is retained and must arrive
+MAX_PENDING_RESULTS = 64  # command answers waiting to be published; more are dropped (counted)
+# Retain handling 2: the broker sends no retained message when we subscribe to the command
+# topics, so a command left retained by mistake cannot re-task a vehicle on every restart.
+COMMAND_SUBSCRIBE_OPTIONS = SubscribeOptions(qos=COMMAND_QOS, retainHandling=2)
 
 # States are small and periodic: send each at once rather than let Nagle hold it ~40 ms.
 SOCKET_OPTIONS = ((socket.IPPROTO_TCP, socket.TCP_NODELAY, 1),)
 
 Receiver = Callable[[str, bytes, float], None]  # topic, payload, receive time (UTC s)
+# topic, payload, delivered as retained, receive time (UTC s) -> (topic, payload) to publish
+Commander = Callable[[str, bytes, bool, float], tuple[str, bytes] | None]
 
 
 def backoff_s(attempt: int, rng: random.Random) -> float:
@@ -61,6 +71,7 @@ class SwarmClient:
         own_ids: Sequence[int],
         receiver: Receiver,
         *,
+        commander: Commander | None = None,
         rng: random.Random | None = None,
         clock: Callable[[], float] = time.time,
     ) -> None:
@@ -70,9 +81,11 @@ class SwarmClient:
         self.topics = topics
         self.own_ids = tuple(own_ids)
         self.receiver = receiver
+        self.commander = commander
         self.rng = rng or random.Random()
         self.clock = clock
         self._latest: dict[int, bytes] = {}
+        self._results: asyncio.Queue[tuple[str, bytes]] = asyncio.Queue(MAX_PENDING_RESULTS)
         self._wake = {sysid: asyncio.Event() for sysid in self.own_ids}
         self._connected: dict[int, bool] = dict.fromkeys(self.own_ids, False)
         self._subscribed = asyncio.Event()
@@ -85,6 +98,9 @@ class SwarmClient:
         self.received = 0
         self.connects = 0
         self.failures = 0
+        self.commands = 0
+        self.results_sent = 0
+        self.results_dropped = 0
 
     # -- API ----------------------------------------------------------------------------------
 
@@ -213,15 +229,19 @@ class SwarmClient:
             if subscribe:
                 await client.subscribe([(self.topics.all_states(), STATE_QOS),
                                         (self.topics.all_statuses(), STATUS_QOS)])
+                if self.commander is not None:  # own vehicles' only: the ACL allows no more
+                    await client.subscribe([(self.topics.command(i), COMMAND_SUBSCRIBE_OPTIONS)
+                                            for i in self.own_ids])
                 self._subscribed.set()
             log.info("sysid %d: connected to broker %s:%d", sysid, self.settings.host,
                      self.settings.port)
             async with asyncio.TaskGroup() as tg:
-                inbound = tg.create_task(self._inbound(client), name=f"mqtt {sysid} in") \
-                    if subscribe else None
+                side = [tg.create_task(self._inbound(client), name=f"mqtt {sysid} in"),
+                        tg.create_task(self._publish_results(client), name=f"mqtt {sysid} results"),
+                        ] if subscribe else []
                 await self._outbound(client, sysid)
-                if inbound is not None:
-                    inbound.cancel()
+                for task in side:
+                    task.cancel()
         except aiomqtt.MqttError as exc:
             lost = f"lost: {_describe(exc)}"
         except BaseExceptionGroup as eg:  # from the inner TaskGroup
@@ -250,10 +270,28 @@ class SwarmClient:
                 self.published += 1
 
     async def _inbound(self, client: aiomqtt.Client) -> None:
+        commands = self.topics.all_commands()
         async for m in client.messages:
+            payload = bytes(m.payload) if isinstance(m.payload, bytes | bytearray) else b""
+            if self.commander is not None and m.topic.matches(commands):
+                self.commands += 1
+                out = self.commander(m.topic.value, payload, m.retain, self.clock())
+                if out is not None:
+                    try:
+                        self._results.put_nowait(out)
+                    except asyncio.QueueFull:
+                        self.results_dropped += 1
+                        log.warning("command answer on %s dropped: %d answers already waiting",
+                                    out[0], MAX_PENDING_RESULTS)
+                continue
             self.received += 1
-            payload = m.payload if isinstance(m.payload, bytes | bytearray) else b""
-            self.receiver(m.topic.value, bytes(payload), self.clock())
+            self.receiver(m.topic.value, payload, self.clock())
+
+    async def _publish_results(self, client: aiomqtt.Client) -> None:
+        while True:
+            topic, payload = await self._results.get()
+            await client.publish(topic, payload, qos=RESULT_QOS, retain=False)
+            self.results_sent += 1
 
     async def _say_offline(self, client: aiomqtt.Client, status: str) -> None:
         # A clean DISCONNECT suppresses the will, so say it ourselves before leaving.

@@ -40,7 +40,7 @@ Reason = Literal[
     "bad_schema",  # not an object, a field missing, extra or of the wrong type
     "bad_version",  # schema is not SCHEMA_VERSION
     "bad_value",  # NaN, infinite or out of range
-    "bad_topic",  # topic is not <prefix>/<swarm>/vehicle/<sysid>/(state|status)
+    "bad_topic",  # topic is not <prefix>/<swarm>/vehicle/<sysid>/(state|status) (or command)
     "sysid_mismatch",  # payload sysid differs from the topic's
     "from_future",  # stamped later than now + max_clock_skew_s
     "too_old",  # stamped earlier than now - max_clock_skew_s (replay, clock skew)
@@ -86,7 +86,12 @@ class VehicleState:
 
 @dataclass(frozen=True)
 class Topics:
-    """The topic names of one swarm: ``<prefix>/<swarm>/vehicle/<sysid>/(state|status)``."""
+    """The topic names of one swarm: ``<prefix>/<swarm>/vehicle/<sysid>/<kind>``.
+
+    Kinds: ``state`` and ``status`` (published by the vehicle's daemon, read by everyone),
+    ``command`` (written by an operator, read by the vehicle's daemon only) and ``result``
+    (the daemon's answer to a command, read by operators).
+    """
 
     prefix: str
     swarm: str
@@ -104,6 +109,14 @@ class Topics:
         """The presence topic of ``sysid`` (retained online/offline, also the last will)."""
         return f"{self.base}/{sysid}/status"
 
+    def command(self, sysid: int) -> str:
+        """The command topic of ``sysid`` (goto, route, hold, resume; QoS 1, never retained)."""
+        return f"{self.base}/{sysid}/command"
+
+    def result(self, sysid: int) -> str:
+        """The answers to ``sysid``'s commands (QoS 1, not retained)."""
+        return f"{self.base}/{sysid}/result"
+
     def all_states(self) -> str:
         """Subscription filter for every vehicle's state."""
         return f"{self.base}/+/state"
@@ -112,18 +125,34 @@ class Topics:
         """Subscription filter for every vehicle's presence."""
         return f"{self.base}/+/status"
 
+    def all_commands(self) -> str:
+        """Every vehicle's command topic (an operator's ACL pattern)."""
+        return f"{self.base}/+/command"
+
+    def all_results(self) -> str:
+        """Every vehicle's result topic (an operator's ACL pattern)."""
+        return f"{self.base}/+/result"
+
     def parse(self, topic: str) -> tuple[int, Kind]:
         """Return (sysid, kind) of a topic of this swarm; PayloadRejected("bad_topic") otherwise."""
+        sysid, kind = self._split(topic, ("state", "status"))
+        return sysid, "state" if kind == "state" else "status"
+
+    def parse_command(self, topic: str) -> int:
+        """The system id of a command topic of this swarm; PayloadRejected("bad_topic") otherwise."""
+        return self._split(topic, ("command",))[0]
+
+    def _split(self, topic: str, kinds: tuple[str, ...]) -> tuple[int, str]:
         head = self.base + "/"
         if not topic.startswith(head):
             raise PayloadRejected("bad_topic", f"not under {head}")
         sysid_text, sep, kind = topic[len(head):].partition("/")
-        if not sep or kind not in ("state", "status") or not _SYSID_TEXT.fullmatch(sysid_text):
+        if not sep or kind not in kinds or not _SYSID_TEXT.fullmatch(sysid_text):
             raise PayloadRejected("bad_topic", f"unexpected topic {topic[:120]!r}")
         sysid = int(sysid_text)
         if sysid > MAX_SYSID:
             raise PayloadRejected("bad_topic", f"system id {sysid} out of range")
-        return sysid, "state" if kind == "state" else "status"
+        return sysid, kind
 
 
 # -- encode -----------------------------------------------------------------------------------

@@ -3,19 +3,22 @@
 The daemon calls, each tick: ``plan_input(own, now_utc_s)`` (own rows first, neighbours
 appended; own rows braked when the swarm has gone silent), ``own_rows(out, n)`` on the
 planner's output, and ``publish(...)`` with its own vehicles. ``run()`` is the named task
-that keeps the broker connections (in the daemon's TaskGroup).
+that keeps the broker connections (in the daemon's TaskGroup). Given the control socket's
+re-tasking handlers, it also answers commands on the own vehicles' MQTT command topics
+(companion.swarm.commands), on the daemon's loop between ticks like the control socket.
 """
 
 from __future__ import annotations
 
 import logging
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 
 import numpy as np
 from numpy.typing import NDArray
 
 from companion.config import Config, GeoPoint
+from companion.control import Handler
 from companion.fleet import LinkState, Snapshot
 from companion.geodesy import EnuFrame, enu_to_ned
 from companion.planner import FleetInput, PlanOutput
@@ -27,6 +30,7 @@ from companion.swarm.codec import (
     Topics,
     VehicleState,
 )
+from companion.swarm.commands import CommandCore
 from companion.swarm.neighbours import NeighbourTable
 from companion.swarm.security import BrokerSettings
 
@@ -41,6 +45,7 @@ class SwarmNode:
     """Validator, neighbour table and MQTT client of one daemon, glued to its tick."""
 
     def __init__(self, cfg: Config, settings: BrokerSettings, *,
+                 handlers: Mapping[str, Handler] | None = None,
                  clock: Callable[[], float] = time.time) -> None:
         if cfg.origin is None:
             raise ValueError("swarm mode needs an explicit origin")  # config.py refuses earlier
@@ -51,7 +56,11 @@ class SwarmNode:
         self.validator = StateValidator(self.topics, s.max_clock_skew_s, s.state_stale_s)
         self.table = NeighbourTable(cfg.planner, s, self.frame, self.own_ids,
                                     cfg.daemon.stale_radius_growth_mps)
-        self.client = SwarmClient(settings, self.topics, self.own_ids, self._on_message, clock=clock)
+        self.commands = None if handlers is None else \
+            CommandCore(self.topics, self.own_ids, handlers)
+        self.client = SwarmClient(settings, self.topics, self.own_ids, self._on_message,
+                                  commander=None if handlers is None else self._on_command,
+                                  clock=clock)
         self.clock = clock
         self._seq = 0
         self.braking: set[int] = set()
@@ -75,6 +84,26 @@ class SwarmNode:
                 log.warning("swarm message rejected (%s, %d so far): %s on %s", r.reason, n,
                             r.detail, r.topic)
             self._emit(None, "swarm_reject", f"{r.reason}: {r.detail}")
+
+    def _on_command(self, topic: str, payload: bytes, retained: bool,
+                    rx_utc_s: float) -> tuple[str, bytes] | None:
+        assert self.commands is not None
+        r = self.commands.receive(topic, payload, retained, rx_utc_s)
+        if r is None:
+            return None
+        what = f"MQTT {r.command or 'command'}" + (f" id {r.ident!r}" if r.ident else "")
+        if r.reason is not None:
+            n = self.commands.rejected[r.reason]
+            if n == 1 or n % REJECT_LOG_EVERY == 0:
+                log.warning("sysid %d: %s refused (%s, %d so far): %s", r.sysid, what, r.reason,
+                            n, r.detail)
+        elif r.duplicate:
+            log.info("sysid %d: %s delivered again: answered as before", r.sysid, what)
+        elif r.ok:
+            log.info("sysid %d: %s: %s", r.sysid, what, r.detail)
+        else:
+            log.warning("sysid %d: %s refused: %s", r.sysid, what, r.detail)
+        return r.topic, r.payload
 
     def _emit(self, sysid: int | None, event: str, detail: str) -> None:
         if self.on_event is not None:
@@ -169,7 +198,8 @@ class SwarmNode:
         c = self.client
         return (f"swarm {'up' if c.connected else 'DOWN'}: {len(self.table)} neighbours, "
                 f"braking {sorted(self.braking)}; sent {c.published} dropped {c.dropped}; "
-                f"{self.validator.summary()}")
+                f"{self.validator.summary()}"
+                + (f"; {self.commands.summary()}" if self.commands is not None else ""))
 
 
 def own_rows(out: PlanOutput, n: int) -> PlanOutput:

@@ -102,9 +102,13 @@ def tls_context(s: SwarmConfig, config_file: str) -> ssl.SSLContext | None:
 
 def broker_settings(cfg: Config) -> BrokerSettings:
     """Check the [swarm] section's files and build the connection settings; ConfigErrors."""
-    s = cfg.swarm
-    creds = load_credentials(s.credentials_file, cfg.path)
-    return BrokerSettings(s.broker_host, s.broker_port, creds, tls_context(s, cfg.path))
+    return swarm_settings(cfg.swarm, cfg.path)
+
+
+def swarm_settings(s: SwarmConfig, config_file: str) -> BrokerSettings:
+    """``broker_settings`` of a [swarm] section read on its own (``config_file`` for messages)."""
+    creds = load_credentials(s.credentials_file, config_file)
+    return BrokerSettings(s.broker_host, s.broker_port, creds, tls_context(s, config_file))
 
 
 def _mode(path: str) -> int | None:
