@@ -161,10 +161,11 @@ class CommandCore:
             self.rejected["empty"] += 1
             return None
         try:
+            req, ident = decode_command(payload, sysid)
             if retained:
                 raise CommandRejected("retained", "a retained command is old: publish commands "
-                                      "without retain (clear it with an empty retained message)")
-            req, ident = decode_command(payload, sysid)
+                                      "without retain (clear it with an empty retained message)",
+                                      ident)
         except CommandRejected as exc:
             self.rejected[exc.reason] += 1
             return self._reply(sysid, "", exc.ident, refusal(f"{exc.reason}: {exc.detail}"),
