@@ -6,13 +6,14 @@ The broker is started by the test (tests/mosquitto_fixture.py) on free loopback 
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import os
 import ssl
 import subprocess
 import sys
 import textwrap
 import time
-from collections.abc import AsyncIterator, Iterator
+from collections.abc import AsyncIterator, Iterator, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -20,6 +21,7 @@ import aiomqtt
 import pytest
 
 from companion.config import GeoPoint
+from companion.control import ControlUnavailable
 from companion.swarm.client import SwarmClient, backoff_s
 from companion.swarm.codec import (
     OFFLINE,
@@ -30,8 +32,10 @@ from companion.swarm.codec import (
     VehicleState,
     encode_state,
 )
+from companion.swarm.commands import CommandCore
+from companion.swarm.remote import send_command
 from companion.swarm.security import BrokerSettings, Credentials, tls_context
-from tests.mosquitto_fixture import HOST, TOPICS, Mosquitto, make_pki
+from tests.mosquitto_fixture import HOST, OPERATOR, TOPICS, Mosquitto, make_pki
 
 BROKER_LOSS_NOTICED_S = 10.0  # a killed broker is seen as gone within this
 
@@ -268,3 +272,86 @@ async def test_reconnects_after_the_broker_comes_back(tmp_path: Path) -> None:
             assert pub.failures >= 1 and pub.connects >= 2 and pub.dropped == 1
     finally:
         b.stop()
+
+
+# -- command and result topics ----------------------------------------------------------------
+
+
+async def _received(c: aiomqtt.Client, within_s: float) -> list[tuple[str, bytes]]:
+    """What ``c`` receives in the next ``within_s`` seconds."""
+    got: list[tuple[str, bytes]] = []
+    with contextlib.suppress(TimeoutError):
+        async with asyncio.timeout(within_s):
+            async for m in c.messages:
+                got.append((m.topic.value, bytes(m.payload) if isinstance(m.payload, bytes) else b""))
+    return got
+
+
+async def test_vehicles_cannot_command_each_other_but_the_operator_can(broker: Mosquitto) -> None:
+    denied_before = broker.log_text().count("Denied PUBLISH")
+    async with raw_client(broker, "vehicle2") as v2, raw_client(broker, "vehicle1") as v1, \
+            raw_client(broker, OPERATOR) as op:
+        await v2.subscribe(TOPICS.command(2), qos=1)
+        await v1.subscribe(TOPICS.command(2), qos=1)  # not its own: the broker delivers nothing
+        await op.subscribe(TOPICS.all_results(), qos=1)
+        # QoS 1 so the broker has handled each before the next.
+        await v1.publish(TOPICS.command(2), b'{"command":"hold","id":"forged"}', qos=1)
+        await v2.publish(TOPICS.command(2), b'{"command":"hold","id":"self"}', qos=1)
+        await v1.publish(TOPICS.result(2), b'{"id":"x","ok":true,"result":"forged"}', qos=1)
+        await op.publish(TOPICS.command(2), b'{"command":"hold","id":"op"}', qos=1)
+        await v2.publish(TOPICS.result(2), b'{"id":"op","ok":true,"result":"held"}', qos=1)
+        to_v2 = await _received(v2, 1.0)
+        to_v1 = await _received(v1, 0.2)
+        to_op = await _received(op, 0.2)
+    assert to_v2 == [(TOPICS.command(2), b'{"command":"hold","id":"op"}')]
+    assert to_v1 == []
+    assert to_op == [(TOPICS.result(2), b'{"id":"op","ok":true,"result":"held"}')]
+    # The three publishes the ACL denies: vehicle 1 and 2 on 2's command, 1 on 2's result.
+    assert broker.log_text().count("Denied PUBLISH") - denied_before == 3
+
+
+def commanded(core: CommandCore) -> Any:
+    """A SwarmClient commander around ``core``."""
+    def on_command(topic: str, payload: bytes, retained: bool, now: float) -> tuple[str, bytes] | None:
+        r = core.receive(topic, payload, retained, now)
+        return None if r is None else (r.topic, r.payload)
+    return on_command
+
+
+async def test_client_answers_its_own_vehicles_commands_through_the_broker(broker: Mosquitto) -> None:
+    calls: list[dict[str, Any]] = []
+
+    def hold(args: Mapping[str, Any]) -> str:
+        calls.append(dict(args))
+        return f"sysid {args['vehicle']}: holding"
+
+    core = CommandCore(TOPICS, [4], {"hold": hold})
+    ops = settings(broker, OPERATOR)
+    # Left retained by mistake before the daemon starts: never delivered to it (retain
+    # handling 2), so it cannot re-task the vehicle on a restart.
+    async with raw_client(broker, OPERATOR) as op:
+        await op.publish(TOPICS.command(4), b'{"command":"hold","id":"stale"}', qos=1, retain=True)
+    try:
+        async with SwarmClient(settings(broker, "vehicle4"), TOPICS, [4], lambda *a: None,
+                               commander=commanded(core)) as c:
+            await asyncio.wait_for(c.wait_subscribed(), 5)
+            ans = await send_command(ops, TOPICS, 4, {"command": "hold"})
+            assert ans == {"ok": True, "result": "sysid 4: holding"}
+            ans = await send_command(ops, TOPICS, 4, {"command": "goto", "vehicle": 4})
+            assert ans == {"ok": False, "error": "unknown command 'goto' (known: hold)"}
+            ans = await send_command(ops, TOPICS, 4, {"command": "hold", "vehicle": 3})
+            assert ans["ok"] is False and ans["error"].startswith("vehicle_mismatch: ")
+            # Nobody flies vehicle 6: no answer, and the client says why.
+            with pytest.raises(ControlUnavailable, match=r"no answer from vehicle 6 .* no daemon "
+                               r"has announced it on this broker"):
+                await send_command(ops, TOPICS, 6, {"command": "hold"}, timeout_s=0.5)
+            assert c.results_sent == 3
+    finally:
+        async with raw_client(broker, OPERATOR) as op:  # clear the retained command
+            await op.publish(TOPICS.command(4), b"", qos=1, retain=True)
+    assert calls == [{"vehicle": 4}]
+    assert core.rejected == {"vehicle_mismatch": 1}
+    # A vehicle's user is not an operator: its command is dropped by the broker.
+    with pytest.raises(ControlUnavailable, match="its daemon is offline"):
+        await send_command(settings(broker, "vehicle1"), TOPICS, 4, {"command": "hold"},
+                           timeout_s=0.5)
