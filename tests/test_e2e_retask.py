@@ -1,15 +1,15 @@
 """Re-tasking a flying vehicle on the whole stack: `companion goto`, `hold`, `resume`, `route`.
 
 `sitl-stub` and `companion run` as processes; the client commands talk to the daemon's
-control socket. The flight log's setpoints show each change taking effect at the next tick:
-after goto the command turns towards the new goal, after hold it slows down; refused
-commands (unknown vehicle, a point inside an obstacle or outside the fence) change nothing.
+control socket. The flight log's setpoints show each change taking effect at the next tick
+(tests/retask_checks.py): after goto the command turns towards the new goal, after hold it
+slows down; refused commands (unknown vehicle, a point inside an obstacle or outside the
+fence) change nothing.
 """
 
 from __future__ import annotations
 
 import json
-import math
 import subprocess
 import sys
 import time
@@ -21,12 +21,12 @@ import pytest
 from companion.demo import free_udp_ports, stop_process
 from companion.flightlog import read_flight_log
 from tests.configs import ORIGIN
+from tests.retask_checks import check_goto_turns_left, check_hold_stops, retasks
 
 pytestmark = pytest.mark.integration
 
 BIN = Path(sys.executable).parent
 READY_TIMEOUT_S = 15.0
-TICK_S = 0.1
 CRUISE_WAIT_S = 25.0  # take-off (~10 s) and speeding up towards the far goal
 
 
@@ -69,27 +69,6 @@ def client(cfg: Path, *args: str) -> subprocess.CompletedProcess[str]:
 
 def records(tmp: Path) -> list[dict[str, Any]]:
     return list(read_flight_log(tmp / "flight.jsonl"))
-
-
-def steps_around(recs: list[dict[str, Any]], t: float) -> tuple[list[float], list[float]]:
-    """The last command sent before ``t`` and the first after it (vehicle 1, ENU m/s)."""
-    before = after = None
-    for r in recs:
-        if r["type"] != "step" or r["vehicles"][0]["cmd"] is None:
-            continue
-        if r["t"] <= t:
-            before = r
-        elif after is None:
-            after = r
-    assert before is not None and after is not None
-    assert after["t"] - t <= TICK_S + 0.05  # the very next tick
-    return before["vehicles"][0]["cmd"], after["vehicles"][0]["cmd"]
-
-
-def event(recs: list[dict[str, Any]], detail_start: str) -> dict[str, Any]:
-    (e,) = [r for r in recs if r["type"] == "event" and r["event"] == "retask"
-            and str(r["detail"]).startswith(detail_start)]
-    return e
 
 
 def test_goto_hold_resume_and_refusals_on_a_flying_vehicle(tmp_path: Path) -> None:
@@ -148,28 +127,8 @@ def test_goto_hold_resume_and_refusals_on_a_flying_vehicle(tmp_path: Path) -> No
                 stop_process(daemon)
             stop_process(stub)
     recs = records(tmp_path)
-    retasks = [r["detail"] for r in recs if r["type"] == "event" and r["event"] == "retask"]
-    assert retasks == ["goto [600.0, 300.0, 20.0]", retasks[1], "resume leg 1/1",
-                       "route of 2 points"], retasks  # the refused ones left no trace
-    # goto: the next tick's command turns left, towards the new goal (at the planner's
-    # turn rate), and keeps turning until it points there.
-    g = event(recs, "goto")
-    b, a = steps_around(recs, g["t"])
-    assert math.hypot(b[0], b[1]) > 5.0 and abs(b[1]) < 0.5  # it was cruising east
-    turn = math.degrees(math.atan2(a[1], a[0]) - math.atan2(b[1], b[0]))
-    assert a[1] > b[1] + 0.01 and 0.0 < turn <= 30.0 * TICK_S + 0.5, (b, a)
-    later = [r["vehicles"][0]["cmd"] for r in recs if r["type"] == "step"
-             and g["t"] + 2.0 < r["t"] < g["t"] + 3.5 and r["vehicles"][0]["cmd"]]
-    assert later and all(c[1] > 0.15 * math.hypot(c[0], c[1]) for c in later), later
-    # hold: the next tick's command is slower, and a few seconds later it has stopped.
-    h = event(recs, "hold")
-    b, a = steps_around(recs, h["t"])
-    assert math.hypot(a[0], a[1]) < math.hypot(b[0], b[1]) - 0.1, (b, a)
-    after = [r["vehicles"][0] for r in recs if r["type"] == "step" and h["t"] < r["t"]
-             < h["t"] + 8.0]
-    speed = [math.hypot(v["vel"][0], v["vel"][1]) for v in after]
-    stop = next(k for k, s in enumerate(speed) if s < 0.5)  # StopIteration: it never stopped
-    assert stop * TICK_S < 6.0
-    held_at = after[stop]["pos"]
-    assert all(math.dist(v["pos"][:2], held_at[:2]) < 3.0 and s < 1.0
-               for v, s in zip(after[stop:], speed[stop:], strict=True)), speed[stop:]
+    done = retasks(recs)
+    assert done == ["goto [600.0, 300.0, 20.0]", done[1], "resume leg 1/1",
+                    "route of 2 points"], done  # the refused ones left no trace
+    check_goto_turns_left(recs)
+    check_hold_stops(recs)

@@ -1,5 +1,5 @@
 """Swarm mode end to end: one `companion run` per stub vehicle, sharing state through a real
-Mosquitto (TLS, passwords, ACL); judged on the stub's truth log.
+Mosquitto (TLS, passwords, ACL); judged on the stub's truth log (harness: tests/swarm_flight.py).
 
 Shortened copies of Figs. 5 and 6 (written here) keep each flight well under a minute.
 """
@@ -8,9 +8,7 @@ from __future__ import annotations
 
 import asyncio
 import math
-import signal
 import ssl
-import sys
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -21,20 +19,15 @@ import numpy as np
 import pytest
 
 from companion.config import GeoPoint
-from companion.flightlog import read_flight_log
 from companion.geodesy import EnuFrame
 from companion.swarm.codec import VehicleState, encode_state
-from sitl_stub.truth import TruthTrack, read_truth_log
-from tests.configs import PLANNER, STUB, header, obstacle, udpout, vehicle
+from sitl_stub.truth import TruthTrack
 from tests.mosquitto_fixture import Mosquitto, make_pki
-from tests.stub_process import free_udp_ports
+from tests.swarm_flight import Flight
 
 pytestmark = [pytest.mark.swarm, pytest.mark.integration]
 
 DANGER_M = 15.0
-ROOT = Path(__file__).resolve().parents[1]
-
-HEADER = header(planner=PLANNER, stub=STUB)
 
 # sysid: (start ENU, goal ENU, depart_after_s). As tests/test_daemon_stub.py's short Fig. 5:
 # UAV 3 departs later, has flown less at the crossing and yields; it starts outside UAV 2's
@@ -50,101 +43,6 @@ FIG6 = {  # Fig. 6 at 0.4 scale: three UAVs, 1 and 2 cross, among four obstacles
 }
 FIG6_OBSTACLES = [((88.0, 32.0), 18.0), ((120.0, 132.0), 15.0), ((180.0, 68.0), 20.0),
                   ((224.0, 168.0), 12.0)]
-
-
-def vehicle_block(sysid: int, port: int, v: tuple[Any, Any, float]) -> str:
-    (se, sn), (ge, gn), depart = v
-    return vehicle(sysid, udpout(port), keys={"depart_after_s": depart},
-                   start=(se, sn, 0.0), goal=(ge, gn, 10.0))
-
-
-def obstacle_blocks(obs: list[tuple[tuple[float, float], float]]) -> str:
-    return "".join(obstacle(c, r) for c, r in obs)
-
-
-class Flight:
-    """One stub process with every vehicle, one daemon per vehicle, all on one broker."""
-
-    def __init__(self, tmp: Path, broker: Mosquitto, vehicles: dict[int, Any],
-                 obstacles: list[tuple[tuple[float, float], float]], *,
-                 swarm_extra: str = "") -> None:
-        self.tmp = tmp
-        self.broker = broker
-        self.vehicles = vehicles
-        self.obstacles = obstacles
-        ports = free_udp_ports(len(vehicles))
-        self.port = dict(zip(vehicles, ports, strict=True))
-        blocks = {i: vehicle_block(i, self.port[i], v) for i, v in vehicles.items()}
-        obs = obstacle_blocks(obstacles)
-        (tmp / "stub.toml").write_text(HEADER + obs + "".join(blocks.values()))
-        for i in vehicles:
-            b = broker
-            head = header(planner=PLANNER, stub=STUB, daemon={
-                "auto_takeoff": True, "takeoff_alt_m": 10.0, "flight_log": self.log(i)})
-            (tmp / f"d{i}.toml").write_text(head + obs + f"""
-[swarm]
-enabled = true
-broker_host = "127.0.0.1"
-broker_port = {b.port}
-ca_file = "{b.pki.ca_crt}"
-credentials_file = "{b.credentials_file(f'vehicle{i}')}"
-swarm_name = "{b.topics.swarm}"
-topic_prefix = "{b.topics.prefix}"
-{swarm_extra}
-""" + blocks[i])
-        self.procs: dict[str, asyncio.subprocess.Process] = {}
-
-    def log(self, sysid: int) -> Path:
-        return self.tmp / f"flight{sysid}.jsonl"
-
-    async def start(self) -> None:
-        self.procs["stub"] = await asyncio.create_subprocess_exec(
-            sys.executable, "-m", "sitl_stub", "--config", str(self.tmp / "stub.toml"),
-            "--truth-log", str(self.tmp / "truth.jsonl"), stderr=asyncio.subprocess.DEVNULL)
-        for i in self.vehicles:
-            err = (self.tmp / f"d{i}.err").open("wb")
-            self.procs[f"d{i}"] = await asyncio.create_subprocess_exec(
-                sys.executable, "-m", "companion", "run", "--config", str(self.tmp / f"d{i}.toml"),
-                stderr=err, cwd=ROOT)
-
-    def events(self, sysid: int, name: str) -> list[dict[str, Any]]:
-        p = self.log(sysid)
-        if not p.exists():
-            return []
-        return [r for r in read_flight_log(p) if r.get("event") == name]
-
-    async def until(self, pred: Any, timeout: float, what: str) -> None:
-        async with asyncio.timeout(timeout):
-            while not pred():
-                for name, p in self.procs.items():
-                    if p.returncode is not None:
-                        raise AssertionError(f"{name} exited {p.returncode}: {self.stderr(name)}")
-                await asyncio.sleep(0.2)
-        del what
-
-    def stderr(self, name: str) -> str:
-        p = self.tmp / f"{name}.err"
-        return p.read_text(errors="replace") if p.exists() else ""
-
-    async def stop(self) -> dict[str, int]:
-        codes: dict[str, int] = {}
-        for p in self.procs.values():
-            if p.returncode is None:
-                p.send_signal(signal.SIGTERM)
-        for name, p in self.procs.items():
-            try:
-                async with asyncio.timeout(10):
-                    codes[name] = await p.wait()
-            except TimeoutError:
-                p.kill()
-                codes[name] = await p.wait()
-        return codes
-
-    def all_arrived(self) -> bool:
-        return all(self.events(i, "arrived") for i in self.vehicles)
-
-    def truth(self) -> dict[int, TruthTrack]:
-        return read_truth_log(self.tmp / "truth.jsonl")
 
 
 def min_separation(tracks: dict[int, TruthTrack]) -> float:
