@@ -7,17 +7,17 @@ from __future__ import annotations
 import asyncio
 import signal
 import sys
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
 from companion.flightlog import read_flight_log
 from sitl_stub.truth import TruthTrack, read_truth_log
-from tests.configs import PLANNER, STUB, header, obstacle, udpout, vehicle
+from tests.configs import PLANNER, STUB, TomlValue, header, obstacle, udpout, vehicle
 from tests.mosquitto_fixture import Mosquitto
 from tests.stub_process import free_udp_ports
 
 ROOT = Path(__file__).resolve().parents[1]
-HEADER = header(planner=PLANNER, stub=STUB)
 
 
 def vehicle_block(sysid: int, port: int, v: tuple[Any, Any, float]) -> str:
@@ -35,7 +35,7 @@ class Flight:
 
     def __init__(self, tmp: Path, broker: Mosquitto, vehicles: dict[int, Any],
                  obstacles: list[tuple[tuple[float, float], float]], *,
-                 swarm_extra: str = "") -> None:
+                 swarm_extra: str = "", planner: Mapping[str, TomlValue] = PLANNER) -> None:
         self.tmp = tmp
         self.broker = broker
         self.vehicles = vehicles
@@ -44,10 +44,11 @@ class Flight:
         self.port = dict(zip(vehicles, ports, strict=True))
         blocks = {i: vehicle_block(i, self.port[i], v) for i, v in vehicles.items()}
         obs = obstacle_blocks(obstacles)
-        (tmp / "stub.toml").write_text(HEADER + obs + "".join(blocks.values()))
+        (tmp / "stub.toml").write_text(header(planner=planner, stub=STUB) + obs
+                                       + "".join(blocks.values()))
         for i in vehicles:
             b = broker
-            head = header(planner=PLANNER, stub=STUB, daemon={
+            head = header(planner=planner, stub=STUB, daemon={
                 "auto_takeoff": True, "takeoff_alt_m": 10.0, "flight_log": self.log(i)})
             (tmp / f"d{i}.toml").write_text(head + obs + f"""
 [swarm]

@@ -102,7 +102,7 @@ class SwarmNode:
         elif r.ok:
             log.info("sysid %d: %s: %s", r.sysid, what, r.detail)
         else:
-            log.warning("sysid %d: %s refused: %s", r.sysid, what, r.detail)
+            log.warning("sysid %d: %s not carried out: %s", r.sysid, what, r.detail)
         return r.topic, r.payload
 
     def _emit(self, sysid: int | None, event: str, detail: str) -> None:
