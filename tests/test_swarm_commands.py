@@ -4,11 +4,15 @@ from __future__ import annotations
 
 import json
 from collections.abc import Mapping
+from pathlib import Path
 from typing import Any
 
 import pytest
 
+from companion.cli import main as cli_main
+from companion.config import load_swarm_section
 from companion.control import ControlCore, Refused, dispatch
+from companion.errors import ConfigErrors
 from companion.swarm.acl import acl_text
 from companion.swarm.acl import main as acl_main
 from companion.swarm.codec import PayloadRejected, Topics
@@ -249,9 +253,40 @@ def test_acl_command_line(capsys: pytest.CaptureFixture[str]) -> None:
 
 
 def test_example_acl_is_what_the_generator_prints() -> None:
-    from pathlib import Path
-
     example = Path(__file__).resolve().parents[1] / "config" / "mosquitto" / "acl"
     assert example.read_text() == acl_text(
         Topics("companion", "default"),
         {"vehicle1": [1], "vehicle2": [2], "vehicle3": [3], "ground": []}, ["operator"])
+
+
+# -- the client command's side ----------------------------------------------------------------
+
+
+def test_swarm_section_alone_is_enough_for_a_client(tmp_path: Path) -> None:
+    p = tmp_path / "ground.toml"
+    p.write_text('[swarm]\nbroker_host = "10.0.0.1"\nswarm_name = "alpha"\n')
+    s = load_swarm_section(p)
+    assert (s.broker_host, s.broker_port, s.swarm_name, s.tls) == ("10.0.0.1", 8883, "alpha", True)
+    p.write_text('[daemon]\nauto_takeoff = true\n')
+    with pytest.raises(ConfigErrors, match="a \\[swarm\\] section"):
+        load_swarm_section(p)
+    p.write_text('[swarm]\nbroker_port = "x"\nbrokr_host = "a"\n')
+    with pytest.raises(ConfigErrors) as e:
+        load_swarm_section(p)
+    assert {x.key for x in e.value.errors} == {"swarm.broker_port", "swarm.brokr_host"}
+
+
+@pytest.mark.parametrize(("argv", "message"), [
+    (["hold", "--mqtt", "--vehicle", "1"], "--mqtt needs --config FILE with a [swarm] section"),
+    (["resume", "--mqtt", "--config", "{cfg}"], "--mqtt needs --vehicle SYSID"),
+    (["hold", "--mqtt", "--config", "{cfg}", "--vehicle", "256"], "a system id is 1 to 255"),
+    (["hold", "--mqtt", "--config", "{cfg}", "--vehicle", "1"],
+     "swarm.credentials_file: is required in swarm mode"),
+])
+def test_mqtt_client_command_mistakes_are_one_line(tmp_path: Path, capsys: pytest.CaptureFixture[str],
+                                                   argv: list[str], message: str) -> None:
+    cfg = tmp_path / "ground.toml"
+    cfg.write_text('[swarm]\nbroker_host = "127.0.0.1"\ntls = false\n')
+    rc = cli_main([a.replace("{cfg}", str(cfg)) for a in argv])
+    err = capsys.readouterr().err
+    assert rc in (1, 78) and message in err and err.count("\n") == 1, err
