@@ -8,6 +8,8 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from companion.cli import main as cli_main
 from companion.config import load_swarm_section
@@ -290,3 +292,27 @@ def test_mqtt_client_command_mistakes_are_one_line(tmp_path: Path, capsys: pytes
     rc = cli_main([a.replace("{cfg}", str(cfg)) for a in argv])
     err = capsys.readouterr().err
     assert rc in (1, 78) and message in err and err.count("\n") == 1, err
+
+
+JSON = st.recursive(st.none() | st.booleans() | st.integers() | st.floats(allow_nan=False)
+                    | st.text(max_size=20),
+                    lambda kids: st.lists(kids, max_size=4)
+                    | st.dictionaries(st.text(max_size=8), kids, max_size=4), max_leaves=12)
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.binary(max_size=200) | JSON.map(lambda v: json.dumps(v).encode())
+       | st.dictionaries(st.sampled_from(["command", "id", "vehicle", "east_m", "x"]),
+                         JSON | st.sampled_from(["goto", "hold"]), max_size=5)
+       .map(lambda v: json.dumps(v).encode()),
+       st.booleans())
+def test_any_payload_gets_one_json_answer_or_none(payload: bytes, retained: bool) -> None:
+    c, _ = core()
+    r = c.receive(CMD1, payload, retained, 0.0)
+    if r is None:
+        assert payload == b""
+        return
+    ans = json.loads(r.payload)
+    assert isinstance(ans, dict) and isinstance(ans["ok"], bool)
+    assert ("result" in ans) if ans["ok"] else isinstance(ans["error"], str)
+    assert sum(c.rejected.values()) + (r.reason is None) == 1
