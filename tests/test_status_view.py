@@ -156,8 +156,9 @@ def test_swarm_metrics() -> None:
                                   0.0, ORIGIN, "flying"), 0.0)
     client = SimpleNamespace(connected=True, published=120, dropped=2)
     validator = SimpleNamespace(accepted=118, rejected=Counter({"replay": 4, "sysid_mismatch": 1}))
+    commands = SimpleNamespace(answered=3, rejected=Counter({"not_json": 1}))
     core.swarm = cast(SwarmNode, SimpleNamespace(table=table, client=client, validator=validator,
-                                                 braking={1}))
+                                                 braking={1}, commands=commands))
     m = scrape(DaemonCollector(core, None, 60.0, lambda: 0.0))
     assert (m["companion_swarm_connected"], m["companion_swarm_neighbours"]) == (1, 2)
     assert m["companion_swarm_braking_vehicles"] == 1
@@ -165,6 +166,8 @@ def test_swarm_metrics() -> None:
     assert m["companion_swarm_states_dropped_total"] == 2
     assert m["companion_swarm_states_accepted_total"] == 118
     assert m['companion_swarm_states_rejected_total{reason="replay"}'] == 4
+    assert m["companion_swarm_commands_answered_total"] == 3
+    assert m['companion_swarm_commands_refused_total{reason="not_json"}'] == 1
     assert "companion_min_separation_meters" not in m  # metrics without a safety window
 
 

@@ -114,6 +114,16 @@ class DaemonCollector(Collector):
             for reason, n in sorted(sw.validator.rejected.items()):
                 srej.add_metric([reason], n)
             yield srej
+            if sw.commands is not None:
+                yield CounterMetricFamily("companion_swarm_commands_answered",
+                                          "MQTT commands answered on a result topic.",
+                                          value=sw.commands.answered)
+                crej = CounterMetricFamily("companion_swarm_commands_refused",
+                                           "MQTT command payloads refused, by reason.",
+                                           labels=["reason"])
+                for reason, n in sorted(sw.commands.rejected.items()):
+                    crej.add_metric([reason], n)
+                yield crej
 
 
 def registry_for(collector: DaemonCollector) -> CollectorRegistry:
