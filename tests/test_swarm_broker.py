@@ -326,6 +326,7 @@ async def test_client_answers_its_own_vehicles_commands_through_the_broker(broke
         return f"sysid {args['vehicle']}: holding"
 
     core = CommandCore(TOPICS, [4], {"hold": hold})
+    bystander = CommandCore(TOPICS, [3], {"hold": hold})  # another daemon on the same broker
     ops = settings(broker, OPERATOR)
     # Left retained by mistake before the daemon starts: never delivered to it (retain
     # handling 2), so it cannot re-task the vehicle on a restart.
@@ -333,8 +334,11 @@ async def test_client_answers_its_own_vehicles_commands_through_the_broker(broke
         await op.publish(TOPICS.command(4), b'{"command":"hold","id":"stale"}', qos=1, retain=True)
     try:
         async with SwarmClient(settings(broker, "vehicle4"), TOPICS, [4], lambda *a: None,
-                               commander=commanded(core)) as c:
+                               commander=commanded(core)) as c, \
+                SwarmClient(settings(broker, "vehicle3"), TOPICS, [3], lambda *a: None,
+                            commander=commanded(bystander)) as other:
             await asyncio.wait_for(c.wait_subscribed(), 5)
+            await asyncio.wait_for(other.wait_subscribed(), 5)
             ans = await send_command(ops, TOPICS, 4, {"command": "hold"})
             assert ans == {"ok": True, "result": "sysid 4: holding"}
             ans = await send_command(ops, TOPICS, 4, {"command": "goto", "vehicle": 4})
@@ -346,6 +350,8 @@ async def test_client_answers_its_own_vehicles_commands_through_the_broker(broke
                                r"has announced it on this broker"):
                 await send_command(ops, TOPICS, 6, {"command": "hold"}, timeout_s=0.5)
             assert c.results_sent == 3
+            # Vehicle 4's commands never even reached the daemon of vehicle 3.
+            assert other.commands == 0 and bystander.answered == 0
     finally:
         async with raw_client(broker, OPERATOR) as op:  # clear the retained command
             await op.publish(TOPICS.command(4), b"", qos=1, retain=True)
