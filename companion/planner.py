@@ -18,7 +18,7 @@ from numpy.typing import NDArray
 from scipy.spatial import cKDTree
 
 from companion.config import PlannerConfig, TrafficConfig
-from companion.geometry.guide import Guide
+from companion.geometry.guide import Guide, GuideInputs, GuideJob, GuideResult
 from companion.geometry.shapes import ShapeIndex, Shapes
 from companion.traffic import TrafficTracks, segment_clearance, vertical_gap
 
@@ -43,6 +43,9 @@ NEIGHBOUR_SKIN_M = 10.0
 GUIDE_ROUTES_PER_UPDATE = 4  # routes planned per update_guide call (the rest wait a tick) ...
 GUIDE_EDGES_PER_UPDATE = 100_000  # ... fewer on a large graph: about this many edges searched
 GUIDE_PAIRS_PER_UPDATE = 2000  # candidate edges tested per call while the graph is built
+OVERDUE_TIE_S = 1.0  # overdue within this of each other: Algorithm 1 decides
+OVERDUE_GOAL_RADII = 2.0  # no UAV nearer its goal than this many r_g is raised overdue
+OVERDUE_PROGRESS_M = 1.0  # nearer than the best so far by this much is progress (overdue guard)
 GUIDE_CAPTURE_M = 10.0  # a route point this close is passed: aim at the next one
 TRAFFIC_VERTICAL_MARGIN_M = 10.0  # "descend" goes this far below the protection volume
 TRAFFIC_DESCEND_FLOOR_M = 5.0  # "descend" never aims lower than this above the origin
@@ -128,6 +131,13 @@ class _Memory:
     has_wp: BoolArray = field(default_factory=lambda: np.zeros(0, dtype=bool))
     need_route: BoolArray = field(default_factory=lambda: np.zeros(0, dtype=bool))
     settled: BoolArray = field(default_factory=lambda: np.zeros(0, dtype=bool))  # arrived once
+    # Starvation guard (docs/tuning.md, "overdue"): the best remaining distance so far, when it
+    # was reached, and the overdue flag with the distance that releases it.
+    best_d: FloatArray = field(default_factory=lambda: np.zeros(0))
+    best_t: FloatArray = field(default_factory=lambda: np.zeros(0))
+    overdue: BoolArray = field(default_factory=lambda: np.zeros(0, dtype=bool))
+    release_d: FloatArray = field(default_factory=lambda: np.zeros(0))
+    overdue_t: FloatArray = field(default_factory=lambda: np.zeros(0))  # when it was raised
 
     def align(self, ids: IntArray, now: float, goals: FloatArray, d_goal: FloatArray) -> None:
         """Re-key the memory to ``ids``: known vehicles keep their state, new ones start fresh."""
@@ -149,6 +159,11 @@ class _Memory:
             has_wp=np.zeros(n, dtype=bool),
             need_route=np.ones(n, dtype=bool),
             settled=np.zeros(n, dtype=bool),
+            best_d=d_goal.copy(),
+            best_t=np.full(n, now),
+            overdue=np.zeros(n, dtype=bool),
+            release_d=np.zeros(n),
+            overdue_t=np.zeros(n),
         )
         if self.ids.size:
             order = np.argsort(self.ids)
@@ -157,7 +172,8 @@ class _Memory:
             found = self.ids[order][k] == ids
             src = order[k[found]]
             for name in ("prev_cmd", "had_cmd", "side", "target", "arrived", "window_t0",
-                         "window_dist", "goal", "wp", "wp_rest", "has_wp", "need_route", "settled"):
+                         "window_dist", "goal", "wp", "wp_rest", "has_wp", "need_route", "settled",
+                         "best_d", "best_t", "overdue", "release_d", "overdue_t"):
                 getattr(new, name)[found] = getattr(self, name)[src]
             # Escape targets that name UAV rows are positional: forget them on re-keying.
             new.target[new.target <= -2] = NO_TARGET
@@ -443,6 +459,7 @@ class Planner:
                         else np.concatenate([obstacles.centers, idx.disk_centers]))
         self._disk_r = obstacles.radii if idx is None else np.concatenate([obstacles.radii, idx.disk_radii])
         self._guide: Guide | None = None  # built at the first route needed
+        self._generation = getattr(self, "_generation", -1) + 1  # GuideJob results check it
         self._routes: dict[int, tuple[FloatArray, FloatArray, int]] = {}
         self._mem.need_route[:] = True
         self._mem.has_wp[:] = False
@@ -485,20 +502,86 @@ class Planner:
             mem.need_route[due] = False
             blocked = guide.blocked(_take(p, due), _take(g, due))
             for row, blk in zip(due.tolist(), blocked.tolist(), strict=True):
-                vid = int(ids[row])
                 route = guide.route(p[row], g[row]) if blk else None
-                if route is None or route.shape[0] < 2:
-                    self._routes.pop(vid, None)  # in sight of the goal, or no way round: APF alone
-                    mem.has_wp[row] = False
-                    continue
-                seg = _norm(np.diff(route, axis=0))
-                rest = np.concatenate([np.cumsum(seg[::-1])[::-1], [0.0]])
-                self._routes[vid] = (route, rest, 0)
-                planned.append((vid, route))
-                mem.window_t0[row] = self._t  # a new route is not a stall
-                mem.window_dist[row] = float(np.hypot(*(route[0] - p[row]))) + rest[0]
+                if self._install_route(row, int(ids[row]), route, p[row]):
+                    assert route is not None
+                    planned.append((int(ids[row]), route))
         self._advance_routes(ids, p, active)
         return planned
+
+    def _install_route(self, row: int, vid: int, route: FloatArray | None, p: FloatArray) -> bool:
+        """Follow ``route`` from position ``p`` (or none: APF alone); True if one is followed."""
+        mem = self._mem
+        if route is None or route.shape[0] < 2:
+            self._routes.pop(vid, None)  # in sight of the goal, or no way round: APF alone
+            mem.has_wp[row] = False
+            return False
+        seg = _norm(np.diff(route, axis=0))
+        rest = np.concatenate([np.cumsum(seg[::-1])[::-1], [0.0]])
+        self._routes[vid] = (route, rest, 0)
+        mem.window_t0[row] = self._t  # a new route is not a stall
+        mem.window_dist[row] = float(np.hypot(*(route[0] - p))) + rest[0]
+        # A longer way round is not a setback: the overdue clock keeps running.
+        mem.best_d[row] = max(float(mem.best_d[row]), float(mem.window_dist[row]))
+        return True
+
+    # The same work split for a daemon that runs the guide in a worker thread: ``guide_job``
+    # and ``apply_guide`` on the loop (cheap), ``GuideJob.run`` in the worker, and
+    # ``advance_routes`` on the loop every tick. ``update_guide`` is the inline form.
+
+    def guide_job(self, max_routes: int = GUIDE_ROUTES_PER_UPDATE) -> GuideJob | None:
+        """The guide work due after this tick's ``step``, or None; marks those routes taken."""
+        if (not self.cfg.global_guide or self._last is None
+                or (self._tree_o is None and self._index is None)):
+            return None
+        ids, p, g, active = self._last
+        mem = self._mem
+        if mem.ids.shape != ids.shape:
+            return None
+        none = np.zeros(0, dtype=np.int64)
+        if self._guide is None:
+            inputs = GuideInputs(self.obstacles.centers, self.obstacles.radii, self.shapes,
+                                 self.cfg.guide_margin_m, np.concatenate([p, g]))
+            return GuideJob(self._generation, inputs, None, none, np.zeros((0, 2)), np.zeros((0, 2)))
+        guide = self._guide
+        budget = max(1, min(max_routes, GUIDE_EDGES_PER_UPDATE // max(1, guide.edges.shape[0])))
+        due = _true(mem.need_route & active)[:budget]
+        if not due.size:
+            return None
+        mem.need_route[due] = False
+        return GuideJob(self._generation, None, guide, ids[due].copy(), _take(p, due), _take(g, due))
+
+    def apply_guide(self, result: GuideResult) -> list[tuple[int, FloatArray]]:
+        """Take a finished job's Guide and routes; returns the routes now followed."""
+        if result.generation != self._generation:
+            return []  # the geometry changed meanwhile: the next job plans on the new one
+        if self._guide is None:
+            self._guide = result.guide
+        mem = self._mem
+        planned: list[tuple[int, FloatArray]] = []
+        if self._last is None or not result.vids.size:
+            return planned
+        p = self._last[1]
+        rows = {int(v): r for r, v in enumerate(mem.ids.tolist())}
+        for vid, goal, route in zip(result.vids.tolist(), result.goals, result.routes, strict=True):
+            row = rows.get(int(vid))
+            if row is None or row >= p.shape[0]:
+                continue  # gone meanwhile
+            if _norm((mem.goal[row, :2] - goal)[None])[0] > _EPS:
+                mem.need_route[row] = True  # the goal moved meanwhile: plan again
+                continue
+            if self._install_route(row, int(vid), route, p[row]):
+                assert route is not None
+                planned.append((int(vid), route))
+        return planned
+
+    def advance_routes(self) -> None:
+        """Move each followed route's aim point on (the loop's part of the guide, per tick)."""
+        if self._guide is None or self._last is None:
+            return
+        ids, p, _, active = self._last
+        if self._mem.ids.shape == ids.shape:
+            self._advance_routes(ids, p, active)
 
     def _advance_routes(self, ids: IntArray, p: FloatArray, active: BoolArray) -> None:
         """Aim each routed vehicle at its route point in sight; drop routes whose goal is in sight."""
@@ -629,6 +712,9 @@ class Planner:
             mem.has_wp[moved_goal] = False
             mem.window_t0[moved_goal] = self._t
             mem.window_dist[moved_goal] = d_goal[moved_goal]
+            mem.best_d[moved_goal] = d_goal[moved_goal]
+            mem.best_t[moved_goal] = self._t
+            mem.overdue[moved_goal] = False
             mem.goal = goals.copy()
 
         tol = cfg.arrival_tolerance_m
@@ -647,11 +733,12 @@ class Planner:
             d_route[routed] = d_wp + mem.wp_rest[routed]
             scale = np.minimum(d_route[routed], cfg.goal_radius_m) / np.maximum(d_wp, _EPS)
             f_a[routed] = cfg.attraction_gain_per_s * _take(to_t, routed) * scale[:, None]
+        overdue = self._overdue(d_route, active)
         cand = self._candidates(ids, p, extra)
         vel_h = np.ascontiguousarray(vel[:, :2])
         f_u, yielding, uav_best = self._uav_forces(
             cand, p, ids, travelled, active, extra, vel_h, d_goal, arrived, mem.settled & ctrl,
-            pos[:, 2],
+            pos[:, 2], overdue,
         )
         f_o, obs_best, obs_best_mag, obs_best_unit = self._obstacle_forces(cand, p)
         if cfg.obstacle_priority and (self.obstacles.m or self._index is not None):
@@ -780,6 +867,38 @@ class Planner:
         self._cand = c
         return c
 
+    def _overdue(self, d_route: FloatArray, active: BoolArray) -> FloatArray | None:
+        """How long each vehicle has been without progress, if that is ``overdue_after_s`` or more.
+
+        Without it, Algorithm 1 can starve one UAV in a crowd: every neighbour it yields to has
+        flown further, so it yields to the next one too (docs/tuning.md, "overdue"). The flag
+        holds until the UAV is ``overdue_release_m`` nearer than its best when it was raised.
+        """
+        cfg = self.cfg
+        mem = self._mem
+        if cfg.overdue_after_s <= 0.0:
+            return None
+        # best_d is a ratchet that moves in steps of OVERDUE_PROGRESS_M (a tick's progress is
+        # smaller than that at cruise speed), so creeping nearer still counts as progress.
+        better = (d_route <= mem.best_d - OVERDUE_PROGRESS_M) | ~active
+        mem.best_d[better] = d_route[better]
+        mem.best_t[better] = self._t
+        # Not near the goal: there the right of way at the goals decides (settle_right_of_way).
+        raise_ = (active & ~mem.overdue & (self._t - mem.best_t >= cfg.overdue_after_s)
+                  & (d_route > OVERDUE_GOAL_RADII * cfg.goal_radius_m))
+        if raise_.any():
+            mem.overdue[raise_] = True
+            mem.release_d[raise_] = mem.best_d[raise_] - cfg.overdue_release_m
+            mem.overdue_t[raise_] = self._t
+        released = mem.overdue & ~(active & (d_route > mem.release_d))
+        if released.any():
+            mem.overdue[released] = False
+            mem.best_t[released] = self._t
+        if not mem.overdue.any():
+            return None
+        out: FloatArray = np.where(mem.overdue, self._t - mem.overdue_t + cfg.overdue_after_s, 0.0)
+        return out
+
     def _uav_forces(
         self,
         cand: _Candidates,
@@ -793,6 +912,7 @@ class Planner:
         holding: BoolArray | None = None,
         settled: BoolArray | None = None,
         z: FloatArray | None = None,
+        overdue: FloatArray | None = None,
     ) -> tuple[FloatArray, BoolArray, IntArray]:
         """Sum of f_ij over neighbours per Algorithm 1; also each vehicle's strongest neighbour.
 
@@ -844,6 +964,12 @@ class Planner:
         ds = travelled[a] - travelled[b]
         tie = np.abs(ds) <= cfg.yield_tie_m
         a_first = np.where(tie, ids[a] < ids[b], ds < 0.0)
+        if overdue is not None:
+            # An overdue UAV goes before one that is not, and of two the one overdue longer
+            # (Algorithm 1 decides between equals: within OVERDUE_TIE_S).
+            dw = overdue[a] - overdue[b]
+            odd = np.abs(dw) > OVERDUE_TIE_S
+            a_first = np.where(odd, dw < 0.0, a_first)
         if cfg.yield_rule == "symmetric":
             a_yields = np.ones(d.shape, dtype=bool)
             b_yields = np.ones(d.shape, dtype=bool)
