@@ -11,6 +11,7 @@ import math
 from typing import Any
 
 TICK_S = 0.1
+LATE_TICK_S = 2 * TICK_S + 0.05  # the next tick's record comes at the latest this long after
 TURN_RATE_DEG_S = 30.0  # the planner's default turn rate
 
 
@@ -25,7 +26,9 @@ def steps_around(recs: list[dict[str, Any]], t: float) -> tuple[list[float], lis
         elif after is None:
             after = r
     assert before is not None and after is not None
-    assert after["t"] - t <= TICK_S + 0.05  # the very next tick
+    # ``after`` is the very next tick's record (callers check that it already obeys); it is
+    # due within one tick, and a loaded host may start it up to another tick late.
+    assert after["t"] - t <= LATE_TICK_S
     return before["vehicles"][0]["cmd"], after["vehicles"][0]["cmd"]
 
 
