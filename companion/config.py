@@ -111,7 +111,9 @@ class TrafficConfig:
     enabled: bool = True
     protect_horizontal_m: float = 300.0  # AVD_F_DIST_XY
     protect_vertical_m: float = 100.0  # AVD_F_DIST_Z
-    lookahead_s: float = 30.0  # AVD_F_TIME: the predicted track's length in time
+    # The predicted track's length in time: ArduPilot's AVD_F_TIME is 30 s, too short for a
+    # UAV at 10 m/s to leave a 300 m volume's path (docs/tuning.md, "Manned traffic").
+    lookahead_s: float = 90.0
     timeout_s: float = 5.0  # a report older than this (tslc plus our own age) is dropped
     warning_band_m: float = 200.0  # the repulsion ring outside the protection volume
     action: TrafficAction = "descend"  # inside the predicted volume: descend, or hold

@@ -133,7 +133,7 @@ def test_a_track_is_dead_reckoned_and_goes_stale() -> None:
     # 3 s since contact at 60 m/s east.
     np.testing.assert_allclose(t.pos[0], [280.0, 0.0, 30.0], atol=1e-9)
     np.testing.assert_allclose(t.vel[0], [60.0, 0.0, 0.0], atol=1e-9)
-    assert (t.horizon_s, t.protect_h_m, t.protect_v_m) == (30.0, 300.0, 100.0)
+    assert (t.horizon_s, t.protect_h_m, t.protect_v_m) == (90.0, 300.0, 100.0)
     assert tr.tracks(14.0).k == 1
     assert tr.tracks(14.1).k == 0  # 5.1 s since contact: dropped
     assert tr.expire(20.0) == []
