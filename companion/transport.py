@@ -12,6 +12,7 @@ import contextlib
 import logging
 import math
 import random
+import socket
 from collections.abc import Callable
 from typing import Any, Concatenate, ParamSpec
 
@@ -30,6 +31,10 @@ RECONNECT_JITTER = 0.25  # +-25 % so a fleet of daemons does not reconnect in lo
 CONNECT_TIMEOUT_S = 5.0
 READ_CHUNK_BYTES = 65536
 WRITE_BUFFER_CAP_BYTES = 256 * 1024  # a stuck TCP peer: drop frames rather than grow
+# Kernel receive buffer asked for on UDP links: a burst of 100 PX4 vehicles at full stream is
+# ~35,000 frames/s; Linux's default (rmem_default, ~208 KiB) holds a few ms of that. Linux caps
+# the request at net.core.rmem_max; a smaller grant is logged once.
+UDP_RECV_BUFFER_BYTES = 4 * 1024 * 1024
 MAX_UDP_PEERS = 4096  # per udpin link: a flood of spoofed sources cannot grow us past this
 # Input protection (mavlink-facts.md, "Stream load"). No MAVLink datagram needs more than a few
 # frames: PX4 and ArduPilot send one frame or a handful per datagram, our stub at most
@@ -317,6 +322,7 @@ class Link(LinkCore):
         except OSError as exc:
             raise LinkError(self.name, f"cannot open: {exc.strerror or exc}") from None
         self._udp = transport
+        self._grow_receive_buffer(transport)
         self.connected = True
         self.started.set()
         log.info("link %s open", self.name)
@@ -326,6 +332,23 @@ class Link(LinkCore):
             transport.close()
             self._udp = None
             self.connected = False
+
+    def _grow_receive_buffer(self, transport: asyncio.DatagramTransport) -> None:
+        """Ask for UDP_RECV_BUFFER_BYTES of kernel receive buffer; log a smaller grant once."""
+        sock = transport.get_extra_info("socket")
+        if sock is None:
+            return
+        try:
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, UDP_RECV_BUFFER_BYTES)
+            got = int(sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF))
+        except OSError as exc:
+            log.info("link %s: receive buffer left as it is (%s)", self.name, exc.strerror or exc)
+            return
+        # Linux reports twice what it grants (bookkeeping included): compare like with like.
+        if got < UDP_RECV_BUFFER_BYTES:
+            log.info("link %s: kernel receive buffer %d KiB of the %d KiB asked for "
+                     "(raise net.core.rmem_max for large fleets on one link)", self.name,
+                     got // 1024, UDP_RECV_BUFFER_BYTES // 1024)
 
     async def _open_tcp(self) -> tuple[asyncio.StreamReader, asyncio.StreamWriter]:
         return await asyncio.open_connection(self.endpoint.host, self.endpoint.port)
