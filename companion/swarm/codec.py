@@ -196,16 +196,34 @@ def _no_constants(name: str) -> Any:
     raise ValueError(f"{name} is not JSON")
 
 
-def decode_state(payload: bytes) -> VehicleState:
-    """Parse and range-check a state payload (no time or sequence checks); PayloadRejected."""
-    if len(payload) > MAX_PAYLOAD_BYTES:
-        raise PayloadRejected("too_large", f"{len(payload)} bytes > {MAX_PAYLOAD_BYTES}")
+class JsonRejected(CompanionError):
+    """What ``json_object`` refused: reason too_large, not_json or bad_schema, and a detail."""
+
+    def __init__(self, reason: Literal["too_large", "not_json", "bad_schema"], detail: str) -> None:
+        self.reason: Literal["too_large", "not_json", "bad_schema"] = reason
+        self.detail = detail
+        super().__init__(f"{reason}: {detail}")
+
+
+def json_object(payload: bytes, max_bytes: int) -> dict[str, Any]:
+    """A payload of at most ``max_bytes`` as a strict JSON object (no NaN); JsonRejected."""
+    if len(payload) > max_bytes:
+        raise JsonRejected("too_large", f"{len(payload)} bytes > {max_bytes}")
     try:
         doc = json.loads(payload.decode("utf-8"), parse_constant=_no_constants)
     except (UnicodeDecodeError, ValueError, RecursionError) as exc:
-        raise PayloadRejected("not_json", str(exc)[:120]) from None
+        raise JsonRejected("not_json", str(exc)[:120]) from None
     if not isinstance(doc, dict):
-        raise PayloadRejected("bad_schema", f"expected an object, got {type(doc).__name__}")
+        raise JsonRejected("bad_schema", f"expected an object, got {type(doc).__name__}")
+    return doc
+
+
+def decode_state(payload: bytes) -> VehicleState:
+    """Parse and range-check a state payload (no time or sequence checks); PayloadRejected."""
+    try:
+        doc = json_object(payload, MAX_PAYLOAD_BYTES)
+    except JsonRejected as exc:
+        raise PayloadRejected(exc.reason, exc.detail) from None
     if "schema" not in doc:
         raise PayloadRejected("bad_schema", "schema is missing")
     if not _is_int(doc["schema"]) or doc["schema"] != SCHEMA_VERSION:

@@ -28,7 +28,7 @@ from typing import Any, Literal, get_args
 
 from companion.control import MAX_REQUEST_BYTES, Handler, dispatch, refusal
 from companion.errors import CompanionError
-from companion.swarm.codec import PayloadRejected, Topics
+from companion.swarm.codec import JsonRejected, PayloadRejected, Topics, json_object
 
 # QoS 1 both ways, never retained: a retained command would be delivered again to the
 # daemon on every (re)subscribe and so re-task the vehicle on every restart or reconnect.
@@ -78,24 +78,16 @@ class Reply:
     duplicate: bool = False
 
 
-def _no_constants(name: str) -> Any:
-    raise ValueError(f"{name} is not JSON")
-
-
 def decode_command(payload: bytes, sysid: int) -> tuple[dict[str, Any], str | None]:
     """The request of a command payload for ``sysid`` (``vehicle`` set to it) and its id.
 
     CommandRejected (too_large, not_json, bad_schema, bad_id, vehicle_mismatch) otherwise;
     a request with an unknown command or bad arguments is for ``dispatch`` to refuse.
     """
-    if len(payload) > MAX_COMMAND_BYTES:
-        raise CommandRejected("too_large", f"{len(payload)} bytes > {MAX_COMMAND_BYTES}")
     try:
-        doc = json.loads(payload.decode("utf-8"), parse_constant=_no_constants)
-    except (UnicodeDecodeError, ValueError, RecursionError) as exc:
-        raise CommandRejected("not_json", str(exc)[:120]) from None
-    if not isinstance(doc, dict):
-        raise CommandRejected("bad_schema", f"expected an object, got {type(doc).__name__}")
+        doc = json_object(payload, MAX_COMMAND_BYTES)
+    except JsonRejected as exc:
+        raise CommandRejected(exc.reason, exc.detail) from None
     ident = doc.pop("id", None)
     if ident is not None and (not isinstance(ident, str) or not 0 < len(ident) <= MAX_ID_CHARS):
         raise CommandRejected("bad_id", f'"id" must be a string of 1 to {MAX_ID_CHARS} characters')
@@ -122,13 +114,11 @@ def encode_result(answer: Mapping[str, Any], ident: str | None) -> bytes:
 
 def decode_result(payload: bytes, ident: str) -> dict[str, Any] | None:
     """The answer in a result payload if it answers the command ``ident``; None otherwise."""
-    if len(payload) > MAX_COMMAND_BYTES:
-        return None
     try:
-        doc = json.loads(payload.decode("utf-8"), parse_constant=_no_constants)
-    except (UnicodeDecodeError, ValueError, RecursionError):
+        doc = json_object(payload, MAX_COMMAND_BYTES)
+    except JsonRejected:
         return None
-    if not isinstance(doc, dict) or doc.get("id") != ident or not isinstance(doc.get("ok"), bool):
+    if doc.get("id") != ident or not isinstance(doc.get("ok"), bool):
         return None
     doc.pop("id")
     return doc
