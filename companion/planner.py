@@ -443,6 +443,7 @@ class Planner:
         self._pairs: _Pairs | None = None
         self._obs_pairs: tuple[IntArray, FloatArray, FloatArray] | None = None
         self._last: tuple[IntArray, FloatArray, FloatArray, BoolArray] | None = None
+        self._generation = -1  # counts geometries (_set_geometry); the first is 0
         self._set_geometry(obstacles or Obstacles.none(), shapes or Shapes())
 
     def _set_geometry(self, obstacles: Obstacles, shapes: Shapes) -> None:
@@ -459,7 +460,7 @@ class Planner:
                         else np.concatenate([obstacles.centers, idx.disk_centers]))
         self._disk_r = obstacles.radii if idx is None else np.concatenate([obstacles.radii, idx.disk_radii])
         self._guide: Guide | None = None  # built at the first route needed
-        self._generation = getattr(self, "_generation", -1) + 1  # GuideJob results check it
+        self._generation += 1  # a GuideJob's result for an older geometry is dropped
         self._routes: dict[int, tuple[FloatArray, FloatArray, int]] = {}
         self._mem.need_route[:] = True
         self._mem.has_wp[:] = False
@@ -482,24 +483,18 @@ class Planner:
         ``max_routes`` routes per call so its cost per tick stays bounded. Returns the routes
         planned in this call as (vehicle id, points (K, 2) ending at the goal).
         """
-        if (not self.cfg.global_guide or self._last is None
-                or (self._tree_o is None and self._index is None)):
+        last = self._guide_last()
+        if last is None:
             return []
-        ids, p, g, active = self._last
-        mem = self._mem
-        if mem.ids.shape != ids.shape:
-            return []
+        ids, p, g, active = last
         if self._guide is None:
-            self._guide = Guide(self.obstacles.centers, self.obstacles.radii, self.shapes,
-                                self.cfg.guide_margin_m, extent=np.concatenate([p, g]))
+            self._guide = Guide.from_inputs(self._guide_inputs(p, g))
         guide = self._guide
         planned: list[tuple[int, FloatArray]] = []
         if not guide.build(GUIDE_PAIRS_PER_UPDATE):
             return planned  # still preparing the graph: APF alone meanwhile
-        budget = max(1, min(max_routes, GUIDE_EDGES_PER_UPDATE // max(1, guide.edges.shape[0])))
-        due = _true(mem.need_route & active)[:budget]
+        due = self._take_due(guide, active, max_routes)
         if due.size:
-            mem.need_route[due] = False
             blocked = guide.blocked(_take(p, due), _take(g, due))
             for row, blk in zip(due.tolist(), blocked.tolist(), strict=True):
                 route = guide.route(p[row], g[row]) if blk else None
@@ -508,6 +503,27 @@ class Planner:
                     planned.append((int(ids[row]), route))
         self._advance_routes(ids, p, active)
         return planned
+
+    def _guide_last(self) -> tuple[IntArray, FloatArray, FloatArray, BoolArray] | None:
+        """The last step's rows (ids, p, g, active) if the guide has work to do, else None."""
+        if (not self.cfg.global_guide or self._last is None
+                or (self._tree_o is None and self._index is None)):
+            return None
+        if self._mem.ids.shape != self._last[0].shape:
+            return None
+        return self._last
+
+    def _guide_inputs(self, p: FloatArray, g: FloatArray) -> GuideInputs:
+        """What this geometry's Guide is built from (the fleet's extent for an open field)."""
+        return GuideInputs(self.obstacles.centers, self.obstacles.radii, self.shapes,
+                           self.cfg.guide_margin_m, np.concatenate([p, g]))
+
+    def _take_due(self, guide: Guide, active: BoolArray, max_routes: int) -> IntArray:
+        """Rows whose route is asked for, within the per-call budget; marked as taken."""
+        budget = max(1, min(max_routes, GUIDE_EDGES_PER_UPDATE // max(1, guide.edges.shape[0])))
+        due = _true(self._mem.need_route & active)[:budget]
+        self._mem.need_route[due] = False
+        return due
 
     def _install_route(self, row: int, vid: int, route: FloatArray | None, p: FloatArray) -> bool:
         """Follow ``route`` from position ``p`` (or none: APF alone); True if one is followed."""
@@ -531,24 +547,18 @@ class Planner:
 
     def guide_job(self, max_routes: int = GUIDE_ROUTES_PER_UPDATE) -> GuideJob | None:
         """The guide work due after this tick's ``step``, or None; marks those routes taken."""
-        if (not self.cfg.global_guide or self._last is None
-                or (self._tree_o is None and self._index is None)):
+        last = self._guide_last()
+        if last is None:
             return None
-        ids, p, g, active = self._last
-        mem = self._mem
-        if mem.ids.shape != ids.shape:
-            return None
-        none = np.zeros(0, dtype=np.int64)
+        ids, p, g, active = last
         if self._guide is None:
-            inputs = GuideInputs(self.obstacles.centers, self.obstacles.radii, self.shapes,
-                                 self.cfg.guide_margin_m, np.concatenate([p, g]))
-            return GuideJob(self._generation, inputs, None, none, np.zeros((0, 2)), np.zeros((0, 2)))
+            none = np.zeros(0, dtype=np.int64)
+            return GuideJob(self._generation, self._guide_inputs(p, g), None, none,
+                            np.zeros((0, 2)), np.zeros((0, 2)))
         guide = self._guide
-        budget = max(1, min(max_routes, GUIDE_EDGES_PER_UPDATE // max(1, guide.edges.shape[0])))
-        due = _true(mem.need_route & active)[:budget]
+        due = self._take_due(guide, active, max_routes)
         if not due.size:
             return None
-        mem.need_route[due] = False
         return GuideJob(self._generation, None, guide, ids[due].copy(), _take(p, due), _take(g, due))
 
     def apply_guide(self, result: GuideResult) -> list[tuple[int, FloatArray]]:

@@ -86,6 +86,11 @@ class Guide:
         self.weights = np.zeros(0)
         self._node_tree = cKDTree(self.nodes) if self.nodes.shape[0] else None
 
+    @classmethod
+    def from_inputs(cls, i: GuideInputs) -> Guide:
+        """The Guide of a GuideInputs (the planner's geometry at the time)."""
+        return cls(i.centers, i.radii, i.shapes, i.margin_m, extent=i.extent)
+
     @property
     def ready(self) -> bool:
         """True once every candidate edge has been tested."""
@@ -265,8 +270,7 @@ class GuideJob:
         guide = self.guide
         if guide is None:
             assert self.inputs is not None
-            i = self.inputs
-            guide = Guide(i.centers, i.radii, i.shapes, i.margin_m, extent=i.extent)
+            guide = Guide.from_inputs(self.inputs)
         guide.build()
         routes: list[FloatArray | None] = []
         if self.vids.size:
