@@ -1,0 +1,95 @@
+"""The sweeps behind two defaults in docs/tuning.md: the overdue rule and the ADS-B look-ahead.
+
+``--rule overdue``: the default variant on the full run's 60 circle swaps (``circle_max_n``
+50) and 40 crowded grids, with the rule off, at its defaults, at other settings, and raised
+near the goal too. ``--rule lookahead``: the default variant on the 40 ``traffic`` scenarios
+at several ``[adsb] lookahead_s``. Each row prints the scenarios not finished and the
+protection-volume entries, so the figures in docs/tuning.md come from here.
+
+Run: ``.venv/bin/python -m benchmarks.rule_sweep --rule overdue|lookahead [--seeds N] [--workers 2]``
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import multiprocessing
+import time
+from typing import Any
+
+from benchmarks.quality import STEP_S
+from benchmarks.scenarios import FULL_COUNTS, make
+from companion import planner as planner_mod
+from companion.config import PlannerConfig, TrafficConfig
+from companion.simulate import simulate_scenario
+
+CIRCLE_MAX_N = 50  # as the full run
+# (label, planner overrides, raise overdue near the goal too)
+OVERDUE_ROWS: tuple[tuple[str, dict[str, Any], bool], ...] = (
+    ("off", {"overdue_after_s": 0.0}, False),
+    ("default (30 s, 100 m)", {}, False),
+    ("20 s", {"overdue_after_s": 20.0}, False),
+    ("25 s", {"overdue_after_s": 25.0}, False),
+    ("35 s", {"overdue_after_s": 35.0}, False),
+    ("release 150 m", {"overdue_release_m": 150.0}, False),
+    ("release 200 m", {"overdue_release_m": 200.0}, False),
+    ("raised near the goal too", {}, True),
+)
+LOOKAHEAD_S = (30.0, 45.0, 60.0, 75.0, 90.0, 120.0)
+
+Task = tuple[str, int, dict[str, Any], bool, float]  # family, seed, overrides, near, lookahead
+
+
+def _run(task: Task) -> dict[str, Any]:
+    family, seed, over, near, lookahead = task
+    if near:  # the forked worker's own copy of the planner module
+        planner_mod.OVERDUE_GOAL_RADII = 0.0
+    case = make(family, seed, circle_max_n=CIRCLE_MAX_N)
+    res = simulate_scenario(case.scenario, dataclasses.replace(PlannerConfig(), **over),
+                            case.time_limit_s, STEP_S, adsb=TrafficConfig(lookahead_s=lookahead))
+    s = res.report["system"]
+    return {"family": family, "seed": seed, "reached": bool(s["all_reached"]),
+            "traffic_entries": int(s.get("danger_entries_traffic", 0)),
+            "danger": int(s["danger_entries"]),
+            "min_traffic_m": s.get("min_traffic_distance_m")}
+
+
+def _rows(rule: str, seeds: int | None) -> list[tuple[str, list[Task]]]:
+    def n(family: str) -> int:
+        return FULL_COUNTS[family] if seeds is None else min(seeds, FULL_COUNTS[family])
+
+    base = TrafficConfig().lookahead_s
+    if rule == "overdue":
+        return [(label, [(f, k, over, near, base) for f in ("circle", "crowded")
+                         for k in range(n(f))]) for label, over, near in OVERDUE_ROWS]
+    return [(f"lookahead {t:g} s", [("traffic", k, {}, False, t) for k in range(n("traffic"))])
+            for t in LOOKAHEAD_S]
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Print one Markdown row per setting."""
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--rule", choices=("overdue", "lookahead"), required=True)
+    ap.add_argument("--seeds", type=int, default=None, help="cap seeds per family (default: the full run's)")
+    ap.add_argument("--workers", type=int, default=2)
+    a = ap.parse_args(argv)
+    print("| setting | not finished | danger entries | traffic entries | closest aircraft m | wall s |")
+    print("|---|---|---:|---:|---:|---:|")
+    ctx = multiprocessing.get_context("fork")  # each worker patches only its own module copy
+    for label, tasks in _rows(a.rule, a.seeds):
+        t0 = time.perf_counter()
+        with ctx.Pool(a.workers) as pool:
+            out = pool.map(_run, tasks, chunksize=1)
+        failed = [f"{r['family']} {r['seed']}" for r in out if not r["reached"]]
+        closest = [r["min_traffic_m"] for r in out if r["min_traffic_m"] is not None]
+        traffic = sum(r["traffic_entries"] for r in out)
+        # The report's danger entries include the traffic ones: shown apart here.
+        print(f"| {label} | {len(failed)}: {', '.join(failed) or '-'} | "
+              f"{sum(r['danger'] for r in out) - traffic} | {traffic} | "
+              f"{f'{min(closest):.1f}' if closest else '-'} | {time.perf_counter() - t0:.0f} |",
+              flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
