@@ -19,6 +19,7 @@ from tests.stub_process import StubProcess, free_udp_ports
 pytestmark = pytest.mark.integration
 MAVPROXY = shutil.which("mavproxy.py") or "mavproxy.py"
 STOP_TIMEOUT_S = 5.0
+TRUTH_POLL_S = 0.2
 HOME_AMSL_M = 584.0  # the stub's default home (ArduPilot's SITL home)
 
 
@@ -79,6 +80,23 @@ class MavProxy:
         return self.expect(pattern, timeout_s, mark)
 
 
+def until_truth(path: Path, axis: int, at_least_m: float, timeout_s: float = 10.0) -> None:
+    """Wait until vehicle 1's true ENU ``axis`` has reached ``at_least_m`` (flushed each second).
+
+    Waiting on the truth, not on the wall clock, keeps the flight's phases apart on a loaded machine.
+    """
+    deadline = time.monotonic() + timeout_s
+    reached = float("nan")
+    while time.monotonic() < deadline:
+        tracks = read_truth_log(path) if path.exists() else {}
+        if 1 in tracks and tracks[1].enu.size:
+            reached = float(tracks[1].enu[:, axis].max())
+            if reached >= at_least_m:
+                return
+        time.sleep(TRUTH_POLL_S)
+    raise AssertionError(f"ENU axis {axis} reached {reached} m, not {at_least_m} m, in {timeout_s} s")
+
+
 def stub_args(autopilot: str, tmp_path: Path) -> tuple[list[str], int, Path]:
     port = free_udp_ports(1)[0]
     truth = tmp_path / "truth.jsonl"
@@ -99,16 +117,16 @@ def test_mavproxy_flies_the_arducopter_personality(tmp_path: Path) -> None:
         time.sleep(2.0)  # takeoff_ready_s
         mp.run("arm throttle", r"ARMED")
         mp.run("takeoff 2", r"NAV_TAKEOFF: ACCEPTED")
-        time.sleep(2.0)
+        until_truth(truth, 2, 1.9)
         mp.run("setspeed 3", r"DO_CHANGE_SPEED: ACCEPTED")
         mp.run("setyaw 90 30 0", r"CONDITION_YAW: ACCEPTED")
         mp.run("guided -35.3632160 149.165230 2", r"DO_REPOSITION: ACCEPTED")  # 5 m north
-        time.sleep(3.0)
+        until_truth(truth, 1, 4.8)
         mp.send("param set RTL_ALT 300")
         time.sleep(0.5)
         mp.run("param show RTL_ALT", r"RTL_ALT\s+300")
         mp.run("mode RTL", r"Mode RTL")
-        time.sleep(2.5)  # climbs to RTL_ALT
+        until_truth(truth, 2, 2.9)  # climbs to RTL_ALT
         mp.run("mode LAND", r"Mode LAND")
         mp.expect(r"DISARMED", 15.0)  # touched down
         # The stream request (MAVProxy's REQUEST_DATA_STREAM ALL at 4 Hz) was answered.
@@ -121,7 +139,8 @@ def test_mavproxy_flies_the_arducopter_personality(tmp_path: Path) -> None:
     up = tr.enu[:, 2]
     assert up.max() == pytest.approx(3.0, abs=0.2)  # RTL_ALT 300 cm, as set through MAVProxy
     assert tr.enu[:, 1].max() == pytest.approx(5.0, abs=0.4)  # the reposition
-    assert tr.mode[-1] == "LAND" and up[-1] == pytest.approx(0.0, abs=0.01)
+    # Disarmed at touchdown: within the landed height (5 cm), however soon the stub stopped after.
+    assert tr.mode[-1] == "LAND" and 0.0 <= up[-1] <= 0.05
 
 
 def test_mavproxy_flies_the_px4_personality(tmp_path: Path) -> None:
@@ -146,7 +165,7 @@ def test_mavproxy_flies_the_px4_personality(tmp_path: Path) -> None:
         time.sleep(0.5)
         mp.run("param show RTL_RETURN_ALT", r"RTL_RETURN_ALT\s+4")
         mp.run("long NAV_RETURN_TO_LAUNCH", r"Mode RTL")
-        time.sleep(2.0)
+        until_truth(truth, 2, 3.9)  # climbs to RTL_RETURN_ALT
         mp.run("long NAV_LAND", r"Mode LAND")
         mp.expect(r"DISARMED", 15.0)
         assert not any("fence breach" in ln for ln in mp.lines)
