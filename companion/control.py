@@ -27,6 +27,7 @@ from pathlib import Path
 from typing import Any
 
 from companion.errors import CompanionError, ServiceError
+from companion.strictjson import JsonRejected, json_object
 
 log = logging.getLogger("companion.control")
 
@@ -120,8 +121,8 @@ class ControlCore:
     def answer(self, line: bytes) -> dict[str, Any]:
         """The answer to one request line."""
         try:
-            req = json.loads(line.decode("utf-8"))
-        except (UnicodeDecodeError, ValueError):
+            req = json_object(line, MAX_REQUEST_BYTES)
+        except JsonRejected:
             return refusal("not a JSON object")
         return dispatch(self.handlers, req)
 

@@ -75,6 +75,10 @@ def test_unknown_command_refused_with_the_known_ones() -> None:
     (b'{"cmd": "status"}\n', 'missing "command"'),
     (b'{"command": 7}\n', 'missing "command"'),
     (b"\n", "not a JSON object"),
+    # Python's json takes NaN and Infinity; a goal made of them must never reach a handler.
+    (b'{"command": "goto", "vehicle": 1, "east_m": NaN}\n', "not a JSON object"),
+    (b'{"command": "goto", "vehicle": 1, "north_m": -Infinity}\n', "not a JSON object"),
+    (b"[" * 60_000 + b"\n", "not a JSON object"),  # deeper than the recursion limit
 ])
 def test_malformed_requests_refused(line: bytes, reason: str) -> None:
     assert answers(ControlCore(HANDLERS), line) == [{"ok": False, "error": reason}]

@@ -11,10 +11,11 @@ import math
 import re
 from collections import Counter
 from dataclasses import dataclass
-from typing import Any, Literal, cast, get_args
+from typing import Literal, cast, get_args
 
 from companion.config import GeoPoint
 from companion.errors import CompanionError
+from companion.strictjson import JsonRejected, json_object
 
 SCHEMA_VERSION = 1
 MAX_PAYLOAD_BYTES = 2048  # a state is ~300 bytes; anything far larger is not ours
@@ -189,33 +190,6 @@ def _check_state(s: VehicleState) -> None:
 
 
 # -- decode -----------------------------------------------------------------------------------
-
-
-def _no_constants(name: str) -> Any:
-    # json accepts NaN/Infinity by default; a peer sending them is broken or hostile.
-    raise ValueError(f"{name} is not JSON")
-
-
-class JsonRejected(CompanionError):
-    """What ``json_object`` refused: reason too_large, not_json or bad_schema, and a detail."""
-
-    def __init__(self, reason: Literal["too_large", "not_json", "bad_schema"], detail: str) -> None:
-        self.reason: Literal["too_large", "not_json", "bad_schema"] = reason
-        self.detail = detail
-        super().__init__(f"{reason}: {detail}")
-
-
-def json_object(payload: bytes, max_bytes: int) -> dict[str, Any]:
-    """A payload of at most ``max_bytes`` as a strict JSON object (no NaN); JsonRejected."""
-    if len(payload) > max_bytes:
-        raise JsonRejected("too_large", f"{len(payload)} bytes > {max_bytes}")
-    try:
-        doc = json.loads(payload.decode("utf-8"), parse_constant=_no_constants)
-    except (UnicodeDecodeError, ValueError, RecursionError) as exc:
-        raise JsonRejected("not_json", str(exc)[:120]) from None
-    if not isinstance(doc, dict):
-        raise JsonRejected("bad_schema", f"expected an object, got {type(doc).__name__}")
-    return doc
 
 
 def decode_state(payload: bytes) -> VehicleState:

@@ -28,7 +28,8 @@ from typing import Any, Literal, get_args
 
 from companion.control import MAX_REQUEST_BYTES, Handler, dispatch, refusal
 from companion.errors import CompanionError
-from companion.swarm.codec import JsonRejected, PayloadRejected, Topics, json_object
+from companion.strictjson import JsonRejected, json_object
+from companion.swarm.codec import PayloadRejected, Topics
 
 # QoS 1 both ways, never retained: a retained command would be delivered again to the
 # daemon on every (re)subscribe and so re-task the vehicle on every restart or reconnect.
