@@ -72,6 +72,7 @@ class PlannerConfig:
     predictive_repulsion: bool = True  # push along the predicted miss vector, not the line now
     safety_filter: bool = True  # speed along the heading capped by the stopping distance
     safety_non_yielders: bool = True  # the filter holds non-yielders to the stopping room too
+    safety_slide: bool = True  # the filter trims only the closing part: blocked UAVs slide aside
     safety_decel_mps2: float = 1.5  # braking assumed by the filter (below a: the vehicle lags)
     safety_margin_m: float = 3.0  # the filter stops this far outside a danger radius
     safety_lag_s: float = 1.0  # response lag of the vehicle's velocity loop the filter allows for
@@ -666,6 +667,7 @@ def _planner(r: _Reader | None) -> PlannerConfig:
         predictive_repulsion=r.boolean("predictive_repulsion", d.predictive_repulsion),
         safety_filter=r.boolean("safety_filter", d.safety_filter),
         safety_non_yielders=r.boolean("safety_non_yielders", d.safety_non_yielders),
+        safety_slide=r.boolean("safety_slide", d.safety_slide),
         safety_decel_mps2=r.number("safety_decel_mps2", d.safety_decel_mps2, lo=0.0, lo_open=True),
         safety_margin_m=r.number("safety_margin_m", d.safety_margin_m, lo=0.0),
         safety_lag_s=r.number("safety_lag_s", d.safety_lag_s, lo=0.0, hi=10.0),

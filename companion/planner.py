@@ -353,6 +353,26 @@ def _argmax_per_row(
     return best, top
 
 
+def _slide(f: FloatArray, constraint: _Constraint) -> FloatArray:
+    """``f`` with each closing component above its allowance taken off (m/s, ENU).
+
+    The stopping-distance filter caps the speed along the heading, so a UAV whose resultant
+    points even slightly into a neighbour it may not close on stops dead, and two such UAVs
+    face each other for good (dense 159 in docs/benchmarks.md). Trimmed here first, the
+    resultant keeps its part along the hazard: the UAV slides aside. The cap that follows in
+    _shape still bounds every approach, so this never lets a UAV closer than the filter does.
+    """
+    rows, nrm, allow = constraint
+    fr = _take(f, rows)
+    inward = -(fr[:, 0] * nrm[:, 0] + fr[:, 1] * nrm[:, 1])  # m/s towards the hazard
+    excess = np.maximum(inward - allow, 0.0)
+    if not excess.any():
+        return f
+    out = f.copy()
+    np.add.at(out, rows, excess[:, None] * nrm)
+    return out
+
+
 def _unit_or_spread(
     delta: FloatArray, dist: FloatArray, ids: IntArray | tuple[IntArray, IntArray]
 ) -> FloatArray:
@@ -791,6 +811,8 @@ class Planner:
             pushed |= arrived & ctrl & ((f_t[:, 0] != 0.0) | (f_t[:, 1] != 0.0))
         moving = active | pushed
         limit = self._speed_limits(vel_h, moving) if cfg.safety_filter else None
+        if limit is not None and cfg.safety_slide:
+            f = _slide(f, limit)
         prev_h = np.ascontiguousarray(mem.prev_cmd[:, :2])
         v_h = self._shape(f, d_route, prev_h, vel_h, mem.had_cmd, dt_s, repelled, limit)
         v_h = np.where((arrived & ~pushed)[:, None], self._brake(prev_h, dt_s), v_h)

@@ -261,9 +261,9 @@ def test_communication_range_limits_neighbours() -> None:
 # -- Algorithm 2 ------------------------------------------------------------------------------
 
 
-def collinear(d: float, r_o: float = 30.0) -> tuple[Planner, FleetInput]:
+def collinear(d: float, r_o: float = 30.0, cfg: PlannerConfig = CFG) -> tuple[Planner, FleetInput]:
     obs = Obstacles(np.array([[d, 0.0]]), np.array([r_o]))
-    return Planner(CFG, obs), fleet([[0.0, 0.0]], [[d + 200.0, 0.0]])
+    return Planner(cfg, obs), fleet([[0.0, 0.0]], [[d + 200.0, 0.0]])
 
 
 def heading_deg(v: np.ndarray) -> float:
@@ -281,8 +281,10 @@ def test_algorithm2_theta_below_phi_rotates_by_theta_attraction_only() -> None:
 
 
 def test_algorithm2_theta_above_phi_rotates_by_phi_plus_repulsion() -> None:
-    # d = 50 m, r_o = 30 m: theta = 36.9 deg > phi: omega = phi, f = rot(f_a) + f_o.
-    planner, f = collinear(50.0)
+    # d = 50 m, r_o = 30 m: theta = 36.9 deg > phi: omega = phi, f = rot(f_a) + f_o. The
+    # obstacle's edge is 20 m ahead, so the safety filter's slide would trim the part of f
+    # that closes on it faster than its stopping distance allows: off, to see Algorithm 2's f.
+    planner, f = collinear(50.0, cfg=dataclasses.replace(CFG, safety_slide=False))
     out = planner.step(f, 0.1)
     assert out.escaping[0]
     fa = out.f_attract[0, :2]
@@ -462,6 +464,30 @@ def test_safety_filter_caps_the_speed_into_an_obstacle_by_its_stopping_distance(
         v.append(float(planner.step(f, 0.1).v_cmd[0, 0]))
     assert v[0] == pytest.approx(10.0 - CFG.max_accel_mps2 * 0.1, abs=1e-6)
     assert v[1] > v[0]
+
+
+def test_safety_filter_slides_a_blocked_pair_past_each_other() -> None:
+    # dense 159's deadlock (docs/benchmarks.md): UAV 2 settled on its goal at the origin and was
+    # pushed 29 m east of it, between an obstacle and UAV 1, which still comes east and has
+    # the right of way. Each resultant points a little into the other, 18 m away: capping the
+    # speed along it stopped both for good. Trimming only the closing part slides them past.
+    obs = Obstacles(np.array([[74.3, 23.7]]), np.array([19.3]))
+    goals = [[282.5, -16.9], [0.0, 0.0]]
+    result = []
+    for slide in (True, False):
+        planner = Planner(dataclasses.replace(CFG, safety_slide=slide), obs)
+        planner.step(fleet([[-68.6, -1.2], [0.0, 0.0]], goals), 0.1)  # UAV 2 settles
+        f = fleet([[11.4, -1.2], [28.4, 4.6]], goals, travelled_m=np.array([300.0, 500.0]))
+        closest = np.inf
+        for _ in range(600):
+            out = planner.step(f, 0.1)
+            f = dataclasses.replace(f, pos=f.pos + out.v_cmd * 0.1, vel=out.v_cmd)
+            closest = min(closest, float(np.hypot(*(f.pos[0, :2] - f.pos[1, :2]))))
+        result.append((np.hypot(*(f.pos[:, :2] - np.array(goals)).T), closest))
+    (slid, closest_slid), (stuck, _) = result
+    assert np.all(slid <= CFG.arrival_tolerance_m + 1e-6)
+    assert closest_slid > CFG.danger_radius_m
+    assert stuck[0] > 250.0 and stuck[1] > 25.0  # without the slide: the deadlock
 
 
 def test_reused_neighbour_search_gives_the_setpoints_of_a_fresh_one() -> None:
