@@ -24,6 +24,8 @@ from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from tests.stub_process import free_consecutive_udp_ports
+
 GPI = 33
 READY_TIMEOUT_S = 30.0
 HEARTBEAT_PERIOD_S = 1.0
@@ -39,24 +41,6 @@ def cpu_seconds(pid: int) -> float:
         fields = f.read().rsplit(")", 1)[1].split()
     ticks = os.sysconf("SC_CLK_TCK")
     return (int(fields[11]) + int(fields[12])) / ticks
-
-
-def free_run(n: int) -> int:
-    """A base port with n consecutive free UDP ports."""
-    for base in range(20000, 60000 - n, n + 7):
-        socks: list[socket.socket] = []
-        try:
-            for k in range(n):
-                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-                socks.append(s)
-                s.bind(("127.0.0.1", base + k))
-            return base
-        except OSError:
-            continue
-        finally:
-            for s in socks:
-                s.close()
-    raise RuntimeError("no free port run")
 
 
 def count_frames(data: bytes) -> tuple[int, int]:
@@ -96,7 +80,7 @@ class Result:
 
 def run(n: int, autopilot: str, seconds: float, warmup: float) -> Result:
     """Start a stub with ``n`` vehicles, measure for ``seconds`` after ``warmup``."""
-    base = free_run(n)
+    base = free_consecutive_udp_ports(n)
     cmd = [sys.executable, "-m", "sitl_stub", "--vehicles", str(n), "--base-port", str(base),
            "--autopilot", autopilot]
     proc = subprocess.Popen(cmd, stderr=subprocess.PIPE, text=True)
