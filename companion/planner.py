@@ -14,24 +14,75 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
-from numpy.typing import NDArray
 from scipy.spatial import cKDTree
 
+from companion.apf.arrays import (
+    _EPS,
+    NO_TARGET,
+    BoolArray,
+    FloatArray,
+    IntArray,
+    _argmax_per_row,
+    _cap,
+    _dot,
+    _norm,
+    _pair,
+    _rotate,
+    _take,
+    _true,
+    _unit_or_spread,
+)
+from companion.apf.data import FleetInput, Memory, Obstacles, PlanOutput
+from companion.apf.potentials import (
+    _attraction,
+    attraction,
+    clearance_repulsion_magnitude,
+    obstacle_potential,
+    obstacle_repulsion_magnitude,
+    uav_potential,
+    uav_repulsion_magnitude,
+)
 from companion.config import PlannerConfig, TrafficConfig
 from companion.geometry.guide import Guide, GuideInputs, GuideJob, GuideResult
 from companion.geometry.shapes import ShapeIndex, Shapes
 from companion.traffic import TrafficTracks, segment_clearance, vertical_gap
 
-FloatArray = NDArray[np.float64]
-IntArray = NDArray[np.int64]
-BoolArray = NDArray[np.bool_]
+# The public API: the parts live in companion.apf, everything is imported from here.
+__all__ = [
+    "ARRIVAL_HYSTERESIS",
+    "GUIDE_CAPTURE_M",
+    "GUIDE_EDGES_PER_UPDATE",
+    "GUIDE_PAIRS_PER_UPDATE",
+    "GUIDE_ROUTES_PER_UPDATE",
+    "NEIGHBOUR_SKIN_M",
+    "NO_TARGET",
+    "OVERDUE_GOAL_RADII",
+    "OVERDUE_PROGRESS_M",
+    "OVERDUE_TIE_S",
+    "PREDICT_HORIZON_S",
+    "PREDICT_MIN_REL_SPEED_MPS",
+    "SIDE_LEFT",
+    "SIDE_RIGHT",
+    "TRAFFIC_DESCEND_FLOOR_M",
+    "TRAFFIC_VERTICAL_MARGIN_M",
+    "UAV_ESCAPE_RADIUS_FACTOR",
+    "BoolArray",
+    "FleetInput",
+    "FloatArray",
+    "IntArray",
+    "Obstacles",
+    "PlanOutput",
+    "Planner",
+    "attraction",
+    "clearance_repulsion_magnitude",
+    "obstacle_potential",
+    "obstacle_repulsion_magnitude",
+    "uav_potential",
+    "uav_repulsion_magnitude",
+]
 
-_EPS = 1e-9
-_GOLDEN_ANGLE_RAD = 2.399963229728653  # spreads coincident pairs deterministically by id
 SIDE_LEFT = 1  # counter-clockwise rotation
 SIDE_RIGHT = -1  # clockwise: the fixed side when exactly collinear (as the rules of the air)
-NO_TARGET = -1
-_NO_COL = np.iinfo(np.int64).max
 ARRIVAL_HYSTERESIS = 2.0  # an arrived vehicle stays arrived within this many tolerances
 UAV_ESCAPE_RADIUS_FACTOR = 2.0  # a UAV target's disk spans both danger radii (it moves)
 PREDICT_HORIZON_S = 10.0  # closest approaches further ahead than this are taken at 10 s
@@ -49,271 +100,6 @@ OVERDUE_PROGRESS_M = 1.0  # nearer than the best so far by this much is progress
 GUIDE_CAPTURE_M = 10.0  # a route point this close is passed: aim at the next one
 TRAFFIC_VERTICAL_MARGIN_M = 10.0  # "descend" goes this far below the protection volume
 TRAFFIC_DESCEND_FLOOR_M = 5.0  # "descend" never aims lower than this above the origin
-
-
-@dataclass(frozen=True)
-class Obstacles:
-    """Circular obstacles: centres (M, 2) in ENU metres and danger radii r_o (M,)."""
-
-    centers: FloatArray
-    radii: FloatArray
-
-    @staticmethod
-    def none() -> Obstacles:
-        """No obstacles."""
-        return Obstacles(np.zeros((0, 2)), np.zeros(0))
-
-    def __post_init__(self) -> None:
-        c = np.asarray(self.centers, dtype=np.float64).reshape(-1, 2)
-        r = np.asarray(self.radii, dtype=np.float64).reshape(-1)
-        if c.shape[0] != r.shape[0]:
-            raise ValueError("obstacle centres and radii differ in length")
-        object.__setattr__(self, "centers", c)
-        object.__setattr__(self, "radii", r)
-
-    @property
-    def m(self) -> int:
-        """Number of obstacles."""
-        return int(self.radii.shape[0])
-
-
-@dataclass(frozen=True)
-class FleetInput:
-    """One tick's view of the fleet (ENU metres and m/s); rows are vehicles."""
-
-    ids: IntArray
-    pos: FloatArray
-    vel: FloatArray
-    goals: FloatArray
-    travelled_m: FloatArray
-    controllable: BoolArray | None = None  # False: no command, never yields, still repels
-    extra_radius_m: FloatArray | None = None  # growth of a stale vehicle's danger radius
-    # Seconds the autopilot may fly this tick's command on if it is the last one it hears
-    # (GUID_TIMEOUT, COM_OF_LOSS_T): the safety filter keeps room for it. None: 0 for all.
-    hold_s: FloatArray | None = None
-
-    @property
-    def n(self) -> int:
-        """Number of vehicles."""
-        return int(self.ids.shape[0])
-
-
-@dataclass(frozen=True)
-class PlanOutput:
-    """Commanded velocities (N, 3) ENU m/s and the decisions and forces behind them."""
-
-    v_cmd: FloatArray
-    arrived: BoolArray
-    yielding: BoolArray
-    escaping: BoolArray
-    f_attract: FloatArray
-    f_uav: FloatArray
-    f_obstacle: FloatArray
-    escape_target: IntArray  # obstacle index, or -2 - j for UAV row j, or -1
-
-
-@dataclass
-class _Memory:
-    """Per-vehicle state between ticks, rows aligned with ``ids``."""
-
-    ids: IntArray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
-    prev_cmd: FloatArray = field(default_factory=lambda: np.zeros((0, 3)))
-    had_cmd: BoolArray = field(default_factory=lambda: np.zeros(0, dtype=bool))
-    side: IntArray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
-    target: IntArray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
-    arrived: BoolArray = field(default_factory=lambda: np.zeros(0, dtype=bool))
-    window_t0: FloatArray = field(default_factory=lambda: np.zeros(0))
-    window_dist: FloatArray = field(default_factory=lambda: np.zeros(0))
-    goal: FloatArray = field(default_factory=lambda: np.zeros((0, 3)))
-    # Global guide: the route point aimed at, the route length beyond it, and a re-plan flag.
-    wp: FloatArray = field(default_factory=lambda: np.zeros((0, 2)))
-    wp_rest: FloatArray = field(default_factory=lambda: np.zeros(0))
-    has_wp: BoolArray = field(default_factory=lambda: np.zeros(0, dtype=bool))
-    need_route: BoolArray = field(default_factory=lambda: np.zeros(0, dtype=bool))
-    settled: BoolArray = field(default_factory=lambda: np.zeros(0, dtype=bool))  # arrived once
-    # Starvation guard (docs/tuning.md, "overdue"): the best remaining distance so far, when it
-    # was reached, and the overdue flag with the distance that releases it.
-    best_d: FloatArray = field(default_factory=lambda: np.zeros(0))
-    best_t: FloatArray = field(default_factory=lambda: np.zeros(0))
-    overdue: BoolArray = field(default_factory=lambda: np.zeros(0, dtype=bool))
-    release_d: FloatArray = field(default_factory=lambda: np.zeros(0))
-    overdue_t: FloatArray = field(default_factory=lambda: np.zeros(0))  # when it was raised
-
-    def align(self, ids: IntArray, now: float, goals: FloatArray, d_goal: FloatArray) -> None:
-        """Re-key the memory to ``ids``: known vehicles keep their state, new ones start fresh."""
-        if self.ids.shape == ids.shape and np.array_equal(self.ids, ids):
-            return
-        n = ids.shape[0]
-        new = _Memory(
-            ids=ids.copy(),
-            prev_cmd=np.zeros((n, 3)),
-            had_cmd=np.zeros(n, dtype=bool),
-            side=np.zeros(n, dtype=np.int64),
-            target=np.full(n, NO_TARGET, dtype=np.int64),
-            arrived=np.zeros(n, dtype=bool),
-            window_t0=np.full(n, now),
-            window_dist=d_goal.copy(),
-            goal=goals.copy(),
-            wp=np.zeros((n, 2)),
-            wp_rest=np.zeros(n),
-            has_wp=np.zeros(n, dtype=bool),
-            need_route=np.ones(n, dtype=bool),
-            settled=np.zeros(n, dtype=bool),
-            best_d=d_goal.copy(),
-            best_t=np.full(n, now),
-            overdue=np.zeros(n, dtype=bool),
-            release_d=np.zeros(n),
-            overdue_t=np.zeros(n),
-        )
-        if self.ids.size:
-            order = np.argsort(self.ids)
-            k = np.searchsorted(self.ids[order], ids)
-            k = np.clip(k, 0, self.ids.size - 1)
-            found = self.ids[order][k] == ids
-            src = order[k[found]]
-            for name in ("prev_cmd", "had_cmd", "side", "target", "arrived", "window_t0",
-                         "window_dist", "goal", "wp", "wp_rest", "has_wp", "need_route", "settled",
-                         "best_d", "best_t", "overdue", "release_d", "overdue_t"):
-                getattr(new, name)[found] = getattr(self, name)[src]
-            # Escape targets that name UAV rows are positional: forget them on re-keying.
-            new.target[new.target <= -2] = NO_TARGET
-        self.__dict__.update(new.__dict__)
-
-
-# The small helpers below call ndarray methods directly: at the planner's array sizes the
-# Python-level wrappers of np.take / np.flatnonzero / np.stack cost as much as the work.
-
-
-def _take(v: FloatArray, rows: IntArray) -> FloatArray:
-    """Rows of a 2-D array: take is several times faster than fancy indexing here."""
-    out: FloatArray = v.take(rows, axis=0)
-    return out
-
-
-def _true(mask: BoolArray) -> IntArray:
-    """Indices where a 1-D boolean array is true."""
-    out: IntArray = mask.nonzero()[0]
-    return out
-
-
-def _pair(x: FloatArray, y: FloatArray) -> FloatArray:
-    """Stack two (M,) arrays into an (M, 2) array of rows (x, y)."""
-    out: FloatArray = np.empty((x.shape[0], 2))
-    out[:, 0] = x
-    out[:, 1] = y
-    return out
-
-
-def _dot(u: FloatArray, v: FloatArray) -> FloatArray:
-    """Row-wise dot product of two (M, 2) arrays (several times faster than einsum here)."""
-    out: FloatArray = u[:, 0] * v[:, 0] + u[:, 1] * v[:, 1]
-    return out
-
-
-def _norm(v: FloatArray) -> FloatArray:
-    if v.ndim == 2 and v.shape[1] == 2:
-        out: FloatArray = np.sqrt(_dot(v, v))
-    else:
-        out = np.sqrt(np.einsum("...i,...i->...", v, v))
-    return out
-
-
-def _rotate(v: FloatArray, ang: FloatArray) -> FloatArray:
-    c, s = np.cos(ang), np.sin(ang)
-    return _pair(c * v[:, 0] - s * v[:, 1], s * v[:, 0] + c * v[:, 1])
-
-
-def _cap(f: FloatArray, cap: float) -> FloatArray:
-    n = _norm(f)
-    return f * np.where(n > cap, cap / np.maximum(n, _EPS), 1.0)[:, None]
-
-
-def attraction(cfg: PlannerConfig, p: FloatArray, g: FloatArray) -> FloatArray:
-    """f_a of [4]: k_a (g - p) inside r_g, constant magnitude k_a r_g outside."""
-    dg = g - p
-    return _attraction(cfg, dg, _norm(dg))
-
-
-def _attraction(cfg: PlannerConfig, dg: FloatArray, d: FloatArray) -> FloatArray:
-    """f_a of [4] from the vectors to the goals and their lengths."""
-    far = d > cfg.goal_radius_m
-    scale = np.where(far, cfg.goal_radius_m / np.maximum(d, _EPS), 1.0)
-    return cfg.attraction_gain_per_s * dg * scale[:, None]
-
-
-def uav_repulsion_magnitude(
-    cfg: PlannerConfig, d: FloatArray, r: FloatArray, band: FloatArray | None = None
-) -> FloatArray:
-    """|f_ij| of [6] for centre distances d and danger radii r (R = r + s); capped, finite."""
-    R = r + (cfg.warning_band_m if band is None else band)
-    D = d * d
-    cap = cfg.max_repulsion_mps
-    if cfg.uav_repulsion_form == "corrected":
-        # f_ij = 4 k_r (R^2 - r^2)(R^2 - D) / (D - r^2)^3 * (p_i - p_j): Stipanovic et al.
-        num = 4.0 * cfg.uav_repulsion_gain_m2ps * (R * R - r * r) * (R * R - D) * d
-        den = np.maximum(D - r * r, _EPS) ** 3
-    else:
-        # As printed: k_r (R^2 - r^2) / (d^3 - R^3), infinite at the OUTER edge d = R.
-        num = cfg.uav_repulsion_gain_m2ps * (R * R - r * r)
-        den = np.maximum(np.abs(d**3 - R**3), _EPS)
-    out: FloatArray = np.where(d <= r, cap, np.where(d <= R, np.minimum(num / den, cap), 0.0))
-    return out
-
-
-def uav_potential(cfg: PlannerConfig, d: FloatArray, r: FloatArray) -> FloatArray:
-    """U_ij of [5] (corrected form): k_r ((D - R^2)/(D - r^2))^2 inside the ring, else 0."""
-    R = r + cfg.warning_band_m
-    D = d * d
-    ring = (d > r) & (d <= R)
-    u = cfg.uav_repulsion_gain_m2ps * ((D - R * R) / np.maximum(D - r * r, _EPS)) ** 2
-    return np.where(ring, u, 0.0)
-
-
-def obstacle_repulsion_magnitude(
-    cfg: PlannerConfig, d: FloatArray, r_o: FloatArray
-) -> FloatArray:
-    """|f_o| of [8] at centre distance d from obstacles of radius r_o; capped, finite."""
-    t = cfg.obstacle_warning_band_m
-    k = cfg.obstacle_repulsion_gain_m4ps
-    if cfg.obstacle_form == "clearance":
-        # c = d - r_o: f = k (1/c - 1/t) / c^2, infinite as c -> 0 (the default, see spec).
-        c = d - r_o
-        cc = np.maximum(c, _EPS)
-        val = np.minimum(k * (1.0 / cc - 1.0 / t) / (cc * cc), cfg.max_repulsion_mps)
-        out: FloatArray = np.where(c > t, 0.0, np.where(c <= 0.0, cfg.max_repulsion_mps, val))
-    else:
-        out = np.zeros_like(d)
-        # As printed: rho = r_o + t, f = k (1/d - 1/rho) / d^2, finite at the danger edge.
-        rho = r_o + t
-        ring = d <= rho
-        dd = np.maximum(d, _EPS)
-        val = k * (1.0 / dd - 1.0 / rho) / (dd * dd)
-        out[ring] = np.minimum(val[ring], cfg.max_repulsion_mps)
-    return out
-
-
-def clearance_repulsion_magnitude(cfg: PlannerConfig, c: FloatArray) -> FloatArray:
-    """|f_o| of [8] in the clearance form for clearances c (negative: inside); capped, finite."""
-    t = cfg.obstacle_warning_band_m
-    k = cfg.obstacle_repulsion_gain_m4ps
-    cc = np.maximum(c, _EPS)
-    val = np.minimum(k * (1.0 / cc - 1.0 / t) / (cc * cc), cfg.max_repulsion_mps)
-    out: FloatArray = np.where(c > t, 0.0, np.where(c <= 0.0, cfg.max_repulsion_mps, val))
-    return out
-
-
-def obstacle_potential(cfg: PlannerConfig, d: FloatArray, r_o: FloatArray) -> FloatArray:
-    """U_o of [7]: 1/2 k_r (1/x - 1/b)^2 with x, b = clearance, t (default) or d, rho (paper)."""
-    t = cfg.obstacle_warning_band_m
-    k = cfg.obstacle_repulsion_gain_m4ps
-    if cfg.obstacle_form == "clearance":
-        x, b = d - r_o, np.full_like(d, t)
-        inside = (x > 0.0) & (x <= b)
-    else:
-        x, b = d, r_o + t
-        inside = (x > 0.0) & (x <= b)
-    u = 0.5 * k * (1.0 / np.maximum(x, _EPS) - 1.0 / b) ** 2
-    return np.where(inside, u, 0.0)
 
 
 def _rows(f: FleetInput, keep: BoolArray) -> FleetInput:
@@ -335,24 +121,6 @@ def _tree(p: FloatArray) -> cKDTree:
     return cKDTree(p, balanced_tree=False, compact_nodes=False)
 
 
-def _argmax_per_row(
-    rows: IntArray, cols: IntArray, w: FloatArray, n: int
-) -> tuple[IntArray, FloatArray]:
-    """For each row 0..n-1 the col of its largest positive w (ties: the lowest col; else -1)."""
-    top = np.zeros(n)
-    keep = _true(w > 0.0)
-    if not keep.size:
-        return np.full(n, NO_TARGET, dtype=np.int64), top
-    rows, cols, w = rows[keep], cols[keep], w[keep]
-    np.maximum.at(top, rows, w)
-    win = _true(w >= top[rows])
-    # Among equal maxima pick the lowest col: deterministic whatever the pair order.
-    choice = np.full(n, _NO_COL, dtype=np.int64)
-    np.minimum.at(choice, rows[win], cols[win])
-    best: IntArray = np.where(choice == _NO_COL, NO_TARGET, choice)
-    return best, top
-
-
 def _slide(f: FloatArray, constraint: _Constraint) -> FloatArray:
     """``f`` with each closing component above its allowance taken off (m/s, ENU).
 
@@ -372,21 +140,6 @@ def _slide(f: FloatArray, constraint: _Constraint) -> FloatArray:
     np.add.at(out, rows, excess[:, None] * nrm)
     return out
 
-
-def _unit_or_spread(
-    delta: FloatArray, dist: FloatArray, ids: IntArray | tuple[IntArray, IntArray]
-) -> FloatArray:
-    """delta / dist, or for coincident points a direction fixed by the id (deterministic).
-
-    ``ids`` may be a pair of id arrays: the lower of the two is used (a UAV pair's spread).
-    """
-    unit = delta / np.maximum(dist, _EPS)[:, None]
-    tiny = dist < 1e-6
-    if tiny.any():
-        tid = np.minimum(ids[0][tiny], ids[1][tiny]) if isinstance(ids, tuple) else ids[tiny]
-        ang = tid.astype(np.float64) * _GOLDEN_ANGLE_RAD
-        unit[tiny] = np.stack([np.cos(ang), np.sin(ang)], axis=-1)
-    return unit
 
 
 _Constraint = tuple[IntArray, FloatArray, FloatArray]  # rows, unit normal to me, allowed m/s
@@ -457,7 +210,7 @@ class Planner:
         # the aircraft's own approach speed along it.
         self._traffic_pairs: tuple[IntArray, FloatArray, FloatArray, FloatArray] | None = None
         self._traffic: TrafficTracks | None = None  # this tick's aircraft (step's argument)
-        self._mem = _Memory()
+        self._mem = Memory()
         self._hold: FloatArray | None = None  # this tick's FleetInput.hold_s
         self._t = 0.0
         self._pairs: _Pairs | None = None

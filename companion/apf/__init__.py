@@ -1,0 +1,1 @@
+"""The parts of the APF planner (companion.planner ties them together each tick)."""
