@@ -19,7 +19,7 @@ from typing import Any
 
 from benchmarks.quality import STEP_S
 from benchmarks.scenarios import FULL_COUNTS, make
-from companion import planner as planner_mod
+from companion.apf import pairs as pairs_mod
 from companion.config import PlannerConfig, TrafficConfig
 from companion.simulate import simulate_scenario
 
@@ -42,8 +42,8 @@ Task = tuple[str, int, dict[str, Any], bool, float]  # family, seed, overrides, 
 
 def _run(task: Task) -> dict[str, Any]:
     family, seed, over, near, lookahead = task
-    if near:  # the forked worker's own copy of the planner module
-        planner_mod.OVERDUE_GOAL_RADII = 0.0
+    if near:  # the forked worker's own copy of the module whose overdue rule reads it
+        pairs_mod.OVERDUE_GOAL_RADII = 0.0
     case = make(family, seed, circle_max_n=CIRCLE_MAX_N)
     res = simulate_scenario(case.scenario, dataclasses.replace(PlannerConfig(), **over),
                             case.time_limit_s, STEP_S, adsb=TrafficConfig(lookahead_s=lookahead))

@@ -9,12 +9,9 @@ volume drives the clearance form of [7]-[8] and the safety filter, as an obstacl
 
 from __future__ import annotations
 
-import dataclasses
 import math
-from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from companion.apf.arrays import (
     _EPS,
@@ -33,6 +30,18 @@ from companion.apf.arrays import (
     _unit_or_spread,
 )
 from companion.apf.data import FleetInput, Memory, Obstacles, PlanOutput
+from companion.apf.field import ObstacleField
+from companion.apf.neighbours import NEIGHBOUR_SKIN_M, Candidates, candidates
+from companion.apf.pairs import (
+    OVERDUE_GOAL_RADII,
+    OVERDUE_PROGRESS_M,
+    OVERDUE_TIE_S,
+    PREDICT_HORIZON_S,
+    PREDICT_MIN_REL_SPEED_MPS,
+    Pairs,
+    overdue_times,
+    uav_forces,
+)
 from companion.apf.potentials import (
     _attraction,
     attraction,
@@ -44,7 +53,7 @@ from companion.apf.potentials import (
 )
 from companion.config import PlannerConfig, TrafficConfig
 from companion.geometry.guide import Guide, GuideInputs, GuideJob, GuideResult
-from companion.geometry.shapes import ShapeIndex, Shapes
+from companion.geometry.shapes import Shapes
 from companion.traffic import TrafficTracks, segment_clearance, vertical_gap
 
 # The public API: the parts live in companion.apf, everything is imported from here.
@@ -85,18 +94,9 @@ SIDE_LEFT = 1  # counter-clockwise rotation
 SIDE_RIGHT = -1  # clockwise: the fixed side when exactly collinear (as the rules of the air)
 ARRIVAL_HYSTERESIS = 2.0  # an arrived vehicle stays arrived within this many tolerances
 UAV_ESCAPE_RADIUS_FACTOR = 2.0  # a UAV target's disk spans both danger radii (it moves)
-PREDICT_HORIZON_S = 10.0  # closest approaches further ahead than this are taken at 10 s
-PREDICT_MIN_REL_SPEED_MPS = 0.5  # below this relative speed the pair is treated as static
-# Neighbour lists are searched this far beyond the reach and reused until some vehicle has
-# moved far enough to bring a new pair into range (a Verlet list): at 10 m/s and 10 Hz one
-# search serves about five ticks. The pairs in range are the same as a fresh search's.
-NEIGHBOUR_SKIN_M = 10.0
 GUIDE_ROUTES_PER_UPDATE = 4  # routes planned per update_guide call (the rest wait a tick) ...
 GUIDE_EDGES_PER_UPDATE = 100_000  # ... fewer on a large graph: about this many edges searched
 GUIDE_PAIRS_PER_UPDATE = 2000  # candidate edges tested per call while the graph is built
-OVERDUE_TIE_S = 1.0  # overdue within this of each other: Algorithm 1 decides
-OVERDUE_GOAL_RADII = 2.0  # no UAV nearer its goal than this many r_g is raised overdue
-OVERDUE_PROGRESS_M = 1.0  # nearer than the best so far by this much is progress (overdue guard)
 GUIDE_CAPTURE_M = 10.0  # a route point this close is passed: aim at the next one
 TRAFFIC_VERTICAL_MARGIN_M = 10.0  # "descend" goes this far below the protection volume
 TRAFFIC_DESCEND_FLOOR_M = 5.0  # "descend" never aims lower than this above the origin
@@ -114,11 +114,6 @@ def _rows(f: FleetInput, keep: BoolArray) -> FleetInput:
         extra_radius_m=None if f.extra_radius_m is None else np.asarray(f.extra_radius_m)[keep],
         hold_s=None if f.hold_s is None else np.asarray(f.hold_s)[keep],
     )
-
-
-def _tree(p: FloatArray) -> cKDTree:
-    """A KD-tree rebuilt every tick: unbalanced, uncompacted builds twice as fast here."""
-    return cKDTree(p, balanced_tree=False, compact_nodes=False)
 
 
 def _slide(f: FloatArray, constraint: _Constraint) -> FloatArray:
@@ -145,58 +140,6 @@ def _slide(f: FloatArray, constraint: _Constraint) -> FloatArray:
 _Constraint = tuple[IntArray, FloatArray, FloatArray]  # rows, unit normal to me, allowed m/s
 
 
-@dataclass(frozen=True)
-class _Candidates:
-    """Neighbour candidates found at ``anchor``: UAV pairs (a < b) and vehicle-obstacle pairs."""
-
-    ids: IntArray
-    anchor: FloatArray  # (N, 2) positions at the search
-    reach_u: float  # UAV pairs within this distance at the anchor are in (a, b)
-    a: IntArray
-    b: IntArray
-    reach_o: float  # vehicle-obstacle pairs within this centre distance are in (i, k)
-    i: IntArray
-    k: IntArray
-    obstacles: bool  # there were obstacles to search (else vehicle motion alone decides)
-    # Polygons (rows pi near polygons pk) and the fence (rows fr near it) within reach_p.
-    reach_p: float = 0.0
-    pi: IntArray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
-    pk: IntArray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
-    fr: IntArray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
-
-    def serves(self, ids: IntArray, p: FloatArray, reach_u: float, reach_o: float,
-               reach_p: float = 0.0) -> bool:
-        """True if every pair now within reach_u / reach_o is among the candidates."""
-        if self.ids.shape != ids.shape or not np.array_equal(self.ids, ids):
-            return False
-        if not ids.size:
-            return True
-        step = p - self.anchor
-        moved = float(_norm(step).max())
-        # A pair's distance changed by at most |step_a - step_b| <= |step_a - c| + |step_b - c|
-        # for any c: with c the middle of the steps, a fleet that moves together (a formation
-        # in transit) keeps its UAV pairs however far it flies. Obstacles stay where they are.
-        c = 0.5 * (step.max(axis=0) + step.min(axis=0))
-        spread = float(_norm(step - c).max())
-        return reach_u + 2.0 * spread <= self.reach_u and (
-            not self.obstacles or (reach_o + moved <= self.reach_o
-                                   and (self.reach_p == 0.0 or reach_p + moved <= self.reach_p)))
-
-
-@dataclass(frozen=True)
-class _Pairs:
-    """This tick's neighbour pairs (rows a, b), unit vectors b -> a, and who yields."""
-
-    a: IntArray
-    b: IntArray
-    unit: FloatArray
-    d: FloatArray
-    r: FloatArray
-    a_yields: BoolArray
-    b_yields: BoolArray
-    closing: FloatArray  # closing speed along unit (m/s, >= 0)
-
-
 class Planner:
     """Computes velocity setpoints for a fleet each tick; deterministic, no I/O, no clock."""
 
@@ -213,7 +156,7 @@ class Planner:
         self._mem = Memory()
         self._hold: FloatArray | None = None  # this tick's FleetInput.hold_s
         self._t = 0.0
-        self._pairs: _Pairs | None = None
+        self._pairs: Pairs | None = None
         self._obs_pairs: tuple[IntArray, FloatArray, FloatArray] | None = None
         self._last: tuple[IntArray, FloatArray, FloatArray, BoolArray] | None = None
         self._generation = -1  # counts geometries (_set_geometry); the first is 0
@@ -222,16 +165,8 @@ class Planner:
     def _set_geometry(self, obstacles: Obstacles, shapes: Shapes) -> None:
         self.obstacles = obstacles
         self.shapes = shapes
-        self._tree_o = cKDTree(obstacles.centers) if obstacles.m else None
-        self._index = None if shapes.empty else ShapeIndex(shapes)
-        self._cand: _Candidates | None = None
-        self._reach_o = self._max_obstacle_reach()
-        # Polygons and the fence repel within the band t of their boundary.
-        self._reach_p = 0.0 if self._index is None else self.cfg.obstacle_warning_band_m
-        idx = self._index
-        self._disk_c = (obstacles.centers if idx is None
-                        else np.concatenate([obstacles.centers, idx.disk_centers]))
-        self._disk_r = obstacles.radii if idx is None else np.concatenate([obstacles.radii, idx.disk_radii])
+        self._field = ObstacleField(self.cfg, obstacles, shapes)
+        self._cand: Candidates | None = None
         self._guide: Guide | None = None  # built at the first route needed
         self._generation += 1  # a GuideJob's result for an older geometry is dropped
         self._routes: dict[int, tuple[FloatArray, FloatArray, int]] = {}
@@ -280,7 +215,7 @@ class Planner:
     def _guide_last(self) -> tuple[IntArray, FloatArray, FloatArray, BoolArray] | None:
         """The last step's rows (ids, p, g, active) if the guide has work to do, else None."""
         if (not self.cfg.global_guide or self._last is None
-                or (self._tree_o is None and self._index is None)):
+                or (self._field.tree is None and self._field.index is None)):
             return None
         if self._mem.ids.shape != self._last[0].shape:
             return None
@@ -408,12 +343,6 @@ class Planner:
         out: FloatArray = route[k:]
         return out
 
-    def _max_obstacle_reach(self) -> float:
-        """Centre distance within which some obstacle repels: the largest r_o + t."""
-        if not self.obstacles.m:
-            return 0.0
-        return float(np.max(self.obstacles.radii)) + self.cfg.obstacle_warning_band_m
-
     # -- the tick ---------------------------------------------------------------------------
 
     def step(self, fleet: FleetInput, dt_s: float,
@@ -516,15 +445,15 @@ class Planner:
             d_route[routed] = d_wp + mem.wp_rest[routed]
             scale = np.minimum(d_route[routed], cfg.goal_radius_m) / np.maximum(d_wp, _EPS)
             f_a[routed] = cfg.attraction_gain_per_s * _take(to_t, routed) * scale[:, None]
-        overdue = self._overdue(d_route, active)
-        cand = self._candidates(ids, p, extra)
+        overdue = overdue_times(cfg, mem, self._t, d_route, active)
+        cand = self._cand = candidates(self._cand, cfg, self._field, ids, p, extra)
         vel_h = np.ascontiguousarray(vel[:, :2])
-        f_u, yielding, uav_best = self._uav_forces(
-            cand, p, ids, travelled, active, extra, vel_h, d_goal, arrived, mem.settled & ctrl,
+        f_u, yielding, uav_best, self._pairs = uav_forces(
+            cfg, cand, p, ids, travelled, active, extra, vel_h, d_goal, arrived, mem.settled & ctrl,
             pos[:, 2], overdue,
         )
         f_o, obs_best, obs_best_mag, obs_best_unit = self._obstacle_forces(cand, p)
-        if cfg.obstacle_priority and (self.obstacles.m or self._index is not None):
+        if cfg.obstacle_priority and (self.obstacles.m or self._field.index is not None):
             # Another UAV's push never drives a UAV towards the obstacle it is closest to:
             # the component of f_u into that obstacle is removed (a yielder must not be
             # herded into a danger disk by a non-yielding UAV behind it).
@@ -617,270 +546,8 @@ class Planner:
 
     # -- forces -----------------------------------------------------------------------------
 
-    def _uav_reach(self, extra: FloatArray) -> float:
-        cfg = self.cfg
-        reach = cfg.danger_radius_m + cfg.warning_band_m + (float(extra.max()) if extra.size else 0.0)
-        return min(reach, cfg.communication_range_m)
-
-    def _candidates(self, ids: IntArray, p: FloatArray, extra: FloatArray) -> _Candidates:
-        """This tick's neighbour candidates: last tick's if nobody moved far, else searched anew."""
-        reach_u, reach_o, reach_p = self._uav_reach(extra), self._reach_o, self._reach_p
-        c = self._cand
-        if c is not None and c.serves(ids, p, reach_u, reach_o, reach_p):
-            return c
-        z = np.zeros(0, dtype=np.int64)
-        a = b = i = k = z
-        n = p.shape[0]
-        if n:
-            tree = _tree(p)
-            if n >= 2:
-                pairs = tree.query_pairs(reach_u + NEIGHBOUR_SKIN_M, output_type="ndarray")
-                a, b = pairs[:, 0].astype(np.int64), pairs[:, 1].astype(np.int64)
-            if self._tree_o is not None:
-                # The ndarray form keeps zero distances, so a vehicle on a centre is not lost.
-                sdm = tree.sparse_distance_matrix(self._tree_o, reach_o + NEIGHBOUR_SKIN_M,
-                                                  output_type="ndarray")
-                i, k = sdm["i"].astype(np.int64), sdm["j"].astype(np.int64)
-        c = _Candidates(ids.copy(), p.copy(), reach_u + NEIGHBOUR_SKIN_M, a, b,
-                        reach_o + NEIGHBOUR_SKIN_M, i, k,
-                        self._tree_o is not None or self._index is not None)
-        if self._index is not None and n:
-            reach = reach_p + NEIGHBOUR_SKIN_M
-            pi, pk = self._index.polygon_pairs(p, reach)
-            fr = self._index.fence_rows(p, reach)
-            c = dataclasses.replace(c, reach_p=reach, pi=pi, pk=pk, fr=fr)
-        self._cand = c
-        return c
-
-    def _overdue(self, d_route: FloatArray, active: BoolArray) -> FloatArray | None:
-        """How long each vehicle has been without progress, if that is ``overdue_after_s`` or more.
-
-        Without it, Algorithm 1 can starve one UAV in a crowd: every neighbour it yields to has
-        flown further, so it yields to the next one too (docs/tuning.md, "overdue"). The flag
-        holds until the UAV is ``overdue_release_m`` nearer than its best when it was raised.
-        """
-        cfg = self.cfg
-        mem = self._mem
-        if cfg.overdue_after_s <= 0.0:
-            return None
-        # best_d is a ratchet that moves in steps of OVERDUE_PROGRESS_M (a tick's progress is
-        # smaller than that at cruise speed), so creeping nearer still counts as progress.
-        better = (d_route <= mem.best_d - OVERDUE_PROGRESS_M) | ~active
-        mem.best_d[better] = d_route[better]
-        mem.best_t[better] = self._t
-        # Not near the goal: there the right of way at the goals decides (settle_right_of_way).
-        raise_ = (active & ~mem.overdue & (self._t - mem.best_t >= cfg.overdue_after_s)
-                  & (d_route > OVERDUE_GOAL_RADII * cfg.goal_radius_m))
-        if raise_.any():
-            mem.overdue[raise_] = True
-            mem.release_d[raise_] = mem.best_d[raise_] - cfg.overdue_release_m
-            mem.overdue_t[raise_] = self._t
-        released = mem.overdue & ~(active & (d_route > mem.release_d))
-        if released.any():
-            mem.overdue[released] = False
-            mem.best_t[released] = self._t
-        if not mem.overdue.any():
-            return None
-        out: FloatArray = np.where(mem.overdue, self._t - mem.overdue_t + cfg.overdue_after_s, 0.0)
-        return out
-
-    def _uav_forces(
-        self,
-        cand: _Candidates,
-        p: FloatArray,
-        ids: IntArray,
-        travelled: FloatArray,
-        active: BoolArray,
-        extra: FloatArray,
-        vel: FloatArray | None = None,
-        d_goal: FloatArray | None = None,
-        holding: BoolArray | None = None,
-        settled: BoolArray | None = None,
-        z: FloatArray | None = None,
-        overdue: FloatArray | None = None,
-    ) -> tuple[FloatArray, BoolArray, IntArray]:
-        """Sum of f_ij over neighbours per Algorithm 1; also each vehicle's strongest neighbour.
-
-        Pairs further apart in height than the vertical danger and warning bands (``z``, ENU
-        up) do not repel: they pass over each other.
-        """
-        cfg = self.cfg
-        n = p.shape[0]
-        f = np.zeros((n, 2))
-        yielding = np.zeros(n, dtype=bool)
-        best = np.full(n, NO_TARGET, dtype=np.int64)
-        self._pairs = None
-        if n < 2 or cand.a.size == 0:
-            return f, yielding, best
-        a, b = cand.a, cand.b
-        delta = _take(p, a) - _take(p, b)
-        d2 = delta[:, 0] * delta[:, 0] + delta[:, 1] * delta[:, 1]
-        if extra.any():
-            r = cfg.danger_radius_m + np.maximum(extra[a], extra[b])
-            lim = np.minimum(r + cfg.warning_band_m, cfg.communication_range_m)
-            sel = _true(d2 <= lim * lim)
-            r = r[sel]
-        else:
-            lim_s = min(cfg.danger_radius_m + cfg.warning_band_m, cfg.communication_range_m)
-            sel = _true(d2 <= lim_s * lim_s)
-            r = np.full(sel.shape[0], cfg.danger_radius_m)
-        if z is not None and sel.size:
-            dz = np.abs(z[a[sel]] - z[b[sel]])
-            level = _true(dz < cfg.vertical_danger_band_m + cfg.vertical_warning_band_m)
-            if level.size < sel.size:
-                sel, r = sel[level], r[level]
-        a, b, delta, d = a[sel], b[sel], _take(delta, sel), np.sqrt(d2[sel])
-        mag = uav_repulsion_magnitude(cfg, d, r)
-        unit = _unit_or_spread(delta, d, (ids[a], ids[b]))
-
-        # Tight: too close already, or the closest approach at current velocities is inside
-        # r_u and too soon for one UAV to clear alone.
-        tight = d < cfg.mutual_yield_distance_m
-        vel = np.zeros((n, 2)) if vel is None else vel
-        dv = _take(vel, a) - _take(vel, b)
-        vv = _dot(dv, dv)
-        t_cpa = -_dot(delta, dv) / np.maximum(vv, _EPS)
-        miss = delta + dv * np.minimum(np.maximum(t_cpa, 0.0), PREDICT_HORIZON_S)[:, None]
-        if cfg.mutual_yield_time_s > 0.0:
-            tight |= (t_cpa > 0.0) & (t_cpa < cfg.mutual_yield_time_s) & (_norm(miss) < r)
-
-        # Algorithm 1: the UAV with the shorter travelled distance yields; ties (within
-        # yield_tie_m) go to the lower system id; a vehicle that cannot act never yields.
-        ds = travelled[a] - travelled[b]
-        tie = np.abs(ds) <= cfg.yield_tie_m
-        a_first = np.where(tie, ids[a] < ids[b], ds < 0.0)
-        if overdue is not None:
-            # An overdue UAV goes before one that is not, and of two the one overdue longer
-            # (Algorithm 1 decides between equals: within OVERDUE_TIE_S).
-            dw = overdue[a] - overdue[b]
-            odd = np.abs(dw) > OVERDUE_TIE_S
-            a_first = np.where(odd, dw < 0.0, a_first)
-        if cfg.yield_rule == "symmetric":
-            a_yields = np.ones(d.shape, dtype=bool)
-            b_yields = np.ones(d.shape, dtype=bool)
-        else:
-            a_yields = a_first.copy()
-            b_yields = ~a_first
-            # If the chosen one cannot act (arrived, stale, pilot in control), the other must.
-            a_yields |= b_yields & ~active[b]
-            b_yields |= a_yields & ~active[a]
-            if cfg.mutual_yield_distance_m > 0.0 or cfg.mutual_yield_time_s > 0.0:
-                a_yields |= tight
-                b_yields |= tight
-        movable = active
-        both = None
-        if cfg.settle_right_of_way and settled is not None and d_goal is not None:
-            # Right of way among UAVs at their goals (docs/tuning.md): a UAV still coming to
-            # its goal goes before one that has settled on its own (arrived there once), and
-            # of two settled UAVs the one further from its goal goes first. The other steps
-            # aside within the tight distance only, even when tight (the safety filter keeps
-            # the gap), and its goal's attraction brings it back. Settling is for good, so a
-            # settled UAV never blocks one still coming, and the settled UAV with the most
-            # left to fly always makes progress: a grid of goals fills up instead of locking.
-            pair_settled = settled[a] | settled[b]
-            both = pair_settled & (movable | settled)[a] & (movable | settled)[b]
-            if both.any():
-                dd = d_goal[a] - d_goal[b]
-                a_near = np.where(np.abs(dd) <= cfg.yield_tie_m, ids[a] < ids[b], dd < 0.0)
-                # Unsettled before settled; between settled ones, further from the goal first.
-                a_gives = np.where(settled[a] & ~settled[b], True,
-                                   np.where(settled[b] & ~settled[a], False, a_near))
-                a_yields = np.where(both, a_gives, a_yields)
-                b_yields = np.where(both, ~a_gives, b_yields)
-                a_first = np.where(both, a_gives, a_first)
-                movable = active | settled
-            else:
-                both = None
-        a_yields &= movable[a]
-        b_yields &= movable[b]
-        if holding is not None and (holding[a] | holding[b]).any():
-            # A UAV holding on its goal is a static obstacle: its warning ring is the obstacle
-            # band t, not the band s sized for UAVs closing at speed.
-            t_band = np.full(d.shape, cfg.obstacle_warning_band_m)
-            mag = np.where(holding[a] | holding[b], uav_repulsion_magnitude(cfg, d, r, t_band), mag)
-        mag_a = mag_b = mag
-        if cfg.goal_fade and d_goal is not None:
-            # Near its own goal a UAV's repulsion fades (x (d_g / r_g)^2), so it can settle on a
-            # goal beside a holding UAV; never when the pair is tight.
-            fade = np.minimum(1.0, d_goal / cfg.goal_radius_m) ** 2
-            if holding is not None:
-                # A UAV holding on its goal does not move: inside its own goal radius a UAV
-                # only keeps the tight distance from it (the safety filter does the rest).
-                near = d_goal <= cfg.goal_radius_m
-                fade_ab = np.where(holding[b] & near[a], 0.0, fade[a])
-                fade_ba = np.where(holding[a] & near[b], 0.0, fade[b])
-            else:
-                fade_ab, fade_ba = fade[a], fade[b]
-            mag_a = np.where(tight, mag, mag * fade_ab)
-            mag_b = np.where(tight, mag, mag * fade_ba)
-            if both is not None:
-                # Right of way decides: the UAV stepping aside is pushed in full within the
-                # tight distance (R = mutual_yield_distance_m), however near its goal it is.
-                band = np.full(d.shape, max(cfg.mutual_yield_distance_m - cfg.danger_radius_m, 0.0))
-                aside = uav_repulsion_magnitude(cfg, d, r, band)
-                mag_a = np.where(both, aside, mag_a)
-                mag_b = np.where(both, aside, mag_b)
-        closing = np.maximum(-_dot(dv, unit), 0.0)
-        self._pairs = _Pairs(a, b, unit, d, r, a_yields, b_yields, closing)
-        push_a = unit
-        if cfg.predictive_repulsion:
-            # Algorithm 1's choice passes behind the other; when both yield, the other is
-            # pushed the opposite way (ahead), so the two never both brake into an orbit.
-            # Once tight, the quickest separation is straight apart; a pair that is not
-            # closing keeps the push along the line between them.
-            sel = _true(
-                ~tight & (t_cpa > 0.0) & (vv > PREDICT_MIN_REL_SPEED_MPS**2))
-            if sel.size:
-                first = a_first[sel]
-                passer = np.where(first, 1.0, -1.0)
-                v_other = _take(vel, np.where(first, b[sel], a[sel]))
-                behind = self._predictive_direction(_take(dv, sel), vv[sel], _take(miss, sel),
-                                                    passer, v_other)
-                push_a = unit.copy()
-                push_a[sel] = passer[:, None] * behind
-        # Each pair acts on both rows: a pushed along push_a, b the opposite way, each with
-        # its own magnitude and only if it yields.
-        wa = mag_a * a_yields
-        wb = mag_b * b_yields
-        rows = np.concatenate([a, b])
-        cols = np.concatenate([b, a])
-        w = np.concatenate([wa, wb])
-        ux = np.ascontiguousarray(push_a[:, 0])
-        uy = np.ascontiguousarray(push_a[:, 1])
-        f[:, 0] = np.bincount(rows, weights=np.concatenate([ux * wa, -ux * wb]), minlength=n)
-        f[:, 1] = np.bincount(rows, weights=np.concatenate([uy * wa, -uy * wb]), minlength=n)
-        yielding[rows[w > 0.0]] = True
-        # Strongest applied neighbour per vehicle (for the head-on escape).
-        best, _ = _argmax_per_row(rows, cols, w, n)
-        return f, yielding, best
-
-    def _predictive_direction(
-        self,
-        dv: FloatArray,
-        vv: FloatArray,
-        miss: FloatArray,
-        passer: FloatArray,
-        v_other: FloatArray,
-    ) -> FloatArray:
-        """Push direction for the passer of each closing pair: the predicted miss at closest approach.
-
-        A yielder pushed along the line between the pair now is herded along by a crossing
-        neighbour; pushed along the predicted miss vector it opens the miss instead, and on
-        an exact collision course it passes behind the other (or to the right, head-on).
-        ``passer`` is +1 where row a passes (b -> a frame) and -1 where row b does.
-        """
-        s = passer[:, None]
-        rel = s * dv / np.sqrt(np.maximum(vv, _EPS))[:, None]
-        right = _pair(rel[:, 1], -rel[:, 0])  # right of the passer's relative motion
-        # Of the two perpendiculars take the one against the other's velocity (behind it).
-        behind = -_dot(right, v_other)
-        side = np.where(np.abs(behind) > 1e-6, np.sign(behind), 1.0)[:, None] * right
-        blend = s * miss + side * self.cfg.danger_radius_m
-        out: FloatArray = blend / np.maximum(_norm(blend), _EPS)[:, None]
-        return out
-
     def _obstacle_forces(
-        self, cand: _Candidates, p: FloatArray
+        self, cand: Candidates, p: FloatArray
     ) -> tuple[FloatArray, IntArray, FloatArray, FloatArray]:
         """Sum of f_o over obstacles, polygons and the fence in range; each vehicle's strongest.
 
@@ -904,14 +571,14 @@ class Planner:
             i, k = cand.i, cand.k
             delta = _take(p, i) - _take(obs.centers, k)
             d = _norm(delta)
-            near = _true(d <= self._reach_o)
+            near = _true(d <= self._field.reach_o)
             i, k, delta, d = i[near], k[near], _take(delta, near), d[near]
             rows.append(i)
             codes.append(k)
             clear.append(d - obs.radii[k])
             units.append(_unit_or_spread(delta, d, k))
             mags.append(obstacle_repulsion_magnitude(cfg, d, obs.radii[k]))
-        index = self._index
+        index = self._field.index
         if index is not None and (cand.pi.size or cand.fr.size):
             # Polygons and the fence: the clearance to the boundary drives the clearance form
             # of [7]-[8] (the centre-distance form has no meaning for a polygon).
@@ -1035,11 +702,11 @@ class Planner:
         centre = np.where(has_uav[:, None], _take(p, ui), 0.0)
         radius = np.where(has_uav, UAV_ESCAPE_RADIUS_FACTOR * self.cfg.danger_radius_m + extra[ui],
                           0.0)
-        if self._disk_r.size:
+        if self._field.disk_r.size:
             # Circles are their own disks; a polygon's is its smallest enclosing circle.
             oi = np.maximum(obs_best, 0)
-            centre = np.where(has_obs[:, None], _take(self._disk_c, oi), centre)
-            radius = np.where(has_obs, self._disk_r[oi], radius)
+            centre = np.where(has_obs[:, None], _take(self._field.disk_c, oi), centre)
+            radius = np.where(has_obs, self._field.disk_r[oi], radius)
         f_t = np.where(has_obs[:, None], f_o, np.where(has_uav[:, None], f_u, 0.0))
         tgt_code = np.where(has_obs, obs_best, np.where(has_uav, -2 - uav_best, NO_TARGET))
         has_t = (has_obs | has_uav) & active

@@ -1,0 +1,274 @@
+"""UAV-UAV repulsion: Algorithm 1's right of way, the overdue rule, the predictive push."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from companion.apf.arrays import (
+    _EPS,
+    NO_TARGET,
+    BoolArray,
+    FloatArray,
+    IntArray,
+    _argmax_per_row,
+    _dot,
+    _norm,
+    _pair,
+    _take,
+    _true,
+    _unit_or_spread,
+)
+from companion.apf.data import Memory
+from companion.apf.neighbours import Candidates
+from companion.apf.potentials import uav_repulsion_magnitude
+from companion.config import PlannerConfig
+
+PREDICT_HORIZON_S = 10.0  # closest approaches further ahead than this are taken at 10 s
+PREDICT_MIN_REL_SPEED_MPS = 0.5  # below this relative speed the pair is treated as static
+OVERDUE_TIE_S = 1.0  # overdue within this of each other: Algorithm 1 decides
+OVERDUE_GOAL_RADII = 2.0  # no UAV nearer its goal than this many r_g is raised overdue
+OVERDUE_PROGRESS_M = 1.0  # nearer than the best so far by this much is progress (overdue guard)
+
+
+@dataclass(frozen=True)
+class Pairs:
+    """This tick's neighbour pairs (rows a, b), unit vectors b -> a, and who yields."""
+
+    a: IntArray
+    b: IntArray
+    unit: FloatArray
+    d: FloatArray
+    r: FloatArray
+    a_yields: BoolArray
+    b_yields: BoolArray
+    closing: FloatArray  # closing speed along unit (m/s, >= 0)
+
+
+def overdue_times(
+    cfg: PlannerConfig, mem: Memory, t: float, d_route: FloatArray, active: BoolArray
+) -> FloatArray | None:
+    """How long each vehicle has been without progress, if that is ``overdue_after_s`` or more.
+
+    Without it, Algorithm 1 can starve one UAV in a crowd: every neighbour it yields to has
+    flown further, so it yields to the next one too (docs/tuning.md, "overdue"). The flag
+    holds until the UAV is ``overdue_release_m`` nearer than its best when it was raised.
+    """
+    if cfg.overdue_after_s <= 0.0:
+        return None
+    # best_d is a ratchet that moves in steps of OVERDUE_PROGRESS_M (a tick's progress is
+    # smaller than that at cruise speed), so creeping nearer still counts as progress.
+    better = (d_route <= mem.best_d - OVERDUE_PROGRESS_M) | ~active
+    mem.best_d[better] = d_route[better]
+    mem.best_t[better] = t
+    # Not near the goal: there the right of way at the goals decides (settle_right_of_way).
+    raise_ = (active & ~mem.overdue & (t - mem.best_t >= cfg.overdue_after_s)
+              & (d_route > OVERDUE_GOAL_RADII * cfg.goal_radius_m))
+    if raise_.any():
+        mem.overdue[raise_] = True
+        mem.release_d[raise_] = mem.best_d[raise_] - cfg.overdue_release_m
+        mem.overdue_t[raise_] = t
+    released = mem.overdue & ~(active & (d_route > mem.release_d))
+    if released.any():
+        mem.overdue[released] = False
+        mem.best_t[released] = t
+    if not mem.overdue.any():
+        return None
+    out: FloatArray = np.where(mem.overdue, t - mem.overdue_t + cfg.overdue_after_s, 0.0)
+    return out
+
+
+def uav_forces(
+    cfg: PlannerConfig,
+    cand: Candidates,
+    p: FloatArray,
+    ids: IntArray,
+    travelled: FloatArray,
+    active: BoolArray,
+    extra: FloatArray,
+    vel: FloatArray | None = None,
+    d_goal: FloatArray | None = None,
+    holding: BoolArray | None = None,
+    settled: BoolArray | None = None,
+    z: FloatArray | None = None,
+    overdue: FloatArray | None = None,
+) -> tuple[FloatArray, BoolArray, IntArray, Pairs | None]:
+    """Sum of f_ij over neighbours per Algorithm 1; also each vehicle's strongest neighbour.
+
+    Pairs further apart in height than the vertical danger and warning bands (``z``, ENU
+    up) do not repel: they pass over each other.
+    """
+    n = p.shape[0]
+    f = np.zeros((n, 2))
+    yielding = np.zeros(n, dtype=bool)
+    best = np.full(n, NO_TARGET, dtype=np.int64)
+    if n < 2 or cand.a.size == 0:
+        return f, yielding, best, None
+    a, b = cand.a, cand.b
+    delta = _take(p, a) - _take(p, b)
+    d2 = delta[:, 0] * delta[:, 0] + delta[:, 1] * delta[:, 1]
+    if extra.any():
+        r = cfg.danger_radius_m + np.maximum(extra[a], extra[b])
+        lim = np.minimum(r + cfg.warning_band_m, cfg.communication_range_m)
+        sel = _true(d2 <= lim * lim)
+        r = r[sel]
+    else:
+        lim_s = min(cfg.danger_radius_m + cfg.warning_band_m, cfg.communication_range_m)
+        sel = _true(d2 <= lim_s * lim_s)
+        r = np.full(sel.shape[0], cfg.danger_radius_m)
+    if z is not None and sel.size:
+        dz = np.abs(z[a[sel]] - z[b[sel]])
+        level = _true(dz < cfg.vertical_danger_band_m + cfg.vertical_warning_band_m)
+        if level.size < sel.size:
+            sel, r = sel[level], r[level]
+    a, b, delta, d = a[sel], b[sel], _take(delta, sel), np.sqrt(d2[sel])
+    mag = uav_repulsion_magnitude(cfg, d, r)
+    unit = _unit_or_spread(delta, d, (ids[a], ids[b]))
+
+    # Tight: too close already, or the closest approach at current velocities is inside
+    # r_u and too soon for one UAV to clear alone.
+    tight = d < cfg.mutual_yield_distance_m
+    vel = np.zeros((n, 2)) if vel is None else vel
+    dv = _take(vel, a) - _take(vel, b)
+    vv = _dot(dv, dv)
+    t_cpa = -_dot(delta, dv) / np.maximum(vv, _EPS)
+    miss = delta + dv * np.minimum(np.maximum(t_cpa, 0.0), PREDICT_HORIZON_S)[:, None]
+    if cfg.mutual_yield_time_s > 0.0:
+        tight |= (t_cpa > 0.0) & (t_cpa < cfg.mutual_yield_time_s) & (_norm(miss) < r)
+
+    # Algorithm 1: the UAV with the shorter travelled distance yields; ties (within
+    # yield_tie_m) go to the lower system id; a vehicle that cannot act never yields.
+    ds = travelled[a] - travelled[b]
+    tie = np.abs(ds) <= cfg.yield_tie_m
+    a_first = np.where(tie, ids[a] < ids[b], ds < 0.0)
+    if overdue is not None:
+        # An overdue UAV goes before one that is not, and of two the one overdue longer
+        # (Algorithm 1 decides between equals: within OVERDUE_TIE_S).
+        dw = overdue[a] - overdue[b]
+        odd = np.abs(dw) > OVERDUE_TIE_S
+        a_first = np.where(odd, dw < 0.0, a_first)
+    if cfg.yield_rule == "symmetric":
+        a_yields = np.ones(d.shape, dtype=bool)
+        b_yields = np.ones(d.shape, dtype=bool)
+    else:
+        a_yields = a_first.copy()
+        b_yields = ~a_first
+        # If the chosen one cannot act (arrived, stale, pilot in control), the other must.
+        a_yields |= b_yields & ~active[b]
+        b_yields |= a_yields & ~active[a]
+        if cfg.mutual_yield_distance_m > 0.0 or cfg.mutual_yield_time_s > 0.0:
+            a_yields |= tight
+            b_yields |= tight
+    movable = active
+    both = None
+    if cfg.settle_right_of_way and settled is not None and d_goal is not None:
+        # Right of way among UAVs at their goals (docs/tuning.md): a UAV still coming to
+        # its goal goes before one that has settled on its own (arrived there once), and
+        # of two settled UAVs the one further from its goal goes first. The other steps
+        # aside within the tight distance only, even when tight (the safety filter keeps
+        # the gap), and its goal's attraction brings it back. Settling is for good, so a
+        # settled UAV never blocks one still coming, and the settled UAV with the most
+        # left to fly always makes progress: a grid of goals fills up instead of locking.
+        pair_settled = settled[a] | settled[b]
+        both = pair_settled & (movable | settled)[a] & (movable | settled)[b]
+        if both.any():
+            dd = d_goal[a] - d_goal[b]
+            a_near = np.where(np.abs(dd) <= cfg.yield_tie_m, ids[a] < ids[b], dd < 0.0)
+            # Unsettled before settled; between settled ones, further from the goal first.
+            a_gives = np.where(settled[a] & ~settled[b], True,
+                               np.where(settled[b] & ~settled[a], False, a_near))
+            a_yields = np.where(both, a_gives, a_yields)
+            b_yields = np.where(both, ~a_gives, b_yields)
+            a_first = np.where(both, a_gives, a_first)
+            movable = active | settled
+        else:
+            both = None
+    a_yields &= movable[a]
+    b_yields &= movable[b]
+    if holding is not None and (holding[a] | holding[b]).any():
+        # A UAV holding on its goal is a static obstacle: its warning ring is the obstacle
+        # band t, not the band s sized for UAVs closing at speed.
+        t_band = np.full(d.shape, cfg.obstacle_warning_band_m)
+        mag = np.where(holding[a] | holding[b], uav_repulsion_magnitude(cfg, d, r, t_band), mag)
+    mag_a = mag_b = mag
+    if cfg.goal_fade and d_goal is not None:
+        # Near its own goal a UAV's repulsion fades (x (d_g / r_g)^2), so it can settle on a
+        # goal beside a holding UAV; never when the pair is tight.
+        fade = np.minimum(1.0, d_goal / cfg.goal_radius_m) ** 2
+        if holding is not None:
+            # A UAV holding on its goal does not move: inside its own goal radius a UAV
+            # only keeps the tight distance from it (the safety filter does the rest).
+            near = d_goal <= cfg.goal_radius_m
+            fade_ab = np.where(holding[b] & near[a], 0.0, fade[a])
+            fade_ba = np.where(holding[a] & near[b], 0.0, fade[b])
+        else:
+            fade_ab, fade_ba = fade[a], fade[b]
+        mag_a = np.where(tight, mag, mag * fade_ab)
+        mag_b = np.where(tight, mag, mag * fade_ba)
+        if both is not None:
+            # Right of way decides: the UAV stepping aside is pushed in full within the
+            # tight distance (R = mutual_yield_distance_m), however near its goal it is.
+            band = np.full(d.shape, max(cfg.mutual_yield_distance_m - cfg.danger_radius_m, 0.0))
+            aside = uav_repulsion_magnitude(cfg, d, r, band)
+            mag_a = np.where(both, aside, mag_a)
+            mag_b = np.where(both, aside, mag_b)
+    closing = np.maximum(-_dot(dv, unit), 0.0)
+    pairs = Pairs(a, b, unit, d, r, a_yields, b_yields, closing)
+    push_a = unit
+    if cfg.predictive_repulsion:
+        # Algorithm 1's choice passes behind the other; when both yield, the other is
+        # pushed the opposite way (ahead), so the two never both brake into an orbit.
+        # Once tight, the quickest separation is straight apart; a pair that is not
+        # closing keeps the push along the line between them.
+        sel = _true(
+            ~tight & (t_cpa > 0.0) & (vv > PREDICT_MIN_REL_SPEED_MPS**2))
+        if sel.size:
+            first = a_first[sel]
+            passer = np.where(first, 1.0, -1.0)
+            v_other = _take(vel, np.where(first, b[sel], a[sel]))
+            behind = predictive_direction(cfg, _take(dv, sel), vv[sel], _take(miss, sel),
+                                                passer, v_other)
+            push_a = unit.copy()
+            push_a[sel] = passer[:, None] * behind
+    # Each pair acts on both rows: a pushed along push_a, b the opposite way, each with
+    # its own magnitude and only if it yields.
+    wa = mag_a * a_yields
+    wb = mag_b * b_yields
+    rows = np.concatenate([a, b])
+    cols = np.concatenate([b, a])
+    w = np.concatenate([wa, wb])
+    ux = np.ascontiguousarray(push_a[:, 0])
+    uy = np.ascontiguousarray(push_a[:, 1])
+    f[:, 0] = np.bincount(rows, weights=np.concatenate([ux * wa, -ux * wb]), minlength=n)
+    f[:, 1] = np.bincount(rows, weights=np.concatenate([uy * wa, -uy * wb]), minlength=n)
+    yielding[rows[w > 0.0]] = True
+    # Strongest applied neighbour per vehicle (for the head-on escape).
+    best, _ = _argmax_per_row(rows, cols, w, n)
+    return f, yielding, best, pairs
+
+
+def predictive_direction(
+    cfg: PlannerConfig,
+    dv: FloatArray,
+    vv: FloatArray,
+    miss: FloatArray,
+    passer: FloatArray,
+    v_other: FloatArray,
+) -> FloatArray:
+    """Push direction for the passer of each closing pair: the predicted miss at closest approach.
+
+    A yielder pushed along the line between the pair now is herded along by a crossing
+    neighbour; pushed along the predicted miss vector it opens the miss instead, and on
+    an exact collision course it passes behind the other (or to the right, head-on).
+    ``passer`` is +1 where row a passes (b -> a frame) and -1 where row b does.
+    """
+    s = passer[:, None]
+    rel = s * dv / np.sqrt(np.maximum(vv, _EPS))[:, None]
+    right = _pair(rel[:, 1], -rel[:, 0])  # right of the passer's relative motion
+    # Of the two perpendiculars take the one against the other's velocity (behind it).
+    behind = -_dot(right, v_other)
+    side = np.where(np.abs(behind) > 1e-6, np.sign(behind), 1.0)[:, None] * right
+    blend = s * miss + side * cfg.danger_radius_m
+    out: FloatArray = blend / np.maximum(_norm(blend), _EPS)[:, None]
+    return out
