@@ -19,19 +19,22 @@ from companion.apf.arrays import (
     BoolArray,
     FloatArray,
     IntArray,
-    _argmax_per_row,
     _cap,
-    _dot,
     _norm,
     _pair,
-    _rotate,
     _take,
     _true,
-    _unit_or_spread,
 )
 from companion.apf.data import FleetInput, Memory, Obstacles, PlanOutput
+from companion.apf.escape import SIDE_LEFT, SIDE_RIGHT, UAV_ESCAPE_RADIUS_FACTOR, escape
 from companion.apf.field import ObstacleField
 from companion.apf.neighbours import NEIGHBOUR_SKIN_M, Candidates, candidates
+from companion.apf.obstacles import (
+    TRAFFIC_VERTICAL_MARGIN_M,
+    obstacle_forces,
+    push_off_obstacles,
+    traffic_forces,
+)
 from companion.apf.pairs import (
     OVERDUE_GOAL_RADII,
     OVERDUE_PROGRESS_M,
@@ -54,7 +57,7 @@ from companion.apf.potentials import (
 from companion.config import PlannerConfig, TrafficConfig
 from companion.geometry.guide import Guide, GuideInputs, GuideJob, GuideResult
 from companion.geometry.shapes import Shapes
-from companion.traffic import TrafficTracks, segment_clearance, vertical_gap
+from companion.traffic import TrafficTracks
 
 # The public API: the parts live in companion.apf, everything is imported from here.
 __all__ = [
@@ -90,15 +93,11 @@ __all__ = [
     "uav_repulsion_magnitude",
 ]
 
-SIDE_LEFT = 1  # counter-clockwise rotation
-SIDE_RIGHT = -1  # clockwise: the fixed side when exactly collinear (as the rules of the air)
 ARRIVAL_HYSTERESIS = 2.0  # an arrived vehicle stays arrived within this many tolerances
-UAV_ESCAPE_RADIUS_FACTOR = 2.0  # a UAV target's disk spans both danger radii (it moves)
 GUIDE_ROUTES_PER_UPDATE = 4  # routes planned per update_guide call (the rest wait a tick) ...
 GUIDE_EDGES_PER_UPDATE = 100_000  # ... fewer on a large graph: about this many edges searched
 GUIDE_PAIRS_PER_UPDATE = 2000  # candidate edges tested per call while the graph is built
 GUIDE_CAPTURE_M = 10.0  # a route point this close is passed: aim at the next one
-TRAFFIC_VERTICAL_MARGIN_M = 10.0  # "descend" goes this far below the protection volume
 TRAFFIC_DESCEND_FLOOR_M = 5.0  # "descend" never aims lower than this above the origin
 
 
@@ -452,37 +451,27 @@ class Planner:
             cfg, cand, p, ids, travelled, active, extra, vel_h, d_goal, arrived, mem.settled & ctrl,
             pos[:, 2], overdue,
         )
-        f_o, obs_best, obs_best_mag, obs_best_unit = self._obstacle_forces(cand, p)
+        f_o, obs_best, obs_best_mag, obs_best_unit, self._obs_pairs = obstacle_forces(
+            cfg, self._field, cand, p)
         if cfg.obstacle_priority and (self.obstacles.m or self._field.index is not None):
-            # Another UAV's push never drives a UAV towards the obstacle it is closest to:
-            # the component of f_u into that obstacle is removed (a yielder must not be
-            # herded into a danger disk by a non-yielding UAV behind it).
-            has = _true(obs_best >= 0)
-            circ = obs_best[has] < self.obstacles.m
-            oi = np.where(circ, obs_best[has], 0)
-            away = _take(p, has) - (_take(self.obstacles.centers, oi) if self.obstacles.m
-                                    else np.zeros((has.size, 2)))
-            nrm = _unit_or_spread(away, _norm(away), ids[has])
-            # A polygon's push direction is its boundary normal (the strongest pair's unit).
-            nrm = np.where(circ[:, None], nrm, _take(obs_best_unit, has))
-            into = np.minimum(_dot(_take(f_u, has), nrm), 0.0)
-            f_u[has] -= into[:, None] * nrm
+            push_off_obstacles(self._field, p, ids, f_u, obs_best, obs_best_unit)
         f = f_a + f_u + f_o
         self._traffic_pairs = None
         in_traffic = None
         f_t: FloatArray | None = None
         z_below = np.full(n, np.inf)
         if self._traffic is not None:
-            f_t, in_traffic, z_below = self._traffic_forces(self._traffic, p, pos[:, 2])
+            f_t, in_traffic, z_below, self._traffic_pairs = traffic_forces(
+                cfg, self.traffic_cfg, self._traffic, p, pos[:, 2])
             f_o = f_o + f_t  # reported with the obstacles' push: traffic is a moving obstacle
             f = f + f_t
 
         escaping = np.zeros(n, dtype=bool)
         target = np.full(n, NO_TARGET, dtype=np.int64)
         if cfg.escape_enabled and n:
-            f, escaping, target = self._escape(
-                p, to_t, ids, f_a, f_u, f_o, f, active, uav_best, obs_best, obs_best_mag, extra,
-                d_route,
+            f, escaping, target = escape(
+                cfg, mem, self._t, self._field, p, to_t, ids, f_a, f_u, f_o, f, active, uav_best,
+                obs_best, obs_best_mag, extra, d_route,
             )
 
         repelled = (_norm(f_u) + _norm(f_o)) > 0.0
@@ -545,217 +534,6 @@ class Planner:
         )
 
     # -- forces -----------------------------------------------------------------------------
-
-    def _obstacle_forces(
-        self, cand: Candidates, p: FloatArray
-    ) -> tuple[FloatArray, IntArray, FloatArray, FloatArray]:
-        """Sum of f_o over obstacles, polygons and the fence in range; each vehicle's strongest.
-
-        Returns the force, the strongest obstacle's code (circle k, polygon m + j; the fence is
-        never a target), its magnitude and the unit pointing away from it.
-        """
-        cfg = self.cfg
-        n = p.shape[0]
-        f = np.zeros((n, 2))
-        best = np.full(n, NO_TARGET, dtype=np.int64)
-        best_mag = np.zeros(n)
-        best_unit = np.zeros((n, 2))
-        obs = self.obstacles
-        self._obs_pairs = None
-        rows: list[IntArray] = []
-        codes: list[IntArray] = []
-        clear: list[FloatArray] = []
-        units: list[FloatArray] = []
-        mags: list[FloatArray] = []
-        if cand.i.size:
-            i, k = cand.i, cand.k
-            delta = _take(p, i) - _take(obs.centers, k)
-            d = _norm(delta)
-            near = _true(d <= self._field.reach_o)
-            i, k, delta, d = i[near], k[near], _take(delta, near), d[near]
-            rows.append(i)
-            codes.append(k)
-            clear.append(d - obs.radii[k])
-            units.append(_unit_or_spread(delta, d, k))
-            mags.append(obstacle_repulsion_magnitude(cfg, d, obs.radii[k]))
-        index = self._field.index
-        if index is not None and (cand.pi.size or cand.fr.size):
-            # Polygons and the fence: the clearance to the boundary drives the clearance form
-            # of [7]-[8] (the centre-distance form has no meaning for a polygon).
-            c_p, u_p = index.polygon_clearance(_take(p, cand.pi), cand.pk)
-            c_f, u_f = index.fence_clearance(_take(p, cand.fr))
-            c_all = np.concatenate([c_p, c_f])
-            keep = _true(c_all <= cfg.obstacle_warning_band_m)
-            r_all = np.concatenate([cand.pi, cand.fr])[keep]
-            k_all = np.concatenate([obs.m + cand.pk,
-                                    np.full(cand.fr.size, obs.m + index.n_polygons)])[keep]
-            c_all = c_all[keep]
-            rows.append(r_all)
-            codes.append(k_all)
-            clear.append(c_all)
-            units.append(np.concatenate([u_p, u_f])[keep])
-            mags.append(clearance_repulsion_magnitude(cfg, c_all))
-        if not rows:
-            return f, best, best_mag, best_unit
-        i = np.concatenate(rows)
-        k = np.concatenate(codes)
-        unit = np.concatenate(units)
-        mag = np.concatenate(mags)
-        fv = unit * mag[:, None]
-        for c in range(2):
-            f[:, c] = np.bincount(i, weights=fv[:, c], minlength=n)
-        fence_code = obs.m + (index.n_polygons if index is not None else 0)
-        target = _true(k < fence_code) if index is not None and index.has_fence else None
-        if target is None:
-            best, best_mag = _argmax_per_row(i, k, mag, n)
-        else:
-            best, best_mag = _argmax_per_row(i[target], k[target], mag[target], n)
-        has = best >= 0
-        if has.any():
-            # The unit of each vehicle's strongest pair (codes are unique per vehicle).
-            sel = _true(has[i] & (k == best[i]))
-            best_unit[i[sel]] = unit[sel]
-        self._obs_pairs = (i, np.concatenate(clear), unit)
-        return f, best, best_mag, best_unit
-
-    def _traffic_forces(
-        self, tr: TrafficTracks, p: FloatArray, z: FloatArray
-    ) -> tuple[FloatArray, BoolArray, FloatArray]:
-        """Repulsion from the aircraft's predicted protection volumes; who is inside one.
-
-        The volume of aircraft k is the horizontal capsule of radius protect_h around its
-        track over the look-ahead, in the heights the track spans plus protect_v. Its
-        clearance drives the clearance form of [7]-[8] with every length scaled by the ratio
-        of the bands (the traffic band is wider: an aircraft closes at 60 m/s, not 0). Also
-        stores the safety filter's constraints. Returns the force (N, 2), inside (N,) and the
-        height (N,) below every volume a UAV is inside (for the "descend" action).
-        """
-        cfg, tc = self.cfg, self.traffic_cfg
-        n = p.shape[0]
-        f = np.zeros((n, 2))
-        inside = np.zeros(n, dtype=bool)
-        z_below = np.full(n, np.inf)
-        ok = np.asarray(np.isfinite(tr.pos[:, :2]).all(axis=1) & np.isfinite(tr.vel).all(axis=1),
-                        dtype=bool)
-        kk = _true(ok)
-        if not kk.size or not n:
-            return f, inside, z_below
-        # Every (UAV, aircraft) pair: K is a handful, so N K stays small.
-        i = np.repeat(np.arange(n, dtype=np.int64), kk.size)
-        k = np.tile(kk, n)
-        a = _take(tr.pos[:, :2], k)
-        ab = _take(tr.vel[:, :2], k) * tr.horizon_s
-        d, unit, _ = segment_clearance(_take(p, i), a, ab)
-        z0 = tr.pos[k, 2]
-        gap = vertical_gap(z[i], z0, tr.vel[k, 2] * tr.horizon_s)
-        # An aircraft of unknown height is at every height.
-        level = np.where(np.isnan(gap), True, gap < tr.protect_v_m)
-        c = d - tr.protect_h_m
-        near = _true(level & (c <= tc.warning_band_m))
-        if not near.size:
-            return f, inside, z_below
-        i, k, c, unit = i[near], k[near], c[near], _take(unit, near)
-        scale = cfg.obstacle_warning_band_m / tc.warning_band_m
-        mag = clearance_repulsion_magnitude(cfg, c * scale)
-        for col in range(2):
-            f[:, col] = np.bincount(i, weights=unit[:, col] * mag, minlength=n)
-        vt = _take(tr.vel[:, :2], k)
-        approach = np.maximum(vt[:, 0] * unit[:, 0] + vt[:, 1] * unit[:, 1], 0.0)
-        self._traffic_pairs = (i, c, unit, approach)
-        inn = c <= 0.0
-        inside[i[inn]] = True
-        low = np.minimum(z0[near], z0[near] + tr.vel[k, 2] * tr.horizon_s)
-        floor = np.where(np.isnan(low), np.inf, low - tr.protect_v_m - TRAFFIC_VERTICAL_MARGIN_M)
-        np.minimum.at(z_below, i[inn], floor[inn])
-        return f, inside, z_below
-
-    # -- Algorithm 2 ------------------------------------------------------------------------
-
-    def _escape(
-        self,
-        p: FloatArray,
-        to_g: FloatArray,
-        ids: IntArray,
-        f_a: FloatArray,
-        f_u: FloatArray,
-        f_o: FloatArray,
-        f: FloatArray,
-        active: BoolArray,
-        uav_best: IntArray,
-        obs_best: IntArray,
-        obs_best_mag: FloatArray,
-        extra: FloatArray,
-        d_goal: FloatArray,
-    ) -> tuple[FloatArray, BoolArray, IntArray]:
-        """Detect local minima and rotate the direction of travel by omega (Algorithm 2)."""
-        cfg = self.cfg
-        mem = self._mem
-        cos_tol = math.cos(math.radians(cfg.escape_tolerance_deg))
-        na = _norm(f_a)
-
-        # Target: the strongest obstacle, else the strongest yielded-to UAV (head-on stall).
-        has_obs = obs_best >= 0
-        has_uav = (uav_best >= 0) & ~has_obs
-        ui = np.maximum(uav_best, 0)
-        # Another UAV: the disk both danger radii span (it moves, so the tangent to its own
-        # danger disk alone would graze it).
-        centre = np.where(has_uav[:, None], _take(p, ui), 0.0)
-        radius = np.where(has_uav, UAV_ESCAPE_RADIUS_FACTOR * self.cfg.danger_radius_m + extra[ui],
-                          0.0)
-        if self._field.disk_r.size:
-            # Circles are their own disks; a polygon's is its smallest enclosing circle.
-            oi = np.maximum(obs_best, 0)
-            centre = np.where(has_obs[:, None], _take(self._field.disk_c, oi), centre)
-            radius = np.where(has_obs, self._field.disk_r[oi], radius)
-        f_t = np.where(has_obs[:, None], f_o, np.where(has_uav[:, None], f_u, 0.0))
-        tgt_code = np.where(has_obs, obs_best, np.where(has_uav, -2 - uav_best, NO_TARGET))
-        has_t = (has_obs | has_uav) & active
-        nt = _norm(f_t)
-
-        # Trigger 1: f_a and the target's repulsion (nearly) opposite.
-        cosang = _dot(f_a, f_t) / np.maximum(na * nt, _EPS)
-        opposite = has_t & (nt > _EPS) & (cosang <= -cos_tol)
-        # Trigger 2: a (nearly) zero resultant away from the goal.
-        weak = has_t & (_norm(f) < cfg.escape_min_resultant_mps) & (d_goal > cfg.goal_radius_m / 5)
-        # Trigger 3: no progress over the stall window while something repels.
-        stalled = (
-            has_t
-            & (self._t - mem.window_t0 >= cfg.stall_window_s)
-            & (mem.window_dist - d_goal < cfg.stall_min_progress_m)
-        )
-        trig = opposite | weak | stalled
-        # The stall detector also asks the global guide for a new route from here.
-        mem.need_route |= stalled
-
-        # Sticky side: keep it while the same target has not been passed.
-        to_t = centre - p
-        passed = _dot(to_t, to_g) <= 0.0
-        keep = (mem.side != 0) & (mem.target == tgt_code) & ~passed & has_t
-        cross = to_t[:, 0] * to_g[:, 1] - to_t[:, 1] * to_g[:, 0]
-        # Goal left of the line UAV->target: pass the target on its right, i.e. turn left.
-        # Exactly collinear (|sin| <= 1e-6): the fixed right side.
-        scale = np.maximum(_norm(to_t) * np.maximum(d_goal, _EPS), _EPS)
-        fresh_side = np.where(cross > 1e-6 * scale, SIDE_LEFT, SIDE_RIGHT)
-        side = np.where(keep, mem.side, fresh_side).astype(np.int64)
-        mem.side = np.where(keep | trig, side, 0)
-        mem.target = np.where(keep | trig, tgt_code, NO_TARGET)
-
-        out = f.copy()
-        idx = np.nonzero(trig)[0]
-        if idx.size:
-            d_t = np.maximum(_norm(_take(to_t, idx)), _EPS)
-            theta = np.arcsin(np.minimum(np.maximum(radius[idx] / d_t, 0.0), 1.0))
-            phi = cfg.max_turn_rad
-            omega = np.where(theta <= phi, theta, phi) * side[idx].astype(np.float64)
-            fa_i, ft_i = _take(f_a, idx), _take(f_t, idx)
-            rotated = _rotate(fa_i, omega)
-            # theta <= phi: f_i = f_a (rotated); theta > phi: f_i = f_a (rotated) + f_o. The
-            # other kind of repulsion (UAVs for an obstacle target, obstacles for a UAV) stays.
-            others = _take(f, idx) - fa_i - ft_i
-            out[idx] = others + np.where((theta <= phi)[:, None], rotated, rotated + ft_i)
-            mem.window_t0[idx[stalled[idx]]] = self._t
-            mem.window_dist[idx[stalled[idx]]] = d_goal[idx[stalled[idx]]]
-        return out, trig, np.where(trig, tgt_code, NO_TARGET)
 
     # -- force -> velocity --------------------------------------------------------------------
 
