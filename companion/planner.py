@@ -19,9 +19,7 @@ from companion.apf.arrays import (
     BoolArray,
     FloatArray,
     IntArray,
-    _cap,
     _norm,
-    _pair,
     _take,
     _true,
 )
@@ -41,7 +39,6 @@ from companion.apf.pairs import (
     OVERDUE_TIE_S,
     PREDICT_HORIZON_S,
     PREDICT_MIN_REL_SPEED_MPS,
-    Pairs,
     overdue_times,
     uav_forces,
 )
@@ -54,6 +51,7 @@ from companion.apf.potentials import (
     uav_potential,
     uav_repulsion_magnitude,
 )
+from companion.apf.safety import brake, shape_velocity, slide, speed_limits
 from companion.config import PlannerConfig, TrafficConfig
 from companion.geometry.guide import Guide, GuideInputs, GuideJob, GuideResult
 from companion.geometry.shapes import Shapes
@@ -115,29 +113,6 @@ def _rows(f: FleetInput, keep: BoolArray) -> FleetInput:
     )
 
 
-def _slide(f: FloatArray, constraint: _Constraint) -> FloatArray:
-    """``f`` with each closing component above its allowance taken off (m/s, ENU).
-
-    The stopping-distance filter caps the speed along the heading, so a UAV whose resultant
-    points even slightly into a neighbour it may not close on stops dead, and two such UAVs
-    face each other for good (dense 159 in docs/benchmarks.md). Trimmed here first, the
-    resultant keeps its part along the hazard: the UAV slides aside. The cap that follows in
-    _shape still bounds every approach, so this never lets a UAV closer than the filter does.
-    """
-    rows, nrm, allow = constraint
-    fr = _take(f, rows)
-    inward = -(fr[:, 0] * nrm[:, 0] + fr[:, 1] * nrm[:, 1])  # m/s towards the hazard
-    excess = np.maximum(inward - allow, 0.0)
-    if not excess.any():
-        return f
-    out = f.copy()
-    np.add.at(out, rows, excess[:, None] * nrm)
-    return out
-
-
-
-_Constraint = tuple[IntArray, FloatArray, FloatArray]  # rows, unit normal to me, allowed m/s
-
 
 class Planner:
     """Computes velocity setpoints for a fleet each tick; deterministic, no I/O, no clock."""
@@ -148,15 +123,9 @@ class Planner:
     ) -> None:
         self.cfg = cfg
         self.traffic_cfg = traffic_cfg or TrafficConfig()
-        # This tick's traffic constraints for the safety filter: rows, clearance, unit away,
-        # the aircraft's own approach speed along it.
-        self._traffic_pairs: tuple[IntArray, FloatArray, FloatArray, FloatArray] | None = None
         self._traffic: TrafficTracks | None = None  # this tick's aircraft (step's argument)
         self._mem = Memory()
-        self._hold: FloatArray | None = None  # this tick's FleetInput.hold_s
         self._t = 0.0
-        self._pairs: Pairs | None = None
-        self._obs_pairs: tuple[IntArray, FloatArray, FloatArray] | None = None
         self._last: tuple[IntArray, FloatArray, FloatArray, BoolArray] | None = None
         self._generation = -1  # counts geometries (_set_geometry); the first is 0
         self._set_geometry(obstacles or Obstacles.none(), shapes or Shapes())
@@ -405,7 +374,7 @@ class Planner:
         extra = (
             np.zeros(n) if fleet.extra_radius_m is None else np.asarray(fleet.extra_radius_m)
         )
-        self._hold = None if fleet.hold_s is None else np.asarray(fleet.hold_s, dtype=np.float64)
+        hold = None if fleet.hold_s is None else np.asarray(fleet.hold_s, dtype=np.float64)
         # Contiguous copies: numpy on strided (N, 2) views of (N, 3) rows is several times slower.
         p, g = np.ascontiguousarray(pos[:, :2]), np.ascontiguousarray(goals[:, :2])
         to_g = g - p
@@ -447,21 +416,21 @@ class Planner:
         overdue = overdue_times(cfg, mem, self._t, d_route, active)
         cand = self._cand = candidates(self._cand, cfg, self._field, ids, p, extra)
         vel_h = np.ascontiguousarray(vel[:, :2])
-        f_u, yielding, uav_best, self._pairs = uav_forces(
+        f_u, yielding, uav_best, pairs = uav_forces(
             cfg, cand, p, ids, travelled, active, extra, vel_h, d_goal, arrived, mem.settled & ctrl,
             pos[:, 2], overdue,
         )
-        f_o, obs_best, obs_best_mag, obs_best_unit, self._obs_pairs = obstacle_forces(
+        f_o, obs_best, obs_best_mag, obs_best_unit, obs_pairs = obstacle_forces(
             cfg, self._field, cand, p)
         if cfg.obstacle_priority and (self.obstacles.m or self._field.index is not None):
             push_off_obstacles(self._field, p, ids, f_u, obs_best, obs_best_unit)
         f = f_a + f_u + f_o
-        self._traffic_pairs = None
+        traffic_pairs = None
         in_traffic = None
         f_t: FloatArray | None = None
         z_below = np.full(n, np.inf)
         if self._traffic is not None:
-            f_t, in_traffic, z_below, self._traffic_pairs = traffic_forces(
+            f_t, in_traffic, z_below, traffic_pairs = traffic_forces(
                 cfg, self.traffic_cfg, self._traffic, p, pos[:, 2])
             f_o = f_o + f_t  # reported with the obstacles' push: traffic is a moving obstacle
             f = f + f_t
@@ -481,18 +450,19 @@ class Planner:
         if f_t is not None:
             pushed |= arrived & ctrl & ((f_t[:, 0] != 0.0) | (f_t[:, 1] != 0.0))
         moving = active | pushed
-        limit = self._speed_limits(vel_h, moving) if cfg.safety_filter else None
+        limit = (speed_limits(cfg, vel_h, moving, obs_pairs, traffic_pairs, pairs, hold)
+                 if cfg.safety_filter else None)
         if limit is not None and cfg.safety_slide:
-            f = _slide(f, limit)
+            f = slide(f, limit)
         prev_h = np.ascontiguousarray(mem.prev_cmd[:, :2])
-        v_h = self._shape(f, d_route, prev_h, vel_h, mem.had_cmd, dt_s, repelled, limit)
-        v_h = np.where((arrived & ~pushed)[:, None], self._brake(prev_h, dt_s), v_h)
+        v_h = shape_velocity(cfg, f, d_route, prev_h, vel_h, mem.had_cmd, dt_s, repelled, limit)
+        v_h = np.where((arrived & ~pushed)[:, None], brake(cfg, prev_h, dt_s), v_h)
         # The altitude hold aims at the goal's height within the altitude limits.
         z_goal = np.minimum(np.maximum(goals[:, 2], cfg.min_altitude_m), cfg.max_altitude_m)
         if in_traffic is not None and in_traffic.any():
             # Inside an aircraft's predicted protection volume: the configured way out.
             if self.traffic_cfg.action == "hold":
-                v_h = np.where(in_traffic[:, None], self._brake(prev_h, dt_s), v_h)
+                v_h = np.where(in_traffic[:, None], brake(cfg, prev_h, dt_s), v_h)
             else:
                 # Below the volume, but never below the floor (nor the altitude limit).
                 floor = max(cfg.min_altitude_m, TRAFFIC_DESCEND_FLOOR_M)
@@ -532,156 +502,3 @@ class Planner:
             f_obstacle=np.concatenate([f_o, np.zeros((n, 1))], axis=1),
             escape_target=target,
         )
-
-    # -- forces -----------------------------------------------------------------------------
-
-    # -- force -> velocity --------------------------------------------------------------------
-
-    def _shape(
-        self,
-        f: FloatArray,
-        d_goal: FloatArray,
-        prev: FloatArray,
-        vel: FloatArray,
-        had_cmd: BoolArray,
-        dt_s: float,
-        repelled: BoolArray,
-        limit: _Constraint | None = None,
-    ) -> FloatArray:
-        """Speed clamp, turn-rate limit phi*dt, then acceleration limit a*dt (spec, 1-4)."""
-        cfg = self.cfg
-        # Vehicles we did not command last tick start from what they are doing now.
-        base = np.where(had_cmd[:, None], prev, vel)
-        speed = _norm(f)
-        lo = np.where(d_goal <= cfg.goal_radius_m, 0.0, cfg.min_speed_mps)
-        if cfg.floor_in_free_flight_only:
-            # Pushed by a neighbour or an obstacle, a multirotor may slow below v_min.
-            lo = np.where(repelled, 0.0, lo)
-        h_des = np.arctan2(f[:, 1], f[:, 0])
-        s_prev = _norm(base)
-        h_prev = np.arctan2(base[:, 1], base[:, 0])
-        dh = (h_des - h_prev + math.pi) % (2.0 * math.pi) - math.pi
-        max_dh = cfg.max_turn_rad * dt_s
-        moving = s_prev > 0.1
-        h = np.where(moving, h_prev + np.minimum(np.maximum(dh, -max_dh), max_dh), h_des)
-        # A multirotor brakes rather than cruising on while it turns towards a resultant far
-        # off its heading: the speed is |f| projected on the new heading, and the floor v_min
-        # is released beyond brake_angle (a departure from the paper's fixed-wing-like range).
-        err = np.abs((h_des - h + math.pi) % (2.0 * math.pi) - math.pi)
-        proj = speed * np.maximum(np.cos(err), 0.0)
-        lo = np.where(err > math.radians(cfg.brake_angle_deg), 0.0, lo)
-        s_des = np.minimum(np.maximum(proj, lo), cfg.max_speed_mps)
-        hv = _pair(np.cos(h), np.sin(h))
-        if limit is not None:
-            s_des = np.minimum(s_des, self._speed_cap(hv, limit))
-        cand = hv * s_des[:, None]
-        dv = cand - base
-        ndv = _norm(dv)
-        lim = cfg.max_accel_mps2 * dt_s
-        out: FloatArray = base + dv * np.where(ndv > lim, lim / np.maximum(ndv, _EPS), 1.0)[:, None]
-        # Only a measured start above v_max can leave the ball; the bound is absolute.
-        return _cap(out, cfg.max_speed_mps)
-
-    def _speed_limits(self, vel: FloatArray, active: BoolArray) -> _Constraint | None:
-        """Constraints (rows, normal, allowance) of the stopping-distance safety filter.
-
-        Only constraints that can bind are kept: an allowance at or above v_max never lowers
-        a speed that is clamped to v_max anyway.
-        """
-        cfg = self.cfg
-        dec = cfg.safety_decel_mps2
-        rows: list[IntArray] = []
-        nrms: list[FloatArray] = []
-        allows: list[FloatArray] = []
-        if self._obs_pairs is not None:
-            # Every obstacle in range, not only the strongest: a UAV squeezed between two
-            # obstacles must not be let into the second.
-            i, clr, nrm_o = self._obs_pairs
-            # The vehicle lags its command: what it will still fly towards the hazard before
-            # it answers comes off the gap.
-            vi = _take(vel, i)
-            lag = np.maximum(-(vi[:, 0] * nrm_o[:, 0] + vi[:, 1] * nrm_o[:, 1]), 0.0)
-            clearance = clr - cfg.safety_margin_m - lag * cfg.safety_lag_s
-            allow = self._stop_speed(clearance, dec, i)
-            sel = _true((allow < cfg.max_speed_mps) & active[i])
-            rows.append(i[sel])
-            nrms.append(_take(nrm_o, sel))
-            allows.append(allow[sel])
-        if self._traffic_pairs is not None:
-            # The predicted protection volume of an aircraft is kept out of as an obstacle's
-            # danger disk is; its front end comes towards us at the aircraft's speed.
-            i, clr, nrm_t, approach = self._traffic_pairs
-            vi = _take(vel, i)
-            lag = np.maximum(-(vi[:, 0] * nrm_t[:, 0] + vi[:, 1] * nrm_t[:, 1]), 0.0)
-            clearance = clr - cfg.safety_margin_m - lag * cfg.safety_lag_s
-            allow = np.maximum(self._stop_speed(clearance, dec, i) - approach, 0.0)
-            sel = _true((allow < cfg.max_speed_mps) & active[i])
-            rows.append(i[sel])
-            nrms.append(_take(nrm_t, sel))
-            allows.append(allow[sel])
-        pr = self._pairs
-        if pr is not None and pr.a.size:
-            gap = pr.d - pr.r - cfg.safety_margin_m - pr.closing * cfg.safety_lag_s
-            room = self._stop_speed(gap, dec, pr.a, pr.b)
-            # Both yield: each takes half of the room.
-            share = np.where(pr.a_yields & pr.b_yields, 0.5, 1.0) * room
-            sides: tuple[tuple[IntArray, IntArray, float, BoolArray], ...] = (
-                (pr.a, pr.b, 1.0, pr.a_yields),
-                (pr.b, pr.a, -1.0, pr.b_yields),
-            )
-            for me, other, sign, yields in sides:
-                sel = _true(yields & active[me])
-                nrm = sign * _take(pr.unit, sel)  # points from the other towards me
-                # The other's own approach speed uses up part of the allowed closing speed.
-                vo = _take(vel, other[sel])
-                other_in = vo[:, 0] * nrm[:, 0] + vo[:, 1] * nrm[:, 1]
-                allow = np.maximum(share[sel] - np.maximum(other_in, 0.0), 0.0)
-                bind = _true(allow < cfg.max_speed_mps)
-                rows.append(me[sel[bind]])
-                nrms.append(nrm[bind])
-                allows.append(allow[bind])
-                if cfg.safety_non_yielders:
-                    # Algorithm 1 lets the non-yielder fly on as if the other were not there;
-                    # as a last resort it is still held to the whole stopping room, so that a
-                    # yielder that cannot get away (boxed in, slower) is not run into.
-                    sel = _true(~yields & active[me])
-                    nrm = sign * _take(pr.unit, sel)
-                    allow = room[sel]
-                    bind = _true(allow < cfg.max_speed_mps)
-                    rows.append(me[sel[bind]])
-                    nrms.append(nrm[bind])
-                    allows.append(allow[bind])
-        if not rows:
-            return None
-        return np.concatenate(rows), np.concatenate(nrms), np.concatenate(allows)
-
-    def _stop_speed(self, gap: FloatArray, dec: float, *rows: IntArray) -> FloatArray:
-        """Speed from which ``gap`` metres are enough to stop: v^2 / 2a, plus v h if held.
-
-        h, the longest hold of ``rows`` (FleetInput.hold_s), is what the autopilot flies on
-        before braking if this command is the last it hears: v h + v^2 / 2a <= gap.
-        """
-        g = np.maximum(gap, 0.0)
-        if self._hold is None:
-            return np.sqrt(2.0 * dec * g)
-        h = np.max([self._hold[r] for r in rows], axis=0)
-        ah = dec * h
-        out: FloatArray = np.sqrt(ah * ah + 2.0 * dec * g) - ah
-        return out
-
-    def _speed_cap(self, heading: FloatArray, constraint: _Constraint) -> FloatArray:
-        """Largest speed along ``heading`` keeping every approach within its stopping distance."""
-        rows, nrm, allow = constraint
-        cap = np.full(heading.shape[0], np.inf)
-        h = _take(heading, rows)
-        inward = -(h[:, 0] * nrm[:, 0] + h[:, 1] * nrm[:, 1])  # speed fraction towards it
-        closing = _true(inward > 1e-6)
-        np.minimum.at(cap, rows[closing], allow[closing] / inward[closing])
-        return cap
-
-    def _brake(self, prev: FloatArray, dt_s: float) -> FloatArray:
-        """Hold on arrival: decelerate to zero within the acceleration limit."""
-        s = _norm(prev)
-        lim = self.cfg.max_accel_mps2 * dt_s
-        out: FloatArray = prev * np.where(s > lim, 1.0 - lim / np.maximum(s, _EPS), 0.0)[:, None]
-        return out

@@ -1,0 +1,191 @@
+"""Force to velocity: the stopping-distance safety filter, the spec's shaping and the brake."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from companion.apf.arrays import _EPS, BoolArray, FloatArray, IntArray, _cap, _norm, _pair, _take, _true
+from companion.apf.obstacles import ObstaclePairs, TrafficPairs
+from companion.apf.pairs import Pairs
+from companion.config import PlannerConfig
+
+Constraint = tuple[IntArray, FloatArray, FloatArray]  # rows, unit normal to me, allowed m/s
+
+
+
+def slide(f: FloatArray, constraint: Constraint) -> FloatArray:
+    """``f`` with each closing component above its allowance taken off (m/s, ENU).
+
+    The stopping-distance filter caps the speed along the heading, so a UAV whose resultant
+    points even slightly into a neighbour it may not close on stops dead, and two such UAVs
+    face each other for good (dense 159 in docs/benchmarks.md). Trimmed here first, the
+    resultant keeps its part along the hazard: the UAV slides aside. The cap that follows in
+    shape_velocity still bounds every approach, so this never lets a UAV closer than the filter does.
+    """
+    rows, nrm, allow = constraint
+    fr = _take(f, rows)
+    inward = -(fr[:, 0] * nrm[:, 0] + fr[:, 1] * nrm[:, 1])  # m/s towards the hazard
+    excess = np.maximum(inward - allow, 0.0)
+    if not excess.any():
+        return f
+    out = f.copy()
+    np.add.at(out, rows, excess[:, None] * nrm)
+    return out
+
+
+
+def shape_velocity(
+    cfg: PlannerConfig,
+    f: FloatArray,
+    d_goal: FloatArray,
+    prev: FloatArray,
+    vel: FloatArray,
+    had_cmd: BoolArray,
+    dt_s: float,
+    repelled: BoolArray,
+    limit: Constraint | None = None,
+) -> FloatArray:
+    """Speed clamp, turn-rate limit phi*dt, then acceleration limit a*dt (spec, 1-4)."""
+    # Vehicles we did not command last tick start from what they are doing now.
+    base = np.where(had_cmd[:, None], prev, vel)
+    speed = _norm(f)
+    lo = np.where(d_goal <= cfg.goal_radius_m, 0.0, cfg.min_speed_mps)
+    if cfg.floor_in_free_flight_only:
+        # Pushed by a neighbour or an obstacle, a multirotor may slow below v_min.
+        lo = np.where(repelled, 0.0, lo)
+    h_des = np.arctan2(f[:, 1], f[:, 0])
+    s_prev = _norm(base)
+    h_prev = np.arctan2(base[:, 1], base[:, 0])
+    dh = (h_des - h_prev + math.pi) % (2.0 * math.pi) - math.pi
+    max_dh = cfg.max_turn_rad * dt_s
+    moving = s_prev > 0.1
+    h = np.where(moving, h_prev + np.minimum(np.maximum(dh, -max_dh), max_dh), h_des)
+    # A multirotor brakes rather than cruising on while it turns towards a resultant far
+    # off its heading: the speed is |f| projected on the new heading, and the floor v_min
+    # is released beyond brake_angle (a departure from the paper's fixed-wing-like range).
+    err = np.abs((h_des - h + math.pi) % (2.0 * math.pi) - math.pi)
+    proj = speed * np.maximum(np.cos(err), 0.0)
+    lo = np.where(err > math.radians(cfg.brake_angle_deg), 0.0, lo)
+    s_des = np.minimum(np.maximum(proj, lo), cfg.max_speed_mps)
+    hv = _pair(np.cos(h), np.sin(h))
+    if limit is not None:
+        s_des = np.minimum(s_des, speed_cap(hv, limit))
+    cand = hv * s_des[:, None]
+    dv = cand - base
+    ndv = _norm(dv)
+    lim = cfg.max_accel_mps2 * dt_s
+    out: FloatArray = base + dv * np.where(ndv > lim, lim / np.maximum(ndv, _EPS), 1.0)[:, None]
+    # Only a measured start above v_max can leave the ball; the bound is absolute.
+    return _cap(out, cfg.max_speed_mps)
+
+
+def speed_limits(
+    cfg: PlannerConfig, vel: FloatArray, active: BoolArray, obs_pairs: ObstaclePairs | None,
+    traffic_pairs: TrafficPairs | None, pr: Pairs | None, hold: FloatArray | None,
+) -> Constraint | None:
+    """Constraints (rows, normal, allowance) of the stopping-distance safety filter.
+
+    The pairs are this tick's from the force terms, ``hold`` is FleetInput.hold_s. Only
+    constraints that can bind are kept: an allowance at or above v_max never lowers a speed
+    that is clamped to v_max anyway.
+    """
+    dec = cfg.safety_decel_mps2
+    rows: list[IntArray] = []
+    nrms: list[FloatArray] = []
+    allows: list[FloatArray] = []
+    if obs_pairs is not None:
+        # Every obstacle in range, not only the strongest: a UAV squeezed between two
+        # obstacles must not be let into the second.
+        i, clr, nrm_o = obs_pairs
+        # The vehicle lags its command: what it will still fly towards the hazard before
+        # it answers comes off the gap.
+        vi = _take(vel, i)
+        lag = np.maximum(-(vi[:, 0] * nrm_o[:, 0] + vi[:, 1] * nrm_o[:, 1]), 0.0)
+        clearance = clr - cfg.safety_margin_m - lag * cfg.safety_lag_s
+        allow = stop_speed(clearance, dec, hold, i)
+        sel = _true((allow < cfg.max_speed_mps) & active[i])
+        rows.append(i[sel])
+        nrms.append(_take(nrm_o, sel))
+        allows.append(allow[sel])
+    if traffic_pairs is not None:
+        # The predicted protection volume of an aircraft is kept out of as an obstacle's
+        # danger disk is; its front end comes towards us at the aircraft's speed.
+        i, clr, nrm_t, approach = traffic_pairs
+        vi = _take(vel, i)
+        lag = np.maximum(-(vi[:, 0] * nrm_t[:, 0] + vi[:, 1] * nrm_t[:, 1]), 0.0)
+        clearance = clr - cfg.safety_margin_m - lag * cfg.safety_lag_s
+        allow = np.maximum(stop_speed(clearance, dec, hold, i) - approach, 0.0)
+        sel = _true((allow < cfg.max_speed_mps) & active[i])
+        rows.append(i[sel])
+        nrms.append(_take(nrm_t, sel))
+        allows.append(allow[sel])
+    if pr is not None and pr.a.size:
+        gap = pr.d - pr.r - cfg.safety_margin_m - pr.closing * cfg.safety_lag_s
+        room = stop_speed(gap, dec, hold, pr.a, pr.b)
+        # Both yield: each takes half of the room.
+        share = np.where(pr.a_yields & pr.b_yields, 0.5, 1.0) * room
+        sides: tuple[tuple[IntArray, IntArray, float, BoolArray], ...] = (
+            (pr.a, pr.b, 1.0, pr.a_yields),
+            (pr.b, pr.a, -1.0, pr.b_yields),
+        )
+        for me, other, sign, yields in sides:
+            sel = _true(yields & active[me])
+            nrm = sign * _take(pr.unit, sel)  # points from the other towards me
+            # The other's own approach speed uses up part of the allowed closing speed.
+            vo = _take(vel, other[sel])
+            other_in = vo[:, 0] * nrm[:, 0] + vo[:, 1] * nrm[:, 1]
+            allow = np.maximum(share[sel] - np.maximum(other_in, 0.0), 0.0)
+            bind = _true(allow < cfg.max_speed_mps)
+            rows.append(me[sel[bind]])
+            nrms.append(nrm[bind])
+            allows.append(allow[bind])
+            if cfg.safety_non_yielders:
+                # Algorithm 1 lets the non-yielder fly on as if the other were not there;
+                # as a last resort it is still held to the whole stopping room, so that a
+                # yielder that cannot get away (boxed in, slower) is not run into.
+                sel = _true(~yields & active[me])
+                nrm = sign * _take(pr.unit, sel)
+                allow = room[sel]
+                bind = _true(allow < cfg.max_speed_mps)
+                rows.append(me[sel[bind]])
+                nrms.append(nrm[bind])
+                allows.append(allow[bind])
+    if not rows:
+        return None
+    return np.concatenate(rows), np.concatenate(nrms), np.concatenate(allows)
+
+
+def stop_speed(gap: FloatArray, dec: float, hold: FloatArray | None, *rows: IntArray) -> FloatArray:
+    """Speed from which ``gap`` metres are enough to stop: v^2 / 2a, plus v h if held.
+
+    h, the longest hold of ``rows`` (FleetInput.hold_s), is what the autopilot flies on
+    before braking if this command is the last it hears: v h + v^2 / 2a <= gap.
+    """
+    g = np.maximum(gap, 0.0)
+    if hold is None:
+        return np.sqrt(2.0 * dec * g)
+    h = np.max([hold[r] for r in rows], axis=0)
+    ah = dec * h
+    out: FloatArray = np.sqrt(ah * ah + 2.0 * dec * g) - ah
+    return out
+
+
+def speed_cap(heading: FloatArray, constraint: Constraint) -> FloatArray:
+    """Largest speed along ``heading`` keeping every approach within its stopping distance."""
+    rows, nrm, allow = constraint
+    cap = np.full(heading.shape[0], np.inf)
+    h = _take(heading, rows)
+    inward = -(h[:, 0] * nrm[:, 0] + h[:, 1] * nrm[:, 1])  # speed fraction towards it
+    closing = _true(inward > 1e-6)
+    np.minimum.at(cap, rows[closing], allow[closing] / inward[closing])
+    return cap
+
+
+def brake(cfg: PlannerConfig, prev: FloatArray, dt_s: float) -> FloatArray:
+    """Hold on arrival: decelerate to zero within the acceleration limit."""
+    s = _norm(prev)
+    lim = cfg.max_accel_mps2 * dt_s
+    out: FloatArray = prev * np.where(s > lim, 1.0 - lim / np.maximum(s, _EPS), 0.0)[:, None]
+    return out
