@@ -5,6 +5,9 @@ by a separate bounded proportional law (the paper is two-dimensional), within th
 limits. UAV pairs further apart in height than the vertical bands do not repel. Manned
 traffic (companion.traffic) is a moving obstacle: the clearance to its predicted protection
 volume drives the clearance form of [7]-[8] and the safety filter, as an obstacle's does.
+
+The parts live in companion.apf (potentials, neighbours, pairs, obstacles, escape, safety,
+routes); this module holds the tick that ties them together and re-exports the public API.
 """
 
 from __future__ import annotations
@@ -51,13 +54,21 @@ from companion.apf.potentials import (
     uav_potential,
     uav_repulsion_magnitude,
 )
+from companion.apf.routes import (
+    GUIDE_CAPTURE_M,
+    GUIDE_EDGES_PER_UPDATE,
+    GUIDE_PAIRS_PER_UPDATE,
+    GUIDE_ROUTES_PER_UPDATE,
+    RouteFollower,
+)
 from companion.apf.safety import brake, shape_velocity, slide, speed_limits
 from companion.config import PlannerConfig, TrafficConfig
-from companion.geometry.guide import Guide, GuideInputs, GuideJob, GuideResult
+from companion.geometry.guide import GuideJob, GuideResult
 from companion.geometry.shapes import Shapes
 from companion.traffic import TrafficTracks
 
-# The public API: the parts live in companion.apf, everything is imported from here.
+# The public API, imported from here. The constants are the parts' own (read there: a test
+# or sweep that patches one, e.g. OVERDUE_GOAL_RADII, patches companion.apf.pairs).
 __all__ = [
     "ARRIVAL_HYSTERESIS",
     "GUIDE_CAPTURE_M",
@@ -92,10 +103,6 @@ __all__ = [
 ]
 
 ARRIVAL_HYSTERESIS = 2.0  # an arrived vehicle stays arrived within this many tolerances
-GUIDE_ROUTES_PER_UPDATE = 4  # routes planned per update_guide call (the rest wait a tick) ...
-GUIDE_EDGES_PER_UPDATE = 100_000  # ... fewer on a large graph: about this many edges searched
-GUIDE_PAIRS_PER_UPDATE = 2000  # candidate edges tested per call while the graph is built
-GUIDE_CAPTURE_M = 10.0  # a route point this close is passed: aim at the next one
 TRAFFIC_DESCEND_FLOOR_M = 5.0  # "descend" never aims lower than this above the origin
 
 
@@ -113,7 +120,6 @@ def _rows(f: FleetInput, keep: BoolArray) -> FleetInput:
     )
 
 
-
 class Planner:
     """Computes velocity setpoints for a fleet each tick; deterministic, no I/O, no clock."""
 
@@ -126,20 +132,14 @@ class Planner:
         self._traffic: TrafficTracks | None = None  # this tick's aircraft (step's argument)
         self._mem = Memory()
         self._t = 0.0
-        self._last: tuple[IntArray, FloatArray, FloatArray, BoolArray] | None = None
-        self._generation = -1  # counts geometries (_set_geometry); the first is 0
         self._set_geometry(obstacles or Obstacles.none(), shapes or Shapes())
+        self._follow = RouteFollower(self._mem, cfg, self._field)  # the global guide's routes
 
     def _set_geometry(self, obstacles: Obstacles, shapes: Shapes) -> None:
         self.obstacles = obstacles
         self.shapes = shapes
         self._field = ObstacleField(self.cfg, obstacles, shapes)
         self._cand: Candidates | None = None
-        self._guide: Guide | None = None  # built at the first route needed
-        self._generation += 1  # a GuideJob's result for an older geometry is dropped
-        self._routes: dict[int, tuple[FloatArray, FloatArray, int]] = {}
-        self._mem.need_route[:] = True
-        self._mem.has_wp[:] = False
 
     def reconfigure(self, cfg: PlannerConfig, obstacles: Obstacles, shapes: Shapes | None = None,
                     traffic_cfg: TrafficConfig | None = None) -> None:
@@ -148,168 +148,35 @@ class Planner:
         if traffic_cfg is not None:
             self.traffic_cfg = traffic_cfg
         self._set_geometry(obstacles, shapes or Shapes())
+        self._follow.reset(cfg, self._field)
         self._mem.target[self._mem.target >= 0] = NO_TARGET
 
-    # -- the global guide (called beside the tick, never inside it) ------------------------
+    # -- the global guide (called beside the tick, never inside it; companion.apf.routes) -----
 
     def update_guide(self, max_routes: int = GUIDE_ROUTES_PER_UPDATE) -> list[tuple[int, FloatArray]]:
-        """Plan the routes asked for since the last tick and move each route point on.
-
-        Call it after ``step`` (the daemon and simulate do, once per tick); it plans at most
-        ``max_routes`` routes per call so its cost per tick stays bounded. Returns the routes
-        planned in this call as (vehicle id, points (K, 2) ending at the goal).
-        """
-        last = self._guide_last()
-        if last is None:
-            return []
-        ids, p, g, active = last
-        if self._guide is None:
-            self._guide = Guide.from_inputs(self._guide_inputs(p, g))
-        guide = self._guide
-        planned: list[tuple[int, FloatArray]] = []
-        if not guide.build(GUIDE_PAIRS_PER_UPDATE):
-            return planned  # still preparing the graph: APF alone meanwhile
-        due = self._take_due(guide, active, max_routes)
-        if due.size:
-            blocked = guide.blocked(_take(p, due), _take(g, due))
-            for row, blk in zip(due.tolist(), blocked.tolist(), strict=True):
-                route = guide.route(p[row], g[row]) if blk else None
-                if self._install_route(row, int(ids[row]), route, p[row]):
-                    assert route is not None
-                    planned.append((int(ids[row]), route))
-        self._advance_routes(ids, p, active)
-        return planned
-
-    def _guide_last(self) -> tuple[IntArray, FloatArray, FloatArray, BoolArray] | None:
-        """The last step's rows (ids, p, g, active) if the guide has work to do, else None."""
-        if (not self.cfg.global_guide or self._last is None
-                or (self._field.tree is None and self._field.index is None)):
-            return None
-        if self._mem.ids.shape != self._last[0].shape:
-            return None
-        return self._last
-
-    def _guide_inputs(self, p: FloatArray, g: FloatArray) -> GuideInputs:
-        """What this geometry's Guide is built from (the fleet's extent for an open field)."""
-        return GuideInputs(self.obstacles.centers, self.obstacles.radii, self.shapes,
-                           self.cfg.guide_margin_m, np.concatenate([p, g]))
-
-    def _take_due(self, guide: Guide, active: BoolArray, max_routes: int) -> IntArray:
-        """Rows whose route is asked for, within the per-call budget; marked as taken."""
-        budget = max(1, min(max_routes, GUIDE_EDGES_PER_UPDATE // max(1, guide.edges.shape[0])))
-        due = _true(self._mem.need_route & active)[:budget]
-        self._mem.need_route[due] = False
-        return due
-
-    def _install_route(self, row: int, vid: int, route: FloatArray | None, p: FloatArray) -> bool:
-        """Follow ``route`` from position ``p`` (or none: APF alone); True if one is followed."""
-        mem = self._mem
-        if route is None or route.shape[0] < 2:
-            self._routes.pop(vid, None)  # in sight of the goal, or no way round: APF alone
-            mem.has_wp[row] = False
-            return False
-        seg = _norm(np.diff(route, axis=0))
-        rest = np.concatenate([np.cumsum(seg[::-1])[::-1], [0.0]])
-        self._routes[vid] = (route, rest, 0)
-        mem.window_t0[row] = self._t  # a new route is not a stall
-        mem.window_dist[row] = float(np.hypot(*(route[0] - p))) + rest[0]
-        # A longer way round is not a setback: the overdue clock keeps running.
-        mem.best_d[row] = max(float(mem.best_d[row]), float(mem.window_dist[row]))
-        return True
-
-    # The same work split for a daemon that runs the guide in a worker thread: ``guide_job``
-    # and ``apply_guide`` on the loop (cheap), ``GuideJob.run`` in the worker, and
-    # ``advance_routes`` on the loop every tick. ``update_guide`` is the inline form.
+        """Plan the routes asked for since the last tick and move each route point on (inline)."""
+        return self._follow.update_guide(max_routes)
 
     def guide_job(self, max_routes: int = GUIDE_ROUTES_PER_UPDATE) -> GuideJob | None:
         """The guide work due after this tick's ``step``, or None; marks those routes taken."""
-        last = self._guide_last()
-        if last is None:
-            return None
-        ids, p, g, active = last
-        if self._guide is None:
-            none = np.zeros(0, dtype=np.int64)
-            return GuideJob(self._generation, self._guide_inputs(p, g), None, none,
-                            np.zeros((0, 2)), np.zeros((0, 2)))
-        guide = self._guide
-        due = self._take_due(guide, active, max_routes)
-        if not due.size:
-            return None
-        return GuideJob(self._generation, None, guide, ids[due].copy(), _take(p, due), _take(g, due))
+        return self._follow.guide_job(max_routes)
 
     def apply_guide(self, result: GuideResult) -> list[tuple[int, FloatArray]]:
         """Take a finished job's Guide and routes; returns the routes now followed."""
-        if result.generation != self._generation:
-            return []  # the geometry changed meanwhile: the next job plans on the new one
-        if self._guide is None:
-            self._guide = result.guide
-        mem = self._mem
-        planned: list[tuple[int, FloatArray]] = []
-        if self._last is None or not result.vids.size:
-            return planned
-        p = self._last[1]
-        rows = {int(v): r for r, v in enumerate(mem.ids.tolist())}
-        for vid, goal, route in zip(result.vids.tolist(), result.goals, result.routes, strict=True):
-            row = rows.get(int(vid))
-            if row is None or row >= p.shape[0]:
-                continue  # gone meanwhile
-            if _norm((mem.goal[row, :2] - goal)[None])[0] > _EPS:
-                mem.need_route[row] = True  # the goal moved meanwhile: plan again
-                continue
-            if self._install_route(row, int(vid), route, p[row]):
-                assert route is not None
-                planned.append((int(vid), route))
-        return planned
+        return self._follow.apply_guide(result)
 
     def advance_routes(self) -> None:
         """Move each followed route's aim point on (the loop's part of the guide, per tick)."""
-        if self._guide is None or self._last is None:
-            return
-        ids, p, _, active = self._last
-        if self._mem.ids.shape == ids.shape:
-            self._advance_routes(ids, p, active)
-
-    def _advance_routes(self, ids: IntArray, p: FloatArray, active: BoolArray) -> None:
-        """Aim each routed vehicle at its route point in sight; drop routes whose goal is in sight."""
-        mem = self._mem
-        guide = self._guide
-        assert guide is not None
-        rows = [r for r, vid in enumerate(ids.tolist()) if vid in self._routes and active[r]]
-        if not rows:
-            return
-        entries = [self._routes[int(ids[r])] for r in rows]
-        cur = np.array([e[0][e[2]] for e in entries])
-        nxt = np.array([e[0][min(e[2] + 1, e[0].shape[0] - 1)] for e in entries])
-        pr = p[rows]
-        close = np.hypot(*(cur - pr).T) < GUIDE_CAPTURE_M
-        sight = guide.visible(pr, nxt)
-        for j, r in enumerate(rows):
-            route, rest, k = entries[j]
-            if (close[j] or sight[j]) and k + 1 < route.shape[0]:
-                k += 1
-            vid = int(ids[r])
-            if k >= route.shape[0] - 1:
-                del self._routes[vid]  # the goal itself is next: plain attraction
-                mem.has_wp[r] = False
-                continue
-            self._routes[vid] = (route, rest, k)
-            mem.wp[r] = route[k]
-            mem.wp_rest[r] = rest[k]
-            mem.has_wp[r] = True
+        self._follow.advance_routes()
 
     @property
     def routes_held(self) -> int:
         """How many vehicles follow a guide route now."""
-        return len(self._routes)
+        return self._follow.routes_held
 
     def route_of(self, vid: int) -> FloatArray | None:
         """The route points still ahead of vehicle ``vid`` (K, 2), or None without a route."""
-        e = self._routes.get(vid)
-        if e is None:
-            return None
-        route, _, k = e
-        out: FloatArray = route[k:]
-        return out
+        return self._follow.route_of(vid)
 
     # -- the tick ---------------------------------------------------------------------------
 
@@ -487,7 +354,7 @@ class Planner:
         mem.had_cmd = ctrl.copy()
         mem.arrived = arrived
         mem.settled |= arrived
-        self._last = (ids, p, g, active)
+        self._follow.track(self._t, ids, p, g, active)
         zero = ~active
         yielding &= active
         escaping &= active
