@@ -62,7 +62,7 @@ class Candidates:
 
 
 def uav_reach(cfg: PlannerConfig, extra: FloatArray) -> float:
-    """Centre distance within which some UAV pair repels (the largest r_u + s), within comms."""
+    """Centre distance within which a UAV pair repels: r_u + s + the largest growth, within comms."""
     reach = cfg.danger_radius_m + cfg.warning_band_m + (float(extra.max()) if extra.size else 0.0)
     return min(reach, cfg.communication_range_m)
 
@@ -90,8 +90,8 @@ def candidates(
                                               output_type="ndarray")
             i, k = sdm["i"].astype(np.int64), sdm["j"].astype(np.int64)
     c = Candidates(ids.copy(), p.copy(), reach_u + NEIGHBOUR_SKIN_M, a, b,
-                    reach_o + NEIGHBOUR_SKIN_M, i, k,
-                    geo.tree is not None or geo.index is not None)
+                   reach_o + NEIGHBOUR_SKIN_M, i, k,
+                   geo.tree is not None or geo.index is not None)
     if geo.index is not None and n:
         reach = reach_p + NEIGHBOUR_SKIN_M
         pi, pk = geo.index.polygon_pairs(p, reach)

@@ -14,7 +14,6 @@ from companion.config import PlannerConfig
 Constraint = tuple[IntArray, FloatArray, FloatArray]  # rows, unit normal to me, allowed m/s
 
 
-
 def slide(f: FloatArray, constraint: Constraint) -> FloatArray:
     """``f`` with each closing component above its allowance taken off (m/s, ENU).
 
@@ -22,7 +21,8 @@ def slide(f: FloatArray, constraint: Constraint) -> FloatArray:
     points even slightly into a neighbour it may not close on stops dead, and two such UAVs
     face each other for good (dense 159 in docs/benchmarks.md). Trimmed here first, the
     resultant keeps its part along the hazard: the UAV slides aside. The cap that follows in
-    shape_velocity still bounds every approach, so this never lets a UAV closer than the filter does.
+    shape_velocity still bounds every approach, so this never lets a UAV closer than the filter
+    does.
     """
     rows, nrm, allow = constraint
     fr = _take(f, rows)
@@ -33,7 +33,6 @@ def slide(f: FloatArray, constraint: Constraint) -> FloatArray:
     out = f.copy()
     np.add.at(out, rows, excess[:, None] * nrm)
     return out
-
 
 
 def shape_velocity(
