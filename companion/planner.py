@@ -225,6 +225,7 @@ class Planner:
         return out
 
     def _step(self, fleet: FleetInput, dt_s: float) -> PlanOutput:
+        """One tick over finite rows: the parts in order, force to velocity, memory updated."""
         cfg = self.cfg
         n = fleet.n
         self._t += dt_s
