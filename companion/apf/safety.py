@@ -27,11 +27,12 @@ def slide(f: FloatArray, constraint: Constraint) -> FloatArray:
     rows, nrm, allow = constraint
     fr = _take(f, rows)
     inward = -(fr[:, 0] * nrm[:, 0] + fr[:, 1] * nrm[:, 1])  # m/s towards the hazard
-    excess = np.maximum(inward - allow, 0.0)
-    if not excess.any():
+    over = _true(inward > allow)
+    if not over.size:
         return f
     out = f.copy()
-    np.add.at(out, rows, excess[:, None] * nrm)
+    # Only the constraints that bind: usually a few of the many rows in range.
+    np.add.at(out, rows[over], (inward[over] - allow[over])[:, None] * _take(nrm, over))
     return out
 
 
