@@ -17,14 +17,14 @@ import math
 import numpy as np
 
 from companion.apf.arrays import (
-    _EPS,
+    EPS,
     NO_TARGET,
     BoolArray,
     FloatArray,
     IntArray,
-    _norm,
-    _take,
-    _true,
+    row_norm,
+    take_rows,
+    true_rows,
 )
 from companion.apf.data import FleetInput, Memory, Obstacles, PlanOutput
 from companion.apf.escape import SIDE_LEFT, SIDE_RIGHT, UAV_ESCAPE_RADIUS_FACTOR, escape
@@ -46,8 +46,8 @@ from companion.apf.pairs import (
     uav_forces,
 )
 from companion.apf.potentials import (
-    _attraction,
     attraction,
+    attraction_toward,
     clearance_repulsion_magnitude,
     obstacle_potential,
     obstacle_repulsion_magnitude,
@@ -246,12 +246,12 @@ class Planner:
         # Contiguous copies: numpy on strided (N, 2) views of (N, 3) rows is several times slower.
         p, g = np.ascontiguousarray(pos[:, :2]), np.ascontiguousarray(goals[:, :2])
         to_g = g - p
-        d_goal = _norm(to_g)
+        d_goal = row_norm(to_g)
         mem = self._mem
         mem.align(ids, self._t, goals, d_goal)
         moved_goal = np.zeros(n, dtype=bool)
         if not np.array_equal(mem.goal, goals):
-            moved_goal = _norm(mem.goal - goals) > _EPS
+            moved_goal = row_norm(mem.goal - goals) > EPS
         if moved_goal.any():
             mem.arrived[moved_goal] = False
             mem.side[moved_goal] = 0
@@ -269,18 +269,18 @@ class Planner:
         arrived = ctrl & ((d_goal <= tol) | (mem.arrived & (d_goal <= ARRIVAL_HYSTERESIS * tol)))
         active = ctrl & ~arrived
 
-        f_a = _attraction(cfg, to_g, d_goal)
+        f_a = attraction_toward(cfg, to_g, d_goal)
         # Global guide: aim at the route point in sight; [4] with the remaining route length
         # as d_g, so intermediate points are passed at cruise speed.
         to_t, d_route = to_g, d_goal
-        routed = _true(mem.has_wp & active) if mem.has_wp.any() else None
+        routed = true_rows(mem.has_wp & active) if mem.has_wp.any() else None
         if routed is not None and routed.size:
             to_t, d_route = to_g.copy(), d_goal.copy()
-            to_t[routed] = _take(mem.wp, routed) - _take(p, routed)
-            d_wp = _norm(_take(to_t, routed))
+            to_t[routed] = take_rows(mem.wp, routed) - take_rows(p, routed)
+            d_wp = row_norm(take_rows(to_t, routed))
             d_route[routed] = d_wp + mem.wp_rest[routed]
-            scale = np.minimum(d_route[routed], cfg.goal_radius_m) / np.maximum(d_wp, _EPS)
-            f_a[routed] = cfg.attraction_gain_per_s * _take(to_t, routed) * scale[:, None]
+            scale = np.minimum(d_route[routed], cfg.goal_radius_m) / np.maximum(d_wp, EPS)
+            f_a[routed] = cfg.attraction_gain_per_s * take_rows(to_t, routed) * scale[:, None]
         overdue = overdue_times(cfg, mem, self._t, d_route, active)
         cand = self._cand = candidates(self._cand, cfg, self._field, ids, p, extra)
         vel_h = np.ascontiguousarray(vel[:, :2])
@@ -311,7 +311,7 @@ class Planner:
                 obs_best, obs_best_mag, extra, d_route,
             )
 
-        repelled = (_norm(f_u) + _norm(f_o)) > 0.0
+        repelled = (row_norm(f_u) + row_norm(f_o)) > 0.0
         # A holding UAV that steps aside for a settling one flies (filtered) instead of braking;
         # so does one an aircraft's predicted volume comes at (traffic never yields).
         pushed = yielding & arrived

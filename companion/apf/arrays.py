@@ -9,7 +9,7 @@ FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
 BoolArray = NDArray[np.bool_]
 
-_EPS = 1e-9
+EPS = 1e-9
 _GOLDEN_ANGLE_RAD = 2.399963229728653  # spreads coincident pairs deterministically by id
 NO_TARGET = -1
 _NO_COL = np.iinfo(np.int64).max
@@ -18,19 +18,19 @@ _NO_COL = np.iinfo(np.int64).max
 # Python-level wrappers of np.take / np.flatnonzero / np.stack cost as much as the work.
 
 
-def _take(v: FloatArray, rows: IntArray) -> FloatArray:
+def take_rows(v: FloatArray, rows: IntArray) -> FloatArray:
     """Rows of a 2-D array: take is several times faster than fancy indexing here."""
     out: FloatArray = v.take(rows, axis=0)
     return out
 
 
-def _true(mask: BoolArray) -> IntArray:
+def true_rows(mask: BoolArray) -> IntArray:
     """Indices where a 1-D boolean array is true."""
     out: IntArray = mask.nonzero()[0]
     return out
 
 
-def _pair(x: FloatArray, y: FloatArray) -> FloatArray:
+def stack_xy(x: FloatArray, y: FloatArray) -> FloatArray:
     """Stack two (M,) arrays into an (M, 2) array of rows (x, y)."""
     out: FloatArray = np.empty((x.shape[0], 2))
     out[:, 0] = x
@@ -38,41 +38,41 @@ def _pair(x: FloatArray, y: FloatArray) -> FloatArray:
     return out
 
 
-def _dot(u: FloatArray, v: FloatArray) -> FloatArray:
+def row_dot(u: FloatArray, v: FloatArray) -> FloatArray:
     """Row-wise dot product of two (M, 2) arrays (several times faster than einsum here)."""
     out: FloatArray = u[:, 0] * v[:, 0] + u[:, 1] * v[:, 1]
     return out
 
 
-def _norm(v: FloatArray) -> FloatArray:
+def row_norm(v: FloatArray) -> FloatArray:
     if v.ndim == 2 and v.shape[1] == 2:
-        out: FloatArray = np.sqrt(_dot(v, v))
+        out: FloatArray = np.sqrt(row_dot(v, v))
     else:
         out = np.sqrt(np.einsum("...i,...i->...", v, v))
     return out
 
 
-def _rotate(v: FloatArray, ang: FloatArray) -> FloatArray:
+def rotate_rows(v: FloatArray, ang: FloatArray) -> FloatArray:
     c, s = np.cos(ang), np.sin(ang)
-    return _pair(c * v[:, 0] - s * v[:, 1], s * v[:, 0] + c * v[:, 1])
+    return stack_xy(c * v[:, 0] - s * v[:, 1], s * v[:, 0] + c * v[:, 1])
 
 
-def _cap(f: FloatArray, cap: float) -> FloatArray:
-    n = _norm(f)
-    return f * np.where(n > cap, cap / np.maximum(n, _EPS), 1.0)[:, None]
+def cap_norm(f: FloatArray, cap: float) -> FloatArray:
+    n = row_norm(f)
+    return f * np.where(n > cap, cap / np.maximum(n, EPS), 1.0)[:, None]
 
 
-def _argmax_per_row(
+def argmax_per_row(
     rows: IntArray, cols: IntArray, w: FloatArray, n: int
 ) -> tuple[IntArray, FloatArray]:
     """For each row 0..n-1 the col of its largest positive w (ties: the lowest col; else -1)."""
     top = np.zeros(n)
-    keep = _true(w > 0.0)
+    keep = true_rows(w > 0.0)
     if not keep.size:
         return np.full(n, NO_TARGET, dtype=np.int64), top
     rows, cols, w = rows[keep], cols[keep], w[keep]
     np.maximum.at(top, rows, w)
-    win = _true(w >= top[rows])
+    win = true_rows(w >= top[rows])
     # Among equal maxima pick the lowest col: deterministic whatever the pair order.
     choice = np.full(n, _NO_COL, dtype=np.int64)
     np.minimum.at(choice, rows[win], cols[win])
@@ -80,14 +80,14 @@ def _argmax_per_row(
     return best, top
 
 
-def _unit_or_spread(
+def unit_or_spread(
     delta: FloatArray, dist: FloatArray, ids: IntArray | tuple[IntArray, IntArray]
 ) -> FloatArray:
     """delta / dist, or for coincident points a direction fixed by the id (deterministic).
 
     ``ids`` may be a pair of id arrays: the lower of the two is used (a UAV pair's spread).
     """
-    unit = delta / np.maximum(dist, _EPS)[:, None]
+    unit = delta / np.maximum(dist, EPS)[:, None]
     tiny = dist < 1e-6
     if tiny.any():
         tid = np.minimum(ids[0][tiny], ids[1][tiny]) if isinstance(ids, tuple) else ids[tiny]

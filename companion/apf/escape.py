@@ -7,15 +7,15 @@ import math
 import numpy as np
 
 from companion.apf.arrays import (
-    _EPS,
+    EPS,
     NO_TARGET,
     BoolArray,
     FloatArray,
     IntArray,
-    _dot,
-    _norm,
-    _rotate,
-    _take,
+    rotate_rows,
+    row_dot,
+    row_norm,
+    take_rows,
 )
 from companion.apf.data import Memory
 from companion.apf.field import ObstacleField
@@ -47,7 +47,7 @@ def escape(
 ) -> tuple[FloatArray, BoolArray, IntArray]:
     """Detect local minima and rotate the direction of travel by omega (Algorithm 2)."""
     cos_tol = math.cos(math.radians(cfg.escape_tolerance_deg))
-    na = _norm(f_a)
+    na = row_norm(f_a)
 
     # Target: the strongest obstacle, else the strongest yielded-to UAV (head-on stall).
     has_obs = obs_best >= 0
@@ -55,24 +55,24 @@ def escape(
     ui = np.maximum(uav_best, 0)
     # Another UAV: the disk both danger radii span (it moves, so the tangent to its own
     # danger disk alone would graze it).
-    centre = np.where(has_uav[:, None], _take(p, ui), 0.0)
+    centre = np.where(has_uav[:, None], take_rows(p, ui), 0.0)
     radius = np.where(has_uav, UAV_ESCAPE_RADIUS_FACTOR * cfg.danger_radius_m + extra[ui],
                       0.0)
     if geo.disk_r.size:
         # Circles are their own disks; a polygon's is its smallest enclosing circle.
         oi = np.maximum(obs_best, 0)
-        centre = np.where(has_obs[:, None], _take(geo.disk_c, oi), centre)
+        centre = np.where(has_obs[:, None], take_rows(geo.disk_c, oi), centre)
         radius = np.where(has_obs, geo.disk_r[oi], radius)
     f_t = np.where(has_obs[:, None], f_o, np.where(has_uav[:, None], f_u, 0.0))
     tgt_code = np.where(has_obs, obs_best, np.where(has_uav, -2 - uav_best, NO_TARGET))
     has_t = (has_obs | has_uav) & active
-    nt = _norm(f_t)
+    nt = row_norm(f_t)
 
     # Trigger 1: f_a and the target's repulsion (nearly) opposite.
-    cosang = _dot(f_a, f_t) / np.maximum(na * nt, _EPS)
-    opposite = has_t & (nt > _EPS) & (cosang <= -cos_tol)
+    cosang = row_dot(f_a, f_t) / np.maximum(na * nt, EPS)
+    opposite = has_t & (nt > EPS) & (cosang <= -cos_tol)
     # Trigger 2: a (nearly) zero resultant away from the goal.
-    weak = has_t & (_norm(f) < cfg.escape_min_resultant_mps) & (d_goal > cfg.goal_radius_m / 5)
+    weak = has_t & (row_norm(f) < cfg.escape_min_resultant_mps) & (d_goal > cfg.goal_radius_m / 5)
     # Trigger 3: no progress over the stall window while something repels.
     stalled = (
         has_t
@@ -85,12 +85,12 @@ def escape(
 
     # Sticky side: keep it while the same target has not been passed.
     to_t = centre - p
-    passed = _dot(to_t, to_g) <= 0.0
+    passed = row_dot(to_t, to_g) <= 0.0
     keep = (mem.side != 0) & (mem.target == tgt_code) & ~passed & has_t
     cross = to_t[:, 0] * to_g[:, 1] - to_t[:, 1] * to_g[:, 0]
     # Goal left of the line UAV->target: pass the target on its right, i.e. turn left.
     # Exactly collinear (|sin| <= 1e-6): the fixed right side.
-    scale = np.maximum(_norm(to_t) * np.maximum(d_goal, _EPS), _EPS)
+    scale = np.maximum(row_norm(to_t) * np.maximum(d_goal, EPS), EPS)
     fresh_side = np.where(cross > 1e-6 * scale, SIDE_LEFT, SIDE_RIGHT)
     side = np.where(keep, mem.side, fresh_side).astype(np.int64)
     mem.side = np.where(keep | trig, side, 0)
@@ -99,15 +99,15 @@ def escape(
     out = f.copy()
     idx = np.nonzero(trig)[0]
     if idx.size:
-        d_t = np.maximum(_norm(_take(to_t, idx)), _EPS)
+        d_t = np.maximum(row_norm(take_rows(to_t, idx)), EPS)
         theta = np.arcsin(np.minimum(np.maximum(radius[idx] / d_t, 0.0), 1.0))
         phi = cfg.max_turn_rad
         omega = np.where(theta <= phi, theta, phi) * side[idx].astype(np.float64)
-        fa_i, ft_i = _take(f_a, idx), _take(f_t, idx)
-        rotated = _rotate(fa_i, omega)
+        fa_i, ft_i = take_rows(f_a, idx), take_rows(f_t, idx)
+        rotated = rotate_rows(fa_i, omega)
         # theta <= phi: f_i = f_a (rotated); theta > phi: f_i = f_a (rotated) + f_o. The
         # other kind of repulsion (UAVs for an obstacle target, obstacles for a UAV) stays.
-        others = _take(f, idx) - fa_i - ft_i
+        others = take_rows(f, idx) - fa_i - ft_i
         out[idx] = others + np.where((theta <= phi)[:, None], rotated, rotated + ft_i)
         mem.window_t0[idx[stalled[idx]]] = t
         mem.window_dist[idx[stalled[idx]]] = d_goal[idx[stalled[idx]]]

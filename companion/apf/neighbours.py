@@ -8,7 +8,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial import cKDTree
 
-from companion.apf.arrays import FloatArray, IntArray, _norm
+from companion.apf.arrays import FloatArray, IntArray, row_norm
 from companion.apf.field import ObstacleField
 from companion.config import PlannerConfig
 
@@ -50,12 +50,12 @@ class Candidates:
         if not ids.size:
             return True
         step = p - self.anchor
-        moved = float(_norm(step).max())
+        moved = float(row_norm(step).max())
         # A pair's distance changed by at most |step_a - step_b| <= |step_a - c| + |step_b - c|
         # for any c: with c the middle of the steps, a fleet that moves together (a formation
         # in transit) keeps its UAV pairs however far it flies. Obstacles stay where they are.
         c = 0.5 * (step.max(axis=0) + step.min(axis=0))
-        spread = float(_norm(step - c).max())
+        spread = float(row_norm(step - c).max())
         return reach_u + 2.0 * spread <= self.reach_u and (
             not self.obstacles or (reach_o + moved <= self.reach_o
                                    and (self.reach_p == 0.0 or reach_p + moved <= self.reach_p)))

@@ -9,12 +9,12 @@ from companion.apf.arrays import (
     BoolArray,
     FloatArray,
     IntArray,
-    _argmax_per_row,
-    _dot,
-    _norm,
-    _take,
-    _true,
-    _unit_or_spread,
+    argmax_per_row,
+    row_dot,
+    row_norm,
+    take_rows,
+    true_rows,
+    unit_or_spread,
 )
 from companion.apf.field import ObstacleField
 from companion.apf.neighbours import Candidates
@@ -52,23 +52,23 @@ def obstacle_forces(
     mags: list[FloatArray] = []
     if cand.i.size:
         i, k = cand.i, cand.k
-        delta = _take(p, i) - _take(obs.centers, k)
-        d = _norm(delta)
-        near = _true(d <= geo.reach_o)
-        i, k, delta, d = i[near], k[near], _take(delta, near), d[near]
+        delta = take_rows(p, i) - take_rows(obs.centers, k)
+        d = row_norm(delta)
+        near = true_rows(d <= geo.reach_o)
+        i, k, delta, d = i[near], k[near], take_rows(delta, near), d[near]
         rows.append(i)
         codes.append(k)
         clear.append(d - obs.radii[k])
-        units.append(_unit_or_spread(delta, d, k))
+        units.append(unit_or_spread(delta, d, k))
         mags.append(obstacle_repulsion_magnitude(cfg, d, obs.radii[k]))
     index = geo.index
     if index is not None and (cand.pi.size or cand.fr.size):
         # Polygons and the fence: the clearance to the boundary drives the clearance form
         # of [7]-[8] (the centre-distance form has no meaning for a polygon).
-        c_p, u_p = index.polygon_clearance(_take(p, cand.pi), cand.pk)
-        c_f, u_f = index.fence_clearance(_take(p, cand.fr))
+        c_p, u_p = index.polygon_clearance(take_rows(p, cand.pi), cand.pk)
+        c_f, u_f = index.fence_clearance(take_rows(p, cand.fr))
         c_all = np.concatenate([c_p, c_f])
-        keep = _true(c_all <= cfg.obstacle_warning_band_m)
+        keep = true_rows(c_all <= cfg.obstacle_warning_band_m)
         r_all = np.concatenate([cand.pi, cand.fr])[keep]
         k_all = np.concatenate([obs.m + cand.pk,
                                 np.full(cand.fr.size, obs.m + index.n_polygons)])[keep]
@@ -88,15 +88,15 @@ def obstacle_forces(
     for c in range(2):
         f[:, c] = np.bincount(i, weights=fv[:, c], minlength=n)
     fence_code = obs.m + (index.n_polygons if index is not None else 0)
-    target = _true(k < fence_code) if index is not None and index.has_fence else None
+    target = true_rows(k < fence_code) if index is not None and index.has_fence else None
     if target is None:
-        best, best_mag = _argmax_per_row(i, k, mag, n)
+        best, best_mag = argmax_per_row(i, k, mag, n)
     else:
-        best, best_mag = _argmax_per_row(i[target], k[target], mag[target], n)
+        best, best_mag = argmax_per_row(i[target], k[target], mag[target], n)
     has = best >= 0
     if has.any():
         # The unit of each vehicle's strongest pair (codes are unique per vehicle).
-        sel = _true(has[i] & (k == best[i]))
+        sel = true_rows(has[i] & (k == best[i]))
         best_unit[i[sel]] = unit[sel]
     return f, best, best_mag, best_unit, (i, np.concatenate(clear), unit)
 
@@ -109,15 +109,15 @@ def push_off_obstacles(
     # Another UAV's push never drives a UAV towards the obstacle it is closest to:
     # the component of f_u into that obstacle is removed (a yielder must not be
     # herded into a danger disk by a non-yielding UAV behind it).
-    has = _true(obs_best >= 0)
+    has = true_rows(obs_best >= 0)
     circ = obs_best[has] < geo.obstacles.m
     oi = np.where(circ, obs_best[has], 0)
-    away = _take(p, has) - (_take(geo.obstacles.centers, oi) if geo.obstacles.m
+    away = take_rows(p, has) - (take_rows(geo.obstacles.centers, oi) if geo.obstacles.m
                             else np.zeros((has.size, 2)))
-    nrm = _unit_or_spread(away, _norm(away), ids[has])
+    nrm = unit_or_spread(away, row_norm(away), ids[has])
     # A polygon's push direction is its boundary normal (the strongest pair's unit).
-    nrm = np.where(circ[:, None], nrm, _take(obs_best_unit, has))
-    into = np.minimum(_dot(_take(f_u, has), nrm), 0.0)
+    nrm = np.where(circ[:, None], nrm, take_rows(obs_best_unit, has))
+    into = np.minimum(row_dot(take_rows(f_u, has), nrm), 0.0)
     f_u[has] -= into[:, None] * nrm
 
 
@@ -139,29 +139,29 @@ def traffic_forces(
     z_below = np.full(n, np.inf)
     ok = np.asarray(np.isfinite(tr.pos[:, :2]).all(axis=1) & np.isfinite(tr.vel).all(axis=1),
                     dtype=bool)
-    kk = _true(ok)
+    kk = true_rows(ok)
     if not kk.size or not n:
         return f, inside, z_below, None
     # Every (UAV, aircraft) pair: K is a handful, so N K stays small.
     i = np.repeat(np.arange(n, dtype=np.int64), kk.size)
     k = np.tile(kk, n)
-    a = _take(tr.pos[:, :2], k)
-    ab = _take(tr.vel[:, :2], k) * tr.horizon_s
-    d, unit, _ = segment_clearance(_take(p, i), a, ab)
+    a = take_rows(tr.pos[:, :2], k)
+    ab = take_rows(tr.vel[:, :2], k) * tr.horizon_s
+    d, unit, _ = segment_clearance(take_rows(p, i), a, ab)
     z0 = tr.pos[k, 2]
     gap = vertical_gap(z[i], z0, tr.vel[k, 2] * tr.horizon_s)
     # An aircraft of unknown height is at every height.
     level = np.where(np.isnan(gap), True, gap < tr.protect_v_m)
     c = d - tr.protect_h_m
-    near = _true(level & (c <= tc.warning_band_m))
+    near = true_rows(level & (c <= tc.warning_band_m))
     if not near.size:
         return f, inside, z_below, None
-    i, k, c, unit = i[near], k[near], c[near], _take(unit, near)
+    i, k, c, unit = i[near], k[near], c[near], take_rows(unit, near)
     scale = cfg.obstacle_warning_band_m / tc.warning_band_m
     mag = clearance_repulsion_magnitude(cfg, c * scale)
     for col in range(2):
         f[:, col] = np.bincount(i, weights=unit[:, col] * mag, minlength=n)
-    vt = _take(tr.vel[:, :2], k)
+    vt = take_rows(tr.vel[:, :2], k)
     approach = np.maximum(vt[:, 0] * unit[:, 0] + vt[:, 1] * unit[:, 1], 0.0)
     pairs = (i, c, unit, approach)
     inn = c <= 0.0

@@ -7,18 +7,18 @@ from dataclasses import dataclass
 import numpy as np
 
 from companion.apf.arrays import (
-    _EPS,
+    EPS,
     NO_TARGET,
     BoolArray,
     FloatArray,
     IntArray,
-    _argmax_per_row,
-    _dot,
-    _norm,
-    _pair,
-    _take,
-    _true,
-    _unit_or_spread,
+    argmax_per_row,
+    row_dot,
+    row_norm,
+    stack_xy,
+    take_rows,
+    true_rows,
+    unit_or_spread,
 )
 from companion.apf.data import Memory
 from companion.apf.neighbours import Candidates
@@ -106,36 +106,36 @@ def uav_forces(
     if n < 2 or cand.a.size == 0:
         return f, yielding, best, None
     a, b = cand.a, cand.b
-    delta = _take(p, a) - _take(p, b)
+    delta = take_rows(p, a) - take_rows(p, b)
     d2 = delta[:, 0] * delta[:, 0] + delta[:, 1] * delta[:, 1]
     if extra.any():
         r = cfg.danger_radius_m + np.maximum(extra[a], extra[b])
         lim = np.minimum(r + cfg.warning_band_m, cfg.communication_range_m)
-        sel = _true(d2 <= lim * lim)
+        sel = true_rows(d2 <= lim * lim)
         r = r[sel]
     else:
         lim_s = min(cfg.danger_radius_m + cfg.warning_band_m, cfg.communication_range_m)
-        sel = _true(d2 <= lim_s * lim_s)
+        sel = true_rows(d2 <= lim_s * lim_s)
         r = np.full(sel.shape[0], cfg.danger_radius_m)
     if z is not None and sel.size:
         dz = np.abs(z[a[sel]] - z[b[sel]])
-        level = _true(dz < cfg.vertical_danger_band_m + cfg.vertical_warning_band_m)
+        level = true_rows(dz < cfg.vertical_danger_band_m + cfg.vertical_warning_band_m)
         if level.size < sel.size:
             sel, r = sel[level], r[level]
-    a, b, delta, d = a[sel], b[sel], _take(delta, sel), np.sqrt(d2[sel])
+    a, b, delta, d = a[sel], b[sel], take_rows(delta, sel), np.sqrt(d2[sel])
     mag = uav_repulsion_magnitude(cfg, d, r)
-    unit = _unit_or_spread(delta, d, (ids[a], ids[b]))
+    unit = unit_or_spread(delta, d, (ids[a], ids[b]))
 
     # Tight: too close already, or the closest approach at current velocities is inside
     # r_u and too soon for one UAV to clear alone.
     tight = d < cfg.mutual_yield_distance_m
     vel = np.zeros((n, 2)) if vel is None else vel
-    dv = _take(vel, a) - _take(vel, b)
-    vv = _dot(dv, dv)
-    t_cpa = -_dot(delta, dv) / np.maximum(vv, _EPS)
+    dv = take_rows(vel, a) - take_rows(vel, b)
+    vv = row_dot(dv, dv)
+    t_cpa = -row_dot(delta, dv) / np.maximum(vv, EPS)
     miss = delta + dv * np.minimum(np.maximum(t_cpa, 0.0), PREDICT_HORIZON_S)[:, None]
     if cfg.mutual_yield_time_s > 0.0:
-        tight |= (t_cpa > 0.0) & (t_cpa < cfg.mutual_yield_time_s) & (_norm(miss) < r)
+        tight |= (t_cpa > 0.0) & (t_cpa < cfg.mutual_yield_time_s) & (row_norm(miss) < r)
 
     # Algorithm 1: the UAV with the shorter travelled distance yields; ties (within
     # yield_tie_m) go to the lower system id; a vehicle that cannot act never yields.
@@ -213,7 +213,7 @@ def uav_forces(
             aside = uav_repulsion_magnitude(cfg, d, r, band)
             mag_a = np.where(both, aside, mag_a)
             mag_b = np.where(both, aside, mag_b)
-    closing = np.maximum(-_dot(dv, unit), 0.0)
+    closing = np.maximum(-row_dot(dv, unit), 0.0)
     pairs = Pairs(a, b, unit, d, r, a_yields, b_yields, closing)
     push_a = unit
     if cfg.predictive_repulsion:
@@ -221,13 +221,13 @@ def uav_forces(
         # pushed the opposite way (ahead), so the two never both brake into an orbit.
         # Once tight, the quickest separation is straight apart; a pair that is not
         # closing keeps the push along the line between them.
-        sel = _true(
+        sel = true_rows(
             ~tight & (t_cpa > 0.0) & (vv > PREDICT_MIN_REL_SPEED_MPS**2))
         if sel.size:
             first = a_first[sel]
             passer = np.where(first, 1.0, -1.0)
-            v_other = _take(vel, np.where(first, b[sel], a[sel]))
-            behind = predictive_direction(cfg, _take(dv, sel), vv[sel], _take(miss, sel),
+            v_other = take_rows(vel, np.where(first, b[sel], a[sel]))
+            behind = predictive_direction(cfg, take_rows(dv, sel), vv[sel], take_rows(miss, sel),
                                                 passer, v_other)
             push_a = unit.copy()
             push_a[sel] = passer[:, None] * behind
@@ -244,7 +244,7 @@ def uav_forces(
     f[:, 1] = np.bincount(rows, weights=np.concatenate([uy * wa, -uy * wb]), minlength=n)
     yielding[rows[w > 0.0]] = True
     # Strongest applied neighbour per vehicle (for the head-on escape).
-    best, _ = _argmax_per_row(rows, cols, w, n)
+    best, _ = argmax_per_row(rows, cols, w, n)
     return f, yielding, best, pairs
 
 
@@ -264,11 +264,11 @@ def predictive_direction(
     ``passer`` is +1 where row a passes (b -> a frame) and -1 where row b does.
     """
     s = passer[:, None]
-    rel = s * dv / np.sqrt(np.maximum(vv, _EPS))[:, None]
-    right = _pair(rel[:, 1], -rel[:, 0])  # right of the passer's relative motion
+    rel = s * dv / np.sqrt(np.maximum(vv, EPS))[:, None]
+    right = stack_xy(rel[:, 1], -rel[:, 0])  # right of the passer's relative motion
     # Of the two perpendiculars take the one against the other's velocity (behind it).
-    behind = -_dot(right, v_other)
+    behind = -row_dot(right, v_other)
     side = np.where(np.abs(behind) > 1e-6, np.sign(behind), 1.0)[:, None] * right
     blend = s * miss + side * cfg.danger_radius_m
-    out: FloatArray = blend / np.maximum(_norm(blend), _EPS)[:, None]
+    out: FloatArray = blend / np.maximum(row_norm(blend), EPS)[:, None]
     return out

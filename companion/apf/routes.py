@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from companion.apf.arrays import _EPS, BoolArray, FloatArray, IntArray, _norm, _take, _true
+from companion.apf.arrays import EPS, BoolArray, FloatArray, IntArray, row_norm, take_rows, true_rows
 from companion.apf.data import Memory
 from companion.apf.field import ObstacleField
 from companion.config import PlannerConfig
@@ -60,7 +60,7 @@ class RouteFollower:
             return planned  # still preparing the graph: APF alone meanwhile
         due = self._take_due(guide, active, max_routes)
         if due.size:
-            blocked = guide.blocked(_take(p, due), _take(g, due))
+            blocked = guide.blocked(take_rows(p, due), take_rows(g, due))
             for row, blk in zip(due.tolist(), blocked.tolist(), strict=True):
                 route = guide.route(p[row], g[row]) if blk else None
                 if self._install_route(row, int(ids[row]), route, p[row]):
@@ -86,7 +86,7 @@ class RouteFollower:
     def _take_due(self, guide: Guide, active: BoolArray, max_routes: int) -> IntArray:
         """Rows whose route is asked for, within the per-call budget; marked as taken."""
         budget = max(1, min(max_routes, GUIDE_EDGES_PER_UPDATE // max(1, guide.edges.shape[0])))
-        due = _true(self._mem.need_route & active)[:budget]
+        due = true_rows(self._mem.need_route & active)[:budget]
         self._mem.need_route[due] = False
         return due
 
@@ -97,7 +97,7 @@ class RouteFollower:
             self._routes.pop(vid, None)  # in sight of the goal, or no way round: APF alone
             mem.has_wp[row] = False
             return False
-        seg = _norm(np.diff(route, axis=0))
+        seg = row_norm(np.diff(route, axis=0))
         rest = np.concatenate([np.cumsum(seg[::-1])[::-1], [0.0]])
         self._routes[vid] = (route, rest, 0)
         mem.window_t0[row] = self._t  # a new route is not a stall
@@ -124,7 +124,7 @@ class RouteFollower:
         due = self._take_due(guide, active, max_routes)
         if not due.size:
             return None
-        return GuideJob(self._generation, None, guide, ids[due].copy(), _take(p, due), _take(g, due))
+        return GuideJob(self._generation, None, guide, ids[due].copy(), take_rows(p, due), take_rows(g, due))
 
     def apply_guide(self, result: GuideResult) -> list[tuple[int, FloatArray]]:
         """Take a finished job's Guide and routes; returns the routes now followed."""
@@ -142,7 +142,7 @@ class RouteFollower:
             row = rows.get(int(vid))
             if row is None or row >= p.shape[0]:
                 continue  # gone meanwhile
-            if _norm((mem.goal[row, :2] - goal)[None])[0] > _EPS:
+            if row_norm((mem.goal[row, :2] - goal)[None])[0] > EPS:
                 mem.need_route[row] = True  # the goal moved meanwhile: plan again
                 continue
             if self._install_route(row, int(vid), route, p[row]):

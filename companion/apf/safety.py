@@ -6,7 +6,17 @@ import math
 
 import numpy as np
 
-from companion.apf.arrays import _EPS, BoolArray, FloatArray, IntArray, _cap, _norm, _pair, _take, _true
+from companion.apf.arrays import (
+    EPS,
+    BoolArray,
+    FloatArray,
+    IntArray,
+    cap_norm,
+    row_norm,
+    stack_xy,
+    take_rows,
+    true_rows,
+)
 from companion.apf.obstacles import ObstaclePairs, TrafficPairs
 from companion.apf.pairs import Pairs
 from companion.config import PlannerConfig
@@ -25,14 +35,14 @@ def slide(f: FloatArray, constraint: Constraint) -> FloatArray:
     does.
     """
     rows, nrm, allow = constraint
-    fr = _take(f, rows)
+    fr = take_rows(f, rows)
     inward = -(fr[:, 0] * nrm[:, 0] + fr[:, 1] * nrm[:, 1])  # m/s towards the hazard
-    over = _true(inward > allow)
+    over = true_rows(inward > allow)
     if not over.size:
         return f
     out = f.copy()
     # Only the constraints that bind: usually a few of the many rows in range.
-    np.add.at(out, rows[over], (inward[over] - allow[over])[:, None] * _take(nrm, over))
+    np.add.at(out, rows[over], (inward[over] - allow[over])[:, None] * take_rows(nrm, over))
     return out
 
 
@@ -50,13 +60,13 @@ def shape_velocity(
     """Speed clamp, turn-rate limit phi*dt, then acceleration limit a*dt (spec, 1-4)."""
     # Vehicles we did not command last tick start from what they are doing now.
     base = np.where(had_cmd[:, None], prev, vel)
-    speed = _norm(f)
+    speed = row_norm(f)
     lo = np.where(d_goal <= cfg.goal_radius_m, 0.0, cfg.min_speed_mps)
     if cfg.floor_in_free_flight_only:
         # Pushed by a neighbour or an obstacle, a multirotor may slow below v_min.
         lo = np.where(repelled, 0.0, lo)
     h_des = np.arctan2(f[:, 1], f[:, 0])
-    s_prev = _norm(base)
+    s_prev = row_norm(base)
     h_prev = np.arctan2(base[:, 1], base[:, 0])
     dh = (h_des - h_prev + math.pi) % (2.0 * math.pi) - math.pi
     max_dh = cfg.max_turn_rad * dt_s
@@ -69,16 +79,16 @@ def shape_velocity(
     proj = speed * np.maximum(np.cos(err), 0.0)
     lo = np.where(err > math.radians(cfg.brake_angle_deg), 0.0, lo)
     s_des = np.minimum(np.maximum(proj, lo), cfg.max_speed_mps)
-    hv = _pair(np.cos(h), np.sin(h))
+    hv = stack_xy(np.cos(h), np.sin(h))
     if limit is not None:
         s_des = np.minimum(s_des, speed_cap(hv, limit))
     cand = hv * s_des[:, None]
     dv = cand - base
-    ndv = _norm(dv)
+    ndv = row_norm(dv)
     lim = cfg.max_accel_mps2 * dt_s
-    out: FloatArray = base + dv * np.where(ndv > lim, lim / np.maximum(ndv, _EPS), 1.0)[:, None]
+    out: FloatArray = base + dv * np.where(ndv > lim, lim / np.maximum(ndv, EPS), 1.0)[:, None]
     # Only a measured start above v_max can leave the ball; the bound is absolute.
-    return _cap(out, cfg.max_speed_mps)
+    return cap_norm(out, cfg.max_speed_mps)
 
 
 def speed_limits(
@@ -101,25 +111,25 @@ def speed_limits(
         i, clr, nrm_o = obs_pairs
         # The vehicle lags its command: what it will still fly towards the hazard before
         # it answers comes off the gap.
-        vi = _take(vel, i)
+        vi = take_rows(vel, i)
         lag = np.maximum(-(vi[:, 0] * nrm_o[:, 0] + vi[:, 1] * nrm_o[:, 1]), 0.0)
         clearance = clr - cfg.safety_margin_m - lag * cfg.safety_lag_s
         allow = stop_speed(clearance, dec, hold, i)
-        sel = _true((allow < cfg.max_speed_mps) & active[i])
+        sel = true_rows((allow < cfg.max_speed_mps) & active[i])
         rows.append(i[sel])
-        nrms.append(_take(nrm_o, sel))
+        nrms.append(take_rows(nrm_o, sel))
         allows.append(allow[sel])
     if traffic_pairs is not None:
         # The predicted protection volume of an aircraft is kept out of as an obstacle's
         # danger disk is; its front end comes towards us at the aircraft's speed.
         i, clr, nrm_t, approach = traffic_pairs
-        vi = _take(vel, i)
+        vi = take_rows(vel, i)
         lag = np.maximum(-(vi[:, 0] * nrm_t[:, 0] + vi[:, 1] * nrm_t[:, 1]), 0.0)
         clearance = clr - cfg.safety_margin_m - lag * cfg.safety_lag_s
         allow = np.maximum(stop_speed(clearance, dec, hold, i) - approach, 0.0)
-        sel = _true((allow < cfg.max_speed_mps) & active[i])
+        sel = true_rows((allow < cfg.max_speed_mps) & active[i])
         rows.append(i[sel])
-        nrms.append(_take(nrm_t, sel))
+        nrms.append(take_rows(nrm_t, sel))
         allows.append(allow[sel])
     if pr is not None and pr.a.size:
         gap = pr.d - pr.r - cfg.safety_margin_m - pr.closing * cfg.safety_lag_s
@@ -131,13 +141,13 @@ def speed_limits(
             (pr.b, pr.a, -1.0, pr.b_yields),
         )
         for me, other, sign, yields in sides:
-            sel = _true(yields & active[me])
-            nrm = sign * _take(pr.unit, sel)  # points from the other towards me
+            sel = true_rows(yields & active[me])
+            nrm = sign * take_rows(pr.unit, sel)  # points from the other towards me
             # The other's own approach speed uses up part of the allowed closing speed.
-            vo = _take(vel, other[sel])
+            vo = take_rows(vel, other[sel])
             other_in = vo[:, 0] * nrm[:, 0] + vo[:, 1] * nrm[:, 1]
             allow = np.maximum(share[sel] - np.maximum(other_in, 0.0), 0.0)
-            bind = _true(allow < cfg.max_speed_mps)
+            bind = true_rows(allow < cfg.max_speed_mps)
             rows.append(me[sel[bind]])
             nrms.append(nrm[bind])
             allows.append(allow[bind])
@@ -145,10 +155,10 @@ def speed_limits(
                 # Algorithm 1 lets the non-yielder fly on as if the other were not there;
                 # as a last resort it is still held to the whole stopping room, so that a
                 # yielder that cannot get away (boxed in, slower) is not run into.
-                sel = _true(~yields & active[me])
-                nrm = sign * _take(pr.unit, sel)
+                sel = true_rows(~yields & active[me])
+                nrm = sign * take_rows(pr.unit, sel)
                 allow = room[sel]
-                bind = _true(allow < cfg.max_speed_mps)
+                bind = true_rows(allow < cfg.max_speed_mps)
                 rows.append(me[sel[bind]])
                 nrms.append(nrm[bind])
                 allows.append(allow[bind])
@@ -176,16 +186,16 @@ def speed_cap(heading: FloatArray, constraint: Constraint) -> FloatArray:
     """Largest speed along ``heading`` keeping every approach within its stopping distance."""
     rows, nrm, allow = constraint
     cap = np.full(heading.shape[0], np.inf)
-    h = _take(heading, rows)
+    h = take_rows(heading, rows)
     inward = -(h[:, 0] * nrm[:, 0] + h[:, 1] * nrm[:, 1])  # speed fraction towards it
-    closing = _true(inward > 1e-6)
+    closing = true_rows(inward > 1e-6)
     np.minimum.at(cap, rows[closing], allow[closing] / inward[closing])
     return cap
 
 
 def brake(cfg: PlannerConfig, prev: FloatArray, dt_s: float) -> FloatArray:
     """Hold on arrival: decelerate to zero within the acceleration limit."""
-    s = _norm(prev)
+    s = row_norm(prev)
     lim = cfg.max_accel_mps2 * dt_s
-    out: FloatArray = prev * np.where(s > lim, 1.0 - lim / np.maximum(s, _EPS), 0.0)[:, None]
+    out: FloatArray = prev * np.where(s > lim, 1.0 - lim / np.maximum(s, EPS), 0.0)[:, None]
     return out
