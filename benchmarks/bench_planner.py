@@ -86,11 +86,15 @@ def main() -> None:
     ap.add_argument("--json", action="store_true")
     ap.add_argument("--without-safety", action="store_true",
                     help="safety_filter and predictive_repulsion off (what they cost)")
+    ap.add_argument("--without-slide", action="store_true",
+                    help="safety_slide off (what the filter's slide costs)")
     args = ap.parse_args()
     sizes = [int(s) for s in args.sizes.split(",")]
     cfg = PlannerConfig()
     if args.without_safety:
         cfg = dataclasses.replace(cfg, safety_filter=False, predictive_repulsion=False)
+    if args.without_slide:
+        cfg = dataclasses.replace(cfg, safety_slide=False)
     samples = {str(n): time_planner_samples(n, args.ticks, cfg) for n in sizes}
     results = {n: round(statistics.median(s), 3) for n, s in samples.items()}
     if args.json:
