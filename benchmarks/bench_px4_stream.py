@@ -23,12 +23,13 @@ import time
 from pathlib import Path
 
 from benchmarks.bench_stack import MAX_PER_LINK, make_config, start_flying
-from benchmarks.faultrun import _start_stub, stop_processes
+from benchmarks.faultrun import start_stub
 from companion.config import load_config
 from companion.daemon import Daemon
 from companion.demo import free_udp_ports
 from companion.fleet import LinkState
 from companion.mavlink import LinkCounters
+from tests.harness import stop_processes
 
 
 def px4_config(n: int, ports: list[int], tmp: Path, keep_streams: bool) -> Path:
@@ -86,7 +87,7 @@ def bench(n: int, seconds: float, keep_streams: bool) -> dict[str, float]:
     with tempfile.TemporaryDirectory() as tmp:
         ports = free_udp_ports(math.ceil(n / MAX_PER_LINK))
         cfg = px4_config(n, ports, Path(tmp), keep_streams)
-        stub = _start_stub(cfg, Path(tmp) / "truth.jsonl", [], n)
+        stub = start_stub(cfg, Path(tmp) / "truth.jsonl", [], n)
         try:
             return asyncio.run(measure(cfg, seconds))
         finally:

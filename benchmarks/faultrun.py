@@ -11,10 +11,8 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
-import os
 import signal
 import subprocess
-import sys
 import time
 import tomllib
 from dataclasses import dataclass, field
@@ -30,6 +28,8 @@ from companion.geodesy import EnuFrame
 from companion.report import Tracks, compute_report
 from companion.scenario import obstacles_of
 from sitl_stub.truth import read_truth_log, read_truth_traffic
+from tests import harness
+from tests.harness import stop_processes
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIOS = ROOT / "config" / "scenarios"
@@ -76,18 +76,6 @@ class Result:
     def ok(self) -> bool:
         """All arrived, no danger entry, every daemon run ended as expected."""
         return self.arrived == self.vehicles and self.danger_entries == 0
-
-
-def stop_processes(*procs: subprocess.Popen[Any]) -> None:
-    """SIGTERM each process still running, and SIGKILL it if it has not exited within 10 s."""
-    for p in procs:
-        if p.poll() is None:
-            p.send_signal(signal.SIGTERM)
-            try:
-                p.wait(STOP_WAIT_S)
-            except subprocess.TimeoutExpired:
-                p.kill()
-                p.wait()
 
 
 STOP_WAIT_S = 10.0  # a process that ignores SIGTERM this long is killed
@@ -159,31 +147,15 @@ def stub_args(cell: Cell, seed: int) -> list[str]:
     return a
 
 
-def _start_stub(cfg: Path, truth: Path, extra: list[str], n: int) -> subprocess.Popen[str]:
-    env = dict(os.environ, PYTHONUNBUFFERED="1")
-    p = subprocess.Popen([sys.executable, "-m", "sitl_stub", "--config", str(cfg),
-                          "--truth-log", str(truth), *extra], stderr=subprocess.PIPE,
-                         stdout=subprocess.DEVNULL, text=True, env=env)
-    assert p.stderr is not None
-    ready = 0
-    deadline = time.monotonic() + STUB_READY_TIMEOUT_S
-    while ready < n:
-        line = p.stderr.readline()
-        if not line or time.monotonic() > deadline:
-            p.kill()
-            raise RuntimeError(f"sitl-stub not ready: {line!r}")
-        ready += line.startswith("vehicle ")
-    # Keep reading stderr so the stub never blocks on a full pipe.
-    import threading
-
-    threading.Thread(target=p.stderr.read, daemon=True).start()
-    return p
+def start_stub(cfg: Path, truth: Path, extra: list[str], n: int) -> subprocess.Popen[bytes]:
+    """sitl-stub on ``cfg`` with its truth log (its stderr in stub.log beside it), ready."""
+    return harness.start_stub(cfg, truth.with_name("stub.log"), n, truth=truth, extra=extra,
+                              timeout_s=STUB_READY_TIMEOUT_S)
 
 
-def _start_daemon(cfg: Path, log: Path) -> subprocess.Popen[bytes]:
-    f = log.open("ab")
-    return subprocess.Popen([sys.executable, "-m", "companion", "run", "--config", str(cfg)],
-                            stderr=f, stdout=subprocess.DEVNULL)
+def start_daemon(cfg: Path, log: Path) -> subprocess.Popen[bytes]:
+    """`companion run` on ``cfg``, its stderr appended to ``log``."""
+    return harness.start_daemon(cfg, log)
 
 
 def _travelled(state: Path) -> float | None:
@@ -230,8 +202,8 @@ def fly_config(cfg: Path, out_dir: Path, *, timeout_s: float = 400.0) -> list[in
     """
     out_dir.mkdir(parents=True, exist_ok=True)
     n = len(tomllib.loads(cfg.read_text())["vehicle"])
-    stub = _start_stub(cfg, out_dir / "truth.jsonl", [], n)
-    daemon = _start_daemon(cfg, out_dir / "daemon.log")
+    stub = start_stub(cfg, out_dir / "truth.jsonl", [], n)
+    daemon = start_daemon(cfg, out_dir / "daemon.log")
     try:
         deadline = time.monotonic() + timeout_s
         while daemon.poll() is None and time.monotonic() < deadline:
@@ -254,9 +226,9 @@ def fly(src: Path, cell: Cell, out_dir: Path, *, scale: float = 1.0, timeout_s: 
     notes: list[str] = []
     rcs: list[int] = []
     before = after = None
-    stub = _start_stub(cfg, truth, stub_args(cell, seed), n)
+    stub = start_stub(cfg, truth, stub_args(cell, seed), n)
     t0 = time.monotonic()
-    daemon = _start_daemon(cfg, dlog)
+    daemon = start_daemon(cfg, dlog)
     try:
         deadline = t0 + timeout_s
         if cell.sigkill_at_s >= 0:
@@ -268,7 +240,7 @@ def fly(src: Path, cell: Cell, out_dir: Path, *, scale: float = 1.0, timeout_s: 
             notes.append(f"SIGKILL at {time.monotonic() - t0:.1f} s, restart after "
                          f"{RESTART_DELAY_S:g} s")
             time.sleep(RESTART_DELAY_S)
-            daemon = _start_daemon(cfg, dlog)
+            daemon = start_daemon(cfg, dlog)
         while daemon.poll() is None and time.monotonic() < deadline:
             time.sleep(0.2)
         if daemon.poll() is None:

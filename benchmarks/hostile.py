@@ -35,13 +35,13 @@ from benchmarks.faultrun import (
     SCENARIOS,
     Cell,
     Result,
-    _start_daemon,
-    _start_stub,
     judge,
     scenario_copy,
-    stop_processes,
+    start_daemon,
+    start_stub,
 )
 from companion.demo import free_udp_ports
+from tests.harness import stop_processes
 
 REPLAY_AGE_S = 5.0  # replays are of datagrams at least this old
 OVERSIZED_BYTES = 60_000
@@ -227,9 +227,9 @@ def fly(src: Path, out_dir: Path, *, rate_per_s: float, signing: bool, seed: int
     truth = out_dir / "truth.jsonl"
     dlog = out_dir / "daemon.log"
     extra = ["--seed", str(seed)] + (["--signing-key-file", str(key)] if key else [])
-    stub = _start_stub(stub_cfg, truth, extra, n)
+    stub = start_stub(stub_cfg, truth, extra, n)
     t0 = time.monotonic()
-    daemon: subprocess.Popen[bytes] = _start_daemon(daemon_cfg, dlog)
+    daemon: subprocess.Popen[bytes] = start_daemon(daemon_cfg, dlog)
     notes: list[str] = []
     try:
         while daemon.poll() is None and time.monotonic() - t0 < timeout_s:

@@ -22,8 +22,9 @@ import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
-from benchmarks.faultrun import _start_stub, stop_processes
+from benchmarks.faultrun import start_stub
 from companion.demo import free_udp_ports
+from tests.harness import stop_processes
 
 SAMPLE_PERIOD_S = 2.0
 LEG_M = 150.0
@@ -90,7 +91,7 @@ def run_soak(n: int, seconds: float, out: Path) -> list[Sample]:
     ns = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
     ns.bind(str(notify_path))
     ns.setblocking(False)
-    stub = _start_stub(cfg, tmp / "truth.jsonl", [], n)
+    stub = start_stub(cfg, tmp / "truth.jsonl", [], n)
     env = dict(os.environ, NOTIFY_SOCKET=str(notify_path), WATCHDOG_USEC="2000000")
     with (tmp / "daemon.log").open("wb") as dlog:
         daemon = subprocess.Popen([sys.executable, "-m", "companion", "run", "--config",

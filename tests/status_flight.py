@@ -14,9 +14,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from companion.demo import free_udp_ports, stop_process
+from companion.demo import free_udp_ports
 from tests.configs import PLANNER, STUB, TomlValue, header, obstacle, table, udpout, vehicle
-from tests.stub_process import StubProcess
+from tests.harness import Stack
 
 SPACING_M = 100.0  # vehicles fly north side by side this far apart
 OBSTACLE = ((SPACING_M / 2, 200.0), 10.0)  # between the first two lines: clearance 40 m at best
@@ -84,23 +84,18 @@ def flying(tmp: Path, n: int = 2, status_keys: Mapping[str, TomlValue] | None = 
     http_port = free_tcp_port()
     cfg = tmp / "flight.toml"
     cfg.write_text(flight_config(n, ports, tmp, http_port, status_keys or {}))
-    with StubProcess(["--config", str(cfg)], n_vehicles=n):
-        log = (tmp / "daemon.log").open("wb")
-        proc = subprocess.Popen([sys.executable, "-m", "companion", "run", "--config", str(cfg)],
-                                stdout=subprocess.DEVNULL, stderr=log)
-        try:
-            deadline = time.monotonic() + READY_TIMEOUT_S + FLYING_TIMEOUT_S
-            while True:
-                assert proc.poll() is None, (tmp / "daemon.log").read_text()
-                r = companion("status", "--config", str(cfg), "--json")
-                if r.returncode == 0:
-                    vs = json.loads(r.stdout)["vehicles"]
-                    if all(v["armed"] and v["mode"] == "GUIDED" and v["setpoint_hz"] > 0
-                           and v["up_m"] is not None and v["up_m"] > 5.0 for v in vs):
-                        break
-                assert time.monotonic() < deadline, r.stdout + r.stderr
-                time.sleep(0.5)
-            yield Flight(cfg, f"http://127.0.0.1:{http_port}", n)
-        finally:
-            stop_process(proc)
-            log.close()
+    with Stack(tmp, cfg) as stack:
+        stack.start_stub(n, truth=False)
+        proc = stack.start_daemon()
+        deadline = time.monotonic() + READY_TIMEOUT_S + FLYING_TIMEOUT_S
+        while True:
+            assert proc.poll() is None, stack.daemon_log.read_text()
+            r = companion("status", "--config", str(cfg), "--json")
+            if r.returncode == 0:
+                vs = json.loads(r.stdout)["vehicles"]
+                if all(v["armed"] and v["mode"] == "GUIDED" and v["setpoint_hz"] > 0
+                       and v["up_m"] is not None and v["up_m"] > 5.0 for v in vs):
+                    break
+            assert time.monotonic() < deadline, r.stdout + r.stderr
+            time.sleep(0.5)
+        yield Flight(cfg, f"http://127.0.0.1:{http_port}", n)

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import asyncio
 import signal
-import sys
+import subprocess
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -14,6 +14,7 @@ from typing import Any
 from companion.flightlog import read_flight_log
 from sitl_stub.truth import TruthTrack, read_truth_log
 from tests.configs import PLANNER, STUB, TomlValue, header, obstacle, udpout, vehicle
+from tests.harness import start_daemon, start_stub
 from tests.mosquitto_fixture import Mosquitto
 from tests.stub_process import free_udp_ports
 
@@ -61,20 +62,19 @@ swarm_name = "{b.topics.swarm}"
 topic_prefix = "{b.topics.prefix}"
 {swarm_extra}
 """ + blocks[i])
-        self.procs: dict[str, asyncio.subprocess.Process] = {}
+        self.procs: dict[str, subprocess.Popen[bytes]] = {}
 
     def log(self, sysid: int) -> Path:
         return self.tmp / f"flight{sysid}.jsonl"
 
     async def start(self) -> None:
-        self.procs["stub"] = await asyncio.create_subprocess_exec(
-            sys.executable, "-m", "sitl_stub", "--config", str(self.tmp / "stub.toml"),
-            "--truth-log", str(self.tmp / "truth.jsonl"), stderr=asyncio.subprocess.DEVNULL)
+        """The stub (ready: every vehicle announced), then one daemon per vehicle."""
+        self.procs["stub"] = await asyncio.to_thread(
+            start_stub, self.tmp / "stub.toml", self.tmp / "stub.err", len(self.vehicles),
+            truth=self.tmp / "truth.jsonl")
         for i in self.vehicles:
-            err = (self.tmp / f"d{i}.err").open("wb")
-            self.procs[f"d{i}"] = await asyncio.create_subprocess_exec(
-                sys.executable, "-m", "companion", "run", "--config", str(self.tmp / f"d{i}.toml"),
-                stderr=err, cwd=ROOT)
+            self.procs[f"d{i}"] = start_daemon(self.tmp / f"d{i}.toml", self.tmp / f"d{i}.err",
+                                               cwd=ROOT)
 
     def events(self, sysid: int, name: str) -> list[dict[str, Any]]:
         p = self.log(sysid)
@@ -86,7 +86,7 @@ topic_prefix = "{b.topics.prefix}"
         async with asyncio.timeout(timeout):
             while not pred():
                 for name, p in self.procs.items():
-                    if p.returncode is not None:
+                    if p.poll() is not None:
                         raise AssertionError(f"{name} exited {p.returncode}: {self.stderr(name)}")
                 await asyncio.sleep(0.2)
         del what
@@ -96,17 +96,17 @@ topic_prefix = "{b.topics.prefix}"
         return p.read_text(errors="replace") if p.exists() else ""
 
     async def stop(self) -> dict[str, int]:
-        codes: dict[str, int] = {}
+        """SIGTERM all at once, then each one's exit status (SIGKILL after 10 s)."""
         for p in self.procs.values():
-            if p.returncode is None:
+            if p.poll() is None:
                 p.send_signal(signal.SIGTERM)
+        codes: dict[str, int] = {}
         for name, p in self.procs.items():
             try:
-                async with asyncio.timeout(10):
-                    codes[name] = await p.wait()
-            except TimeoutError:
+                codes[name] = await asyncio.to_thread(p.wait, 10)
+            except subprocess.TimeoutExpired:
                 p.kill()
-                codes[name] = await p.wait()
+                codes[name] = await asyncio.to_thread(p.wait)
         return codes
 
     def all_arrived(self) -> bool:

@@ -5,17 +5,15 @@ Judged on the stub's truth log, not on what the daemon believes.
 
 from __future__ import annotations
 
-import asyncio
 import math
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 from companion.demo import free_udp_ports
-from sitl_stub.truth import read_truth_log
 from tests.configs import PLANNER, STUB, header, udpout, vehicle
+from tests.harness import Stack
 
 pytestmark = pytest.mark.integration
 
@@ -36,26 +34,11 @@ def fig5_short(ports: list[int], tmp: Path) -> str:
                       start=(0.0, -125.0, 0.0), goal=(0.0, 110.0, 10.0)))
 
 
-async def test_fig5_short_single_yield_no_danger(tmp_path: Path) -> None:
-    cfg = tmp_path / "fig5.toml"
-    cfg.write_text(fig5_short(free_udp_ports(2), tmp_path))
-    truth = tmp_path / "truth.jsonl"
-    stub = await asyncio.create_subprocess_exec(
-        sys.executable, "-m", "sitl_stub", "--config", str(cfg), "--truth-log", str(truth),
-        stderr=asyncio.subprocess.DEVNULL)
-    daemon = await asyncio.create_subprocess_exec(
-        sys.executable, "-m", "companion", "run", "--config", str(cfg),
-        stderr=asyncio.subprocess.PIPE)
-    try:
-        async with asyncio.timeout(75.0):
-            rc = await daemon.wait()
-        assert rc == 0
-    finally:
-        for p in (daemon, stub):
-            if p.returncode is None:
-                p.kill()
-                await p.wait()
-    tracks = read_truth_log(truth)
+def test_fig5_short_single_yield_no_danger(tmp_path: Path, stack: Stack) -> None:
+    stack.write("fig5.toml", fig5_short(free_udp_ports(2), tmp_path))
+    stack.start_stub(2)
+    stack.run_daemon(75.0)
+    tracks = stack.read_truth()
     a, b = tracks[2], tracks[3]
     for tr, goal in ((a, (110.0, 0.0)), (b, (0.0, 110.0))):
         assert math.dist(tr.enu[-1, :2], goal) < 5.0

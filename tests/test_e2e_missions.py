@@ -30,7 +30,7 @@ from companion.report import compute_report
 from companion.scenario import scenario_of
 from sitl_stub.truth import read_truth_log
 from tests.configs import ORIGIN
-from tests.stack_flight import Stack
+from tests.harness import Stack
 
 pytestmark = pytest.mark.integration
 
@@ -119,7 +119,7 @@ def fly(tmp: Path) -> tuple[Path, list[dict[str, Any]], str]:
     cfg_path = tmp / "missions.toml"
     cfg_path.write_text(stack_config(CONFIG, ports, tmp / "flight.jsonl"))
     frame = EnuFrame(ORIGIN)
-    with Stack(cfg_path, tmp) as stack:
+    with Stack(tmp, cfg_path) as stack:
         stack.start_stub(len(STARTS))
         for (k, _), port in zip(STARTS.items(), ports, strict=True):
             upload(port, k, mission_items(k, frame), 0)

@@ -18,15 +18,15 @@ from typing import Any
 
 import pytest
 
-from companion.demo import free_udp_ports, stop_process
+from companion.demo import free_udp_ports
 from companion.flightlog import read_flight_log
 from tests.configs import ORIGIN
+from tests.harness import Stack
 from tests.retask_checks import check_goto_turns_left, check_hold_stops, retasks
 
 pytestmark = pytest.mark.integration
 
 BIN = Path(sys.executable).parent
-READY_TIMEOUT_S = 15.0
 CRUISE_WAIT_S = 25.0  # take-off (~10 s) and speeding up towards the far goal
 
 
@@ -71,61 +71,49 @@ def records(tmp: Path) -> list[dict[str, Any]]:
     return list(read_flight_log(tmp / "flight.jsonl"))
 
 
-def test_goto_hold_resume_and_refusals_on_a_flying_vehicle(tmp_path: Path) -> None:
+def test_goto_hold_resume_and_refusals_on_a_flying_vehicle(tmp_path: Path, stack: Stack) -> None:
     (port,) = free_udp_ports(1)
-    cfg = tmp_path / "retask.toml"
-    cfg.write_text(config(port, tmp_path))
+    cfg = stack.write("retask.toml", config(port, tmp_path))
     route_file = tmp_path / "r.toml"
     route_file.write_text("route = [{ east_m = 100.0, north_m = 150.0, up_m = 20.0 },\n"
                           "         { east_m = 0.0, north_m = 150.0, up_m = 20.0 }]\n")
     bad_route = tmp_path / "bad.toml"
     bad_route.write_text("route = [{ east_m = 100.0, north_m = 150.0, up_m = 20.0 },\n"
                          "         { east_m = 100.0, nort_m = 150.0 }]\n")
-    with (tmp_path / "stub.log").open("wb") as sl, (tmp_path / "daemon.log").open("wb") as dl:
-        stub = subprocess.Popen([str(BIN / "sitl-stub"), "--config", str(cfg)], stderr=sl)
-        daemon: subprocess.Popen[bytes] | None = None
-        try:
-            deadline = time.monotonic() + READY_TIMEOUT_S
-            while "vehicle 1" not in (tmp_path / "stub.log").read_text():
-                assert stub.poll() is None and time.monotonic() < deadline
-                time.sleep(0.1)
-            daemon = subprocess.Popen([str(BIN / "companion"), "run", "--config", str(cfg)],
-                                      stderr=dl)
-            time.sleep(CRUISE_WAIT_S)
-            # Refused: nothing changes.
-            r = client(cfg, "goto", "--vehicle", "9", "10", "10", "20")
-            assert r.returncode == 1 and r.stderr.strip() == \
-                "companion: unknown vehicle 9 (known: 1)", r.stderr
-            r = client(cfg, "goto", "--vehicle", "1", "-300", "10", "20")
-            assert r.returncode == 1 and "inside an obstacle" in r.stderr, r.stderr
-            r = client(cfg, "goto", "--vehicle", "1", "900", "0", "20")
-            assert r.returncode == 1 and "outside the fence" in r.stderr, r.stderr
-            r = client(cfg, "route", "--vehicle", "1", str(bad_route))
-            assert r.returncode == 78 and "route[1].nort_m: unknown key" in r.stderr, r.stderr
-            r = client(cfg, "resume")
-            assert r.returncode == 1 and "no vehicle is on hold" in r.stderr
-            # goto: ahead and to the left (within the planner's brake angle: it turns at once).
-            r = client(cfg, "goto", "--vehicle", "1", "600", "300", "20")
-            assert r.returncode == 0 and r.stdout.strip() == \
-                "sysid 1: goal [600.0, 300.0, 20.0] (leg 1/1)", (r.stdout, r.stderr)
-            time.sleep(4.0)
-            r = client(cfg, "hold", "--vehicle", "1")
-            assert r.returncode == 0 and r.stdout.startswith("sysid 1: holding at"), r.stderr
-            time.sleep(8.0)
-            st = json.loads(client(cfg, "status", "--json").stdout)
-            assert st["vehicles"][0]["leg"] == "paused 1/1"
-            r = client(cfg, "resume", "--vehicle", "1")
-            assert r.returncode == 0 and r.stdout.strip() == "resumed sysid 1 (leg 1/1)"
-            r = client(cfg, "route", "--vehicle", "1", str(route_file))
-            assert r.returncode == 0 and r.stdout.strip() == \
-                "sysid 1: route of 2 points (leg 1/2)", r.stderr
-            time.sleep(1.0)
-            st = json.loads(client(cfg, "status", "--json").stdout)
-            assert st["vehicles"][0]["leg"] == "1/2"
-        finally:
-            if daemon is not None:
-                stop_process(daemon)
-            stop_process(stub)
+    stack.start_stub(1, truth=False)
+    stack.start_daemon()
+    time.sleep(CRUISE_WAIT_S)
+    # Refused: nothing changes.
+    r = client(cfg, "goto", "--vehicle", "9", "10", "10", "20")
+    assert r.returncode == 1 and r.stderr.strip() == \
+        "companion: unknown vehicle 9 (known: 1)", r.stderr
+    r = client(cfg, "goto", "--vehicle", "1", "-300", "10", "20")
+    assert r.returncode == 1 and "inside an obstacle" in r.stderr, r.stderr
+    r = client(cfg, "goto", "--vehicle", "1", "900", "0", "20")
+    assert r.returncode == 1 and "outside the fence" in r.stderr, r.stderr
+    r = client(cfg, "route", "--vehicle", "1", str(bad_route))
+    assert r.returncode == 78 and "route[1].nort_m: unknown key" in r.stderr, r.stderr
+    r = client(cfg, "resume")
+    assert r.returncode == 1 and "no vehicle is on hold" in r.stderr
+    # goto: ahead and to the left (within the planner's brake angle: it turns at once).
+    r = client(cfg, "goto", "--vehicle", "1", "600", "300", "20")
+    assert r.returncode == 0 and r.stdout.strip() == \
+        "sysid 1: goal [600.0, 300.0, 20.0] (leg 1/1)", (r.stdout, r.stderr)
+    time.sleep(4.0)
+    r = client(cfg, "hold", "--vehicle", "1")
+    assert r.returncode == 0 and r.stdout.startswith("sysid 1: holding at"), r.stderr
+    time.sleep(8.0)
+    st = json.loads(client(cfg, "status", "--json").stdout)
+    assert st["vehicles"][0]["leg"] == "paused 1/1"
+    r = client(cfg, "resume", "--vehicle", "1")
+    assert r.returncode == 0 and r.stdout.strip() == "resumed sysid 1 (leg 1/1)"
+    r = client(cfg, "route", "--vehicle", "1", str(route_file))
+    assert r.returncode == 0 and r.stdout.strip() == \
+        "sysid 1: route of 2 points (leg 1/2)", r.stderr
+    time.sleep(1.0)
+    st = json.loads(client(cfg, "status", "--json").stdout)
+    assert st["vehicles"][0]["leg"] == "1/2"
+    stack.stop()
     recs = records(tmp_path)
     done = retasks(recs)
     assert done == ["goto [600.0, 300.0, 20.0]", done[1], "resume leg 1/1",

@@ -12,7 +12,6 @@ from __future__ import annotations
 import asyncio
 import itertools
 import math
-import sys
 from collections import defaultdict
 from collections.abc import Iterator
 from concurrent.futures import Future, ThreadPoolExecutor
@@ -26,12 +25,12 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from companion.daemon import STOP_BRAKE_REPEATS
 from companion.flightlog import read_flight_log
 from tests.configs import STUB, header, udpout, vehicle
+from tests.harness import Stack
 from tests.stub_process import free_udp_ports
 from tests.udp_relay import UdpRelay
 
 pytestmark = pytest.mark.integration
 
-BIN = Path(sys.executable).parent
 # ENU start -> goal: 1 due north, 2 due east, further apart than the warning ring (115 m) so
 # neither deviates and the direction of each setpoint is known.
 STARTS = {1: (0.0, 0.0), 2: (200.0, 0.0)}
@@ -60,28 +59,12 @@ async def fly(mask: str, tmp: Path) -> tuple[list[tuple[float, Any]], list[bytes
     loop = asyncio.get_running_loop()
     transport, relay = await loop.create_datagram_endpoint(
         lambda: UdpRelay(("127.0.0.1", stub_port)), local_addr=("127.0.0.1", relay_port))
-    procs: list[asyncio.subprocess.Process] = []
-    daemon_log = (tmp / "daemon.log").open("wb")
     try:
-        stub = await asyncio.create_subprocess_exec(
-            str(BIN / "sitl-stub"), "--config", str(tmp / "stub.toml"),
-            stderr=asyncio.subprocess.PIPE)
-        procs.append(stub)
-        assert stub.stderr is not None
-        for _ in GOALS:  # one ready line per vehicle
-            line = await asyncio.wait_for(stub.stderr.readline(), 15.0)
-            assert line.startswith(b"vehicle "), line
-        daemon = await asyncio.create_subprocess_exec(
-            str(BIN / "companion"), "run", "--config", str(tmp / "daemon.toml"),
-            stderr=daemon_log)
-        procs.append(daemon)
-        assert await asyncio.wait_for(daemon.wait(), 60.0) == 0, (tmp / "daemon.log").read_text()
+        with Stack(tmp) as stack:
+            stack.start_stub(len(GOALS), cfg=tmp / "stub.toml", truth=False)
+            # The relay forwards on this loop while the daemon flies in a thread.
+            await asyncio.to_thread(stack.run_daemon, 60.0, cfg=tmp / "daemon.toml")
     finally:
-        daemon_log.close()
-        for p in procs:
-            if p.returncode is None:
-                p.kill()
-                await p.wait()
         transport.close()
     parser = mavlink.MAVLink(None)  # pymavlink's own parser; a bad CRC raises
     msgs: list[tuple[float, Any]] = []

@@ -17,12 +17,9 @@ datagrams/s -- about 75 times the two vehicles' 20 GLOBAL_POSITION_INT/s. Judged
 
 from __future__ import annotations
 
-import os
 import re
 import signal
 import socket
-import subprocess
-import sys
 import time
 from datetime import datetime
 from pathlib import Path
@@ -31,10 +28,10 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from companion.demo import stop_process
 from sitl_stub.truth import read_truth_log
 from tests.configs import ORIGIN, STUB, header, udpin, vehicle
-from tests.stub_process import StubProcess, free_udp_ports
+from tests.harness import Stack
+from tests.stub_process import free_udp_ports
 
 pytestmark = pytest.mark.integration
 
@@ -45,7 +42,6 @@ GOAL_N = 250.0
 FLOOD_FOR_S = 10.0  # from the moment both vehicles report flying
 READY_WAIT_S = 30.0  # for the daemon's links to open (interpreter start-up under load)
 FLYING_WAIT_S = 60.0  # for both take-offs to finish (about 7 s on an idle machine)
-LOG_POLL_S = 0.1
 GPI_PER_S, GARBAGE_PER_S = 1000, 500
 TICK_RATE_HZ = 10.0  # the daemon's default planner.tick_rate_hz
 TICKS_KEPT = 0.9  # share of the loop's 10 Hz ticks that must have run (a starved loop runs fewer)
@@ -90,45 +86,32 @@ def flood(port: int, seconds: float, sent: dict[str, int]) -> None:
         junk.close()
 
 
-def wait_for_log(path: Path, text: str, count: int, timeout_s: float) -> None:
-    """Return once ``text`` occurs ``count`` times in the log at ``path``; fail after the timeout."""
-    deadline = time.monotonic() + timeout_s
-    while path.read_text().count(text) < count:
-        assert time.monotonic() < deadline, (text, path.read_text()[-3000:])
-        time.sleep(LOG_POLL_S)
-
-
 STAMP = re.compile(r"^(\d{4}-\d\d-\d\d \d\d:\d\d:\d\d,\d{3}) .*?: (links open|stopped):", re.M)
 STATUS = re.compile(r"(status|stopped): .*ticks (\d+) overruns (\d+) tick_p50_ms ([\d.]+) "
                     r"tick_p99_ms ([\d.]+); rejected \d+ bad_crc \d+ bad_sig \d+ unknown_id \d+ "
                     r"ingress_dropped (\d+)(?: \[([^\]]*)\])?")
 
 
-def test_flood_on_the_daemon_port_is_dropped_and_the_vehicles_keep_flying(tmp_path: Path) -> None:
+def test_flood_on_the_daemon_port_is_dropped_and_the_vehicles_keep_flying(
+        tmp_path: Path, stack: Stack) -> None:
     port = free_udp_ports(1)[0]
-    cfg = tmp_path / "c.toml"
-    cfg.write_text(config(port, tmp_path))
-    truth = tmp_path / "truth.jsonl"
-    env = dict(os.environ, PYTHONUNBUFFERED="1")
-    err_path = tmp_path / "daemon.log"
+    stack.write("c.toml", config(port, tmp_path))
+    truth = stack.truth
+    err_path = stack.daemon_log
     sent = {"gpi": 0, "garbage": 0, "seconds": 0}
-    with err_path.open("w") as err:
-        daemon = subprocess.Popen([sys.executable, "-m", "companion", "run", "--config", str(cfg)],
-                                  stderr=err, env=env)
-        try:
-            # The daemon's udpin socket is bound before the stub sends to it.
-            wait_for_log(err_path, "links open:", 1, READY_WAIT_S)
-            with StubProcess(["--config", str(cfg), "--truth-log", str(truth)], len(STARTS)):
-                t_stub = time.monotonic()  # the stub's truth-log clock started just before
-                # Flood only once both are flying: on a loaded machine start-up takes longer.
-                wait_for_log(err_path, "climb -> flying", len(STARTS), FLYING_WAIT_S)
-                t_flood = time.monotonic() - t_stub
-                flood(port, FLOOD_FOR_S, sent)
-                t_end = time.monotonic() - t_stub
-                daemon.send_signal(signal.SIGTERM)
-                assert daemon.wait(10) == 0
-        finally:
-            stop_process(daemon, 5.0)
+    daemon = stack.start_daemon()
+    # The daemon's udpin socket is bound before the stub sends to it.
+    stack.wait_daemon_log("links open:", 1, READY_WAIT_S)
+    stack.start_stub(len(STARTS))
+    t_stub = time.monotonic()  # the stub's truth-log clock started just before
+    # Flood only once both are flying: on a loaded machine start-up takes longer.
+    stack.wait_daemon_log("climb -> flying", len(STARTS), FLYING_WAIT_S)
+    t_flood = time.monotonic() - t_stub
+    flood(port, FLOOD_FOR_S, sent)
+    t_end = time.monotonic() - t_stub
+    daemon.send_signal(signal.SIGTERM)
+    assert daemon.wait(10) == 0
+    stack.stop()
     log = err_path.read_text()
     assert "Traceback" not in log
     assert sent["gpi"] >= 10 * 20 * FLOOD_FOR_S, sent  # >= 10x the normal telemetry rate
