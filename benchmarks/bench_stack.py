@@ -37,6 +37,7 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial import cKDTree
 
+from companion.assemble import build_daemon
 from companion.config import Config, load_config
 from companion.daemon import Daemon
 from companion.demo import free_udp_ports
@@ -146,7 +147,7 @@ def stop_clients(proc: subprocess.Popen[str]) -> dict[str, float]:
 async def start_flying(cfg: Config) -> tuple[Daemon, asyncio.Task[int]]:
     """Start the daemon in this process; return once FLYING_FRACTION of the fleet is commanded."""
     n = len(cfg.vehicles)
-    d = Daemon(cfg, notifier=Notifier({}))
+    d = build_daemon(cfg, notifier=Notifier({}))
     run = asyncio.create_task(d.run())
     t0 = time.monotonic()
     while sum(v.controllable() for v in d.fleet.vehicles.values()) < FLYING_FRACTION * n:
@@ -218,13 +219,13 @@ def status_costs(d: Daemon, repeat: int = 5) -> tuple[float, float]:
     from prometheus_client import generate_latest
 
     from companion.status.metrics import DaemonCollector, registry_for
-    from companion.status.view import SafetyWindow, map_snapshot
+    from companion.status.view import SafetyWindow, fleet_view, map_snapshot
 
     frame, scrape = math.inf, math.inf
     reg = registry_for(DaemonCollector(d, SafetyWindow(60.0), 60.0, d.now))
     for _ in range(repeat):
         t = time.perf_counter()
-        json.dumps(map_snapshot(d.status_view(d.now())), separators=(",", ":"))
+        json.dumps(map_snapshot(fleet_view(d, d.now())), separators=(",", ":"))
         frame = min(frame, (time.perf_counter() - t) * 1e3)
         t = time.perf_counter()
         generate_latest(reg)

@@ -17,7 +17,7 @@ EX_CONFIG = 78  # sysexits.h EX_CONFIG: systemd's RestartPreventExitStatus=78 st
 
 # Each subcommand lives in its own module exposing add_arguments(parser) and main(args) -> int.
 SUBCOMMANDS: dict[str, tuple[str, str]] = {
-    "run": ("companion.daemon", "fly the configured vehicles over their MAVLink links"),
+    "run": ("companion.assemble", "fly the configured vehicles over their MAVLink links"),
     "simulate": ("companion.simulate", "fly a scenario in-process with the stub's kinematics"),
     "check-config": ("companion.checkconfig", "validate a config file: prints ok, or exits 78"),
     "plot": ("companion.plot", "draw a flight log (JSON Lines) as a PNG"),

@@ -8,41 +8,38 @@ socket and HTTP listener) feeding the core the loop's clock.
 
 from __future__ import annotations
 
-import argparse
 import asyncio
-import contextlib
 import dataclasses
 import gc
-import hashlib
 import logging
 import math
-import os
 import signal
-import stat
-import sys
 import time
 from collections import Counter, deque
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from pathlib import Path
-from typing import Any, ClassVar
+from typing import Any, Protocol
 
 import numpy as np
+from numpy.typing import NDArray
 
 from companion import mavlink as mc
-from companion.config import Config, GeometryConfig, link_key, load_config
+from companion.config import Config, GeometryConfig, Point, RoutePoint, link_key, load_config
+from companion.control import Handler
 from companion.errors import ConfigError, ConfigErrors, LinkError, ServiceError
-from companion.fleet import Fleet, LinkState, Note, Outgoing, Snapshot
-from companion.flightlog import SCHEMA_VERSION, FlightLog
-from companion.geodesy import enu_to_ned
+from companion.fleet import Fleet, FleetSnapshot, LinkState, Note, Outgoing, Snapshot, Vehicle
+from companion.flightlog import FlightLog
+from companion.flightrecords import keep_previous_log, legs_records, meta_record, step_columns
+from companion.geodesy import EnuFrame, enu_to_ned
+from companion.geometry.shapes import Shapes
 from companion.guideworker import GuideRunner, InlineGuideRunner, ThreadGuideRunner, guide_step
-from companion.mission.commands import retask_handlers
-from companion.mission.service import MissionService
+from companion.keys import load_signing_key
+from companion.mission.service import MissionService, target_problems
 from companion.planner import NO_TARGET, FleetInput, Planner, PlanOutput
-from companion.scenario import obstacles_of, shapes_meta, shapes_of
+from companion.ports import DaemonCounters, RetaskPort
+from companion.scenario import obstacles_of, resolve_point, shapes_of
 from companion.sdnotify import Notifier
-from companion.status.service import StatusService
-from companion.status.view import FleetView, fleet_view
-from companion.swarm.node import SwarmNode, own_rows
+from companion.swarm.node import SwarmNode, own_rows, swarm_counters
 from companion.swarm.security import broker_settings
 from companion.takeoff import Command
 from companion.traffic import TrafficTracker
@@ -62,8 +59,6 @@ STOP_BRAKE_GAP_S = 0.05
 STOP_DRAIN_S = 0.3  # time given to stream links to push the last bytes out
 YAW_MIN_SPEED_MPS = 0.5  # slower than this the track has no direction: keep the last yaw
 LATENCY_SAMPLES = 100_000
-SIGNING_KEY_BYTES = 32
-PREVIOUS_LOG_SUFFIX = ".1"  # the flight log of the run before (kept once, on start)
 STATUS_LEGS_MAX = 8  # STATUS= names the legs of this many vehicles on routes, then counts the rest
 
 
@@ -74,68 +69,21 @@ def _first_leaf(eg: BaseExceptionGroup[Any]) -> BaseException:
     return e
 
 
+class Surfaces(Protocol):
+    """A service the Daemon runs beside its loops (companion.status.service.StatusService)."""
+
+    def open(self) -> None:
+        """Bind what it listens on, before READY=1."""
+
+    def start(self, tg: asyncio.TaskGroup) -> None:
+        """Add its named tasks."""
+
+
 class _Stop(Exception):
     """Raised inside the TaskGroup to end every task after a clean shutdown."""
 
 
 # --- Setup helpers ----------------------------------------------------------------------------
-
-
-def setup_logging(level: str, env: dict[str, str] | None = None) -> None:
-    """One line per event; under systemd (JOURNAL_STREAM) no timestamps, syslog level prefixes."""
-    e = os.environ if env is None else env
-    journal = bool(e.get("JOURNAL_STREAM"))
-    handler = logging.StreamHandler(sys.stderr)
-    if journal:
-        handler.setFormatter(_JournalFormatter("%(name)s: %(message)s"))
-    else:
-        handler.setFormatter(
-            logging.Formatter("%(asctime)s %(levelname)-7s %(name)s: %(message)s"))
-    root = logging.getLogger()
-    root.handlers[:] = [handler]
-    root.setLevel(level.upper())
-
-
-class _JournalFormatter(logging.Formatter):
-    """Prefix ``<N>`` (sd-daemon(3) syslog levels) so journald keeps the level."""
-
-    _levels: ClassVar[dict[int, int]] = {
-        logging.DEBUG: 7, logging.INFO: 6, logging.WARNING: 4, logging.ERROR: 3, logging.CRITICAL: 2,
-    }
-
-    def format(self, record: logging.LogRecord) -> str:
-        return f"<{self._levels.get(record.levelno, 6)}>{super().format(record)}"
-
-
-def load_signing_key(path: str, file: str, key_name: str) -> bytes:
-    """Read a signing key: mode 0600 or stricter; 32 raw bytes, 64 hex digits or a passphrase."""
-    p = Path(path)
-    try:
-        st = p.stat()
-        raw = p.read_bytes()
-    except OSError as exc:
-        raise ConfigErrors([ConfigError(file, key_name, f"cannot read key file: {exc.strerror}")]) \
-            from None
-    if st.st_mode & (stat.S_IRWXG | stat.S_IRWXO):
-        raise ConfigErrors([ConfigError(
-            file, key_name,
-            f"key file {path} is readable by others (mode {stat.S_IMODE(st.st_mode):04o}); "
-            "chmod 0600")])
-    if len(raw) == SIGNING_KEY_BYTES:
-        return raw
-    text = raw.decode("utf-8", "replace").strip()
-    if len(text) == 2 * SIGNING_KEY_BYTES and all(c in "0123456789abcdefABCDEF" for c in text):
-        return bytes.fromhex(text)
-    if not text:
-        raise ConfigErrors([ConfigError(file, key_name, "key file is empty")])
-    # MAVProxy's "signing setup PASSPHRASE": the key is SHA-256 of the passphrase.
-    return hashlib.sha256(text.encode()).digest()
-
-
-def keep_previous_log(path: Path) -> None:
-    """Move a non-empty log to ``<name>.1``: a restart after a crash must not overwrite it."""
-    if path.exists() and path.stat().st_size:
-        os.replace(path, path.with_name(path.name + PREVIOUS_LOG_SUFFIX))
 
 
 def plan_links(cfg: Config) -> dict[str, tuple[list[int], mc.Signing | None]]:
@@ -194,7 +142,8 @@ class DaemonCore:
     test can run it against simulated vehicles faster than real time.
     """
 
-    def __init__(self, cfg: Config, *, wall_clock: Callable[[], float] = time.time) -> None:
+    def __init__(self, cfg: Config, *, wall_clock: Callable[[], float] = time.time,
+                 commands: Callable[[RetaskPort], Mapping[str, Handler]] | None = None) -> None:
         self.cfg = cfg
         self._wall = wall_clock  # only for MAVLink signing timestamps
         self.fleet = Fleet(cfg)
@@ -207,7 +156,7 @@ class DaemonCore:
         if cfg.swarm.enabled:
             # The control socket's goto, route, hold, resume, also on the MQTT command topics.
             self.swarm = SwarmNode(cfg, broker_settings(cfg),  # ConfigErrors: exit 78
-                                   handlers=retask_handlers(self))
+                                   handlers=None if commands is None else commands(self))
             self.swarm.on_event = self._event
         self.flight_log: FlightLog | None = None
         self.traffic = TrafficTracker(cfg.adsb)  # manned aircraft heard on any vehicle link
@@ -614,27 +563,7 @@ class DaemonCore:
                                    "id": vid, "event": event, "detail": detail}, self._now)
 
     def _meta(self) -> dict[str, Any]:
-        cfg = self.cfg
-        frame = self.fleet.frame
-
-        def enu(p: Any) -> Any:
-            if p is None or (p.enu is None and p.geo is None):
-                return None
-            if p.enu is not None:
-                return list(p.enu)
-            return frame.point(p.geo).tolist() if frame is not None else None
-
-        return {
-            "type": "meta", "version": SCHEMA_VERSION, "source": "run",
-            "origin": dataclasses.asdict(cfg.origin) if cfg.origin else None,
-            "planner": dataclasses.asdict(cfg.planner),
-            "obstacles": [{"name": o.name, "center": (enu(o.center) or [0, 0])[:2],
-                           "danger_radius_m": o.danger_radius_m} for o in cfg.obstacles],
-            "vehicles": [{"sysid": v.system_id, "id": vid, "link": link_key(v.link),
-                          "start": enu(v.start), "goal": enu(v.goal)}
-                         for v, vid in zip(cfg.vehicles, cfg.vehicle_ids(), strict=True)],
-            **(shapes_meta(shapes_of(cfg, frame)) if frame is not None else {}),
-        }
+        return meta_record(self.cfg, self.fleet.frame)
 
     def _log_legs(self) -> None:
         """A ``legs`` record for every route assigned since the last (plots mark the legs)."""
@@ -642,37 +571,13 @@ class DaemonCore:
         slots, routes.assigned = routes.assigned, []
         if self.flight_log is None:
             return
-        for s in slots:
-            r = routes.routes[s]
-            if r is not None:
-                self.flight_log.write({
-                    "type": "legs", "id": self.fleet.by_slot[s].vid, "source": r.source,
-                    "points": np.round(r.points, 2).tolist(), "hold_s": r.hold_s.tolist(),
-                    "seq": list(r.seqs)}, self._now)
+        for rec in legs_records(routes, self.fleet.by_slot, slots):
+            self.flight_log.write(rec, self._now)
 
     def _log_step(self, snap: Snapshot, out: PlanOutput | None, now: float) -> None:
         assert self.flight_log is not None
-        vs = snap.vehicles
-        n = len(vs)
         sent = (self._commanded_t[snap.slots] == now).tolist()
-        if out is None:
-            z = np.full((n, 3), np.nan)
-            forces, yielding, escaping = (z, z, z), [False] * n, [False] * n
-            sent = [False] * n
-            cmd = z
-        else:
-            forces = (out.f_attract, out.f_uav, out.f_obstacle)
-            yielding, escaping = out.yielding.tolist(), out.escaping.tolist()
-            cmd = out.v_cmd
-        floats = np.hstack([snap.pos, snap.vel, cmd, *forces, snap.travelled_m[:, None]])
-        self.flight_log.write_step(
-            now, [v.sysid for v in vs], [v.vid for v in vs], floats, sent,
-            [(yielding[j], escaping[j], v.arrived) for j, v in enumerate(vs)],
-            [v.state.value for v in vs])
-
-    def status_view(self, now: float) -> FleetView:
-        """Every vehicle as `companion status` and the live map show it (read between ticks)."""
-        return fleet_view(self, now)
+        self.flight_log.write_step(now, *step_columns(snap, out, sent))
 
     def refused_input(self) -> tuple[mc.LinkCounters, int, Counter[str]]:
         """Every link's counters merged, datagrams over budget, and refusals by reason."""
@@ -741,16 +646,112 @@ class DaemonCore:
 
 
 
+    # --- What the services see (companion.ports): read-only views and named operations ------
+
+    @property
+    def frame(self) -> EnuFrame | None:
+        """The shared ENU frame (None: no origin yet)."""
+        return self.fleet.frame
+
+    @property
+    def shapes(self) -> Shapes | None:
+        """The polygons and fence the planner flies (None before the first fix)."""
+        return self.planner.shapes if self.planner is not None else None
+
+    def fleet_snapshot(self, now: float) -> FleetSnapshot:
+        """Every configured vehicle at ``now`` (copies, made by the fleet)."""
+        return self.fleet.status_snapshot(now)
+
+    def deciding(self) -> tuple[frozenset[int], frozenset[int]]:
+        """Vehicle ids yielding and escaping as of the last tick."""
+        return frozenset(self._prev["yield"]), frozenset(self._prev["escape"])
+
+    def neighbour_positions(self) -> list[tuple[int, Any, bool]]:
+        """Swarm neighbours heard over MQTT: (sysid, ENU position, online)."""
+        return [] if self.swarm is None else list(self.swarm.table.positions())
+
+    def counters(self, now: float) -> DaemonCounters:
+        """The counters at ``now`` for the metrics and the status answer."""
+        c, ingress, reasons = self.refused_input()
+        by_state = {s.value: 0 for s in LinkState}
+        for v in self.fleet.by_slot:
+            by_state[v.state.value] += 1
+        return DaemonCounters(
+            ticks=self.ticks, overruns=self.overruns, tick_s=self.tick_s,
+            setpoints_sent=self.setpoints_sent, vehicles_by_state=by_state,
+            commanded=int(np.count_nonzero(now - self._commanded_t < 1.0)), frames=c.frames,
+            bad_crc=c.bad_crc, unknown_id=c.unknown_id, ingress_dropped=ingress,
+            rejected=reasons, swarm=None if self.swarm is None else swarm_counters(self.swarm))
+
+    def find_vehicle(self, key: int) -> Vehicle | None:
+        """The vehicle with id ``key``, else the only one with system id ``key``."""
+        return self.fleet.vehicles.get(key) or self.fleet.find(None, key)
+
+    def vehicle_ids(self) -> list[int]:
+        """Every configured vehicle id, sorted."""
+        return sorted(self.fleet.vehicles)
+
+    def paused_vehicles(self) -> list[Vehicle]:
+        """The vehicles on hold, in slot order."""
+        return [v for v in self.fleet.by_slot if self.fleet.routes.paused(v.slot)]
+
+    def label(self, vid: int | None) -> str:
+        """How logs name a vehicle."""
+        return self.fleet.label(vid)
+
+    def leg_text(self, v: Vehicle) -> str:
+        """``k/n`` of the vehicle's route."""
+        return self.fleet.routes.leg_text(v.slot)
+
+    def is_paused(self, v: Vehicle) -> bool:
+        """Whether `companion hold` holds it."""
+        return self.fleet.routes.paused(v.slot)
+
+    def target_problems(self, points: tuple[RoutePoint, ...]) -> list[str] | None:
+        """Why the points cannot be flown now ([] if they can; None: no origin yet)."""
+        frame = self.fleet.frame
+        return None if frame is None else target_problems(self.cfg, frame, points)
+
+    def resolve(self, point: Point) -> NDArray[np.float64]:
+        """A point in ENU metres."""
+        assert self.fleet.frame is not None
+        out: NDArray[np.float64] = resolve_point(point, self.fleet.frame)
+        return out
+
+    def set_route(self, v: Vehicle, points: tuple[RoutePoint, ...], source: str) -> None:
+        """Fly ``points`` from the next tick."""
+        self.fleet.set_route(v, points, source, self._now)
+
+    def hold(self, v: Vehicle) -> NDArray[np.float64] | None:
+        """Hold where the vehicle can stop; that point, or None (nothing done) without a fix."""
+        pc = self.cfg.planner
+        here = self.fleet.stopping_point(v, pc.max_accel_mps2, pc.safety_lag_s)
+        if here is not None:
+            self.fleet.routes.pause(v.slot, here, self._now)
+        return here
+
+    def resume(self, v: Vehicle) -> None:
+        """Continue the held leg."""
+        self.fleet.routes.resume(v.slot, self._now)
+
+    def record_event(self, vid: int | None, event: str, detail: Any) -> None:
+        """One log line and one flight-log event."""
+        self._event(vid, event, detail)
+
+
 # --- The asyncio service ------------------------------------------------------------------------
 
 
 class Daemon(DaemonCore):
     """The service: ``run()`` opens the links and drives the core with the loop's clock."""
 
-    def __init__(self, cfg: Config, *, notifier: Notifier | None = None) -> None:
+    def __init__(self, cfg: Config, *, notifier: Notifier | None = None,
+                 commands: Callable[[RetaskPort], Mapping[str, Handler]] | None = None,
+                 surfaces: Callable[[Daemon], Surfaces] | None = None) -> None:
         self.notifier = notifier or Notifier()
         self._io: dict[str, Link] = {}
-        super().__init__(cfg)
+        self._surfaces = surfaces
+        super().__init__(cfg, commands=commands)
         self.guide_runner = ThreadGuideRunner()  # the control loop never waits for a route
         self._t0 = 0.0
         self._stop = asyncio.Event()
@@ -810,14 +811,17 @@ class Daemon(DaemonCore):
         for link in self._io.values():
             await link.started.wait()
         log.info("links open: %s", ", ".join(self.links))
-        status = StatusService(self)  # control socket, live map, metrics: bound before READY
-        status.open()
+        # Control socket, live map, metrics (companion.assemble): bound before READY.
+        status = self._surfaces(self) if self._surfaces is not None else None
+        if status is not None:
+            status.open()
         self.notifier.notify("READY=1", f"STATUS={self.status_line()}")
         async with asyncio.TaskGroup() as tg:
             control = tg.create_task(self._control_loop(), name="control")
             tg.create_task(self._heartbeat_loop(), name="heartbeat")
             tg.create_task(self._status_loop(), name="status")
-            status.start(tg)
+            if status is not None:
+                status.start(tg)
             if self.swarm is not None:
                 tg.create_task(self.swarm.run(), name="swarm")
             await self._stop.wait()
@@ -915,34 +919,3 @@ class Daemon(DaemonCore):
         if now - self._last_watchdog >= interval:
             self._last_watchdog = now
             self.notifier.notify("WATCHDOG=1")
-
-
-# --- CLI --------------------------------------------------------------------------------------
-
-
-def add_arguments(p: argparse.ArgumentParser) -> None:
-    """Register the command's arguments."""
-    p.add_argument("--config", "-c", required=True, help="config file (TOML)")
-    p.add_argument("--log-level", default=os.environ.get("COMPANION_LOG_LEVEL", "info"),
-                   choices=["debug", "info", "warning", "error"], help="default: info")
-
-
-def main(args: argparse.Namespace) -> int:
-    """Load the config (ConfigErrors propagate: exit 78) and run until SIGTERM; 0 on a clean stop."""
-    setup_logging(args.log_level)
-    cfg = load_config(args.config)
-    try:
-        return asyncio.run(_amain(cfg))
-    except LinkError:
-        raise
-    except KeyboardInterrupt:  # pragma: no cover - signal handler normally wins
-        return 0
-
-
-async def _amain(cfg: Config) -> int:
-    daemon = Daemon(cfg)
-    code = await daemon.run()
-    log.info("stopped: %s", daemon.status_line())
-    with contextlib.suppress(Exception):
-        sys.stderr.flush()
-    return code

@@ -161,7 +161,7 @@ class Vehicle:
         """The autopilot's component id (the target of our commands)."""
         return self.cfg.component_id
 
-    def _transition(self, new: LinkState, now: float, why: str) -> None:
+    def transition(self, new: LinkState, now: float, why: str) -> None:
         """The only place the link state changes; each change is noted once."""
         if new is self.state:
             return
@@ -509,7 +509,7 @@ class Fleet:
                     _WHY_POSITION_OLD: f"position {pos_age:.1f} s old",
                     _WHY_NO_HEARTBEAT: f"no heartbeat for {hb_age:.1f} s",
                     _WHY_FRESH: "heartbeat and position fresh"}[int(why[s])]
-            self.by_slot[s]._transition(_STATES[new[s]], now, text)
+            self.by_slot[s].transition(_STATES[new[s]], now, text)
             self._state[s] = new[s]
 
     def poll(self, now: float) -> list[Outgoing]:
@@ -596,6 +596,34 @@ class Fleet:
             self._route_notes()
         return Snapshot(ids, pos, vel, self.goals[slots].copy(), self.travelled[slots].copy(),
                         ctrl, extra, vs, slots, healthy, age, brake, hold)
+
+    def status_snapshot(self, now: float) -> FleetSnapshot:
+        """Copies of every configured vehicle's state at ``now`` for the status surfaces (rows
+        in slot order, NaN where not known); reads, never writes."""
+        n = len(self.by_slot)
+        has, geo_all, vel_ned = self.fixes()
+        pos = np.full((n, 3), np.nan)
+        if self.frame is not None and has.any():
+            g = geo_all[has]
+            pos[has] = self.frame.from_geodetic(g[:, 0], g[:, 1], g[:, 2])
+        vs = self.by_slot
+        rt = self.routes
+        legs = [f"paused {rt.leg_text(v.slot)}" if rt.paused(v.slot) else str(rt.leg_text(v.slot))
+                for v in vs]
+        routes = []
+        for v in vs:
+            r = rt.routes[v.slot]
+            if r is not None and r.legs > 1:
+                routes.append((v.vid, r.points.copy(), int(rt.leg[v.slot])))
+        return FleetSnapshot(
+            t_s=now, ids=self._vid.copy(), sysids=self.sysid.copy(), names=[v.cfg.name for v in vs],
+            links=[v.link for v in vs], states=[_STATES[c].value for c in self._state.tolist()],
+            modes=[v.mode for v in vs], armed=[v.armed for v in vs],
+            arrived=[v.arrived for v in vs], has_pos=has, pos=pos,
+            vel=np.where(has[:, None], ned_to_enu(vel_ned), np.nan),
+            geo=np.where(has[:, None], geo_all, np.nan), goals=self.goals.copy(),
+            age_s=np.where(has, now - self._pos_t, np.inf), legs=legs, routes=routes,
+            frame=self.frame)
 
     def _brakes(self, slots: NDArray[np.int64], healthy: NDArray[np.bool_],
                 now: float) -> NDArray[np.bool_]:
@@ -697,3 +725,29 @@ class Snapshot:
     brake: NDArray[np.bool_]  # stale, the autopilot last in GUIDED/OFFBOARD: zero setpoints
     hold_s: FloatArray  # the autopilot's hold time where the link loses frames, else 0
 
+
+
+@dataclass(frozen=True)
+class FleetSnapshot:
+    """Every configured vehicle at one moment, as the status surfaces read it (rows in slot
+    order; NaN where not known). Built by ``Fleet.status_snapshot``: copies, never the fleet's
+    own arrays."""
+
+    t_s: float
+    ids: NDArray[np.int64]
+    sysids: NDArray[np.int64]
+    names: list[str]
+    links: list[str]
+    states: list[str]  # LinkState values
+    modes: list[str]
+    armed: list[bool]
+    arrived: list[bool]
+    has_pos: NDArray[np.bool_]
+    pos: FloatArray  # (N, 3) ENU m, the last fix
+    vel: FloatArray  # (N, 3) ENU m/s
+    geo: FloatArray  # (N, 3) lat deg, lon deg, alt m
+    goals: FloatArray  # (N, 3) ENU m
+    age_s: FloatArray  # age of the last fix (inf: none yet)
+    legs: list[str]  # "k/n" per row ("paused k/n" on hold)
+    routes: list[tuple[int, FloatArray, int]]  # (id, points (K, 3) ENU m, leg) of multi-point routes
+    frame: EnuFrame | None  # the shared ENU frame (None: no origin yet)

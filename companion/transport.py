@@ -274,7 +274,7 @@ class Link(LinkCore):
         self._writer: asyncio.StreamWriter | Any = None
         self._rng = random.Random()
 
-    def _received(self, data: bytes, key: Any) -> None:
+    def received(self, data: bytes, key: Any) -> None:
         self._sink(self, key, data)
 
     def write(self, data: bytes, key: Any) -> bool:
@@ -390,7 +390,7 @@ class Link(LinkCore):
                     data = await reader.read(READ_CHUNK_BYTES)
                     if not data:
                         break
-                    self._received(data, None)
+                    self.received(data, None)
             except OSError as exc:
                 log.warning("link %s: %s", self.name, exc)
             finally:
@@ -420,7 +420,7 @@ class _Udp(asyncio.DatagramProtocol):
     def datagram_received(self, data: bytes, addr: tuple[str | Any, int]) -> None:
         ep = self.link.endpoint
         # udpout has exactly one peer (the configured address), whatever source port it uses.
-        self.link._received(data, (ep.host, ep.port) if ep.kind == "udpout" else addr)
+        self.link.received(data, (ep.host, ep.port) if ep.kind == "udpout" else addr)
 
     def error_received(self, exc: Exception) -> None:
         # ICMP port unreachable while the vehicle is not up yet: normal, keep sending.

@@ -10,8 +10,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from companion.assemble import build_daemon
 from companion.config import parse_config
-from companion.daemon import Daemon
 from companion.flightlog import read_flight_log
 from companion.sdnotify import Notifier
 from tests.configs import ORIGIN, PLANNER, TomlValue, header, udpout, vehicle
@@ -48,7 +48,7 @@ async def test_fly_two_copters_then_sigterm_brakes(tmp_path: Path) -> None:
     text = config([port1, port2], [(0.0, 40.0), (200.0, -40.0)], tmp_path)
     (tmp_path / "c.toml").write_text(text)
     cfg = parse_config(text, str(tmp_path / "c.toml"))
-    d = Daemon(cfg, notifier=Notifier({}))
+    d = build_daemon(cfg, notifier=Notifier({}))
     tasks = [asyncio.create_task(p1.run()), asyncio.create_task(p2.run())]
     run = asyncio.create_task(d.run())
     try:
@@ -89,7 +89,7 @@ async def test_loiter_gets_no_setpoints_until_guided(tmp_path: Path) -> None:
     c1 = FakeCopter(1, ORIGIN, (0.0, 0.0, 10.0), mode=LOITER, armed=True)
     p1, port1 = await serve(c1)
     text = config([port1], [(0.0, 40.0)], tmp_path, daemon={"auto_takeoff": False})
-    d = Daemon(parse_config(text), notifier=Notifier({}))
+    d = build_daemon(parse_config(text), notifier=Notifier({}))
     tasks = [asyncio.create_task(p1.run())]
     run = asyncio.create_task(d.run())
     try:
@@ -114,7 +114,7 @@ async def test_link_cut_others_avoid_last_known_position_and_pickup(tmp_path: Pa
     text = config([port1, port2], [(0.0, 120.0), (60.0, 0.0)], tmp_path,
                   planner={"warning_band_m": 100.0, **PLANNER},
                   daemon={"stale_radius_growth_mps": 3.0, "auto_takeoff": False})
-    d = Daemon(parse_config(text), notifier=Notifier({}))
+    d = build_daemon(parse_config(text), notifier=Notifier({}))
     tasks = [asyncio.create_task(p1.run()), asyncio.create_task(p2.run())]
     run = asyncio.create_task(d.run())
     min_sep = math.inf

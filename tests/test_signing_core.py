@@ -11,8 +11,8 @@ import pytest
 
 from benchmarks import fuzzgen as fg
 from companion import mavlink as mc
-from companion.daemon import load_signing_key
 from companion.errors import ConfigErrors
+from companion.keys import load_signing_key
 
 KEY = bytes(range(32))
 OTHER = bytes(range(1, 33))

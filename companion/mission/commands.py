@@ -9,44 +9,39 @@ between ticks, so the next tick flies the new target.
 from __future__ import annotations
 
 from collections.abc import Mapping
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 from companion.config import Point, RoutePoint, parse_route_points
 from companion.control import Handler, Refused
 from companion.errors import ConfigErrors
 from companion.fleet import Vehicle
-from companion.mission.service import target_problems
-
-if TYPE_CHECKING:
-    from companion.daemon import DaemonCore
+from companion.ports import RetaskPort
 
 POINT_KEYS = ("east_m", "north_m", "up_m", "lat_deg", "lon_deg", "alt_m")
 
 
-def _vehicle(core: DaemonCore, args: Mapping[str, Any]) -> Vehicle:
+def _vehicle(core: RetaskPort, args: Mapping[str, Any]) -> Vehicle:
     """The vehicle a request names (its id, else its system id); Refused if none."""
     raw = args.get("vehicle")
     if not isinstance(raw, int) or isinstance(raw, bool):
         raise Refused('"vehicle" must be a vehicle id (an integer)')
-    f = core.fleet
-    v = f.vehicles.get(raw) or f.find(None, raw)
+    v = core.find_vehicle(raw)
     if v is None:
-        known = ", ".join(str(k) for k in sorted(f.vehicles))
+        known = ", ".join(str(k) for k in core.vehicle_ids())
         raise Refused(f"unknown vehicle {raw} (known: {known})")
     return v
 
 
-def _points(core: DaemonCore, raw: Any) -> tuple[RoutePoint, ...]:
+def _points(core: RetaskPort, raw: Any) -> tuple[RoutePoint, ...]:
     """Route points from the request, checked against the geometry flown now."""
     try:
         pts = parse_route_points(raw, "request")
     except ConfigErrors as exc:
         first = exc.errors[0]
         raise Refused(f"{first.key}: {first.message}") from None
-    frame = core.fleet.frame
-    if frame is None:
+    why = core.target_problems(pts)
+    if why is None:
         raise Refused("no origin yet (no vehicle has reported a position)")
-    why = target_problems(core.cfg, frame, pts)
     if why:
         raise Refused(f"refused: {why[0]}")
     return pts
@@ -57,14 +52,11 @@ def _xyz(p: Any) -> list[float]:
     return [round(float(x), 1) + 0.0 for x in p]
 
 
-def _where(core: DaemonCore, p: Point) -> list[float]:
-    from companion.scenario import resolve_point
-
-    assert core.fleet.frame is not None
-    return _xyz(resolve_point(p, core.fleet.frame))
+def _where(core: RetaskPort, p: Point) -> list[float]:
+    return _xyz(core.resolve(p))
 
 
-def retask_handlers(core: DaemonCore) -> dict[str, Handler]:
+def retask_handlers(core: RetaskPort) -> dict[str, Handler]:
     """goto, route, hold and resume for the control socket."""
 
     def goto(args: Mapping[str, Any]) -> str:
@@ -73,42 +65,36 @@ def retask_handlers(core: DaemonCore) -> dict[str, Handler]:
         if "hold_s" in args:
             point["hold_s"] = args["hold_s"]
         pts = _points(core, [point])
-        core.fleet.set_route(v, pts, "goto", core._now)
-        core._event(v.vid, "retask", f"goto {_where(core, pts[0].point)}")
-        return f"{core.fleet.label(v.vid)}: goal {_where(core, pts[0].point)} (leg 1/1)"
+        core.set_route(v, pts, "goto")
+        core.record_event(v.vid, "retask", f"goto {_where(core, pts[0].point)}")
+        return f"{core.label(v.vid)}: goal {_where(core, pts[0].point)} (leg 1/1)"
 
     def route(args: Mapping[str, Any]) -> str:
         v = _vehicle(core, args)
         pts = _points(core, args.get("points"))
-        core.fleet.set_route(v, pts, "route", core._now)
-        core._event(v.vid, "retask", f"route of {len(pts)} points")
-        return f"{core.fleet.label(v.vid)}: route of {len(pts)} points (leg 1/{len(pts)})"
+        core.set_route(v, pts, "route")
+        core.record_event(v.vid, "retask", f"route of {len(pts)} points")
+        return f"{core.label(v.vid)}: route of {len(pts)} points (leg 1/{len(pts)})"
 
     def hold(args: Mapping[str, Any]) -> str:
         v = _vehicle(core, args)
-        f = core.fleet
-        pc = core.cfg.planner
-        here = f.stopping_point(v, pc.max_accel_mps2, pc.safety_lag_s)
+        here = core.hold(v)
         if here is None:
-            raise Refused(f"{f.label(v.vid)} has no position yet")
-        f.routes.pause(v.slot, here, core._now)
-        core._event(v.vid, "retask", f"hold at {_xyz(here)}")
-        return f"{f.label(v.vid)}: holding at {_xyz(here)} " \
-            f"(resume continues leg {f.routes.leg_text(v.slot)})"
+            raise Refused(f"{core.label(v.vid)} has no position yet")
+        core.record_event(v.vid, "retask", f"hold at {_xyz(here)}")
+        return f"{core.label(v.vid)}: holding at {_xyz(here)} " \
+            f"(resume continues leg {core.leg_text(v)})"
 
     def resume(args: Mapping[str, Any]) -> str:
-        f = core.fleet
-        vs = [_vehicle(core, args)] if "vehicle" in args else \
-            [v for v in f.by_slot if f.routes.paused(v.slot)]
+        vs = [_vehicle(core, args)] if "vehicle" in args else core.paused_vehicles()
         if not vs:
             raise Refused("no vehicle is on hold")
         for v in vs:
-            if not f.routes.paused(v.slot):
-                raise Refused(f"{f.label(v.vid)} is not on hold")
+            if not core.is_paused(v):
+                raise Refused(f"{core.label(v.vid)} is not on hold")
         for v in vs:
-            f.routes.resume(v.slot, core._now)
-            core._event(v.vid, "retask", f"resume leg {f.routes.leg_text(v.slot)}")
-        return "resumed " + ", ".join(f"{f.label(v.vid)} (leg {f.routes.leg_text(v.slot)})"
-                                      for v in vs)
+            core.resume(v)
+            core.record_event(v.vid, "retask", f"resume leg {core.leg_text(v)}")
+        return "resumed " + ", ".join(f"{core.label(v.vid)} (leg {core.leg_text(v)})" for v in vs)
 
     return {"goto": goto, "route": route, "hold": hold, "resume": resume}

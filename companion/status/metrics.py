@@ -8,28 +8,24 @@ from its counters when Prometheus asks.
 from __future__ import annotations
 
 from collections.abc import Callable, Iterator
-from typing import TYPE_CHECKING
 
 import numpy as np
 from prometheus_client.core import CounterMetricFamily, GaugeMetricFamily, HistogramMetricFamily, Metric
 from prometheus_client.registry import Collector, CollectorRegistry
 
-from companion.fleet import LinkState
+from companion.ports import DaemonCounters, MetricsSource
 from companion.status.view import SafetyWindow
-
-if TYPE_CHECKING:
-    from companion.daemon import DaemonCore
 
 # Tick compute time buckets (s): the 100 ms period at 10 Hz, the 20 ms p99 target below it.
 TICK_BUCKETS_S = (0.001, 0.002, 0.005, 0.01, 0.02, 0.05, 0.1, 0.2, 0.5)
 
 
 class DaemonCollector(Collector):
-    """Every companion_* metric, read from a DaemonCore at each scrape."""
+    """Every companion_* metric, read from the core's counters at each scrape."""
 
-    def __init__(self, core: DaemonCore, safety: SafetyWindow | None,
+    def __init__(self, source: MetricsSource, safety: SafetyWindow | None,
                  window_s: float, clock: Callable[[], float]) -> None:
-        self.core = core
+        self.source = source
         self.safety = safety
         self.window_s = window_s
         self.clock = clock
@@ -37,8 +33,7 @@ class DaemonCollector(Collector):
         self._sum_s = 0.0
         self._seen_ticks = 0
 
-    def _tick_histogram(self) -> HistogramMetricFamily:
-        core = self.core
+    def _tick_histogram(self, core: DaemonCounters) -> HistogramMetricFamily:
         ring = core.tick_s
         new = min(core.ticks - self._seen_ticks, len(ring))
         self._seen_ticks = core.ticks
@@ -56,35 +51,32 @@ class DaemonCollector(Collector):
 
     def collect(self) -> Iterator[Metric]:
         """The metrics, now."""
-        core = self.core
-        yield self._tick_histogram()
+        core = self.source.counters(self.clock())
+        yield self._tick_histogram(core)
         yield CounterMetricFamily("companion_ticks", "Control ticks run.", value=core.ticks)
         yield CounterMetricFamily("companion_tick_overruns",
                                   "Ticks that finished after the next one was due.",
                                   value=core.overruns)
         states = GaugeMetricFamily("companion_vehicles", "Configured vehicles by link state.",
                                    labels=["state"])
-        counts = {s.value: 0 for s in LinkState}
-        for v in core.fleet.by_slot:
-            counts[v.state.value] += 1
-        commanded = int(np.count_nonzero(self.clock() - core._commanded_t < 1.0))
-        for s, n in counts.items():
+        commanded = core.commanded
+        for s, n in core.vehicles_by_state.items():
             states.add_metric([s], n)
         yield states
         yield GaugeMetricFamily("companion_vehicles_commanded",
                                 "Vehicles that got a setpoint in the last second.", value=commanded)
         yield CounterMetricFamily("companion_setpoints_sent", "Velocity setpoints sent.",
                                   value=core.setpoints_sent)
-        c, ingress, reasons = core.refused_input()
-        reasons.update({"bad_crc": c.bad_crc, "unknown_message_id": c.unknown_id,
-                        "ingress_over_budget": ingress})
+        reasons = core.rejected.copy()
+        reasons.update({"bad_crc": core.bad_crc, "unknown_message_id": core.unknown_id,
+                        "ingress_over_budget": core.ingress_dropped})
         rej = CounterMetricFamily("companion_rejected_messages",
                                   "MAVLink input refused, by reason.", labels=["reason"])
         for reason, n in sorted(reasons.items()):
             rej.add_metric([reason], n)
         yield rej
         yield CounterMetricFamily("companion_frames_received", "MAVLink frames parsed.",
-                                  value=c.frames)
+                                  value=core.frames)
         if self.safety is not None:
             sep, clear = self.safety.minimum()
             w = f"over the last {self.window_s:g} s (sampled), +Inf: none"
@@ -97,31 +89,31 @@ class DaemonCollector(Collector):
         sw = core.swarm
         if sw is not None:
             yield GaugeMetricFamily("companion_swarm_connected", "1 while the MQTT broker is up.",
-                                    value=1.0 if sw.client.connected else 0.0)
+                                    value=1.0 if sw.connected else 0.0)
             yield GaugeMetricFamily("companion_swarm_neighbours",
-                                    "Other aircraft whose state is held (MQTT).", value=len(sw.table))
+                                    "Other aircraft whose state is held (MQTT).", value=sw.neighbours)
             yield GaugeMetricFamily("companion_swarm_braking_vehicles",
                                     "Own vehicles braking for lack of neighbour state.",
-                                    value=len(sw.braking))
+                                    value=sw.braking)
             yield CounterMetricFamily("companion_swarm_states_published",
-                                      "Own states published.", value=sw.client.published)
+                                      "Own states published.", value=sw.published)
             yield CounterMetricFamily("companion_swarm_states_dropped",
-                                      "Own states dropped (broker down).", value=sw.client.dropped)
+                                      "Own states dropped (broker down).", value=sw.dropped)
             yield CounterMetricFamily("companion_swarm_states_accepted",
-                                      "Neighbour states accepted.", value=sw.validator.accepted)
+                                      "Neighbour states accepted.", value=sw.accepted)
             srej = CounterMetricFamily("companion_swarm_states_rejected",
                                        "Neighbour states refused, by reason.", labels=["reason"])
-            for reason, n in sorted(sw.validator.rejected.items()):
+            for reason, n in sorted(sw.rejected.items()):
                 srej.add_metric([reason], n)
             yield srej
-            if sw.commands is not None:
+            if sw.commands_answered is not None:
                 yield CounterMetricFamily("companion_swarm_commands_answered",
                                           "MQTT commands answered on a result topic.",
-                                          value=sw.commands.answered)
+                                          value=sw.commands_answered)
                 crej = CounterMetricFamily("companion_swarm_commands_refused",
                                            "MQTT command payloads refused, by reason.",
                                            labels=["reason"])
-                for reason, n in sorted(sw.commands.rejected.items()):
+                for reason, n in sorted(sw.commands_rejected.items()):
                     crej.add_metric([reason], n)
                 yield crej
 

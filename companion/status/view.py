@@ -1,10 +1,12 @@
 """What the status surfaces show, read from the daemon's arrays outside the control tick.
 
-``fleet_view(core, now)`` copies the fleet's per-slot arrays (no side effects on the fleet,
-no work inside the tick); ``status_result`` is the control socket's ``status`` answer (one
-record per vehicle), ``map_snapshot`` the live map's frame (columns per vehicle, so 1000
-vehicles encode fast). Geometry the map draws is a list per kind (``obstacles``,
-``polygons``, ``fence``, ``routes``, ``traffic``): a new kind is one more list.
+``fleet_view(source, now)`` puts the fleet's snapshot (copies the fleet makes of its own
+arrays) together with the planner's decisions and the geometry (no side effects, no work
+inside the tick; ``source`` is the core's companion.ports.StatusSource); ``status_result``
+is the control socket's ``status`` answer (one record per vehicle), ``map_snapshot`` the
+live map's frame (columns per vehicle, so 1000 vehicles encode fast). Geometry the map
+draws is a list per kind (``obstacles``, ``polygons``, ``fence``, ``routes``, ``traffic``):
+a new kind is one more list.
 """
 
 from __future__ import annotations
@@ -12,18 +14,17 @@ from __future__ import annotations
 import math
 from collections import deque
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 from scipy.spatial import cKDTree
 
+from companion.config import Config
 from companion.fleet import LinkState
-from companion.geodesy import ned_to_enu
+from companion.geodesy import EnuFrame
+from companion.ports import StatusSource
 from companion.scenario import obstacles_of
-
-if TYPE_CHECKING:
-    from companion.daemon import DaemonCore
 
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
@@ -33,7 +34,6 @@ RATE_SAMPLE_PERIOD_S = 1.0  # setpoint-rate samples are taken this often
 RATE_SAMPLES = 3  # rates are over the last (RATE_SAMPLES - 1) sample periods
 POS_DECIMALS = 2  # centimetres: enough for a map and a table
 MAX_CLEARANCE_CANDIDATES = 16  # nearest obstacle centres checked per vehicle before brute force
-_STATE_NAMES = [s.value for s in LinkState]  # by the fleet's state code
 
 
 @dataclass(frozen=True)
@@ -80,9 +80,9 @@ class FleetView:
 _obstacle_cache: list[Any] = []  # [config, frame, result]: obstacles change only on reload
 
 
-def obstacle_geometry(core: DaemonCore) -> tuple[list[dict[str, Any]], FloatArray, FloatArray]:
+def obstacle_geometry(cfg: Config, frame: EnuFrame | None
+                      ) -> tuple[list[dict[str, Any]], FloatArray, FloatArray]:
     """The config's obstacles in ENU: as the map draws them, and centres (M, 2) and radii (M,)."""
-    cfg, frame = core.cfg, core.fleet.frame
     if _obstacle_cache and _obstacle_cache[0] is cfg and _obstacle_cache[1] is frame:
         cached: tuple[list[dict[str, Any]], FloatArray, FloatArray] = _obstacle_cache[2]
         return cached
@@ -102,11 +102,11 @@ def obstacle_geometry(core: DaemonCore) -> tuple[list[dict[str, Any]], FloatArra
 FENCE_CIRCLE_POINTS = 64  # a circular fence drawn as this many vertices
 
 
-def shape_geometry(core: DaemonCore) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
+def shape_geometry(source: StatusSource) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
     """Polygons and the fence as the planner holds them (ENU metres), as the map draws them."""
-    if core.planner is None:
+    sh = source.shapes
+    if sh is None:
         return [], []
-    sh = core.planner.shapes
 
     def pts(v: Any) -> list[list[float]]:
         return np.round(np.asarray(v, dtype=np.float64), POS_DECIMALS).tolist()  # type: ignore[no-any-return]
@@ -124,37 +124,30 @@ def shape_geometry(core: DaemonCore) -> tuple[list[dict[str, Any]], list[dict[st
     return polygons, fence
 
 
-def fleet_view(core: DaemonCore, now: float) -> FleetView:
-    """Copy the daemon's per-slot state at ``now`` (s since start); reads, never writes."""
-    f = core.fleet
-    n = len(f.by_slot)
-    has, geo_all, vel_ned = f.fixes()
-    pos = np.full((n, 3), np.nan)
-    if f.frame is not None and has.any():
-        g = geo_all[has]
-        pos[has] = f.frame.from_geodetic(g[:, 0], g[:, 1], g[:, 2])
-    vel = np.where(has[:, None], ned_to_enu(vel_ned), np.nan)
-    geo = np.where(has[:, None], geo_all, np.nan)
-    slot_of = {v.vid: v.slot for v in f.by_slot}
+def fleet_view(source: StatusSource, now: float) -> FleetView:
+    """Every vehicle at ``now`` (s since start) as the status surfaces show it; reads, never writes."""
+    f = source.fleet_snapshot(now)
+    n = f.ids.shape[0]
+    slot_of = {int(vid): k for k, vid in enumerate(f.ids.tolist())}
 
-    def mask(vids: set[int]) -> BoolArray:
+    def mask(vids: frozenset[int]) -> BoolArray:
         m = np.zeros(n, dtype=bool)
         m[[slot_of[v] for v in vids if v in slot_of]] = True
         return m
 
-    obstacles = obstacle_geometry(core)[0]
+    obstacles = obstacle_geometry(source.cfg, f.frame)[0]
     traffic: list[dict[str, Any]] = []
-    if core.swarm is not None:
-        for sysid, pos3, online in core.swarm.table.positions():
-            p3 = np.asarray(pos3, dtype=np.float64).reshape(-1)
-            traffic.append({"id": int(sysid), "label": f"swarm {sysid}", "online": online,
-                            "e": round(float(p3[0]), POS_DECIMALS), "n": round(float(p3[1]), POS_DECIMALS),
-                            "u": round(float(p3[2]), POS_DECIMALS)})
-    polygons, fence = shape_geometry(core)
-    air = core.traffic.peek(now)
+    for sysid, pos3, online in source.neighbour_positions():
+        p3 = np.asarray(pos3, dtype=np.float64).reshape(-1)
+        traffic.append({"id": int(sysid), "label": f"swarm {sysid}", "online": online,
+                        "e": round(float(p3[0]), POS_DECIMALS), "n": round(float(p3[1]), POS_DECIMALS),
+                        "u": round(float(p3[2]), POS_DECIMALS)})
+    polygons, fence = shape_geometry(source)
+    tracker = source.traffic
+    air = tracker.peek(now)
     for k in range(air.k):
         icao = int(air.icao[k])
-        cs = core.traffic.callsign(icao)
+        cs = tracker.callsign(icao)
         p3 = air.pos[k]
         traffic.append({"id": icao, "label": f"ADS-B {icao:06X}" + (f" {cs}" if cs else ""),
                         "online": True, "kind": "adsb",
@@ -166,37 +159,19 @@ def fleet_view(core: DaemonCore, now: float) -> FleetView:
     if f.frame is not None:
         o = f.frame.origin
         origin = {"lat_deg": o.lat_deg, "lon_deg": o.lon_deg, "alt_m": o.alt_m}
-    p = core.cfg.planner
-    vs = f.by_slot
+    p = source.cfg.planner
+    yielding, escaping = source.deciding()
     return FleetView(
-        t_s=now, ids=f._vid.copy(), sysids=f.sysid.copy(), names=[v.cfg.name for v in vs],
-        links=[v.link for v in vs], states=[_STATE_NAMES[c] for c in f._state.tolist()],
-        modes=[v.mode for v in vs], armed=[v.armed for v in vs], arrived=[v.arrived for v in vs],
-        has_pos=has, pos=pos, vel=vel, geo=geo, goals=f.goals.copy(),
-        age_s=np.where(has, now - f._pos_t, np.inf), yielding=mask(core._prev["yield"]),
-        escaping=mask(core._prev["escape"]), setpoints=core.setpoints_by_slot.copy(),
+        t_s=now, ids=f.ids, sysids=f.sysids, names=f.names, links=f.links, states=f.states,
+        modes=f.modes, armed=f.armed, arrived=f.arrived, has_pos=f.has_pos, pos=f.pos,
+        vel=f.vel, geo=f.geo, goals=f.goals, age_s=f.age_s, yielding=mask(yielding),
+        escaping=mask(escaping), setpoints=source.setpoints_by_slot.copy(),
         obstacles=obstacles, traffic=traffic, polygons=polygons, fence=fence, origin=origin,
         danger_radius_m=p.danger_radius_m,
         warning_band_m=p.warning_band_m, obstacle_warning_band_m=p.obstacle_warning_band_m,
-        legs=[_leg(f, v.slot) for v in vs], routes=_routes(f),
+        legs=f.legs, routes=[{"id": vid, "points": np.round(pts, POS_DECIMALS).tolist(), "leg": leg}
+                             for vid, pts, leg in f.routes],
     )
-
-
-def _leg(f: Any, s: int) -> str:
-    """``k/n`` of a slot's route, ``paused k/n`` while `companion hold` holds it."""
-    text = str(f.routes.leg_text(s))
-    return f"paused {text}" if f.routes.paused(s) else text
-
-
-def _routes(f: Any) -> list[dict[str, Any]]:
-    """Every route of more than one point, ENU metres, with the leg being flown (0-based)."""
-    out = []
-    for v in f.by_slot:
-        r = f.routes.routes[v.slot]
-        if r is not None and r.legs > 1:
-            out.append({"id": v.vid, "points": np.round(r.points, POS_DECIMALS).tolist(),
-                        "leg": int(f.routes.leg[v.slot])})
-    return out
 
 
 class SetpointRate:

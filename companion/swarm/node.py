@@ -22,6 +22,7 @@ from companion.control import Handler
 from companion.fleet import LinkState, Snapshot
 from companion.geodesy import EnuFrame, enu_to_ned
 from companion.planner import FleetInput, PlanOutput
+from companion.ports import SwarmCounters
 from companion.swarm.client import SwarmClient
 from companion.swarm.codec import (
     PresenceChange,
@@ -200,6 +201,18 @@ class SwarmNode:
                 f"braking {sorted(self.braking)}; sent {c.published} dropped {c.dropped}; "
                 f"{self.validator.summary()}"
                 + (f"; {self.commands.summary()}" if self.commands is not None else ""))
+
+
+def swarm_counters(node: SwarmNode) -> SwarmCounters:
+    """The swarm's figures now, for the metrics (read from the node's public parts)."""
+    c = node.client
+    cmd = node.commands
+    return SwarmCounters(
+        connected=bool(c.connected), neighbours=len(node.table), braking=len(node.braking),
+        published=c.published, dropped=c.dropped, accepted=node.validator.accepted,
+        rejected=dict(node.validator.rejected),
+        commands_answered=None if cmd is None else cmd.answered,
+        commands_rejected={} if cmd is None else dict(cmd.rejected))
 
 
 def own_rows(out: PlanOutput, n: int) -> PlanOutput:
