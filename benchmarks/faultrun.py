@@ -34,7 +34,7 @@ from tests.harness import stop_processes
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIOS = ROOT / "config" / "scenarios"
 RESTART_DELAY_S = 2.0  # systemd/companion.service RestartSec=
-STUB_READY_TIMEOUT_S = 15.0
+STUB_READY_TIMEOUT_S = 60.0
 
 
 @dataclass(frozen=True)

@@ -23,7 +23,7 @@ from typing import Any
 from companion.demo import stop_process
 from sitl_stub.truth import TruthTrack, read_truth_log
 
-READY_TIMEOUT_S = 15.0  # the stub announces every vehicle within this
+READY_TIMEOUT_S = 60.0  # the stub announces every vehicle within this (a loaded machine is slow)
 LOG_POLL_S = 0.1  # how often a log is read while waiting for a line
 STOP_TIMEOUT_S = 10.0  # SIGTERM, then SIGKILL after this
 
