@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import Any, Literal, TypeVar
 
 from companion.errors import ConfigError, ConfigErrors
+from companion.geodesy import GeoPoint as GeoPoint  # lives with the geodesy; kept importable here
 from companion.links import parse_connection_string
 
 T = TypeVar("T")
@@ -24,15 +25,6 @@ SetpointMask = Literal["velocity", "velocity+yaw"]
 ArrivalAction = Literal["hold", "land", "rtl"]
 AutopilotKind = Literal["ardupilot", "px4"]
 TrafficAction = Literal["descend", "hold"]
-
-
-@dataclass(frozen=True)
-class GeoPoint:
-    """A WGS-84 point: latitude and longitude in degrees, altitude in metres above MSL."""
-
-    lat_deg: float
-    lon_deg: float
-    alt_m: float
 
 
 @dataclass(frozen=True)

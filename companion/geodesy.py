@@ -2,12 +2,22 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 from numpy.typing import NDArray
 
-from companion.config import GeoPoint
-
 FloatArray = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class GeoPoint:
+    """A WGS-84 point: latitude and longitude in degrees, altitude in metres above MSL."""
+
+    lat_deg: float
+    lon_deg: float
+    alt_m: float
+
 
 WGS84_A_M = 6378137.0
 WGS84_F = 1.0 / 298.257223563
