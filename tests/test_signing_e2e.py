@@ -26,7 +26,6 @@ import math
 import os
 import re
 import socket
-import sys
 import threading
 import time
 from pathlib import Path
@@ -38,6 +37,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from sitl_stub.truth import read_truth_log
 from tests.configs import STUB, header, udpout, vehicle
+from tests.harness import Stack
 from tests.stub_process import StubProcess, free_udp_ports
 from tests.udp_relay import UdpRelay
 
@@ -72,46 +72,22 @@ async def run_pair(tmp: Path, daemon_key: Path, stub_key: Path, *, until_exit_s:
     """Stub and daemon; wait for the daemon to exit (``until_exit_s``) or SIGTERM it after
     ``run_for_s``. Returns the daemon's exit status and stderr."""
     port = free_udp_ports(1)[0]
-    (tmp / "stub.toml").write_text(config(port, stub_key, tmp))
-    (tmp / "daemon.toml").write_text(config(port, daemon_key, tmp))
-    stub = await asyncio.create_subprocess_exec(
-        sys.executable, "-m", "sitl_stub", "--config", str(tmp / "stub.toml"),
-        "--truth-log", str(tmp / "truth.jsonl"), stderr=asyncio.subprocess.PIPE)
-    procs = [stub]
-    try:
-        assert stub.stderr is not None
-        line = await asyncio.wait_for(stub.stderr.readline(), 15.0)
-        assert line.startswith(b"vehicle 1 "), line
-        daemon = await asyncio.create_subprocess_exec(
-            sys.executable, "-m", "companion", "run", "--config", str(tmp / "daemon.toml"),
-            stderr=asyncio.subprocess.PIPE)
-        procs.append(daemon)
-        head = b""
+    with Stack(tmp) as stack:
+        stack.write("stub.toml", config(port, stub_key, tmp))
+        daemon_cfg = stack.write("daemon.toml", config(port, daemon_key, tmp))
+        await asyncio.to_thread(stack.start_stub, 1)
+        daemon = stack.start_daemon(cfg=daemon_cfg)
         if until_exit_s is None:
             # Timed from the daemon's open links: a busy machine may take seconds to start
             # the interpreter, and a SIGTERM before the handlers are set is no clean stop.
-            assert daemon.stderr is not None
-            while b"links open:" not in head:
-                line = await asyncio.wait_for(daemon.stderr.readline(), DAEMON_START_S)
-                assert line, head.decode()
-                head += line
+            await asyncio.to_thread(stack.wait_daemon_log, "links open:", 1, DAEMON_START_S)
             await asyncio.sleep(run_for_s)
             daemon.terminate()
             timeout = 5.0
         else:
             timeout = until_exit_s
-        _, err = await asyncio.wait_for(daemon.communicate(), timeout)
-        assert daemon.returncode is not None
-        return daemon.returncode, (head + err).decode()
-    finally:
-        for p in procs:
-            if p.returncode is None:
-                p.terminate()
-                try:
-                    await asyncio.wait_for(p.wait(), 5.0)
-                except TimeoutError:
-                    p.kill()
-                    await p.wait()
+        rc = await asyncio.to_thread(daemon.wait, timeout)
+        return rc, stack.daemon_log.read_text(errors="replace")
 
 
 async def test_right_key_takes_off_and_flies(tmp_path: Path) -> None:
@@ -317,41 +293,28 @@ async def test_replayed_telemetry_to_the_daemon_is_refused(tmp_path: Path) -> No
     loop = asyncio.get_running_loop()
     transport, relay = await loop.create_datagram_endpoint(
         lambda: UdpRelay(("127.0.0.1", stub_port)), local_addr=("127.0.0.1", relay_port))
-    procs: list[asyncio.subprocess.Process] = []
     try:
-        stub = await asyncio.create_subprocess_exec(
-            sys.executable, "-m", "sitl_stub", "--config", str(tmp_path / "stub.toml"),
-            stderr=asyncio.subprocess.PIPE)
-        procs.append(stub)
-        assert stub.stderr is not None
-        line = await asyncio.wait_for(stub.stderr.readline(), 15.0)
-        assert line.startswith(b"vehicle 1 "), line
-        daemon = await asyncio.create_subprocess_exec(
-            sys.executable, "-m", "companion", "run", "--config", str(tmp_path / "daemon.toml"),
-            stderr=asyncio.subprocess.PIPE)
-        procs.append(daemon)
-        # Wait on the traffic, not the clock: the daemon's start-up is slower under load.
-        deadline = loop.time() + RECORD_WAIT_S
-        while not (relay.daemon is not None and relay.to_daemon
-                   and relay.to_daemon[-1][0] - relay.to_daemon[0][0] > REPLAY_SPAN_S):
-            assert loop.time() < deadline, (relay.daemon, len(relay.to_daemon))
-            await asyncio.sleep(POLL_S)
-        t0 = relay.to_daemon[0][0]
-        old = [d for t, d in relay.to_daemon if t - t0 < REPLAY_SPAN_S]
-        for d in old:  # from the relay's own socket: the address the daemon knows the stub by
-            transport.sendto(d, relay.daemon)
-            await asyncio.sleep(0.002)
-        await asyncio.sleep(1.0)
-        daemon.terminate()
-        _, err_b = await asyncio.wait_for(daemon.communicate(), 10.0)
-        assert daemon.returncode == 0
+        with Stack(tmp_path) as stack:
+            await asyncio.to_thread(stack.start_stub, 1, cfg=tmp_path / "stub.toml", truth=False)
+            daemon = stack.start_daemon(cfg=tmp_path / "daemon.toml")
+            # Wait on the traffic, not the clock: the daemon's start-up is slower under load.
+            deadline = loop.time() + RECORD_WAIT_S
+            while not (relay.daemon is not None and relay.to_daemon
+                       and relay.to_daemon[-1][0] - relay.to_daemon[0][0] > REPLAY_SPAN_S):
+                assert loop.time() < deadline, (relay.daemon, len(relay.to_daemon))
+                await asyncio.sleep(POLL_S)
+            t0 = relay.to_daemon[0][0]
+            old = [d for t, d in relay.to_daemon if t - t0 < REPLAY_SPAN_S]
+            for d in old:  # from the relay's own socket: the address the daemon knows the stub by
+                transport.sendto(d, relay.daemon)
+                await asyncio.sleep(0.002)
+            await asyncio.sleep(1.0)
+            daemon.terminate()
+            await asyncio.to_thread(daemon.wait, 10.0)
+            assert daemon.returncode == 0
     finally:
-        for p in procs:
-            if p.returncode is None:
-                p.kill()
-                await p.wait()
         transport.close()
-    err = err_b.decode()
+    err = stack.daemon_log.read_text(errors="replace")
     parser = mavlink.MAVLink(None)
     parser.signing.secret_key = key.read_bytes()
     gpi = sum(m.get_type() == "GLOBAL_POSITION_INT"
