@@ -1,0 +1,152 @@
+"""The judge's own view of a flight: the autopilot's GLOBAL_POSITION_INT on its second link.
+
+A ``Monitor`` connects to an autopilot's second link (ArduCopter SERIAL1, PX4's GCS link),
+asks for GLOBAL_POSITION_INT at ``MONITOR_RATE_HZ`` on that link (rates are per channel, so
+the daemon's link is untouched), and records every position, heartbeat and STATUSTEXT in a
+JSON Lines autopilot log. The flight is judged on these samples, never on the daemon's view.
+pymavlink's ``mavutil`` is fine here: the monitor is a test tool, not the daemon.
+"""
+
+from __future__ import annotations
+
+import json
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from types import TracebackType
+from typing import IO, Any
+
+from pymavlink import mavutil
+
+MONITOR_RATE_HZ = 10.0
+CONNECT_TIMEOUT_S = 60.0
+HEARTBEAT_PERIOD_S = 1.0
+INTERVAL_RETRY_S = 2.0
+MSG_GLOBAL_POSITION_INT = 33
+
+
+@dataclass
+class Sample:
+    """One GLOBAL_POSITION_INT as the autopilot sent it, stamped with the monitor's clock."""
+
+    t: float
+    lat_deg: float
+    lon_deg: float
+    alt_m: float
+    rel_alt_m: float
+    vel_ned: tuple[float, float, float]
+
+
+@dataclass
+class Monitor:
+    """``with Monitor(url, sysid, log_path)``: record one autopilot's own position stream."""
+
+    url: str
+    sysid: int
+    log_path: Path
+    source_system: int = 250
+    samples: list[Sample] = field(default_factory=list)
+    modes: list[tuple[float, int, bool]] = field(default_factory=list)  # (t, custom_mode, armed)
+    texts: list[tuple[float, str]] = field(default_factory=list)
+    _stop: threading.Event = field(default_factory=threading.Event)
+    _thread: threading.Thread | None = None
+    _conn: Any = None
+    _log: IO[str] | None = None
+    error: str = ""
+    lock: threading.Lock = field(default_factory=threading.Lock)
+
+    def __enter__(self) -> Monitor:
+        self.log_path.parent.mkdir(parents=True, exist_ok=True)
+        self._log = self.log_path.open("a", encoding="utf-8")
+        deadline = time.monotonic() + CONNECT_TIMEOUT_S
+        while True:
+            try:
+                self._conn = mavutil.mavlink_connection(self.url, source_system=self.source_system,
+                                                        source_component=190, autoreconnect=True)
+                break
+            except OSError as e:  # SERIAL1 opens only once SERIAL0 has a client
+                if time.monotonic() > deadline:
+                    raise RuntimeError(f"monitor: cannot connect to {self.url}: {e}") from e
+                time.sleep(0.5)
+        self._thread = threading.Thread(target=self._run, name=f"monitor {self.sysid}", daemon=True)
+        self._thread.start()
+        return self
+
+    def __exit__(self, et: type[BaseException] | None, e: BaseException | None,
+                 tb: TracebackType | None) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=5)
+        if self._conn is not None:
+            self._conn.close()
+        if self._log is not None:
+            self._log.close()
+
+    def _write(self, rec: dict[str, Any]) -> None:
+        assert self._log is not None
+        self._log.write(json.dumps(rec) + "\n")
+
+    def _run(self) -> None:
+        conn = self._conn
+        next_hb = 0.0
+        next_interval = 0.0
+        interval_ok = False
+        try:
+            while not self._stop.is_set():
+                now = time.monotonic()
+                if now >= next_hb:
+                    conn.mav.heartbeat_send(mavutil.mavlink.MAV_TYPE_GCS,
+                                            mavutil.mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+                    next_hb = now + HEARTBEAT_PERIOD_S
+                if not interval_ok and now >= next_interval:
+                    conn.mav.command_long_send(self.sysid, 1, 511, 0, MSG_GLOBAL_POSITION_INT,
+                                               1e6 / MONITOR_RATE_HZ, 0, 0, 0, 0, 0)
+                    next_interval = now + INTERVAL_RETRY_S
+                m = conn.recv_match(blocking=True, timeout=0.1)
+                if m is None:
+                    continue
+                if m.get_srcSystem() != self.sysid:
+                    continue
+                kind = m.get_type()
+                t = time.time()
+                if kind == "GLOBAL_POSITION_INT":
+                    s = Sample(t, m.lat / 1e7, m.lon / 1e7, m.alt / 1000.0, m.relative_alt / 1000.0,
+                               (m.vx / 100.0, m.vy / 100.0, m.vz / 100.0))
+                    if s.lat_deg == 0.0 and s.lon_deg == 0.0:
+                        continue  # no fix yet
+                    with self.lock:
+                        self.samples.append(s)
+                    self._write({"t": t, "type": "position", "sysid": self.sysid, "lat_deg": s.lat_deg,
+                                 "lon_deg": s.lon_deg, "alt_m": s.alt_m, "rel_alt_m": s.rel_alt_m,
+                                 "vel_ned": list(s.vel_ned)})
+                elif kind == "COMMAND_ACK" and m.command == 511:
+                    interval_ok = m.result == 0
+                elif kind == "HEARTBEAT" and m.get_srcComponent() == 1:
+                    armed = bool(m.base_mode & mavutil.mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+                    if not self.modes or self.modes[-1][1:] != (m.custom_mode, armed):
+                        with self.lock:
+                            self.modes.append((t, m.custom_mode, armed))
+                        self._write({"t": t, "type": "mode", "sysid": self.sysid,
+                                     "custom_mode": m.custom_mode, "armed": armed})
+                elif kind == "STATUSTEXT":
+                    text = str(m.text)
+                    with self.lock:
+                        self.texts.append((t, text))
+                    self._write({"t": t, "type": "statustext", "sysid": self.sysid, "text": text})
+        except Exception as e:  # reported by the test that reads the monitor (error)
+            self.error = f"{type(e).__name__}: {e}"
+
+    def last(self) -> Sample | None:
+        """The latest position, or None."""
+        with self.lock:
+            return self.samples[-1] if self.samples else None
+
+    def wait_for(self, pred: Any, timeout_s: float, what: str) -> None:
+        """Block until ``pred(self)`` is true; AssertionError naming ``what`` after ``timeout_s``."""
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            if pred(self):
+                return
+            time.sleep(0.2)
+        raise AssertionError(f"sysid {self.sysid}: {what} not seen within {timeout_s} s")
