@@ -88,6 +88,8 @@ class ArduCopter(Autopilot):
 
     # Measured on ArduCopter SITL: uploads ask with MISSION_REQUEST (40) (mavlink-facts.md).
     mission_request_id = M.MAVLINK_MSG_ID_MISSION_REQUEST
+    # Measured on ArduCopter SITL: item 0 is home; MISSION_CURRENT's total excludes it.
+    mission_home_item = True
 
     def __init__(self, cfg: StubConfig) -> None:
         super().__init__(cfg)

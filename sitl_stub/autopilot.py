@@ -108,6 +108,9 @@ class Autopilot:
     setpoint_gap_s: float = 0.5
     # The request an upload into the vehicle uses for each item (sitl_stub.missions).
     mission_request_id: int = 51  # MISSION_REQUEST_INT
+    # Item 0 of the mission is home (ArduPilot): MISSION_CURRENT's total leaves it out, as the
+    # MAVLink definition of the field says and ArduPilot's send_mission_current does.
+    mission_home_item: bool = False
 
     def __init__(self, cfg: StubConfig) -> None:
         self.cfg = cfg

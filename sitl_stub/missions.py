@@ -224,5 +224,8 @@ class MissionStore:
             self._ask(peer, up, now_s)
 
     def mission_current(self, enc: mavlink.MAVLink) -> Any:
-        """MISSION_CURRENT: the current item and the mission's length."""
-        return enc.mission_current_encode(self.current, len(self.plans[0]), 0, 0)
+        """MISSION_CURRENT: the current item and the mission's length (home left out on ArduPilot)."""
+        n = len(self.plans[0])
+        if self.v.ap.mission_home_item and n > 0:
+            n -= 1
+        return enc.mission_current_encode(self.current, n, 0, 0)

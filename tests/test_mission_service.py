@@ -15,6 +15,7 @@ from companion.control import Refused
 from companion.daemon import DaemonCore
 from companion.geodesy import EnuFrame
 from companion.mission.commands import retask_handlers
+from companion.mission.service import reported_total
 from tests.configs import ORIGIN, header, obstacle, udpout
 
 GUIDED = 4
@@ -107,15 +108,39 @@ def test_a_changed_total_downloads_again_keeping_the_target_meanwhile() -> None:
     fix(core, (0.0, 0.0, 20.0), 0.0)
     serve(core, PLAN, 0.0)
     link = core.fleet.vehicles[1].link
-    core.missions.receive(mc.MissionCurrent(1, 1, 1, len(PLAN)), 20.0, link)  # the same total
+    # The same plan: ArduPilot's total leaves out the home item 0.
+    core.missions.receive(mc.MissionCurrent(1, 1, 1, len(PLAN) - 1), 20.0, link)
     assert mission_requests(core.tick(20.0)) == []
-    core.missions.receive(mc.MissionCurrent(1, 1, 1, 3), 20.1, link)
+    core.missions.receive(mc.MissionCurrent(1, 1, 1, 2), 20.1, link)
     out = mission_requests(core._take())
     assert [m.get_type() for m in out] == ["MISSION_REQUEST_LIST"]
     assert np.allclose(core.fleet.goals[0], [50.0, 50.0, 20.0], atol=0.05)  # kept meanwhile
     serve(core, [HOME, wp(1, -50.0, 30.0), wp(2, -80.0, 60.0)], 20.2)
     assert np.allclose(core.fleet.goals[0], [-50.0, 30.0, 20.0], atol=0.05)
     assert core.fleet.routes.leg_text(0) == "1/2"
+
+
+def test_arducopters_total_without_home_is_the_same_plan_once_a_second() -> None:
+    # ArduCopter SITL, three waypoints: a 4-item download (home + 3), MISSION_CURRENT total 3
+    # at 1 Hz. Counting home in the total downloaded again every second and restarted leg 1.
+    core = core_with()
+    fix(core, (0.0, 0.0, 20.0), 0.0)
+    plan = [HOME, wp(1, 50.0, 50.0), wp(2, 100.0, 80.0), wp(3, 0.0, 100.0)]
+    serve(core, plan, 0.0)
+    link = core.fleet.vehicles[1].link
+    for k in range(10):
+        core.missions.receive(mc.MissionCurrent(1, 1, 1, 3), 20.0 + k, link)
+        assert mission_requests(core.tick(20.0 + k)) == []
+    core.missions.receive(mc.MissionCurrent(1, 1, 1, 0), 31.0, link)  # cleared: home only
+    assert [m.get_type() for m in mission_requests(core._take())] == ["MISSION_REQUEST_LIST"]
+
+
+@pytest.mark.parametrize(("total", "home_item", "supported", "count"), [
+    (3, True, False, 4), (3, False, False, 3), (0, False, False, None), (0, True, False, None),
+    (0, True, True, 1), (0xFFFF, False, False, 0), (0xFFFF, True, False, 1)])
+def test_reported_total_reads_the_field_as_mavlink_defines_it(
+        total: int, home_item: bool, supported: bool, count: int | None) -> None:
+    assert reported_total(total, home_item=home_item, supported=supported) == count
 
 
 def test_a_point_inside_an_obstacle_refuses_the_mission(caplog: pytest.LogCaptureFixture) -> None:

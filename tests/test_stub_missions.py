@@ -104,14 +104,17 @@ def test_fence_items_are_kept_per_type_and_wrong_commands_refused() -> None:
     assert g.take("MISSION_ACK")[0].type == M.MAV_MISSION_ACCEPTED and st.plans[1] == []
 
 
-def test_mission_current_carries_the_total() -> None:
-    h = Harness(stub=FAST)
+@pytest.mark.parametrize(("personality", "total"), [(Personality.ARDUPILOT, 2), (Personality.PX4, 3)])
+def test_mission_current_carries_the_total(personality: Personality, total: int) -> None:
+    # ArduPilot's item 0 is home and MISSION_CURRENT's total leaves it out (measured on
+    # ArduCopter SITL: a 4-item download reports 3); PX4 has no home item.
+    h = Harness(stub=FAST, personality=personality)
     g = h.peer()
     upload(h, g, [wp(0), wp(1), wp(2)])
     assert g.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, 42, 200_000) == M.MAV_RESULT_ACCEPTED
     h.run(1.0)
     cur = g.take("MISSION_CURRENT")
-    assert len(cur) >= 4 and {c.total for c in cur} == {3}
+    assert len(cur) >= 4 and {c.total for c in cur} == {total}
 
 
 def _serve(h: Harness, g: Gcs, peer: mc.MavlinkPeer, reqs: list[Any]) -> None:

@@ -65,6 +65,30 @@ def target_problems(cfg: Config, frame: EnuFrame, points: tuple[RoutePoint, ...]
     return out
 
 
+MISSION_TOTAL_UNSUPPORTED = 0  # MISSION_CURRENT.total: "0: Not supported"
+MISSION_TOTAL_NONE = 0xFFFF  # "UINT16_MAX if no mission is present on the vehicle"
+
+
+def _home_item(v: Vehicle) -> bool:
+    """True when the vehicle's mission item 0 is its home (ArduPilot), not a mission item."""
+    return v.hb is not None and v.hb.autopilot == mc.MAV_AUTOPILOT_ARDUPILOTMEGA
+
+
+def reported_total(total: int, *, home_item: bool, supported: bool) -> int | None:
+    """The MISSION_COUNT a MISSION_CURRENT total stands for, or None when it tells nothing.
+
+    The field leaves out a home item 0 (ArduPilot: send_mission_current, "exclude home
+    location from the count"), so ArduPilot's 3 is a download of 4 items. UINT16_MAX is "no
+    mission"; 0 is "not supported" unless the vehicle has reported a non-zero total before
+    (``supported``): then it is an empty plan (ArduPilot: home only).
+    """
+    if total == MISSION_TOTAL_NONE or (total == MISSION_TOTAL_UNSUPPORTED and supported):
+        return 1 if home_item else 0
+    if total == MISSION_TOTAL_UNSUPPORTED:
+        return None
+    return total + 1 if home_item else total
+
+
 @dataclass
 class _Plan:
     """One download target: a vehicle's mission, or the fleet's fence from one vehicle."""
@@ -72,6 +96,7 @@ class _Plan:
     dl: MissionDownload
     next_try_s: float = 0.0
     total: int = -1  # items in the plan last downloaded (-1: none yet)
+    total_supported: bool = False  # MISSION_CURRENT has carried a real total
     reported: set[tuple[int, int]] = field(default_factory=set)  # (seq, command) told once
 
 
@@ -112,8 +137,12 @@ class MissionService:
             return
         plan = self.missions.get(v.vid)
         if isinstance(ev, mc.MissionCurrent):
-            if plan is not None and plan.total >= 0 and ev.total != plan.total:
-                self._changed(v, plan, now, f"the plan now has {ev.total} items")
+            if plan is not None and plan.total >= 0:
+                told = reported_total(ev.total, home_item=_home_item(v),
+                                      supported=plan.total_supported)
+                plan.total_supported |= ev.total not in (MISSION_TOTAL_UNSUPPORTED, MISSION_TOTAL_NONE)
+                if told is not None and told != plan.total:
+                    self._changed(v, plan, now, f"the plan now has {ev.total} items")
             return
         for p, kind in ((plan, "mission"), (self.fence if self.fence_vid == v.vid else None,
                                             "fence")):
@@ -207,8 +236,7 @@ class MissionService:
         pos = v.pos
         home = pos.alt_m - pos.rel_alt_m if pos is not None else float("nan")
         mp = mission_plan(items, home_amsl_m=home, auto_takeoff=self.cfg.daemon.auto_takeoff,
-                          home_item=v.hb is not None
-                          and v.hb.autopilot == mc.MAV_AUTOPILOT_ARDUPILOTMEGA)
+                          home_item=_home_item(v))
         refuse = self.cfg.daemon.mission_unsupported == "refuse"
         self._report(v.vid, plan, mp.unflyable, "mission refused" if refuse else "skipped")
         if refuse and mp.unflyable:
