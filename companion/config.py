@@ -118,6 +118,10 @@ class TrafficConfig:
     timeout_s: float = 5.0  # a report older than this (tslc plus our own age) is dropped
     warning_band_m: float = 200.0  # the repulsion ring outside the protection volume
     action: TrafficAction = "descend"  # inside the predicted volume: descend, or hold
+    # ADSB_VEHICLE asked of each autopilot on the daemon's link (SET_MESSAGE_INTERVAL #246):
+    # ArduCopter sends none until asked (its MAVn_ADSB rate is 0) and sends one aircraft of its
+    # list per message, so this is about how many aircraft are refreshed each second.
+    stream_rate_hz: float = 10.0
 
 
 @dataclass(frozen=True)
@@ -747,6 +751,7 @@ def _adsb(r: _Reader | None) -> TrafficConfig:
         warning_band_m=r.number("warning_band_m", d.warning_band_m, lo=0.0, lo_open=True,
                                 hi=1e5),
         action=r.choice("action", d.action, ("descend", "hold")),
+        stream_rate_hz=r.number("stream_rate_hz", d.stream_rate_hz, lo=0.0, lo_open=True, hi=100.0),
     )
     r.done()
     return c

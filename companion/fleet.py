@@ -39,6 +39,25 @@ MSG_INTERVAL_RETRY_S = 1.0  # SET_MESSAGE_INTERVAL resent until a COMMAND_ACK
 # LOCAL_POSITION_NED, HIGHRES_IMU, ODOMETRY.
 PX4_QUIET_IDS = (30, 31, 32, 105, 331)
 MSG_INTERVAL_DISABLE = -1.0
+# A refused rate of these leaves the daemon without what it needs from that vehicle.
+STREAM_NEEDS = {mc.MSG_GLOBAL_POSITION_INT: "GLOBAL_POSITION_INT", mc.MSG_ADSB_VEHICLE: "ADSB_VEHICLE"}
+STREAM_LOSS = {mc.MSG_GLOBAL_POSITION_INT: "positions arrive at the autopilot's own rate",
+               mc.MSG_ADSB_VEHICLE: "no manned traffic will be heard from this vehicle"}
+
+
+@dataclass(frozen=True)
+class Streams:
+    """What the daemon asks of every autopilot on its link (message rates, per channel)."""
+
+    tick_rate_hz: float
+    quiet: bool = True  # PX4: the onboard link's unread streams off
+    adsb_rate_hz: float = 0.0  # ADSB_VEHICLE; 0: not asked (traffic avoidance off)
+
+    @classmethod
+    def of(cls, cfg: Config) -> Streams:
+        """The streams a config needs."""
+        return cls(cfg.planner.tick_rate_hz, cfg.daemon.quiet_streams,
+                   cfg.adsb.stream_rate_hz if cfg.adsb.enabled else 0.0)
 ARRIVAL_RETRY_S = 1.0  # LAND / RTL resent until a COMMAND_ACK
 MAX_PLAUSIBLE_SPEED_MPS = 60.0  # a larger apparent speed between fixes is a jump, not travel
 JUMP_SLACK_M = 2.0  # GPS noise allowance on top of that
@@ -176,21 +195,25 @@ class Vehicle:
         self.interval_step = 0
         self.interval_next_s = now
 
-    def interval_plan(self, tick_rate_hz: float, quiet: bool = True) -> list[tuple[float, float]]:
+    def interval_plan(self, streams: Streams) -> list[tuple[float, float]]:
         """(message id, interval us) to set on this link: positions at the tick rate, PX4 quiet."""
-        plan = [(float(mc.MSG_GLOBAL_POSITION_INT), float(round(1e6 / tick_rate_hz)))]
-        if quiet and self.hb is not None and self.hb.autopilot == mc.MAV_AUTOPILOT_PX4:
+        plan = [(float(mc.MSG_GLOBAL_POSITION_INT), float(round(1e6 / streams.tick_rate_hz)))]
+        if streams.quiet and self.hb is not None and self.hb.autopilot == mc.MAV_AUTOPILOT_PX4:
             plan += [(float(m), MSG_INTERVAL_DISABLE) for m in PX4_QUIET_IDS]
         if self.cfg.mission == "autopilot":
             plan.append((float(mc.MSG_MISSION_CURRENT), MISSION_CURRENT_INTERVAL_US))
+        if streams.adsb_rate_hz > 0.0:
+            plan.append((float(mc.MSG_ADSB_VEHICLE), float(round(1e6 / streams.adsb_rate_hz))))
         return plan
 
-    def on_interval_ack(self, result: int, tick_rate_hz: float, quiet: bool = True) -> None:
+    def on_interval_ack(self, result: int, streams: Streams) -> None:
         """A SET_MESSAGE_INTERVAL answered (refused too: then that rate stays as it is)."""
-        plan = self.interval_plan(tick_rate_hz, quiet)
-        self.notes.append(Note(self.vid, "interval",
-                               f"message {int(plan[min(self.interval_step, len(plan) - 1)][0])}: "
-                               f"result {result}"))
+        plan = self.interval_plan(streams)
+        mid = int(plan[min(self.interval_step, len(plan) - 1)][0])
+        self.notes.append(Note(self.vid, "interval", f"message {mid}: result {result}"))
+        if result != mc.MavResult.ACCEPTED and mid in STREAM_NEEDS:
+            self.notes.append(Note(self.vid, "interval", f"{STREAM_NEEDS[mid]} refused the rate "
+                                   f"asked (result {result}): {STREAM_LOSS[mid]}"))
         self.interval_step += 1
         self.interval_next_s = 0.0
         self.interval_acked = self.interval_step >= len(plan)
@@ -222,7 +245,7 @@ class Vehicle:
             return False
         return self.hb.accepts_setpoints
 
-    def poll(self, now: float, tick_rate_hz: float, quiet: bool = True) -> list[Command]:
+    def poll(self, now: float, streams: Streams) -> list[Command]:
         """Commands this vehicle needs now (message interval, take-off steps)."""
         out: list[Command] = []
         if self.hb is None:
@@ -230,7 +253,7 @@ class Vehicle:
         hb_fresh = now - self.hb_t < MSG_INTERVAL_RETRY_S * 2
         if not self.interval_acked and now >= self.interval_next_s and hb_fresh:
             self.interval_next_s = now + MSG_INTERVAL_RETRY_S
-            plan = self.interval_plan(tick_rate_hz, quiet)
+            plan = self.interval_plan(streams)
             out.append(Command(mc.MAV_CMD_SET_MESSAGE_INTERVAL,
                                plan[min(self.interval_step, len(plan) - 1)]))
         if self.takeoff is not None and self.state is LinkState.HEALTHY:
@@ -268,6 +291,7 @@ class Fleet:
     def __init__(self, cfg: Config) -> None:
         self.cfg = cfg
         self.d = cfg.daemon
+        self.streams = Streams.of(cfg)
         self.frame: EnuFrame | None = EnuFrame(cfg.origin) if cfg.origin is not None else None
         self.vehicles: dict[int, Vehicle] = {}  # by vehicle id
         self.by_slot: list[Vehicle] = []  # config order: row s of every per-slot array
@@ -395,6 +419,10 @@ class Fleet:
     def reconfigure(self, cfg: Config) -> None:
         """Take new goals and daemon settings (SIGHUP); vehicles and links stay as they are."""
         self.cfg, self.d = cfg, cfg.daemon
+        streams, self.streams = self.streams, Streams.of(cfg)
+        if streams != self.streams:
+            for each in self.by_slot:
+                each.interval_acked, each.interval_step = False, 0  # ask for the new rates
         for vc in cfg.vehicles:
             v = self.by_link.get((link_key(vc.link), vc.system_id))
             if v is not None:
@@ -488,7 +516,7 @@ class Fleet:
                     and ev.command in (mc.MAV_CMD_NAV_LAND, mc.MAV_CMD_NAV_RETURN_TO_LAUNCH):
                 v.hb_confirm.expect(now, mode=True)
             if ev.command == mc.MAV_CMD_SET_MESSAGE_INTERVAL and not v.interval_acked:
-                v.on_interval_ack(ev.result, self.cfg.planner.tick_rate_hz, self.d.quiet_streams)
+                v.on_interval_ack(ev.result, self.streams)
             elif ev.command in (mc.MAV_CMD_NAV_LAND, mc.MAV_CMD_NAV_RETURN_TO_LAUNCH) \
                     and ev.result == mc.MavResult.ACCEPTED:
                 v.arrival_acked = True
@@ -515,7 +543,6 @@ class Fleet:
     def poll(self, now: float) -> list[Outgoing]:
         """Commands due now, for every vehicle."""
         out: list[Outgoing] = []
-        rate = self.cfg.planner.tick_rate_hz
         for v in self.vehicles.values():
             # Most vehicles, most ticks: interval acknowledged, take-off over and its notes
             # drained, no arrival action pending: nothing to ask for and nothing to step.
@@ -526,7 +553,7 @@ class Fleet:
                     and (hold or not v.arrived or v.arrival_acked):
                 continue
             out += [Outgoing(v.vid, v.sysid, v.compid, c)
-                    for c in v.poll(now, rate, self.d.quiet_streams)]
+                    for c in v.poll(now, self.streams)]
             if v.arrived and not v.arrival_acked and now >= v.arrival_next_s \
                     and v.state is LinkState.HEALTHY and not hold:
                 v.arrival_next_s = now + ARRIVAL_RETRY_S

@@ -204,11 +204,36 @@ def test_message_interval_retried_until_ack() -> None:
         f.update(t)
         for o in f.poll(t):
             if o.sysid == 1 and o.command.command == mc.MAV_CMD_SET_MESSAGE_INTERVAL:
-                sent.append(t)
-                assert o.command.params == (33.0, 100000.0)
+                sent.append((round(t, 1), o.command.params))
         if k == 25:
             f.handle(mc.CommandAck(1, 1, 511, 0, 250, 191), t)
-    assert len(sent) == 3  # 0.0, 1.0, 2.0; acked at 2.5
+    # 0.0, 1.0, 2.0; acked at 2.5; then ADSB_VEHICLE (traffic avoidance is on by default).
+    assert sent == [(0.0, (33.0, 100000.0)), (1.0, (33.0, 100000.0)), (2.0, (33.0, 100000.0)),
+                    (2.6, (246.0, 100000.0))]
+
+
+@pytest.mark.parametrize(("adsb", "asked"), [("", [33.0, 246.0]), ("[adsb]\nenabled = false\n", [33.0]),
+                                             ("[adsb]\nstream_rate_hz = 4\n", [33.0, 246.0])])
+def test_adsb_vehicle_is_asked_for_only_when_traffic_is_avoided(adsb: str, asked: list[float]) -> None:
+    # ArduCopter sends ADSB_VEHICLE on a link only when that link asks (MAVn_ADSB is 0).
+    f = Fleet(parse_config(header(origin=GeoPoint(LAT0, LON0, ALT0), daemon=DAEMON)
+                           + adsb + vehicle(1, udpin(14550), goal=(100.0, 0.0, 20.0))))
+    got = []
+    for k in range(10):
+        t = float(k)
+        f.handle(hb(1), t)
+        f.handle(gp(1), t)
+        f.update(t)
+        for o in f.poll(t):
+            if o.command.command == mc.MAV_CMD_SET_MESSAGE_INTERVAL:
+                got.append(o.command.params)
+                f.handle(mc.CommandAck(1, 1, 511, 4 if o.command.params[0] == 246 else 0, 250, 191), t)
+    assert [p[0] for p in got] == asked
+    if 246.0 in asked:
+        assert got[-1][1] == (250000.0 if "4" in adsb else 100000.0)
+        notes = [n.detail for n in f.drain_notes() if n.event == "interval"]
+        assert "ADSB_VEHICLE refused the rate asked (result 4): no manned traffic will be heard " \
+               "from this vehicle" in notes
 
 
 def test_unknown_system_noted_once() -> None:
