@@ -23,11 +23,10 @@ def origin_block(origin: tuple[float, float, float]) -> str:
 
 def daemon_block(flight: Flight, **extra: str) -> str:
     """``[daemon]`` of a flight: auto take-off, flight log and control socket in its directory."""
-    lines = ["[daemon]", "auto_takeoff = true", f"takeoff_alt_m = {TAKEOFF_ALT_M}",
-             f'flight_log = "{flight.flight_log}"', f'control_socket = "{flight.control_socket}"',
-             "exit_when_arrived = true"]
-    lines += [f"{k} = {v}" for k, v in extra.items()]
-    return "\n".join(lines) + "\n"
+    keys = {"auto_takeoff": "true", "takeoff_alt_m": str(TAKEOFF_ALT_M),
+            "flight_log": f'"{flight.flight_log}"', "control_socket": f'"{flight.control_socket}"',
+            "exit_when_arrived": "true", **extra}
+    return "[daemon]\n" + "".join(f"{k} = {v}\n" for k, v in keys.items())
 
 
 def ring(n: int, radius_m: float, phase_deg: float = 90.0) -> list[tuple[float, float]]:

@@ -15,7 +15,7 @@ import signal
 import subprocess
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from types import TracebackType
 from typing import Any
@@ -49,6 +49,7 @@ class Flight:
                 elif p.is_dir():
                     p.rmdir()
         self.dir.mkdir(parents=True, exist_ok=True)
+        self.dir.chmod(0o700)  # it holds the control socket: owner only, as the daemon requires
         self.autopilots: list[Autopilot] = []
         self.monitors: dict[int, Monitor] = {}
         self.daemon: subprocess.Popen[bytes] | None = None
@@ -72,12 +73,12 @@ class Flight:
         self.autopilots.append(ap)
         return ap
 
-    def monitor(self, ap: Autopilot) -> Monitor:
+    def monitor(self, ap: Autopilot, adsb_rate_hz: float = 0.0) -> Monitor:
         """The judge's monitor on the autopilot's second link (started once)."""
         if ap.sysid not in self.monitors:
             url = (f"tcp:127.0.0.1:{ap.serial1}" if isinstance(ap, ArduCopter)
                    else f"udpout:127.0.0.1:{ap.gcs_port}")
-            m = Monitor(url, ap.sysid, self.dir / "autopilot.jsonl")
+            m = Monitor(url, ap.sysid, self.dir / "autopilot.jsonl", adsb_rate_hz=adsb_rate_hz)
             m.__enter__()
             self.monitors[ap.sysid] = m
         return self.monitors[ap.sysid]
@@ -112,6 +113,18 @@ class Flight:
             raise AssertionError(f"{self.name}: the daemon did not finish in {timeout_s:.0f} s; "
                                  f"see {self.dir}/daemon.log") from e
         return self.daemon_rc
+
+    def wait_for(self, m: Monitor, pred: Callable[[Monitor], bool], timeout_s: float, what: str) -> None:
+        """Block until ``pred(m)``; AssertionError naming ``what`` on timeout or if the daemon exits."""
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            if pred(m):
+                return
+            if self.daemon is not None and self.daemon.poll() is not None:
+                raise AssertionError(f"{self.name}: the daemon exited (rc {self.daemon.returncode}) "
+                                     f"before {what}: {self.daemon_output()[-1500:]}")
+            time.sleep(0.2)
+        raise AssertionError(f"{self.name}: sysid {m.sysid}: {what} not seen within {timeout_s} s")
 
     def stop_daemon(self) -> int:
         """SIGTERM the daemon (a user's systemctl stop) and wait for it."""

@@ -24,6 +24,7 @@ CONNECT_TIMEOUT_S = 60.0
 HEARTBEAT_PERIOD_S = 1.0
 INTERVAL_RETRY_S = 2.0
 MSG_GLOBAL_POSITION_INT = 33
+MSG_ADSB_VEHICLE = 246
 
 
 @dataclass
@@ -38,6 +39,17 @@ class Sample:
     vel_ned: tuple[float, float, float]
 
 
+@dataclass(frozen=True)
+class Report:
+    """One ADSB_VEHICLE as the autopilot sent it on the monitor's link."""
+
+    t: float
+    icao: int
+    lat_deg: float
+    lon_deg: float
+    alt_m: float
+
+
 @dataclass
 class Monitor:
     """``with Monitor(url, sysid, log_path)``: record one autopilot's own position stream."""
@@ -46,7 +58,9 @@ class Monitor:
     sysid: int
     log_path: Path
     source_system: int = 250
+    adsb_rate_hz: float = 0.0  # also ask for ADSB_VEHICLE on this link (0: not)
     samples: list[Sample] = field(default_factory=list)
+    traffic: list[Report] = field(default_factory=list)
     modes: list[tuple[float, int, bool]] = field(default_factory=list)  # (t, custom_mode, armed)
     texts: list[tuple[float, str]] = field(default_factory=list)
     _stop: threading.Event = field(default_factory=threading.Event)
@@ -91,7 +105,10 @@ class Monitor:
         conn = self._conn
         next_hb = 0.0
         next_interval = 0.0
-        interval_ok = False
+        asks = [(MSG_GLOBAL_POSITION_INT, MONITOR_RATE_HZ)]
+        if self.adsb_rate_hz > 0.0:
+            asks.append((MSG_ADSB_VEHICLE, self.adsb_rate_hz))
+        accepted = 0  # COMMAND_ACKs carry no message id: every rate is asked until all are in
         try:
             while not self._stop.is_set():
                 now = time.monotonic()
@@ -99,9 +116,11 @@ class Monitor:
                     conn.mav.heartbeat_send(mavutil.mavlink.MAV_TYPE_GCS,
                                             mavutil.mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
                     next_hb = now + HEARTBEAT_PERIOD_S
-                if not interval_ok and now >= next_interval:
-                    conn.mav.command_long_send(self.sysid, 1, 511, 0, MSG_GLOBAL_POSITION_INT,
-                                               1e6 / MONITOR_RATE_HZ, 0, 0, 0, 0, 0)
+                if accepted < len(asks) and now >= next_interval:
+                    accepted = 0
+                    for mid, hz in asks:
+                        conn.mav.command_long_send(self.sysid, 1, 511, 0, mid, 1e6 / hz,
+                                                   0, 0, 0, 0, 0)
                     next_interval = now + INTERVAL_RETRY_S
                 m = conn.recv_match(blocking=True, timeout=0.1)
                 if m is None:
@@ -120,8 +139,14 @@ class Monitor:
                     self._write({"t": t, "type": "position", "sysid": self.sysid, "lat_deg": s.lat_deg,
                                  "lon_deg": s.lon_deg, "alt_m": s.alt_m, "rel_alt_m": s.rel_alt_m,
                                  "vel_ned": list(s.vel_ned)})
-                elif kind == "COMMAND_ACK" and m.command == 511:
-                    interval_ok = m.result == 0
+                elif kind == "COMMAND_ACK" and m.command == 511 and m.result == 0:
+                    accepted += 1
+                elif kind == "ADSB_VEHICLE":
+                    r = Report(t, int(m.ICAO_address), m.lat / 1e7, m.lon / 1e7, m.altitude / 1000.0)
+                    with self.lock:
+                        self.traffic.append(r)
+                    self._write({"t": t, "type": "adsb", "sysid": self.sysid, "icao": r.icao,
+                                 "lat_deg": r.lat_deg, "lon_deg": r.lon_deg, "alt_m": r.alt_m})
                 elif kind == "HEARTBEAT" and m.get_srcComponent() == 1:
                     armed = bool(m.base_mode & mavutil.mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
                     if not self.modes or self.modes[-1][1:] != (m.custom_mode, armed):

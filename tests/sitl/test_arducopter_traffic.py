@@ -1,0 +1,125 @@
+"""ArduCopter's own simulated ADS-B traffic, heard and avoided by the daemon.
+
+Each ArduCopter runs ArduPilot's ADS-B simulator (``--serial5=sim:adsb``): SIM_ADSB_COUNT
+aircraft at random within SIM_ADSB_RADIUS of the vehicle, at SIM_ADSB_ALT, flying 2-35 m/s
+(home altitude near 0 m). Vehicle 1's aircraft fly at its height, vehicle 2's far above the
+vertical band. ArduCopter sends ADSB_VEHICLE on a link only when that link asks; the monitor
+asks on SERIAL1 to see what ArduCopter reports, the daemon on SERIAL0.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pymap3d
+
+from tests.sitl import upload
+from tests.sitl.autopilots import AP_HOME
+from tests.sitl.common import daemon_block, homes, origin_block
+from tests.sitl.flight import Flight, vehicle_block
+from tests.sitl.monitor import Report
+
+HOME0 = (AP_HOME[0], AP_HOME[1], 0.0)  # near sea level: the simulator's slow aircraft
+UAV_UP_M = 30.0
+LOW_ALT_M = 30.0  # vehicle 1's aircraft, AMSL: at the UAVs' height
+HIGH_ALT_M = 400.0  # vehicle 2's aircraft: 370 m above, far outside the vertical band
+PROTECT_H_M = 30.0
+PROTECT_V_M = 20.0
+MIN_ALT_M = 6.0  # the descend action's floor
+ADSB_RADIUS_M = 200.0
+ADSB_COUNT = 5
+WATCH_S = 75.0  # flown this long after take-off, then judged
+POSITION_MATCH_M = 3.0
+DESCENT_SEEN_M = 8.0  # the descend action aims below the volume at up to max_climb_mps  # a logged report is where ArduCopter said the aircraft was
+
+
+def _enu(r: Report) -> np.ndarray:
+    e, n, u = pymap3d.geodetic2enu(r.lat_deg, r.lon_deg, r.alt_m, *HOME0)
+    return np.array([e, n, u])
+
+
+def test_arducopter_adsb_traffic_heard_logged_and_avoided() -> None:
+    starts = [(0.0, 0.0), (0.0, 300.0)]
+    goals = [(300.0, 0.0), (300.0, 300.0)]
+    adsb = {"SERIAL5_PROTOCOL": 2, "ADSB_TYPE": 1, "SIM_ADSB_TYPES": 1,
+            "SIM_ADSB_RADIUS": ADSB_RADIUS_M, "ADSB_LIST_RADIUS": 1.5 * ADSB_RADIUS_M}
+    with Flight("arducopter-adsb") as f:
+        aps = [f.arducopter(i, h, params={**adsb, "SIM_ADSB_ALT": alt},
+                            extra_args=("--serial5=sim:adsb",))
+               for i, (h, alt) in enumerate(zip(homes(HOME0, starts), (LOW_ALT_M, HIGH_ALT_M),
+                                                strict=True))]
+        for ap in aps:
+            conn = upload.connect(f"tcp:127.0.0.1:{ap.serial0}")
+            try:  # at run time only: in a defaults file it makes SERIAL1 the ADS-B device
+                upload.param_set(conn, ap.sysid, "SIM_ADSB_COUNT", ADSB_COUNT)
+            finally:
+                conn.close()
+        cfg = origin_block(HOME0) + daemon_block(f, takeoff_alt_m=str(UAV_UP_M),
+                                                exit_when_arrived="false")
+        cfg += (f"[planner]\nmin_altitude_m = {MIN_ALT_M}\n[adsb]\nprotect_horizontal_m = {PROTECT_H_M}\n"
+                f"protect_vertical_m = {PROTECT_V_M}\nlookahead_s = 15.0\nwarning_band_m = 40.0\n"
+                'action = "descend"\n')
+        for ap, g in zip(aps, goals, strict=True):
+            cfg += vehicle_block(ap.sysid, ap.daemon_link, (g[0], g[1], UAV_UP_M))
+        f.start_daemon(cfg)
+        mons = [f.monitor(ap, adsb_rate_hz=10.0) for ap in aps]
+        for m in mons:
+            f.wait_for(m, lambda m: any(s.rel_alt_m > UAV_UP_M - 3.0 for s in m.samples), 150.0,
+                       "take-off")
+        time.sleep(WATCH_S)
+        f.stop_daemon()
+        seen = {m.sysid: {r.icao for r in m.traffic} for m in mons}
+        logged = f.records("traffic")
+        threats = f.events("traffic")
+        # Every aircraft ArduCopter reported on the monitor's link reached the flight log.
+        icaos_logged = {int(r["icao"]) for r in logged}
+        t_uav = f.tracks(HOME0)
+        up1 = [s for s in mons[0].samples if s.rel_alt_m > UAV_UP_M - 3.0]
+        low_alts = [s.rel_alt_m for s in mons[0].samples if up1 and s.t > up1[0].t]
+        # Each logged report is at the position ArduCopter gave for that aircraft.
+        reports: dict[int, np.ndarray] = {}
+        for m in mons:
+            for r in m.traffic:
+                reports.setdefault(r.icao, np.zeros((0, 3)))
+                reports[r.icao] = np.vstack([reports[r.icao], _enu(r)])
+        misses = []
+        for rec in logged:
+            got = reports.get(int(rec["icao"]))
+            if got is None or rec["enu"][2] is None:
+                continue
+            misses.append(float(np.min(np.linalg.norm(got - np.array(rec["enu"]), axis=1))))
+        # Closest approaches of the UAVs to the aircraft they were told of (for the table).
+        closest = np.inf
+        entries = 0
+        for track in t_uav:
+            for icao in reports:
+                for m in mons:
+                    rs = [r for r in m.traffic if r.icao == icao]
+                    if not rs:
+                        continue
+                    tt = np.array([r.t for r in rs])
+                    ok = (tt >= track.t[0]) & (tt <= track.t[-1])
+                    if not ok.any():
+                        continue
+                    uav = track.at(tt[ok])
+                    ac = np.array([_enu(r) for r, k in zip(rs, ok, strict=True) if k])
+                    h = np.hypot(*(uav[:, :2] - ac[:, :2]).T)
+                    v = np.abs(uav[:, 2] - ac[:, 2])
+                    closest = min(closest, float(np.min(np.hypot(h, v))))
+                    entries += int(np.count_nonzero((h < PROTECT_H_M) & (v < PROTECT_V_M)))
+        threat_icaos = {int(str(e["detail"]["icao"]), 16) for e in threats}
+        f.report({"autopilot": "ArduCopter", "vehicles": 2, "arrived": None,
+                  "min_separation_m": round(closest, 1), "clearance_m": None, "entries": entries,
+                  "aircraft": len(icaos_logged), "threats": len(threat_icaos)})
+        assert seen[1] and seen[2], seen  # ArduCopter reported aircraft on the monitor's link
+        assert seen[1] | seen[2] <= icaos_logged, (seen, icaos_logged)
+        assert misses and float(np.median(misses)) < POSITION_MATCH_M, misses
+        # Acting on the aircraft at the UAVs' height, ignoring those above the band.
+        assert threat_icaos and threat_icaos <= seen[1], (threat_icaos, seen)
+        assert not threat_icaos & seen[2], threat_icaos & seen[2]
+        # The descend action: vehicle 1 left its cruise height for the floor under the volume.
+        assert min(low_alts) < UAV_UP_M - DESCENT_SEEN_M, min(low_alts)
+        up = [s for s in mons[1].samples if s.rel_alt_m > UAV_UP_M - 3.0]
+        high_alts = [s.rel_alt_m for s in mons[1].samples if up and s.t > up[0].t]
+        assert min(high_alts) > UAV_UP_M - 5.0, min(high_alts)  # vehicle 2 never descended
