@@ -30,8 +30,8 @@ MIN_ALT_M = 6.0  # the descend action's floor
 ADSB_RADIUS_M = 200.0
 ADSB_COUNT = 5
 WATCH_S = 75.0  # flown this long after take-off, then judged
-POSITION_MATCH_M = 3.0
-DESCENT_SEEN_M = 8.0  # the descend action aims below the volume at up to max_climb_mps  # a logged report is where ArduCopter said the aircraft was
+POSITION_MATCH_M = 3.0  # a logged report is where ArduCopter said the aircraft was
+DESCENT_SEEN_M = 8.0  # the descend action aims below the volume at up to max_climb_mps
 
 
 def _enu(r: Report) -> np.ndarray:
