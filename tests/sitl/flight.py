@@ -73,12 +73,14 @@ class Flight:
         self.autopilots.append(ap)
         return ap
 
-    def monitor(self, ap: Autopilot, adsb_rate_hz: float = 0.0) -> Monitor:
+    def monitor(self, ap: Autopilot, adsb_rate_hz: float = 0.0,
+                signing_key: bytes | None = None) -> Monitor:
         """The judge's monitor on the autopilot's second link (started once)."""
         if ap.sysid not in self.monitors:
             url = (f"tcp:127.0.0.1:{ap.serial1}" if isinstance(ap, ArduCopter)
                    else f"udpout:127.0.0.1:{ap.gcs_port}")
-            m = Monitor(url, ap.sysid, self.dir / "autopilot.jsonl", adsb_rate_hz=adsb_rate_hz)
+            m = Monitor(url, ap.sysid, self.dir / "autopilot.jsonl", adsb_rate_hz=adsb_rate_hz,
+                        signing_key=signing_key)
             m.__enter__()
             self.monitors[ap.sysid] = m
         return self.monitors[ap.sysid]

@@ -59,6 +59,7 @@ class Monitor:
     log_path: Path
     source_system: int = 250
     adsb_rate_hz: float = 0.0  # also ask for ADSB_VEHICLE on this link (0: not)
+    signing_key: bytes | None = None  # sign what the monitor sends (a signed autopilot)
     samples: list[Sample] = field(default_factory=list)
     traffic: list[Report] = field(default_factory=list)
     modes: list[tuple[float, int, bool]] = field(default_factory=list)  # (t, custom_mode, armed)
@@ -68,6 +69,8 @@ class Monitor:
     _conn: Any = None
     _log: IO[str] | None = None
     error: str = ""
+    signed: int = 0  # frames from the autopilot that carried a signature
+    unsigned: int = 0
     lock: threading.Lock = field(default_factory=threading.Lock)
 
     def __enter__(self) -> Monitor:
@@ -78,6 +81,8 @@ class Monitor:
             try:
                 self._conn = mavutil.mavlink_connection(self.url, source_system=self.source_system,
                                                         source_component=190, autoreconnect=True)
+                if self.signing_key is not None:
+                    self._conn.setup_signing(self.signing_key, sign_outgoing=True)
                 break
             except OSError as e:  # SERIAL1 opens only once SERIAL0 has a client
                 if time.monotonic() > deadline:
@@ -127,6 +132,10 @@ class Monitor:
                     continue
                 if m.get_srcSystem() != self.sysid:
                     continue
+                if getattr(m, "_signed", False):
+                    self.signed += 1
+                else:
+                    self.unsigned += 1
                 kind = m.get_type()
                 t = time.time()
                 if kind == "GLOBAL_POSITION_INT":

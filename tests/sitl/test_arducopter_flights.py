@@ -2,6 +2,14 @@
 
 from __future__ import annotations
 
+import math
+import re
+import secrets
+import subprocess
+import time
+
+import numpy as np
+
 from tests.sitl import upload
 from tests.sitl.autopilots import offset_home
 from tests.sitl.common import (
@@ -17,7 +25,7 @@ from tests.sitl.common import (
     ring,
     separation_row,
 )
-from tests.sitl.flight import Flight, vehicle_block
+from tests.sitl.flight import BIN, Flight, vehicle_block
 from tests.sitl.judge import final_distance, polygon_clearance, waypoint_times
 
 OBSTACLE_R_M = 10.0
@@ -100,3 +108,83 @@ def test_arducopter_mission_and_fence_from_the_autopilot_flown_in_order() -> Non
         assert all(in_order), passed
         assert all(inside == 0 for _, inside in zone_clear), zone_clear
         assert sep["entries"] == 0, sep
+
+
+STOPPED = re.compile(r"stopped: .*rejected (\d+) bad_crc (\d+) bad_sig (\d+)")
+
+
+def test_signed_arducopter_flight_arrives_with_no_bad_signature() -> None:
+    # The key is provisioned with SETUP_SIGNING over SERIAL0, as a ground station does; from
+    # then on ArduCopter signs everything it sends and the daemon refuses anything unsigned.
+    key = secrets.token_bytes(32)
+    with Flight("arducopter-signed") as f:
+        ap = f.arducopter(0, AP_HOME)
+        conn = upload.connect(f"tcp:127.0.0.1:{ap.serial0}")
+        try:
+            upload.setup_signing(conn, ap.sysid, key)
+        finally:
+            conn.close()
+        key_file = f.dir / "signing.key"
+        key_file.write_text(key.hex(), encoding="utf-8")
+        key_file.chmod(0o600)
+        cfg = origin_block(AP_HOME) + daemon_block(f)
+        cfg += vehicle_block(ap.sysid, ap.daemon_link, (120.0, 40.0, TAKEOFF_ALT_M),
+                             signing_key_file=f'"{key_file}"', signing_required="true")
+        f.start_daemon(cfg)
+        m = f.monitor(ap, signing_key=key)
+        rc = f.wait_daemon(FLIGHT_TIMEOUT_S)
+        track = f.tracks(AP_HOME)[0]
+        miss = final_distance(track, (120.0, 40.0))
+        stopped = STOPPED.search(f.daemon_output())
+        f.report({"autopilot": "ArduCopter", "vehicles": 1, "arrived": int(miss <= ARRIVAL_M),
+                  "min_separation_m": None, "clearance_m": None, "entries": 0})
+        assert rc == 0, f.daemon_output()[-2000:]
+        assert stopped is not None, f.daemon_output()[-2000:]
+        assert int(stopped.group(3)) == 0, stopped.group(0)  # bad_sig
+        assert miss <= ARRIVAL_M, miss
+        assert m.samples, "the signed monitor heard no position"
+        assert m.signed > 100 and m.unsigned == 0, (m.signed, m.unsigned)  # ArduCopter signs all
+
+
+def _control(f: Flight, *args: str) -> str:
+    out = subprocess.run([str(BIN / "companion"), *args, "--config", str(f.dir / "companion.toml")],
+                         capture_output=True, text=True, timeout=30, check=False)
+    assert out.returncode == 0, out.stderr
+    return out.stdout
+
+
+def test_goto_and_hold_over_the_control_socket_on_a_flying_arducopter() -> None:
+    goal, target = (300.0, 0.0), (40.0, 120.0)
+    with Flight("arducopter-goto-hold") as f:
+        ap = f.arducopter(0, AP_HOME)
+        cfg = origin_block(AP_HOME) + daemon_block(f, exit_when_arrived="false")
+        cfg += vehicle_block(ap.sysid, ap.daemon_link, (goal[0], goal[1], TAKEOFF_ALT_M))
+        f.start_daemon(cfg)
+        m = f.monitor(ap)
+        f.wait_for(m, lambda m: bool(m.samples) and m.samples[-1].rel_alt_m > TAKEOFF_ALT_M - 3.0
+                   and abs(m.samples[-1].vel_ned[1]) > 3.0, 150.0, "cruise towards the goal")
+        _control(f, "goto", "--vehicle", str(ap.sysid), str(target[0]), str(target[1]),
+                 str(TAKEOFF_ALT_M))
+        f.wait_for(m, lambda m: final_distance(f.tracks(AP_HOME)[0], target) <= ARRIVAL_M, 90.0,
+                   "arrival at the goto target")
+        t_goto = time.time()
+        _control(f, "goto", "--vehicle", str(ap.sysid), "-100", "120", str(TAKEOFF_ALT_M))
+        f.wait_for(m, lambda m: abs(m.samples[-1].vel_ned[1]) > 4.0, 30.0, "cruise west")
+        _control(f, "hold", "--vehicle", str(ap.sysid))
+        t_hold = time.time()
+        time.sleep(12.0)
+        track = f.tracks(AP_HOME)[0]
+        rc = f.stop_daemon()
+        held = track.enu[track.t > t_hold + 6.0]
+        speeds = [math.hypot(s.vel_ned[0], s.vel_ned[1]) for s in m.samples if s.t > t_hold + 6.0]
+        f.report({"autopilot": "ArduCopter", "vehicles": 1, "arrived": 1,
+                  "min_separation_m": None, "clearance_m": None, "entries": 0})
+        retasks = [e["detail"] for e in f.events("retask")]
+        assert rc == 0, f.daemon_output()[-2000:]
+        assert retasks[:2] == [f"goto [{target[0]}, {target[1]}, {TAKEOFF_ALT_M}]",
+                               f"goto [-100.0, 120.0, {TAKEOFF_ALT_M}]"], retasks
+        assert any(str(r).startswith("hold at") for r in retasks), retasks
+        assert len(held) > 20 and max(speeds) < 0.5, max(speeds)  # hovering where it was held
+        spread = np.ptp(held[:, :2], axis=0)
+        assert float(np.hypot(*spread)) < 2.0, spread
+        assert t_goto < t_hold

@@ -93,3 +93,14 @@ def param_set(conn: Any, sysid: int, name: str, value: float, timeout_s: float =
         if m is not None and m.param_id == name and abs(m.param_value - value) < 1e-3:
             return
     raise RuntimeError(f"{name} = {value:g} not confirmed by the autopilot in {timeout_s} s")
+
+
+SIGNING_EPOCH_S = 1_420_070_400  # 2015-01-01 00:00:00 UTC: MAVLink 2 signing timestamps count from it
+
+
+def setup_signing(conn: Any, sysid: int, key: bytes) -> None:
+    """SETUP_SIGNING: give the autopilot ``key`` (32 bytes) and the current signing timestamp."""
+    stamp = int((time.time() - SIGNING_EPOCH_S) * 100_000)  # 10 us units
+    for _ in range(3):  # no answer is defined: sent a few times, as MAVProxy's `signing setup`
+        conn.mav.setup_signing_send(sysid, 1, list(key), stamp)
+        time.sleep(0.2)
