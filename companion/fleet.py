@@ -27,12 +27,12 @@ from companion.config import Config, DaemonConfig, GeoPoint, RoutePoint, link_ke
 from companion.geodesy import EnuFrame, ned_to_enu
 from companion.mission.route import RouteTable, resolve_route
 from companion.takeoff import AutoTakeoff, Command
-from companion.vehicle import PX4_QUIET_IDS, LinkState, Note, Outgoing, Vehicle
+from companion.vehicle import PX4_QUIET_IDS, LinkState, Note, Outgoing, Streams, Vehicle
 
 log = logging.getLogger(__name__)
 
 __all__ = ["PX4_QUIET_IDS", "Fleet", "FleetSnapshot", "LinkState", "Note", "Outgoing", "Snapshot",
-           "Vehicle", "dead_reckon", "link_states"]
+           "Streams", "Vehicle", "dead_reckon", "link_states"]
 
 FloatArray = NDArray[np.float64]
 
@@ -108,6 +108,7 @@ class Fleet:
     def __init__(self, cfg: Config) -> None:
         self.cfg = cfg
         self.d = cfg.daemon
+        self.streams = Streams.of(cfg)
         self.frame: EnuFrame | None = EnuFrame(cfg.origin) if cfg.origin is not None else None
         self.vehicles: dict[int, Vehicle] = {}  # by vehicle id
         self.by_slot: list[Vehicle] = []  # config order: row s of every per-slot array
@@ -235,6 +236,10 @@ class Fleet:
     def reconfigure(self, cfg: Config) -> None:
         """Take new goals and daemon settings (SIGHUP); vehicles and links stay as they are."""
         self.cfg, self.d = cfg, cfg.daemon
+        streams, self.streams = self.streams, Streams.of(cfg)
+        if streams != self.streams:
+            for each in self.by_slot:
+                each.interval_acked, each.interval_step = False, 0  # ask for the new rates
         for vc in cfg.vehicles:
             v = self.by_link.get((link_key(vc.link), vc.system_id))
             if v is not None:
@@ -328,7 +333,7 @@ class Fleet:
                     and ev.command in (mc.MAV_CMD_NAV_LAND, mc.MAV_CMD_NAV_RETURN_TO_LAUNCH):
                 v.hb_confirm.expect(now, mode=True)
             if ev.command == mc.MAV_CMD_SET_MESSAGE_INTERVAL and not v.interval_acked:
-                v.on_interval_ack(ev.result, self.cfg.planner.tick_rate_hz, self.d.quiet_streams)
+                v.on_interval_ack(ev.result, self.streams)
             elif ev.command in (mc.MAV_CMD_NAV_LAND, mc.MAV_CMD_NAV_RETURN_TO_LAUNCH) \
                     and ev.result == mc.MavResult.ACCEPTED:
                 v.arrival_acked = True
@@ -355,7 +360,6 @@ class Fleet:
     def poll(self, now: float) -> list[Outgoing]:
         """Commands due now, for every vehicle."""
         out: list[Outgoing] = []
-        rate = self.cfg.planner.tick_rate_hz
         for v in self.vehicles.values():
             # Most vehicles, most ticks: interval acknowledged, take-off over and its notes
             # drained, no arrival action pending: nothing to ask for and nothing to step.
@@ -366,7 +370,7 @@ class Fleet:
                     and (hold or not v.arrived or v.arrival_acked):
                 continue
             out += [Outgoing(v.vid, v.sysid, v.compid, c)
-                    for c in v.poll(now, rate, self.d.quiet_streams)]
+                    for c in v.poll(now, self.streams)]
             if v.arrived and not v.arrival_acked and now >= v.arrival_next_s \
                     and v.state is LinkState.HEALTHY and not hold:
                 v.arrival_next_s = now + ARRIVAL_RETRY_S
