@@ -9,7 +9,7 @@ CONDITION_YAW), AC_Fence (the SYS_STATUS geofence bits), and the facts file's me
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
@@ -23,13 +23,12 @@ from sitl_stub.autopilot import (
     Autopilot,
     Command,
     FlightMode,
+    Peer,
     Personality,
     Readiness,
+    VehicleState,
 )
 from sitl_stub.flight import LANDED_HEIGHT_M, WPNAV_SPEED_MPS, Guidance, wrap
-
-if TYPE_CHECKING:
-    from sitl_stub.vehicle import Peer, Vehicle
 
 M = mavlink
 
@@ -138,7 +137,7 @@ class ArduCopter(Autopilot):
         return frozenset(self.stream_defaults()) | frozenset(ON_REQUEST) \
             | {mid for g in GROUPS.values() for mid in g}
 
-    def sys_status_bits(self, v: Vehicle) -> tuple[int, int, int]:
+    def sys_status_bits(self, v: VehicleState) -> tuple[int, int, int]:
         present, enabled, health = super().sys_status_bits(v)
         # AC_Fence: present with the default FENCE_TYPE, enabled by FENCE_ENABLE, healthy
         # while not breached (the stub never breaches). MAVProxy reads a missing health
@@ -154,21 +153,21 @@ class ArduCopter(Autopilot):
     def rtl_alt_m(self, params: dict[str, float]) -> float:
         return params.get("RTL_ALT", RTL_ALT_CM) / 100.0
 
-    def accepts_setpoints(self, v: Vehicle) -> bool:
+    def accepts_setpoints(self, v: VehicleState) -> bool:
         if v.mode is not FlightMode.GUIDED or not v.armed:
             return False
         # On the ground ArduCopter ignores them until a take-off (a setpoint during the
         # climb replaces it, as the guided sub-mode switch does).
         return v.flight.flying() or v.flight.guidance is Guidance.TAKEOFF
 
-    def arm_refusal(self, v: Vehicle) -> str:
+    def arm_refusal(self, v: VehicleState) -> str:
         if v.readiness is Readiness.NO_ESTIMATE:
             return "PreArm: Need Position Estimate"
         if v.mode not in self.armable:
             return "Arm: Mode not armable"
         return ""
 
-    def takeoff(self, v: Vehicle, c: Command, now_s: float) -> int:
+    def takeoff(self, v: VehicleState, c: Command, now_s: float) -> int:
         """param7 = metres above home; params 5-6 ignored. Refused (4) without an answer text."""
         alt = c.p[6]
         if v.mode is not FlightMode.GUIDED or not v.armed or v.home_enu is None:
@@ -180,7 +179,7 @@ class ArduCopter(Autopilot):
         v.flight.climb_to(float(v.home_enu[2]) + alt)
         return RESULT_ACCEPTED
 
-    def tick(self, v: Vehicle, now_s: float) -> None:
+    def tick(self, v: VehicleState, now_s: float) -> None:
         f = v.flight
         if f.guidance is Guidance.VELOCITY and not f.sp_timed_out \
                 and now_s - v.last_setpoint_s > v.params.get("GUID_TIMEOUT",
@@ -188,7 +187,7 @@ class ArduCopter(Autopilot):
             f.zero_velocity()  # GUID_TIMEOUT: the velocity target is zeroed; it brakes
 
     # --- commands and messages only ArduPilot has ----------------------------------------
-    def command(self, v: Vehicle, peer: Peer, c: Command, now_s: float) -> int | None:
+    def command(self, v: VehicleState, peer: Peer, c: Command, now_s: float) -> int | None:
         p = c.p
         if c.command == M.MAV_CMD_DO_CHANGE_SPEED:
             # param1 speed type (0 air, 1 ground, 2 climb, 3 descent), param2 m/s (> 0).
@@ -212,7 +211,7 @@ class ArduCopter(Autopilot):
             return self._reposition(v, c, now_s)
         return None
 
-    def _reposition(self, v: Vehicle, c: Command, now_s: float) -> int:
+    def _reposition(self, v: VehicleState, c: Command, now_s: float) -> int:
         """Fly to lat/lon/alt in GUIDED (or switch to it with the CHANGE_MODE flag)."""
         p = c.p
         change = int(p[1]) & M.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE if math.isfinite(p[1]) else 0
@@ -240,14 +239,14 @@ class ArduCopter(Autopilot):
         v.flight.go_to((e, n, max(u, ground + LANDED_HEIGHT_M)))
         return RESULT_ACCEPTED
 
-    def message(self, v: Vehicle, peer: Peer, msg: Any, now_s: float) -> bool:
+    def message(self, v: VehicleState, peer: Peer, msg: Any, now_s: float) -> bool:
         mid = msg.get_msgId()
         if mid == M.MAVLINK_MSG_ID_REQUEST_DATA_STREAM:
             self._request_data_stream(v, peer, msg, now_s)
             return True
         return False
 
-    def _request_data_stream(self, v: Vehicle, peer: Peer, msg: Any, now_s: float) -> None:
+    def _request_data_stream(self, v: VehicleState, peer: Peer, msg: Any, now_s: float) -> None:
         """Set a group's rate on this link (ALL: every group); ArduPilot sends no answer."""
         if msg.start_stop not in (0, 1):
             return

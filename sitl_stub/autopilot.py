@@ -1,4 +1,5 @@
-"""What every simulated autopilot shares, and the small interface each personality implements.
+"""What every simulated autopilot shares, the small interface each personality implements, and
+the vehicle state it acts on (``VehicleState``, ``Peer``).
 
 A personality (``sitl_stub.ardupilot.ArduCopter``, ``sitl_stub.px4.Px4``) owns everything that
 differs between autopilots: mode numbers and their encoding, which commands it accepts and
@@ -9,18 +10,27 @@ of points; the flight controller (``sitl_stub.flight``) is the same body for bot
 
 from __future__ import annotations
 
-import enum
 import math
-from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+from collections.abc import Hashable
+from dataclasses import dataclass, field
+from typing import Any, Protocol
 
+import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from companion import mavlink as mc
 from companion.config import StubConfig
-from sitl_stub.wire import Template
+from sitl_stub.faults import GpsFaults
+from sitl_stub.flight import Flight
+from sitl_stub.modes import FlightMode, Personality, Readiness
+from sitl_stub.wire import FrameEncoder, Template
+from sitl_stub.world import World
 
-if TYPE_CHECKING:
-    from sitl_stub.vehicle import Peer, Vehicle
+__all__ = ["NEEDS_POSITION", "RESULT_ACCEPTED", "RESULT_DENIED", "RESULT_FAILED",
+           "RESULT_UNSUPPORTED", "SENSORS", "Autopilot", "Command", "FlightMode", "Missions",
+           "Peer", "PeerKey", "Personality", "Readiness", "VehicleState"]
+
+PeerKey = Hashable
 
 M = mavlink
 
@@ -38,34 +48,6 @@ SENSORS: int = (
     | M.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
     | M.MAV_SYS_STATUS_SENSOR_GPS
 )
-
-
-class Personality(enum.Enum):
-    """Which autopilot the vehicle behaves like."""
-
-    ARDUPILOT = "ardupilot"
-    PX4 = "px4"
-
-
-class FlightMode(enum.Enum):
-    """Flight modes, personality-neutral; GUIDED is PX4's OFFBOARD, LOITER its AUTO.LOITER."""
-
-    STABILIZE = "STABILIZE"
-    GUIDED = "GUIDED"
-    LOITER = "LOITER"
-    RTL = "RTL"
-    LAND = "LAND"
-    BRAKE = "BRAKE"
-    TAKEOFF = "TAKEOFF"  # PX4 AUTO.TAKEOFF only
-    POSCTL = "POSCTL"  # PX4 only
-
-
-class Readiness(enum.Enum):
-    """How far the boot-time checks have come (measured: not one moment)."""
-
-    NO_ESTIMATE = 0  # GUIDED accepted, arming refused: "PreArm: Need Position Estimate"
-    ESTIMATE = 1  # arming accepted, NAV_TAKEOFF refused (ArduPilot)
-    READY = 2  # arming and take-off accepted
 
 
 NEEDS_POSITION = frozenset(
@@ -90,6 +72,100 @@ class Command:
     def finite(self) -> bool:
         """True if no param is NaN or infinite."""
         return all(math.isfinite(x) for x in self.p)
+
+
+@dataclass
+class Peer:
+    """One link partner: its codec (parser + encoder) and its stream schedule."""
+
+    key: PeerKey
+    mav: mavlink.MAVLink
+    enc: FrameEncoder
+    intervals: dict[int, float]
+    due: dict[int, float] = field(default_factory=dict)
+    next_due: float = 0.0
+    # With a signing key: frames are split and their signatures checked before pymavlink.
+    splitter: mc.FrameSplitter | None = None
+
+
+class Missions(Protocol):
+    """The vehicle's mission storage as the receive path and the telemetry use it."""
+
+    def handle(self, msg: Any, peer: Peer, now_s: float) -> bool:
+        """Take a mission-protocol message (True: it was one)."""
+
+    def mission_current(self, enc: Any) -> Any:
+        """MISSION_CURRENT, encoded with ``enc``."""
+
+
+class VehicleState(Protocol):
+    """The vehicle state a personality and the vehicle's parts (receive, telemetry, missions)
+    act on: sitl_stub.vehicle.Vehicle implements it; they never import that module."""
+
+    mode: FlightMode
+    readiness: Readiness
+    home_enu: np.ndarray[Any, Any] | None
+    ekf_origin_enu: np.ndarray[Any, Any] | None
+    boot_s: float
+    last_setpoint_s: float
+    stream_start_s: float
+    signing_key: bytes | None
+
+    # Parts it is made of (never replaced from outside).
+    @property
+    def system_id(self) -> int: ...
+    @property
+    def world(self) -> World: ...
+    @property
+    def index(self) -> int: ...
+    @property
+    def cfg(self) -> StubConfig: ...
+    @property
+    def ap(self) -> Autopilot: ...
+    @property
+    def flight(self) -> Flight: ...
+    @property
+    def missions(self) -> Missions: ...
+    @property
+    def gps(self) -> GpsFaults: ...
+    @property
+    def peers(self) -> dict[PeerKey, Peer]: ...
+    @property
+    def params(self) -> dict[str, float]: ...
+
+    @property
+    def armed(self) -> bool:
+        """Motors armed."""
+
+    def relative_alt_m(self) -> float:
+        """Height above home."""
+
+    def home_amsl_m(self) -> float:
+        """Home's altitude above mean sea level."""
+
+    def set_mode(self, mode: FlightMode, now_s: float) -> None:
+        """Enter ``mode``."""
+
+    def disarm(self, reason: str) -> None:
+        """Disarm, telling every peer why."""
+
+    def refuse(self, text: str) -> int:
+        """Say why a command is refused; the personality's refusal result."""
+
+    def request_mode_word(self, custom_mode: int, now_s: float) -> int:
+        """A mode change asked in the personality's encoding; the COMMAND_ACK result."""
+
+    def on_command(self, c: Command, now_s: float, peer: Peer) -> None:
+        """Carry out (or refuse) a command and acknowledge it."""
+
+    def send(self, peer: Peer, msg: Any) -> None:
+        """Queue one message to ``peer``."""
+
+    def ack(self, peer: Peer, msg: Any, command: int, result: int) -> None:
+        """COMMAND_ACK for ``msg`` to ``peer``."""
+
+    def statustext(self, text: str, severity: int) -> None:
+        """STATUSTEXT to every peer."""
 
 
 class Autopilot:
@@ -136,7 +212,7 @@ class Autopilot:
         """The custom_mode word DO_SET_MODE's params 2 (and 3) ask for."""
         raise NotImplementedError
 
-    def can_enter(self, v: Vehicle, mode: FlightMode, now_s: float) -> int:
+    def can_enter(self, v: VehicleState, mode: FlightMode, now_s: float) -> int:
         """RESULT_ACCEPTED if ``mode`` may be entered now, else the refusal (STATUSTEXT sent)."""
         return RESULT_ACCEPTED
 
@@ -153,7 +229,7 @@ class Autopilot:
         """Message ids SET_MESSAGE_INTERVAL may turn on or change."""
         return frozenset(self.stream_defaults()) | frozenset(self.fillers)
 
-    def sys_status_bits(self, v: Vehicle) -> tuple[int, int, int]:
+    def sys_status_bits(self, v: VehicleState) -> tuple[int, int, int]:
         """SYS_STATUS (present, enabled, health) sensor bits."""
         health = SENSORS if v.readiness is not Readiness.NO_ESTIMATE else (
             SENSORS & ~M.MAV_SYS_STATUS_SENSOR_GPS)
@@ -168,28 +244,28 @@ class Autopilot:
         """RTL return altitude above home."""
         raise NotImplementedError
 
-    def accepts_setpoints(self, v: Vehicle) -> bool:
+    def accepts_setpoints(self, v: VehicleState) -> bool:
         """True if SET_POSITION_TARGET_LOCAL_NED moves the vehicle now."""
         raise NotImplementedError
 
-    def arm_refusal(self, v: Vehicle) -> str:
+    def arm_refusal(self, v: VehicleState) -> str:
         """Why arming is refused now ('' if it may arm)."""
         raise NotImplementedError
 
-    def takeoff(self, v: Vehicle, c: Command, now_s: float) -> int:
+    def takeoff(self, v: VehicleState, c: Command, now_s: float) -> int:
         """MAV_CMD_NAV_TAKEOFF as this autopilot reads its params."""
         raise NotImplementedError
 
-    def command(self, v: Vehicle, peer: Peer, c: Command, now_s: float) -> int | None:
+    def command(self, v: VehicleState, peer: Peer, c: Command, now_s: float) -> int | None:
         """Commands only this autopilot knows; None: not one of them (UNSUPPORTED)."""
         return None
 
-    def message(self, v: Vehicle, peer: Peer, msg: Any, now_s: float) -> bool:
+    def message(self, v: VehicleState, peer: Peer, msg: Any, now_s: float) -> bool:
         """Messages only this autopilot handles; False: not one of them."""
         return False
 
-    def on_takeoff_done(self, v: Vehicle, now_s: float) -> None:
+    def on_takeoff_done(self, v: VehicleState, now_s: float) -> None:
         """The take-off climb reached its altitude."""
 
-    def tick(self, v: Vehicle, now_s: float) -> None:
+    def tick(self, v: VehicleState, now_s: float) -> None:
         """Timers only this autopilot runs (GUID_TIMEOUT, COM_OF_LOSS_T, ...)."""

@@ -13,7 +13,7 @@ import math
 import numpy as np
 from numpy.typing import NDArray
 
-from sitl_stub.autopilot import FlightMode
+from sitl_stub.modes import FlightMode
 from sitl_stub.world import World
 
 FloatArray = NDArray[np.float64]

@@ -12,12 +12,11 @@ from __future__ import annotations
 import enum
 import math
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-if TYPE_CHECKING:
-    from sitl_stub.vehicle import Peer, Vehicle
+from sitl_stub.autopilot import Peer, VehicleState
 
 M = mavlink
 
@@ -68,7 +67,7 @@ class Upload:
 class MissionStore:
     """A vehicle's plans by type and the uploads into them."""
 
-    def __init__(self, v: Vehicle) -> None:
+    def __init__(self, v: VehicleState) -> None:
         self.v = v
         self.plans: dict[int, list[Item]] = {t: [] for t in MISSION_TYPES}
         self.uploads: dict[int, Upload] = {}

@@ -9,7 +9,6 @@ than takeoff altitude"), commander (OFFBOARD entry, COM_OF_LOSS_T failsafe).
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
@@ -23,11 +22,9 @@ from sitl_stub.autopilot import (
     FlightMode,
     Personality,
     Readiness,
+    VehicleState,
 )
 from sitl_stub.flight import ON_GROUND
-
-if TYPE_CHECKING:
-    from sitl_stub.vehicle import Vehicle
 
 M = mavlink
 
@@ -147,7 +144,7 @@ class Px4(Autopilot):
     def mode_word(self, p: tuple[float, ...]) -> int:
         return px4_custom_mode(int(p[1]) & 0xFF, int(p[2]) & 0xFF)
 
-    def can_enter(self, v: Vehicle, mode: FlightMode, now_s: float) -> int:
+    def can_enter(self, v: VehicleState, mode: FlightMode, now_s: float) -> int:
         if mode is FlightMode.GUIDED:
             streaming = now_s - v.last_setpoint_s <= self.setpoint_gap_s
             if not streaming or now_s - v.stream_start_s < OFFBOARD_STREAM_S:
@@ -172,7 +169,7 @@ class Px4(Autopilot):
     def stream_defaults(self) -> dict[int, float]:
         return dict(self._defaults)
 
-    def sys_status_bits(self, v: Vehicle) -> tuple[int, int, int]:
+    def sys_status_bits(self, v: VehicleState) -> tuple[int, int, int]:
         present, enabled, health = super().sys_status_bits(v)
         # health_report's geofence component (GF_ACTION default: hold): present, enabled,
         # healthy while not breached (the stub never breaches).
@@ -191,17 +188,17 @@ class Px4(Autopilot):
     def rtl_alt_m(self, params: dict[str, float]) -> float:
         return params.get("RTL_RETURN_ALT", RTL_RETURN_ALT_M)
 
-    def accepts_setpoints(self, v: Vehicle) -> bool:
+    def accepts_setpoints(self, v: VehicleState) -> bool:
         return v.mode is FlightMode.GUIDED and v.armed  # OFFBOARD flies from the ground too
 
-    def arm_refusal(self, v: Vehicle) -> str:
+    def arm_refusal(self, v: VehicleState) -> str:
         if v.readiness is Readiness.NO_ESTIMATE:
             return "Arming denied: no valid position estimate"
         if v.mode not in self.armable:
             return "Arm: Mode not armable"
         return ""
 
-    def takeoff(self, v: Vehicle, c: Command, now_s: float) -> int:
+    def takeoff(self, v: VehicleState, c: Command, now_s: float) -> int:
         """param5/6 target lat/lon (NaN: here), param7 altitude AMSL (NaN: MIS_TAKEOFF_ALT).
 
         The navigator clamps an altitude below the current one to the current one: accepted,
@@ -228,11 +225,11 @@ class Px4(Autopilot):
             self.no_climb_since = None
         return RESULT_ACCEPTED
 
-    def on_takeoff_done(self, v: Vehicle, now_s: float) -> None:
+    def on_takeoff_done(self, v: VehicleState, now_s: float) -> None:
         if v.mode is FlightMode.TAKEOFF:  # AUTO.TAKEOFF ends in AUTO.LOITER
             v.set_mode(FlightMode.LOITER, now_s)
 
-    def tick(self, v: Vehicle, now_s: float) -> None:
+    def tick(self, v: VehicleState, now_s: float) -> None:
         since = self.no_climb_since
         if since is not None and v.armed:
             if v.mode is not FlightMode.TAKEOFF or v.flight.landed_state != ON_GROUND:

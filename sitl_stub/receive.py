@@ -9,16 +9,13 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from companion import mavlink as mc
-from sitl_stub.autopilot import Command
+from sitl_stub.autopilot import Command, Peer, VehicleState
 from sitl_stub.flight import wrap
-
-if TYPE_CHECKING:
-    from sitl_stub.vehicle import Peer, Vehicle
 
 M = mavlink
 
@@ -77,7 +74,7 @@ class Counters:
 class Receiver:
     """Turns one vehicle's incoming bytes into calls on it."""
 
-    def __init__(self, v: Vehicle) -> None:
+    def __init__(self, v: VehicleState) -> None:
         self.v = v
         self.counters = Counters()
 
@@ -263,7 +260,7 @@ class Receiver:
             f.fly_velocity(ve, vn, -msg.vz)
 
 
-def ftp_answer(v: Vehicle, peer: Peer, msg: Any) -> None:
+def ftp_answer(v: VehicleState, peer: Peer, msg: Any) -> None:
     """MAVFTP as an autopilot without files: sessions reset, every open NAKs ENOENT.
 
     Clients (MAVProxy's parameter download) then fall back to PARAM_REQUEST_LIST at once

@@ -8,17 +8,14 @@ vehicle has nothing to say (no estimate yet, unknown id). Personality fillers co
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from sitl_stub import wire
-from sitl_stub.autopilot import Readiness
+from sitl_stub.autopilot import Peer, Readiness, VehicleState
 from sitl_stub.faults import enu_offset_to_degrees
 from sitl_stub.flight import wrap
-
-if TYPE_CHECKING:
-    from sitl_stub.vehicle import Peer, Vehicle
 
 M = mavlink
 GPS_EPH_CM = 80  # GPS_RAW_INT eph/epv of a good 3D fix (SITL-like)
@@ -29,7 +26,7 @@ BATTERY_PCT = 100
 CPU_LOAD_PERMILLE = 200
 
 
-def reported(v: Vehicle, now_s: float) -> tuple[float, float, float]:
+def reported(v: VehicleState, now_s: float) -> tuple[float, float, float]:
     """(lat, lon, alt AMSL) as the GPS reports it: truth plus configured faults."""
     lat, lon, alt = v.world.geodetic()
     i = v.index
@@ -46,7 +43,7 @@ def _cm(x: float) -> int:
     return max(-32768, min(32767, round(x * 100.0)))
 
 
-def global_position_int(v: Vehicle, tb: int, now_s: float) -> bytes:
+def global_position_int(v: VehicleState, tb: int, now_s: float) -> bytes:
     """GLOBAL_POSITION_INT: lat/lon degE7, alt mm AMSL, relative_alt mm above home, NED cm/s."""
     hdg = round(math.degrees(v.flight.yaw) * 100.0) % 36000
     if v.readiness is Readiness.NO_ESTIMATE:
@@ -58,7 +55,7 @@ def global_position_int(v: Vehicle, tb: int, now_s: float) -> bytes:
         round(v.relative_alt_m() * 1000.0), _cm(vel[1]), _cm(vel[0]), _cm(-vel[2]), hdg)
 
 
-def payload(v: Vehicle, peer: Peer, mid: int, now_s: float) -> bytes | Any | None:
+def payload(v: VehicleState, peer: Peer, mid: int, now_s: float) -> bytes | Any | None:
     """The message ``mid`` as the vehicle would send it now (see module doc)."""
     f = v.flight
     since_boot = now_s - v.boot_s
@@ -103,7 +100,7 @@ def payload(v: Vehicle, peer: Peer, mid: int, now_s: float) -> bytes | Any | Non
     return t.build(since_boot) if t is not None else None
 
 
-def heartbeat(v: Vehicle, enc: mavlink.MAVLink) -> Any:
+def heartbeat(v: VehicleState, enc: mavlink.MAVLink) -> Any:
     """HEARTBEAT: armed and custom-mode bits, the personality's mode word."""
     from sitl_stub.autopilot import FlightMode
 
@@ -117,7 +114,7 @@ def heartbeat(v: Vehicle, enc: mavlink.MAVLink) -> Any:
                                 v.ap.custom_mode(v.mode), status)
 
 
-def gps_raw(v: Vehicle, enc: mavlink.MAVLink, now_s: float) -> Any:
+def gps_raw(v: VehicleState, enc: mavlink.MAVLink, now_s: float) -> Any:
     """GPS_RAW_INT: no fix before the estimate, then a 3D fix with the reported position."""
     t_us = int((now_s - v.boot_s) * 1e6)
     if v.readiness is Readiness.NO_ESTIMATE:
@@ -132,7 +129,7 @@ def gps_raw(v: Vehicle, enc: mavlink.MAVLink, now_s: float) -> Any:
                                   int(speed * 100.0), cog, GPS_SATS)
 
 
-def home_position(v: Vehicle, enc: mavlink.MAVLink) -> Any:
+def home_position(v: VehicleState, enc: mavlink.MAVLink) -> Any:
     """HOME_POSITION: home lat/lon/alt AMSL, and its offset from the EKF origin."""
     home = v.home_enu
     assert home is not None
@@ -144,7 +141,7 @@ def home_position(v: Vehicle, enc: mavlink.MAVLink) -> Any:
         float(d[1]), float(d[0]), float(-d[2]), [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0)
 
 
-def autopilot_version(v: Vehicle, enc: mavlink.MAVLink) -> Any:
+def autopilot_version(v: VehicleState, enc: mavlink.MAVLink) -> Any:
     """AUTOPILOT_VERSION: the capabilities a companion checks, the personality's version."""
     caps = (
         M.MAV_PROTOCOL_CAPABILITY_MAVLINK2

@@ -12,8 +12,6 @@ its own stream intervals, as MAVLink's per-channel SET_MESSAGE_INTERVAL requires
 from __future__ import annotations
 
 import math
-from collections.abc import Hashable
-from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -32,6 +30,8 @@ from sitl_stub.autopilot import (
     Autopilot,
     Command,
     FlightMode,
+    Peer,
+    PeerKey,
     Personality,
     Readiness,
 )
@@ -49,7 +49,6 @@ __all__ = [
     "Readiness", "Vehicle", "load_signing_key", "px4_custom_mode",
 ]
 
-PeerKey = Hashable
 M = mavlink
 
 REBOOT_DOWNTIME_S = 1.0  # silent, deaf, after a reboot
@@ -78,20 +77,6 @@ def load_signing_key(text_or_bytes: bytes) -> bytes:
         except (UnicodeDecodeError, ValueError):
             pass
     raise ValueError("a signing key is 32 raw bytes or 64 hex characters")
-
-
-@dataclass
-class Peer:
-    """One link partner: its codec (parser + encoder) and its stream schedule."""
-
-    key: PeerKey
-    mav: mavlink.MAVLink
-    enc: FrameEncoder
-    intervals: dict[int, float]
-    due: dict[int, float] = field(default_factory=dict)
-    next_due: float = 0.0
-    # With a signing key: frames are split and their signatures checked before pymavlink.
-    splitter: mc.FrameSplitter | None = None
 
 
 class Vehicle:

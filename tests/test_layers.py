@@ -117,7 +117,7 @@ def test_type_only_and_function_imports_are_edges(tmp_path: Path) -> None:
     assert got == {"companion.daemon", "companion.fleet"}
 
 
-@pytest.mark.parametrize("package", ["companion"])
+@pytest.mark.parametrize("package", PACKAGES)
 def test_no_import_loop(package: str) -> None:
     edges = graph(package)
     assert len(edges) > 10
