@@ -68,7 +68,7 @@ async def measure(cfg_path: Path, seconds: float) -> dict[str, float]:
     c1, drop1 = totals(d)
     rej1 = sum(d.fleet.rejected.values()) + sum(c1.rejected.values())
     fixes = sum(v.fixes for v in d.fleet.vehicles.values()) - fixes0
-    d._stop.set()
+    d.stop()
     await run
     per = wall * n
     return {

@@ -153,7 +153,7 @@ async def start_flying(cfg: Config) -> tuple[Daemon, asyncio.Task[int]]:
     while sum(v.controllable() for v in d.fleet.vehicles.values()) < FLYING_FRACTION * n:
         if time.monotonic() - t0 > SETUP_TIMEOUT_S:
             flying = sum(v.controllable() for v in d.fleet.vehicles.values())
-            d._stop.set()
+            d.stop()
             await run
             raise SystemExit(f"only {flying}/{n} vehicles flying after {SETUP_TIMEOUT_S} s")
         await asyncio.sleep(0.2)
@@ -185,7 +185,7 @@ async def measure(cfg_path: Path, seconds: float, stub_pid: int) -> dict[str, fl
     frame_ms, scrape_ms = status_costs(d)
     gc_frozen_ms, gc_all_ms = full_collections()
     neighbours = neighbours_in_range(d, cfg)
-    d._stop.set()
+    d.stop()
     await run
     return {
         "vehicles": n, "ticks": ticks, "tick_hz": ticks / wall, "overruns": over,

@@ -615,6 +615,10 @@ class Daemon(DaemonCore):
         self._io[name] = link
         return link
 
+    def stop(self) -> None:
+        """Ask for a clean stop, as SIGTERM does (brake, hand over, close)."""
+        self._stop.set()
+
     def now(self) -> float:
         """Seconds since the daemon started (monotonic, the loop's clock)."""
         return asyncio.get_running_loop().time() - self._t0
