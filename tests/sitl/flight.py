@@ -74,13 +74,14 @@ class Flight:
         return ap
 
     def monitor(self, ap: Autopilot, adsb_rate_hz: float = 0.0,
-                signing_key: bytes | None = None) -> Monitor:
+                signing_key: bytes | None = None,
+                prepare: Callable[[Any], object] | None = None) -> Monitor:
         """The judge's monitor on the autopilot's second link (started once)."""
         if ap.sysid not in self.monitors:
             url = (f"tcp:127.0.0.1:{ap.serial1}" if isinstance(ap, ArduCopter)
                    else f"udpout:127.0.0.1:{ap.gcs_port}")
             m = Monitor(url, ap.sysid, self.dir / "autopilot.jsonl", adsb_rate_hz=adsb_rate_hz,
-                        signing_key=signing_key)
+                        signing_key=signing_key, prepare=prepare)
             m.__enter__()
             self.monitors[ap.sysid] = m
         return self.monitors[ap.sysid]
@@ -122,7 +123,7 @@ class Flight:
         while time.monotonic() < deadline:
             if pred(m):
                 return
-            if self.daemon is not None and self.daemon.poll() is not None:
+            if self.daemon is not None and self.daemon_rc is None and self.daemon.poll() is not None:
                 raise AssertionError(f"{self.name}: the daemon exited (rc {self.daemon.returncode}) "
                                      f"before {what}: {self.daemon_output()[-1500:]}")
             time.sleep(0.2)

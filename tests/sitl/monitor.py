@@ -12,6 +12,7 @@ from __future__ import annotations
 import json
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import TracebackType
@@ -60,6 +61,9 @@ class Monitor:
     source_system: int = 250
     adsb_rate_hz: float = 0.0  # also ask for ADSB_VEHICLE on this link (0: not)
     signing_key: bytes | None = None  # sign what the monitor sends (a signed autopilot)
+    # Run on the monitor's connection before it starts recording (e.g. a mission upload):
+    # PX4's GCS link answers only the first address it heard from, so the same socket must.
+    prepare: Callable[[Any], object] | None = None
     samples: list[Sample] = field(default_factory=list)
     traffic: list[Report] = field(default_factory=list)
     modes: list[tuple[float, int, bool]] = field(default_factory=list)  # (t, custom_mode, armed)
@@ -88,6 +92,11 @@ class Monitor:
                 if time.monotonic() > deadline:
                     raise RuntimeError(f"monitor: cannot connect to {self.url}: {e}") from e
                 time.sleep(0.5)
+        if self.prepare is not None:
+            from tests.sitl.upload import wait_heartbeat
+
+            wait_heartbeat(self._conn, self.url)
+            self.prepare(self._conn)
         self._thread = threading.Thread(target=self._run, name=f"monitor {self.sysid}", daemon=True)
         self._thread.start()
         return self

@@ -37,14 +37,20 @@ class Item:
 def connect(url: str, source_system: int = 245) -> Any:
     """A pymavlink connection that has heard the autopilot's heartbeat."""
     conn = mavutil.mavlink_connection(url, source_system=source_system, source_component=190)
+    wait_heartbeat(conn, url)
+    return conn
+
+
+def wait_heartbeat(conn: Any, url: str = "") -> None:
+    """Heartbeats out (so a UDP autopilot link learns where we are) until the autopilot's."""
     deadline = time.monotonic() + HEARTBEAT_TIMEOUT_S
     while time.monotonic() < deadline:
         conn.mav.heartbeat_send(mavutil.mavlink.MAV_TYPE_GCS, mavutil.mavlink.MAV_AUTOPILOT_INVALID,
                                 0, 0, 0)
         m = conn.recv_match(type="HEARTBEAT", blocking=True, timeout=1.0)
         if m is not None and m.get_srcComponent() == 1:
-            return conn
-    raise RuntimeError(f"no autopilot heartbeat on {url}")
+            return
+    raise RuntimeError(f"no autopilot heartbeat on {url or conn}")
 
 
 def upload(conn: Any, sysid: int, items: list[Item], mission_type: int = 0) -> list[str]:
