@@ -688,8 +688,10 @@ class DaemonCore:
     def _rejections(self) -> Counter[str]:
         """Every input refused so far, by reason, frames that failed their CRC included."""
         c, ingress, reasons = self.refused_input()
-        reasons.update({k: n for k, n in (("bad_crc", c.bad_crc), ("unknown_id", c.unknown_id),
-                                          ("ingress_dropped", ingress)) if n})
+        # Message ids of a newer dialect are not refused input: PX4 main sends CURRENT_MODE,
+        # CURRENT_EVENT_SEQUENCE and others (~2 frames/s, measured on PX4 SITL). They are
+        # counted on the status line (unknown_id) and in the metrics, not warned about.
+        reasons.update({k: n for k, n in (("bad_crc", c.bad_crc), ("ingress_dropped", ingress)) if n})
         return reasons
 
     def rejections_line(self) -> str:

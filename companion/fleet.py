@@ -329,6 +329,7 @@ class Fleet:
         self.stop_on_arrival = np.zeros(n, dtype=bool)  # arrival hands over (LAND / RTL)
         self.unknown_systems: set[tuple[str, int]] = set()  # (link, sysid) already noted
         self.rejected: Counter[str] = Counter()  # events refused here, by reason (STATUS=)
+        self.routed: Counter[str] = Counter()  # other stations' frames routed to us (not refused)
         self.notes: list[Note] = []
         for i, (vc, vid) in enumerate(zip(cfg.vehicles, cfg.vehicle_ids(), strict=True)):
             v = Vehicle(vc, i, vid, link_key(vc.link))
@@ -462,6 +463,12 @@ class Fleet:
         """Apply one event received at ``now`` on ``link`` (link_key form; see ``find``)."""
         v = self.find(link, ev.sysid)
         if v is None:
+            if isinstance(ev, mc.Heartbeat) and not ev.is_autopilot:
+                # A ground station or another companion on the autopilot's other links: ArduPilot
+                # and PX4 route HEARTBEATs to every link (measured on both SITLs, ~1 Hz per
+                # station). Normal on a MAVLink network: counted, not refused.
+                self.routed["heartbeat"] += 1
+                return
             self.rejected["unknown_sysid"] += 1
             who = (link or "", ev.sysid)
             if who not in self.unknown_systems and isinstance(ev, mc.Heartbeat) \

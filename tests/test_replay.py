@@ -241,7 +241,8 @@ def test_px4_gets_positions_at_the_tick_rate_and_its_unused_streams_switched_off
                 ack = fg.frame_v2(77, bytes([0xFF, 0x01, 0x00]), 1, 1, ap.seq)
                 ap.seq += 1
                 feed(fleet, link, ack, 0.1 * k + 0.01)
-    assert asked == [(33.0, 100_000.0)] + [(float(m), -1.0) for m in PX4_QUIET_IDS]
+    assert asked == [(33.0, 100_000.0)] + [(float(m), -1.0) for m in PX4_QUIET_IDS] \
+        + [(246.0, 100_000.0)]  # ADSB_VEHICLE: traffic avoidance is on by default
     assert PX4_QUIET_IDS == (30, 31, 32, 105, 331)
     assert fleet.vehicles[1].interval_acked
 
@@ -336,3 +337,22 @@ def test_a_stopping_daemon_hands_px4_in_offboard_over_to_hold_and_leaves_ardupil
     msgs = [m for _, _, data in out for m in parser.parse_buffer(data) or []]
     assert [(m.target_system, m.command, m.param1, m.param2, m.param3) for m in msgs] == [
         (1, 176, 1.0, 4.0, 3.0)]  # DO_SET_MODE custom, AUTO (4), LOITER (3): PX4's Hold
+
+
+def test_routed_stations_and_newer_dialect_ids_are_counted_not_refused() -> None:
+    # Measured on both SITLs: ArduPilot and PX4 route a ground station's HEARTBEAT (1 Hz) to
+    # the daemon's link, and PX4 main sends ids newer than our dialect (CURRENT_MODE, 436).
+    core = DaemonCore(parse_config(header() + vehicle(1, udpin(14550), goal=(100.0, 0.0, 20.0))))
+    name = next(iter(core.links))
+    ap = Autopilot()
+    core.receive(name, ADDR, ap.heartbeat() + ap.position(2_000), 0.0)
+    gcs = mavlink.MAVLink(None, srcSystem=255, srcComponent=190)
+    hb = gcs.heartbeat_encode(6, 8, 0, 0, 4).pack(gcs)  # MAV_TYPE_GCS, MAV_AUTOPILOT_INVALID
+    frame = bytearray(gcs.heartbeat_encode(6, 8, 0, 0, 4).pack(gcs))
+    frame[7:10] = (436).to_bytes(3, "little")  # an id our dialect does not know
+    core.receive(name, ADDR, hb + bytes(frame), 0.1)
+    assert core.rejections_line() == ""
+    assert core.fleet.routed["heartbeat"] == 1
+    other = mavlink.MAVLink(None, srcSystem=9, srcComponent=1)  # an autopilot not configured
+    core.receive(name, ADDR, other.heartbeat_encode(2, 3, 0, 0, 4).pack(other), 0.2)
+    assert core.rejections_line() == "unknown_sysid=1"
