@@ -24,11 +24,11 @@ HOME0 = (AP_HOME[0], AP_HOME[1], 0.0)  # near sea level: the simulator's slow ai
 UAV_UP_M = 30.0
 LOW_ALT_M = 30.0  # vehicle 1's aircraft, AMSL: at the UAVs' height
 HIGH_ALT_M = 400.0  # vehicle 2's aircraft: 370 m above, far outside the vertical band
-PROTECT_H_M = 30.0
+PROTECT_H_M = 40.0
 PROTECT_V_M = 20.0
 MIN_ALT_M = 6.0  # the descend action's floor
 ADSB_RADIUS_M = 200.0
-ADSB_COUNT = 5
+ADSB_COUNT = 8  # at most the daemon's 10 Hz ADSB_VEHICLE rate: each aircraft heard every second
 WATCH_S = 75.0  # flown this long after take-off, then judged
 POSITION_MATCH_M = 3.0  # a logged report is where ArduCopter said the aircraft was
 DESCENT_SEEN_M = 8.0  # the descend action aims below the volume at up to max_climb_mps
@@ -58,7 +58,7 @@ def test_arducopter_adsb_traffic_heard_logged_and_avoided() -> None:
         cfg = origin_block(HOME0) + daemon_block(f, takeoff_alt_m=str(UAV_UP_M),
                                                 exit_when_arrived="false")
         cfg += (f"[planner]\nmin_altitude_m = {MIN_ALT_M}\n[adsb]\nprotect_horizontal_m = {PROTECT_H_M}\n"
-                f"protect_vertical_m = {PROTECT_V_M}\nlookahead_s = 15.0\nwarning_band_m = 40.0\n"
+                f"protect_vertical_m = {PROTECT_V_M}\nlookahead_s = 20.0\nwarning_band_m = 40.0\n"
                 'action = "descend"\n')
         for ap, g in zip(aps, goals, strict=True):
             cfg += vehicle_block(ap.sysid, ap.daemon_link, (g[0], g[1], UAV_UP_M))
