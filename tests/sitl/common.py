@@ -4,10 +4,11 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from dataclasses import dataclass
 
-from tests.sitl.autopilots import AP_HOME, PX4_HOME, offset_home
-from tests.sitl.flight import Flight
-from tests.sitl.judge import Track, circle_clearance, closest_approaches
+from tests.sitl.autopilots import AP_HOME, PX4_HOME, Autopilot, offset_home
+from tests.sitl.flight import Flight, vehicle_block
+from tests.sitl.judge import Track, circle_clearance, closest_approaches, final_distance
 
 DANGER_RADIUS_M = 15.0  # the planner's default r_u
 VERTICAL_BAND_M = 10.0  # its vertical_danger_band_m
@@ -53,6 +54,39 @@ def separation_row(tracks: Sequence[Track]) -> dict[str, float | int]:
 def obstacle_clearance(tracks: Sequence[Track], center: tuple[float, float], radius_m: float) -> float:
     """Least clearance of any airborne track outside a danger disk."""
     return min(circle_clearance(t.airborne(5.0), center, radius_m) for t in tracks)
+
+
+
+
+@dataclass(frozen=True)
+class Crossing:
+    """What a flight to goals gave: the daemon's exit status, the tracks and the judge's row."""
+
+    rc: int
+    tracks: list[Track]
+    misses: list[float]
+    row: dict[str, float | int]
+
+    @property
+    def all_arrived(self) -> bool:
+        """Every vehicle ended within ARRIVAL_M of its goal."""
+        return all(m <= ARRIVAL_M for m in self.misses)
+
+
+def fly_to_goals(f: Flight, aps: Sequence[Autopilot], goals: Sequence[tuple[float, float]],
+                 origin: tuple[float, float, float], extra_config: str = "") -> Crossing:
+    """One daemon flies ``aps`` to ``goals`` (ENU, take-off height) and exits on arrival."""
+    cfg = origin_block(origin) + daemon_block(f) + extra_config
+    for ap, g in zip(aps, goals, strict=True):
+        cfg += vehicle_block(ap.sysid, ap.daemon_link, (g[0], g[1], TAKEOFF_ALT_M))
+    f.start_daemon(cfg)
+    for ap in aps:
+        f.monitor(ap)
+    rc = f.wait_daemon(FLIGHT_TIMEOUT_S)
+    tracks = f.tracks(origin)
+    misses = [final_distance(t, g) for t, g in zip(tracks, goals, strict=True)]
+    row = {"vehicles": len(aps), "arrived": sum(m <= ARRIVAL_M for m in misses), **separation_row(tracks)}
+    return Crossing(rc, tracks, misses, row)
 
 
 __all__ = ["AP_HOME", "PX4_HOME"]

@@ -19,6 +19,7 @@ from tests.sitl.common import (
     FLIGHT_TIMEOUT_S,
     TAKEOFF_ALT_M,
     daemon_block,
+    fly_to_goals,
     homes,
     obstacle_clearance,
     origin_block,
@@ -36,25 +37,14 @@ def test_three_arducopters_cross_past_an_obstacle() -> None:
     goals = [(-e, -n) for e, n in starts]
     with Flight("arducopter-crossing") as f:
         aps = [f.arducopter(i, h) for i, h in enumerate(homes(AP_HOME, starts))]
-        cfg = origin_block(AP_HOME) + daemon_block(f)
-        cfg += "[[obstacle]]\nname = \"mast\"\ncenter = { east_m = 0.0, north_m = 0.0 }\n"
-        cfg += f"danger_radius_m = {OBSTACLE_R_M}\n"
-        for ap, g in zip(aps, goals, strict=True):
-            cfg += vehicle_block(ap.sysid, ap.daemon_link, (g[0], g[1], TAKEOFF_ALT_M))
-        f.start_daemon(cfg)
-        for ap in aps:
-            f.monitor(ap)
-        rc = f.wait_daemon(FLIGHT_TIMEOUT_S)
-        tracks = f.tracks(AP_HOME)
-        sep = separation_row(tracks)
-        clear = obstacle_clearance(tracks, (0.0, 0.0), OBSTACLE_R_M)
-        misses = [final_distance(t, g) for t, g in zip(tracks, goals, strict=True)]
-        f.report({"autopilot": "ArduCopter", "vehicles": 3,
-                  "arrived": sum(m <= ARRIVAL_M for m in misses), **sep,
-                  "clearance_m": round(clear, 1)})
-        assert rc == 0, f.daemon_output()[-2000:]
-        assert all(m <= ARRIVAL_M for m in misses), misses
-        assert sep["entries"] == 0 and sep["min_separation_m"] > DANGER_RADIUS_M, sep
+        mast = ('[[obstacle]]\nname = "mast"\ncenter = { east_m = 0.0, north_m = 0.0 }\n'
+                f"danger_radius_m = {OBSTACLE_R_M}\n")
+        x = fly_to_goals(f, aps, goals, AP_HOME, mast)
+        clear = obstacle_clearance(x.tracks, (0.0, 0.0), OBSTACLE_R_M)
+        f.report({"autopilot": "ArduCopter", **x.row, "clearance_m": round(clear, 1)})
+        assert x.rc == 0, f.daemon_output()[-2000:]
+        assert x.all_arrived, x.misses
+        assert x.row["entries"] == 0 and x.row["min_separation_m"] > DANGER_RADIUS_M, x.row
         assert clear > 0.0, clear
 
 

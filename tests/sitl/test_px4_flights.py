@@ -14,12 +14,12 @@ from tests.sitl.common import (
     FLIGHT_TIMEOUT_S,
     TAKEOFF_ALT_M,
     daemon_block,
+    fly_to_goals,
     homes,
     origin_block,
-    separation_row,
 )
 from tests.sitl.flight import Flight, vehicle_block
-from tests.sitl.judge import final_distance, waypoint_times
+from tests.sitl.judge import waypoint_times
 
 PX4_OFFBOARD = 6 << 16  # custom_mode: main mode 6
 PX4_HOLD = (4 << 16) | (3 << 24)  # AUTO (4), sub mode LOITER (3): "Hold"
@@ -57,23 +57,13 @@ def test_two_px4_cross_head_on() -> None:
     goals = [(100.0, 0.0), (-100.0, 5.0)]
     with Flight("px4-crossing") as f:
         aps = [f.px4(i, h) for i, h in enumerate(homes(PX4_HOME, starts))]
-        cfg = origin_block(PX4_HOME) + daemon_block(f)
-        for ap, g in zip(aps, goals, strict=True):
-            cfg += vehicle_block(ap.sysid, ap.daemon_link, (g[0], g[1], TAKEOFF_ALT_M))
-        f.start_daemon(cfg)
-        for ap in aps:
-            f.monitor(ap)
-        rc = f.wait_daemon(FLIGHT_TIMEOUT_S)
-        tracks = f.tracks(PX4_HOME)
-        sep = separation_row(tracks)
-        misses = [final_distance(t, g) for t, g in zip(tracks, goals, strict=True)]
-        f.report({"autopilot": "PX4", "vehicles": 2, "arrived": sum(m <= ARRIVAL_M for m in misses),
-                  **sep, "clearance_m": None})
+        x = fly_to_goals(f, aps, goals, PX4_HOME)
+        f.report({"autopilot": "PX4", **x.row, "clearance_m": None})
         yields = {e["sysid"] for e in f.events("yield")}
         wrong = algorithm1_violations(f.records("step"))
-        assert rc == 0, f.daemon_output()[-2000:]
-        assert all(m <= ARRIVAL_M for m in misses), misses
-        assert sep["entries"] == 0 and sep["min_separation_m"] > DANGER_RADIUS_M, sep
+        assert x.rc == 0, f.daemon_output()[-2000:]
+        assert x.all_arrived, x.misses
+        assert x.row["entries"] == 0 and x.row["min_separation_m"] > DANGER_RADIUS_M, x.row
         assert yields and not wrong, (yields, wrong[:5])
 
 
