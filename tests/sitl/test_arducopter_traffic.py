@@ -31,6 +31,7 @@ MIN_ALT_M = 6.0  # the descend action's floor
 ADSB_RADIUS_M = 200.0
 ADSB_COUNT = 8  # at most the daemon's 10 Hz ADSB_VEHICLE rate: each aircraft heard every second
 WATCH_S = 75.0  # flown this long after take-off, then judged
+REPORT_SKEW_S = 1.0  # ArduCopter sends its list round robin, link by link
 POSITION_MATCH_M = 3.0  # a logged report is where ArduCopter said the aircraft was
 DESCENT_SEEN_M = 8.0  # the descend action aims below the volume at up to max_climb_mps
 
@@ -69,8 +70,11 @@ def test_arducopter_adsb_traffic_heard_logged_and_avoided() -> None:
             f.wait_for(m, lambda m: any(s.rel_alt_m > UAV_UP_M - 3.0 for s in m.samples), 150.0,
                        "take-off")
         time.sleep(WATCH_S)
+        t_stop = time.time()
         f.stop_daemon()
-        seen = {m.sysid: {r.icao for r in m.traffic} for m in mons}
+        # What ArduCopter reported while the daemon listened (a report is on both links
+        # within a few hundred ms of each other; the monitor goes on after the stop).
+        seen = {m.sysid: {r.icao for r in m.traffic if r.t < t_stop - REPORT_SKEW_S} for m in mons}
         logged = f.records("traffic")
         threats = f.events("traffic")
         # Every aircraft ArduCopter reported on the monitor's link reached the flight log.
