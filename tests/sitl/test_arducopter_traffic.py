@@ -31,9 +31,9 @@ MIN_ALT_M = 6.0  # the descend action's floor
 ADSB_RADIUS_M = 200.0
 ADSB_COUNT = 8  # at most the daemon's 10 Hz ADSB_VEHICLE rate: each aircraft heard every second
 WATCH_S = 75.0  # flown this long after take-off, then judged
-REPORT_SKEW_S = 1.0  # ArduCopter sends its list round robin, link by link
+REPORT_SKEW_S = 2.0  # ArduCopter sends its list round robin, link by link (0.8 s a pass)
 POSITION_MATCH_M = 3.0  # a logged report is where ArduCopter said the aircraft was
-DESCENT_SEEN_M = 8.0  # the descend action aims below the volume at up to max_climb_mps
+DESCENT_SEEN_M = 5.0  # the descend action aims below the volume (cruise holds within 1 m)
 
 
 def _enu(r: Report) -> np.ndarray:
@@ -124,9 +124,10 @@ def test_arducopter_adsb_traffic_heard_logged_and_avoided() -> None:
         # The two simulators draw ICAO addresses from one small range: an address both
         # reported is two aircraft under one name (the daemon merges by ICAO, as it should
         # for real traffic), so it is left out of who-was-acted-on.
-        ambiguous = seen[1] & seen[2]
+        heard = {m.sysid: {r.icao for r in m.traffic} for m in mons}
+        ambiguous = heard[1] & heard[2]
         clear = threat_icaos - ambiguous
-        assert clear and clear <= seen[1], (threat_icaos, ambiguous, seen)
-        assert not clear & seen[2], clear & seen[2]
+        assert clear and clear <= heard[1], (threat_icaos, ambiguous, heard)
+        assert not clear & heard[2], clear & heard[2]
         # The descend action: vehicle 1 left its cruise height for the floor under the volume.
         assert min(low_alts) < UAV_UP_M - DESCENT_SEEN_M, min(low_alts)
