@@ -329,6 +329,15 @@ class SwarmConfig:
     max_clock_skew_s: float = 2.0
     brake_after_s: float = 3.0  # no neighbour state for this long while near: brake and hold
     brake_enabled: bool = True
+    # Spatial sharding (docs/swarm.md, "Cells"): every aircraft of a swarm must agree on both.
+    cells: bool = False  # state on per-cell topics, subscriptions follow the aircraft
+    cell_size_m: float = 200.0  # square cells of the shared ENU frame; >= min_cell_size_m
+
+
+def min_cell_size_m(planner: PlannerConfig, swarm: SwarmConfig) -> float:
+    """Smallest safe cell: sensing range r_u + s plus what two aircraft close in state_stale_s."""
+    return (planner.danger_radius_m + planner.warning_band_m
+            + 2.0 * planner.max_speed_mps * swarm.state_stale_s)
 
 
 @dataclass(frozen=True)
@@ -989,6 +998,8 @@ def _swarm(r: _Reader | None) -> SwarmConfig:
         max_clock_skew_s=r.number("max_clock_skew_s", d.max_clock_skew_s, lo=0.0, lo_open=True),
         brake_after_s=r.number("brake_after_s", d.brake_after_s, lo=0.0, lo_open=True),
         brake_enabled=r.boolean("brake_enabled", d.brake_enabled),
+        cells=r.boolean("cells", d.cells),
+        cell_size_m=r.number("cell_size_m", d.cell_size_m, lo=0.0, lo_open=True, hi=1e6),
     )
     for name, value in (("swarm_name", s.swarm_name), ("topic_prefix", s.topic_prefix)):
         if not re.fullmatch(r"[A-Za-z0-9_\-]+(/[A-Za-z0-9_\-]+)*", value):
@@ -1093,6 +1104,14 @@ def parse_config(text: str, file: str = "<config>") -> Config:
         by_sysid.setdefault(sysid, i)
     if "vehicle" not in data:
         ctx.error("vehicle", "at least one [[vehicle]] is required")
+    if swarm.enabled and swarm.cells and swarm.cell_size_m < min_cell_size_m(planner, swarm):
+        ctx.errors.append(ConfigError(
+            file, "swarm.cell_size_m",
+            f"{swarm.cell_size_m:g} m is smaller than the sensing range plus what two aircraft "
+            f"close in state_stale_s ({min_cell_size_m(planner, swarm):g} m = danger_radius_m + "
+            "warning_band_m + 2 x max_speed_mps x state_stale_s)",
+            ctx.lines.line("swarm.cell_size_m") or ctx.lines.line("swarm.cells"),
+        ))
     if swarm.enabled and origin is None:
         ctx.errors.append(ConfigError(
             file, "origin", "swarm mode needs an explicit origin (lat_deg, lon_deg, alt_m) shared by all",

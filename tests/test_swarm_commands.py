@@ -218,16 +218,20 @@ def test_acl_vehicle_reads_own_command_writes_own_result_operator_commands_all()
     blocks = {b.splitlines()[0]: b.splitlines()[1:] for b in text.split("\n\n")[1:]}
     assert blocks["user vehicle1"] == [
         "topic read companion/alpha/vehicle/+/state",
+        "topic read companion/alpha/cell/+/+/+/state",
         "topic read companion/alpha/vehicle/+/status",
         "topic write companion/alpha/vehicle/1/state",
+        "topic write companion/alpha/cell/+/+/1/state",
         "topic write companion/alpha/vehicle/1/status",
         "topic read companion/alpha/vehicle/1/command",
         "topic write companion/alpha/vehicle/1/result",
     ]
     assert blocks["user ground"] == ["topic read companion/alpha/vehicle/+/state",
+                                     "topic read companion/alpha/cell/+/+/+/state",
                                      "topic read companion/alpha/vehicle/+/status"]
     assert blocks["user ops"] == [
         "topic read companion/alpha/vehicle/+/state",
+        "topic read companion/alpha/cell/+/+/+/state",
         "topic read companion/alpha/vehicle/+/status",
         "topic write companion/alpha/vehicle/+/command",
         "topic read companion/alpha/vehicle/+/result",

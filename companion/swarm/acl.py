@@ -1,8 +1,9 @@
 """Mosquitto ACL text for a swarm: each vehicle's user may write only its own topics.
 
 ``python -m companion.swarm.acl --swarm alpha vehicle1=1 vehicle2=2 ground= --operator ops``
-prints the file. Every user may read every vehicle's state and status. A vehicle's user may
-write its own state and status, read its own command topic and write its own result topic,
+prints the file. Every user may read every vehicle's state and status (on the vehicle
+topics and on the cell topics of spatial sharding). A vehicle's user may write its own state
+(in any cell) and status, read its own command topic and write its own result topic,
 so vehicles can neither command nor answer for each other. A user with no system ids may
 only read (a ground station's viewer). An operator (``--operator USER``, repeatable) may
 also write every vehicle's command topic and read every result topic.
@@ -36,19 +37,24 @@ def acl_text(topics: Topics, users: Mapping[str, Iterable[int]],
     if twice:
         raise ValueError(f"MQTT user {twice[0]!r} listed twice (a vehicle or an operator, not both)")
     for user, ids in users.items():
-        out += ["", f"user {user}",
-                f"topic read {topics.all_states()}",
-                f"topic read {topics.all_statuses()}"]
+        out += ["", f"user {user}", *_readers(topics)]
         for sysid in sorted(set(ids)):
-            out += [f"topic write {topics.state(sysid)}", f"topic write {topics.status(sysid)}",
+            # "+" in an ACL topic matches any cell, so the sysid level alone decides who may
+            # publish: an aircraft writes its own state wherever it is, and nobody else's.
+            out += [f"topic write {topics.state(sysid)}",
+                    f"topic write {topics.own_cell_states(sysid)}",
+                    f"topic write {topics.status(sysid)}",
                     f"topic read {topics.command(sysid)}", f"topic write {topics.result(sysid)}"]
     for user in ops:
-        out += ["", f"user {user}",
-                f"topic read {topics.all_states()}",
-                f"topic read {topics.all_statuses()}",
+        out += ["", f"user {user}", *_readers(topics),
                 f"topic write {topics.all_commands()}",
                 f"topic read {topics.all_results()}"]
     return "\n".join(out) + "\n"
+
+
+def _readers(topics: Topics) -> list[str]:
+    return [f"topic read {topics.all_states()}", f"topic read {topics.all_cell_states()}",
+            f"topic read {topics.all_statuses()}"]
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -5,7 +5,10 @@ each vehicle's ``status`` topic needs its own "offline" will; the first one also
 A lost broker is retried for ever with capped, jittered exponential backoff; while it is
 away states are dropped, not queued (an old state is worse than none). With a ``commander``
 the first connection also subscribes to the own vehicles' command topics and publishes what
-the commander answers on their result topics (companion.swarm.commands).
+the commander answers on their result topics (companion.swarm.commands). With a ``CellView``
+(spatial sharding) states go to their cell's topic and the first connection subscribes
+to the cells around the own vehicles, following them (``follow``): new cells first, and
+only once the broker has acknowledged them are the old ones unsubscribed.
 """
 
 from __future__ import annotations
@@ -22,6 +25,7 @@ from types import TracebackType
 import aiomqtt
 from paho.mqtt.subscribeoptions import SubscribeOptions
 
+from companion.swarm.cells import Cell, CellView
 from companion.swarm.codec import OFFLINE, ONLINE, Topics, VehicleState, encode_state
 from companion.swarm.commands import COMMAND_QOS, RESULT_QOS
 from companion.swarm.security import BrokerSettings
@@ -37,6 +41,7 @@ STOP_TIMEOUT_S = 2.0
 STATE_QOS = 0  # at the planner rate the next state replaces a lost one
 STATUS_QOS = 1  # presence is retained and must arrive
 MAX_PENDING_RESULTS = 64  # command answers waiting to be published; more are dropped (counted)
+CELL_RETRY_S = 5.0  # after the broker refused a cell subscription (ACL), wait this long to retry
 # Retain handling 2: the broker sends no retained message when we subscribe to the command
 # topics, so a command left retained by mistake cannot re-task a vehicle on every restart.
 COMMAND_SUBSCRIBE_OPTIONS = SubscribeOptions(qos=COMMAND_QOS, retainHandling=2)
@@ -72,6 +77,7 @@ class SwarmClient:
         receiver: Receiver,
         *,
         commander: Commander | None = None,
+        cells: CellView | None = None,
         rng: random.Random | None = None,
         clock: Callable[[], float] = time.time,
     ) -> None:
@@ -82,9 +88,12 @@ class SwarmClient:
         self.own_ids = tuple(own_ids)
         self.receiver = receiver
         self.commander = commander
+        self.cells = cells
         self.rng = rng or random.Random()
         self.clock = clock
-        self._latest: dict[int, bytes] = {}
+        self._latest: dict[int, tuple[str, bytes]] = {}
+        self._own_en: list[tuple[float, float]] = []
+        self._moved = asyncio.Event()
         self._results: asyncio.Queue[tuple[str, bytes]] = asyncio.Queue(MAX_PENDING_RESULTS)
         self._wake = {sysid: asyncio.Event() for sysid in self.own_ids}
         self._connected: dict[int, bool] = dict.fromkeys(self.own_ids, False)
@@ -101,6 +110,7 @@ class SwarmClient:
         self.commands = 0
         self.results_sent = 0
         self.results_dropped = 0
+        self.cell_refusals = 0
 
     # -- API ----------------------------------------------------------------------------------
 
@@ -117,16 +127,28 @@ class SwarmClient:
         """Return once the receiving connection has subscribed (after a reconnect too)."""
         await self._subscribed.wait()
 
-    def publish(self, s: VehicleState) -> bool:
-        """Queue the latest state of an own vehicle (replacing an unsent one); False if dropped."""
+    def publish(self, s: VehicleState, cell: Cell | None = None) -> bool:
+        """Queue the latest state of an own vehicle (replacing an unsent one); False if dropped.
+
+        With cells on, ``cell`` is the cell the state's position is in (its topic).
+        """
         if s.sysid not in self._wake:
             raise ValueError(f"sysid {s.sysid} is not one of ours {self.own_ids}")
+        if (cell is None) != (self.cells is None):
+            raise ValueError("a cell is required with cells on, and refused without")
         if not self._connected[s.sysid]:
             self.dropped += 1
             return False
-        self._latest[s.sysid] = encode_state(s)
+        topic = self.topics.state(s.sysid) if cell is None else self.topics.cell_state(cell, s.sysid)
+        self._latest[s.sysid] = (topic, encode_state(s))
         self._wake[s.sysid].set()
         return True
+
+    def follow(self, own_en: Sequence[tuple[float, float]]) -> None:
+        """The own vehicles' latest (east, north): the cell subscriptions follow them."""
+        self._own_en = list(own_en)
+        if self.cells is not None and self.cells.plan(self._own_en):
+            self._moved.set()
 
     async def run(self) -> None:
         """Keep one connection per own vehicle up until cancelled (or stop() is called)."""
@@ -182,6 +204,8 @@ class SwarmClient:
                     self._set_connected(sysid, False)
                     if subscribe:
                         self._subscribed.clear()
+                        if self.cells is not None:
+                            self.cells.reset()  # a new session subscribes afresh
                     with contextlib.suppress(aiomqtt.MqttError, TimeoutError):
                         async with asyncio.timeout(OFFLINE_PUBLISH_TIMEOUT_S):
                             await client.__aexit__(None, None, None)
@@ -227,8 +251,9 @@ class SwarmClient:
             self._set_connected(sysid, True)  # publish() may queue from now on
             await client.publish(status, ONLINE, qos=STATUS_QOS, retain=True)
             if subscribe:
-                await client.subscribe([(self.topics.all_states(), STATE_QOS),
-                                        (self.topics.all_statuses(), STATUS_QOS)])
+                await client.subscribe(
+                    [(self.topics.all_statuses(), STATUS_QOS)] if self.cells is not None else
+                    [(self.topics.all_states(), STATE_QOS), (self.topics.all_statuses(), STATUS_QOS)])
                 if self.commander is not None:  # own vehicles' only: the ACL allows no more
                     await client.subscribe([(self.topics.command(i), COMMAND_SUBSCRIBE_OPTIONS)
                                             for i in self.own_ids])
@@ -239,6 +264,9 @@ class SwarmClient:
                 side = [tg.create_task(self._inbound(client), name=f"mqtt {sysid} in"),
                         tg.create_task(self._publish_results(client), name=f"mqtt {sysid} results"),
                         ] if subscribe else []
+                if subscribe and self.cells is not None:
+                    side.append(tg.create_task(self._follow_cells(client, self.cells),
+                                               name=f"mqtt {sysid} cells"))
                 await self._outbound(client, sysid)
                 for task in side:
                     task.cancel()
@@ -258,16 +286,42 @@ class SwarmClient:
 
     async def _outbound(self, client: aiomqtt.Client, sysid: int) -> None:
         wake = self._wake[sysid]
-        topic = self.topics.state(sysid)
         while True:
             await wake.wait()
             wake.clear()
             if self._stopping.is_set():
                 return
-            payload = self._latest.pop(sysid, None)
-            if payload is not None:
-                await client.publish(topic, payload, qos=STATE_QOS)
+            latest = self._latest.pop(sysid, None)
+            if latest is not None:
+                await client.publish(latest[0], latest[1], qos=STATE_QOS)
                 self.published += 1
+
+    async def _follow_cells(self, client: aiomqtt.Client, view: CellView) -> None:
+        """Keep the cell subscriptions on the own vehicles: subscribe first, then unsubscribe."""
+        self._moved.set()  # a new session: subscribe the current cells at once
+        while True:
+            await self._moved.wait()
+            self._moved.clear()
+            change = view.plan(self._own_en)
+            if change.add:
+                cells = sorted(change.add)
+                codes = await client.subscribe([(self.topics.cell_states(c), STATE_QOS)
+                                                for c in cells])
+                granted = [c for c, rc in zip(cells, codes, strict=True) if _granted(rc)]
+                view.added(granted)
+                if len(granted) < len(cells):
+                    self.cell_refusals += len(cells) - len(granted)
+                    log.warning("broker refused %d cell subscription(s) (ACL?), e.g. %s; "
+                                "retry in %.0f s", len(cells) - len(granted),
+                                self.topics.cell_states(next(c for c in cells if c not in granted)),
+                                CELL_RETRY_S)
+                    await asyncio.sleep(CELL_RETRY_S)
+                    self._moved.set()
+                    continue
+            # Only now, with the new cells acknowledged, may the old ones go: no gap.
+            if change.remove:
+                await client.unsubscribe([self.topics.cell_states(c) for c in sorted(change.remove)])
+                view.removed(change.remove)
 
     async def _inbound(self, client: aiomqtt.Client) -> None:
         commands = self.topics.all_commands()
@@ -298,6 +352,12 @@ class SwarmClient:
         with contextlib.suppress(aiomqtt.MqttError, TimeoutError):
             async with asyncio.timeout(OFFLINE_PUBLISH_TIMEOUT_S):
                 await client.publish(status, OFFLINE, qos=STATUS_QOS, retain=True)
+
+
+def _granted(rc: object) -> bool:
+    """A SUBACK code that grants the subscription (MQTT 5 reason code or a 3.1.1 QoS)."""
+    value = getattr(rc, "value", rc)
+    return isinstance(value, int) and value < 0x80
 
 
 def _first_leaf(eg: BaseException) -> BaseException:

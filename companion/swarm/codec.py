@@ -41,7 +41,7 @@ Reason = Literal[
     "bad_schema",  # not an object, a field missing, extra or of the wrong type
     "bad_version",  # schema is not SCHEMA_VERSION
     "bad_value",  # NaN, infinite or out of range
-    "bad_topic",  # topic is not <prefix>/<swarm>/vehicle/<sysid>/(state|status) (or command)
+    "bad_topic",  # not a state, status (or command) topic of this swarm (vehicle/... or cell/...)
     "sysid_mismatch",  # payload sysid differs from the topic's
     "from_future",  # stamped later than now + max_clock_skew_s
     "too_old",  # stamped earlier than now - max_clock_skew_s (replay, clock skew)
@@ -57,6 +57,8 @@ _FIELDS = frozenset(
 )
 _GOAL_FIELDS = frozenset({"lat_deg", "lon_deg", "alt_m"})
 _SYSID_TEXT = re.compile(r"[1-9][0-9]{0,2}")  # canonical decimal: "007" is not 7
+_CELL_TEXT = re.compile(r"0|-?[1-9][0-9]{0,6}")  # canonical: no "+1", "-0" or "01"
+MAX_CELL_INDEX = 10**6  # |cx|, |cy|: 10^6 cells of >= 100 m is beyond any ENU frame we fly
 
 
 class PayloadRejected(CompanionError):
@@ -91,7 +93,8 @@ class Topics:
 
     Kinds: ``state`` and ``status`` (published by the vehicle's daemon, read by everyone),
     ``command`` (written by an operator, read by the vehicle's daemon only) and ``result``
-    (the daemon's answer to a command, read by operators).
+    (the daemon's answer to a command, read by operators). With cells (spatial sharding)
+    states go to ``<prefix>/<swarm>/cell/<cx>/<cy>/<sysid>/state`` instead.
     """
 
     prefix: str
@@ -118,6 +121,27 @@ class Topics:
         """The answers to ``sysid``'s commands (QoS 1, not retained)."""
         return f"{self.base}/{sysid}/result"
 
+    @property
+    def cell_base(self) -> str:
+        """``<prefix>/<swarm>/cell``."""
+        return f"{self.prefix}/{self.swarm}/cell"
+
+    def cell_state(self, cell: tuple[int, int], sysid: int) -> str:
+        """The state topic of ``sysid`` while it is in ``cell`` (cells on)."""
+        return f"{self.cell_base}/{cell[0]}/{cell[1]}/{sysid}/state"
+
+    def cell_states(self, cell: tuple[int, int]) -> str:
+        """Subscription filter for every state published in one cell."""
+        return f"{self.cell_base}/{cell[0]}/{cell[1]}/+/state"
+
+    def all_cell_states(self) -> str:
+        """Every cell's states (an ACL pattern; a companion subscribes cell by cell)."""
+        return f"{self.cell_base}/+/+/+/state"
+
+    def own_cell_states(self, sysid: int) -> str:
+        """``sysid``'s state in any cell (its ACL write pattern)."""
+        return f"{self.cell_base}/+/+/{sysid}/state"
+
     def all_states(self) -> str:
         """Subscription filter for every vehicle's state."""
         return f"{self.base}/+/state"
@@ -136,8 +160,24 @@ class Topics:
 
     def parse(self, topic: str) -> tuple[int, Kind]:
         """Return (sysid, kind) of a topic of this swarm; PayloadRejected("bad_topic") otherwise."""
+        if topic.startswith(self.cell_base + "/"):
+            return self.parse_cell(topic)[1], "state"
         sysid, kind = self._split(topic, ("state", "status"))
         return sysid, "state" if kind == "state" else "status"
+
+    def parse_cell(self, topic: str) -> tuple[tuple[int, int], int]:
+        """(cell, sysid) of a cell state topic; PayloadRejected("bad_topic") otherwise."""
+        head = self.cell_base + "/"
+        parts = topic[len(head):].split("/") if topic.startswith(head) else []
+        if (len(parts) != 4 or parts[3] != "state" or not _CELL_TEXT.fullmatch(parts[0])
+                or not _CELL_TEXT.fullmatch(parts[1]) or not _SYSID_TEXT.fullmatch(parts[2])):
+            raise PayloadRejected("bad_topic", f"unexpected topic {topic[:120]!r}")
+        cx, cy, sysid = int(parts[0]), int(parts[1]), int(parts[2])
+        if max(abs(cx), abs(cy)) > MAX_CELL_INDEX:
+            raise PayloadRejected("bad_topic", f"cell ({cx}, {cy}) out of range")
+        if sysid > MAX_SYSID:
+            raise PayloadRejected("bad_topic", f"system id {sysid} out of range")
+        return (cx, cy), sysid
 
     def parse_command(self, topic: str) -> int:
         """The system id of a command topic of this swarm; PayloadRejected("bad_topic") otherwise."""

@@ -108,6 +108,16 @@ class NeighbourTable:
         """Every neighbour heard: (system id, ENU position (3,), online), by system id."""
         return [(k, self._entries[k].pos, self._entries[k].online) for k in sorted(self._entries)]
 
+    def ages(self, now_utc_s: float) -> list[tuple[int, FloatArray, float]]:
+        """Every neighbour: (system id, ENU position (3,), age of its state in s)."""
+        return [(k, e.pos, max(0.0, now_utc_s - e.state.utc_ms / 1000.0))
+                for k, e in sorted(self._entries.items())]
+
+    def forget(self, sysids: Iterable[int]) -> None:
+        """Drop neighbours (they left the cells this companion hears)."""
+        for k in sysids:
+            self._entries.pop(k, None)
+
     def state(self, sysid: int) -> VehicleState | None:
         """The latest accepted state of a neighbour, if any."""
         e = self._entries.get(sysid)

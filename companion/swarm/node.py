@@ -6,6 +6,9 @@ planner's output, and ``publish(...)`` with its own vehicles. ``run()`` is the n
 that keeps the broker connections (in the daemon's TaskGroup). Given the control socket's
 re-tasking handlers, it also answers commands on the own vehicles' MQTT command topics
 (companion.swarm.commands), on the daemon's loop between ticks like the control socket.
+With ``[swarm] cells = true`` states travel on per-cell topics (companion.swarm.cells): the
+tick also moves the cell subscriptions with the own vehicles and forgets neighbours that
+have left the cells heard.
 """
 
 from __future__ import annotations
@@ -22,6 +25,7 @@ from companion.control import Handler
 from companion.fleet import LinkState, Snapshot
 from companion.geodesy import EnuFrame, enu_to_ned
 from companion.planner import FleetInput, PlanOutput
+from companion.swarm.cells import CellGrid, CellView, view_m
 from companion.swarm.client import SwarmClient
 from companion.swarm.codec import (
     PresenceChange,
@@ -58,9 +62,13 @@ class SwarmNode:
                                     cfg.daemon.stale_radius_growth_mps)
         self.commands = None if handlers is None else \
             CommandCore(self.topics, self.own_ids, handlers)
+        self.cells = CellView(CellGrid(s.cell_size_m), view_m(cfg.planner, s)) if s.cells else None
+        # A neighbour gone silent this close to a cell we do not hear may have flown into it.
+        self.exit_margin_m = cfg.planner.max_speed_mps * s.state_stale_s
+        self.forgotten = 0  # neighbours dropped because they left the cells heard
         self.client = SwarmClient(settings, self.topics, self.own_ids, self._on_message,
                                   commander=None if handlers is None else self._on_command,
-                                  clock=clock)
+                                  cells=self.cells, clock=clock)
         self.clock = clock
         self._seq = 0
         self.braking: set[int] = set()
@@ -116,6 +124,8 @@ class SwarmNode:
         n = own.n
         ctrl = np.ones(n, dtype=bool) if own.controllable is None else own.controllable.copy()
         extra = np.zeros(n) if own.extra_radius_m is None else own.extra_radius_m
+        if self.cells is not None:
+            self._follow(own.pos, now_utc_s)
         brake = self.table.brake(own.pos, now_utc_s)
         self._note_brake(own, brake)
         nb = self.table.rows(own.pos, now_utc_s)
@@ -133,6 +143,23 @@ class SwarmNode:
             hold_s=None if own.hold_s is None else np.concatenate(
                 [own.hold_s, np.zeros(nb.extra_radius_m.shape[0])]),
         ), brake
+
+    def _follow(self, own_pos: FloatArray, now_utc_s: float) -> None:
+        """Move the cell subscriptions with the own vehicles; forget who left the cells heard."""
+        assert self.cells is not None
+        pts = [(float(p[0]), float(p[1])) for p in np.asarray(own_pos).reshape(-1, 3)]
+        self.client.follow(pts)
+        if self.cells.plan(pts).add:
+            return  # the view is incomplete (connecting, or just moved): judge nobody yet
+        stale_s = self.table.swarm.state_stale_s
+        gone = [k for k, pos, age in self.table.ages(now_utc_s)
+                if not self.cells.covers(float(pos[0]), float(pos[1]),
+                                         self.exit_margin_m if age > stale_s else 0.0)]
+        if gone:
+            # Out of the cells heard, not lost: keeping it would leave a stale ghost whose
+            # radius grows (or a brake) for an aircraft that is simply elsewhere.
+            self.table.forget(gone)
+            self.forgotten += len(gone)
 
     def _note_brake(self, own: FleetInput, brake: BoolArray) -> None:
         now = {int(i) for i in own.ids[brake]}
@@ -153,6 +180,7 @@ class SwarmNode:
         lat, lon, alt = self.frame.to_geodetic(np.asarray(pos, dtype=np.float64))
         glat, glon, galt = self.frame.to_geodetic(np.asarray(goals, dtype=np.float64))
         v_ned = enu_to_ned(np.asarray(vel, dtype=np.float64))
+        grid = None if self.cells is None else self.cells.grid
         now = self.clock()
         sent = 0
         for j, sysid in enumerate(ids):
@@ -168,7 +196,8 @@ class SwarmNode:
                 status=statuses[j],
             )
             try:
-                sent += self.client.publish(s)
+                cell = None if grid is None else grid.cell(float(pos[j][0]), float(pos[j][1]))
+                sent += self.client.publish(s, cell)
             except ValueError as exc:  # a value peers would refuse (e.g. a wild position)
                 log.warning("sysid %d: state not published: %s", s.sysid, exc)
         return sent
@@ -196,7 +225,10 @@ class SwarmNode:
     def status_line(self) -> str:
         """One line for STATUS= and the log."""
         c = self.client
-        return (f"swarm {'up' if c.connected else 'DOWN'}: {len(self.table)} neighbours, "
+        cells = "" if self.cells is None else (
+            f", {len(self.cells.active)} cells ({self.cells.changes} changes, "
+            f"{self.forgotten} left)")
+        return (f"swarm {'up' if c.connected else 'DOWN'}: {len(self.table)} neighbours{cells}, "
                 f"braking {sorted(self.braking)}; sent {c.published} dropped {c.dropped}; "
                 f"{self.validator.summary()}"
                 + (f"; {self.commands.summary()}" if self.commands is not None else ""))
