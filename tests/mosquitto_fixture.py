@@ -23,6 +23,7 @@ from types import TracebackType
 
 from companion.config import SwarmConfig
 from companion.swarm.acl import acl_text
+from companion.swarm.bridge import Edge, Remote, bridge_acl, bridge_conf
 from companion.swarm.codec import Topics
 
 MOSQUITTO = shutil.which("mosquitto") or "/usr/sbin/mosquitto"
@@ -118,6 +119,8 @@ class Mosquitto:
     mtls_port: int = 0
     debug_log: bool = False  # Mosquitto logs ACL denials at debug level only
     nodelay: bool = True  # set_tcp_nodelay: without it Nagle adds ~40 ms to some messages
+    extra_acl: str = ""  # appended to the generated ACL (a bridge's user block)
+    extra_conf: str = ""  # appended to mosquitto.conf (a bridge's connection section)
     proc: subprocess.Popen[bytes] | None = None
 
     def __post_init__(self) -> None:
@@ -133,7 +136,8 @@ class Mosquitto:
         acl = self.workdir / "acl"
         acl.write_text(acl_text(self.topics, {u: ids for u, (_, ids) in self.users.items()
                                               if u not in self.operators},
-                                [u for u in self.operators if u in self.users]))
+                                [u for u in self.operators if u in self.users])
+                       + ("\n" + self.extra_acl if self.extra_acl else ""))
         acl.chmod(0o600)
         tls = (f"cafile {self.pki.ca_crt}\ncertfile {self.pki.server_crt}\n"
                f"keyfile {self.pki.server_key}\n")
@@ -153,6 +157,7 @@ class Mosquitto:
             f"user {pwd.getpwuid(os.getuid()).pw_name}\n"
             f"\nlistener {self.port} {HOST}\n{tls}require_certificate false\n"
             f"\nlistener {self.mtls_port} {HOST}\n{tls}require_certificate true\n"
+            + ("\n" + self.extra_conf if self.extra_conf else "")
         )
 
     @property
@@ -225,6 +230,34 @@ class Mosquitto:
     def __exit__(self, et: type[BaseException] | None, e: BaseException | None,
                  tb: TracebackType | None) -> None:
         self.stop()
+
+
+BRIDGE_USER = "bridge"  # the low side's broker logs in to the high side's as this user
+
+
+def bridged_pair(workdir: Path, pki: Pki, edge: Edge, *, debug_log: bool = False,
+                 ) -> tuple[Mosquitto, Mosquitto]:
+    """Two brokers joined by the bridge companion.swarm.bridge generates: ``low`` serves the
+    side below the edge and runs the bridge (TLS, password) to ``high``. Not started."""
+    users = default_users()
+    users[BRIDGE_USER] = (secrets.token_urlsafe(12), [])
+    low_port, low_mtls, high_port, high_mtls = free_ports(4)
+    remote = Remote(HOST, high_port, str(pki.ca_crt), BRIDGE_USER, users[BRIDGE_USER][0],
+                    "bridge-low")
+    high = Mosquitto(workdir / "high", pki, users, port=high_port, mtls_port=high_mtls,
+                     debug_log=debug_log, extra_acl=bridge_acl(TOPICS, edge, "low", BRIDGE_USER))
+    low = Mosquitto(workdir / "low", pki, users, port=low_port, mtls_port=low_mtls,
+                    debug_log=debug_log, extra_conf=bridge_conf(TOPICS, edge, "low", remote))
+    return low, high
+
+
+def wait_bridged(high: Mosquitto, timeout_s: float = START_TIMEOUT_S) -> None:
+    """Until the high broker has logged the low one's bridge connecting (TLS, password)."""
+    deadline = time.monotonic() + timeout_s
+    while " as bridge-low " not in high.log_text():
+        if time.monotonic() > deadline:
+            raise RuntimeError(f"bridge did not connect: {high.log_text()[-2000:]}")
+        time.sleep(0.05)
 
 
 @contextlib.contextmanager
