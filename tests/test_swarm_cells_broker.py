@@ -24,7 +24,7 @@ from tests.test_swarm_broker import raw_client, settings, state
 pytestmark = pytest.mark.swarm
 
 GRID = CellGrid(200.0)
-DELIVERY_S = 3.0
+DELIVERY_S = 1.5
 
 
 @pytest.fixture(scope="module")
@@ -54,10 +54,7 @@ async def test_acl_lets_a_vehicle_publish_only_its_own_sysid_in_any_cell(broker:
                 await v1.publish(f"{TOPICS.cell_base}/0/0/1/state/x", b"{}", qos=1)
             async with raw_client(broker, "ground") as g:  # read-only: may not write a cell
                 await g.publish(TOPICS.cell_state((0, 0), 1), encode_state(state(1, 2)), qos=1)
-            deadline = time.monotonic() + DELIVERY_S
-            while len(got) < 3 and time.monotonic() < deadline:
-                await asyncio.sleep(0.05)
-            await asyncio.sleep(0.3)
+            await asyncio.sleep(DELIVERY_S)  # the three allowed ones arrive well within this
         finally:
             task.cancel()
             with contextlib.suppress(asyncio.CancelledError):
