@@ -31,11 +31,13 @@ def obstacle_blocks(obs: list[tuple[tuple[float, float], float]]) -> str:
 
 
 class Flight:
-    """One stub process with every vehicle, one daemon per vehicle, all on one broker."""
+    """One stub process with every vehicle, one daemon per vehicle, all on one broker
+    (or each on its own of ``brokers``: bridged regional brokers)."""
 
     def __init__(self, tmp: Path, broker: Mosquitto, vehicles: dict[int, Any],
                  obstacles: list[tuple[tuple[float, float], float]], *,
-                 swarm_extra: str = "", planner: Mapping[str, TomlValue] = PLANNER) -> None:
+                 swarm_extra: str = "", planner: Mapping[str, TomlValue] = PLANNER,
+                 brokers: Mapping[int, Mosquitto] | None = None) -> None:
         self.tmp = tmp
         self.broker = broker
         self.vehicles = vehicles
@@ -47,7 +49,7 @@ class Flight:
         (tmp / "stub.toml").write_text(header(planner=planner, stub=STUB) + obs
                                        + "".join(blocks.values()))
         for i in vehicles:
-            b = broker
+            b = (brokers or {}).get(i, broker)
             head = header(planner=planner, stub=STUB, daemon={
                 "auto_takeoff": True, "takeoff_alt_m": 10.0, "flight_log": self.log(i)})
             (tmp / f"d{i}.toml").write_text(head + obs + f"""

@@ -177,14 +177,14 @@ def test_bridge_forwards_only_the_cells_along_the_edge() -> None:
     conf = bridge_conf(T, edge, "low", Remote("10.0.0.2", 8883, "/etc/ca.crt", "bridge-w", "pw",
                                              "bridge-west"))
     lines = conf.splitlines()
-    assert "topic companion/alpha/cell/-1/+/+/state out 0" in lines
-    assert "topic companion/alpha/cell/0/+/+/state in 0" in lines
     assert [ln for ln in lines if "/cell/" in ln] == [
-        "topic companion/alpha/cell/-1/+/+/state out 0", "topic companion/alpha/cell/0/+/+/state in 0"]
+        "topic companion/alpha/cell/-1/+/+/state both 0", "topic companion/alpha/cell/0/+/+/state both 0"]
     assert "address 10.0.0.2:8883" in lines and "bridge_insecure false" in lines
     assert "topic companion/alpha/vehicle/+/status both 1" in lines
     acl = bridge_acl(T, edge, "low", "bridge-w").splitlines()
-    assert "topic write companion/alpha/cell/-1/+/+/state" in acl
-    assert "topic read companion/alpha/cell/0/+/+/state" in acl
+    assert [ln for ln in acl if "/cell/" in ln] == [
+        "topic readwrite companion/alpha/cell/-1/+/+/state",
+        "topic readwrite companion/alpha/cell/0/+/+/state"]
+    assert list(deep.band()) == [-1, 0, 1, 2]
     with pytest.raises(ValueError):
         bridge_conf(T, edge, "low", Remote("h", 1, "ca", "u", "has space", "n"))

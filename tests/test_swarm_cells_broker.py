@@ -111,11 +111,14 @@ async def test_bridged_brokers_forward_the_edge_cells_only(tmp_path: Path) -> No
                     while not got_high and time.monotonic() < deadline:  # the bridge subscribes
                         await a.publish(TOPICS.cell_state((-1, 0), 3), encode_state(state(3, 1)))
                         await asyncio.sleep(0.1)
+                    await asyncio.sleep(0.3)
                     got_high.clear()
-                    for cx, seq in ((-1, 2), (-2, 3), (-1, 4)):
+                    got_low.clear()
+                    # An aircraft may publish in the band on the other side of the edge too.
+                    for cx, seq in ((-1, 2), (-2, 3), (0, 4), (1, 5)):
                         await a.publish(TOPICS.cell_state((cx, 5), 3), encode_state(state(3, seq)),
                                         qos=1)
-                    for cx, seq in ((0, 2), (1, 3), (0, 4)):
+                    for cx, seq in ((0, 2), (1, 3), (-1, 4), (-2, 5)):
                         await b.publish(TOPICS.cell_state((cx, -7), 4), encode_state(state(4, seq)),
                                         qos=1)
                     await asyncio.sleep(1.0)
@@ -124,9 +127,9 @@ async def test_bridged_brokers_forward_the_edge_cells_only(tmp_path: Path) -> No
                     t.cancel()
                     with contextlib.suppress(asyncio.CancelledError):
                         await t
-    # Low's edge column -1 crosses to high; column -2 (deeper) stays home; and back.
-    assert got_high.count(TOPICS.cell_state((-1, 5), 3)) == 2
-    assert TOPICS.cell_state((-2, 5), 3) not in got_high
-    assert got_low.count(TOPICS.cell_state((0, -7), 4)) == 2
-    assert TOPICS.cell_state((1, -7), 4) not in got_low
-    assert got_low.count(TOPICS.cell_state((-1, 5), 3)) == 2  # not echoed back over the bridge
+    # The band (columns -1 and 0) crosses either way; columns -2 and 1 stay home.
+    assert sorted(got_high) == sorted([TOPICS.cell_state((-1, 5), 3), TOPICS.cell_state((0, 5), 3)]
+                                      + [TOPICS.cell_state((c, -7), 4) for c in (0, 1, -1, -2)])
+    assert sorted(got_low) == sorted([TOPICS.cell_state((c, 5), 3) for c in (-1, -2, 0, 1)]
+                                     + [TOPICS.cell_state((0, -7), 4), TOPICS.cell_state((-1, -7), 4)])
+    # (each exactly once: nothing comes back over the bridge)
