@@ -236,10 +236,11 @@ BRIDGE_USER = "bridge"  # the low side's broker logs in to the high side's as th
 
 
 def bridged_pair(workdir: Path, pki: Pki, edge: Edge, *, debug_log: bool = False,
+                 users: Mapping[str, tuple[str, Sequence[int]]] | None = None,
                  ) -> tuple[Mosquitto, Mosquitto]:
     """Two brokers joined by the bridge companion.swarm.bridge generates: ``low`` serves the
     side below the edge and runs the bridge (TLS, password) to ``high``. Not started."""
-    users = default_users()
+    users = dict(default_users() if users is None else users)
     users[BRIDGE_USER] = (secrets.token_urlsafe(12), [])
     low_port, low_mtls, high_port, high_mtls = free_ports(4)
     remote = Remote(HOST, high_port, str(pki.ca_crt), BRIDGE_USER, users[BRIDGE_USER][0],
