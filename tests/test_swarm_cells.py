@@ -4,15 +4,20 @@ check of cell_size_m, the ACL and bridge texts."""
 from __future__ import annotations
 
 import random
+import time
 
+import numpy as np
 import pytest
 
-from companion.config import PlannerConfig, SwarmConfig, min_cell_size_m, parse_config
+from companion.apf.data import FleetInput
+from companion.config import GeoPoint, PlannerConfig, SwarmConfig, min_cell_size_m, parse_config
 from companion.errors import ConfigErrors
 from companion.swarm.acl import acl_text
 from companion.swarm.bridge import Edge, Remote, bridge_acl, bridge_conf, edge_for
 from companion.swarm.cells import CELL_HYSTERESIS_M, CellGrid, CellView, view_m
-from companion.swarm.codec import PayloadRejected, Topics
+from companion.swarm.codec import PayloadRejected, Topics, VehicleState, encode_state
+from companion.swarm.node import SwarmNode
+from companion.swarm.security import BrokerSettings, Credentials
 
 T = Topics("companion", "alpha")
 G = CellGrid(200.0)
@@ -188,3 +193,75 @@ def test_bridge_forwards_only_the_cells_along_the_edge() -> None:
     assert list(deep.band()) == [-1, 0, 1, 2]
     with pytest.raises(ValueError):
         bridge_conf(T, edge, "low", Remote("h", 1, "ca", "u", "has space", "n"))
+
+
+# -- the node: who is forgotten when (in memory, no broker) -----------------------------------
+
+NODE_CFG = HEAD.replace("[swarm]\nenabled = true\n", """[swarm]
+enabled = true
+ca_file = "/nonexistent/ca.crt"
+state_stale_s = 2.0
+brake_after_s = 3.0
+cells = true
+""")
+
+
+def node_at() -> SwarmNode:
+    cfg = parse_config(NODE_CFG, "n.toml")
+    return SwarmNode(cfg, BrokerSettings("127.0.0.1", 1, Credentials("vehicle1", "pw"), None))
+
+
+def hear(node: SwarmNode, sysid: int, east: float, north: float, age_s: float, now: float,
+         seq: int) -> None:
+    frame = node.frame
+    lat, lon, alt = frame.to_geodetic(np.array([east, north, 10.0]))
+    s = VehicleState(sysid, round((now - age_s) * 1000), seq, float(lat), float(lon), float(alt),
+                     (0.0, 0.0, 0.0), 5.0, GeoPoint(float(lat), float(lon), float(alt)), "flying")
+    cell = node.cells.grid.cell(east, north) if node.cells else (0, 0)
+    node._on_message(node.topics.cell_state(cell, sysid), encode_state(s), now - age_s)
+
+
+def own_at(east: float, north: float) -> FleetInput:
+    return FleetInput(np.array([1]), np.array([[east, north, 10.0]]), np.zeros((1, 3)),
+                      np.array([[0.0, 0.0, 10.0]]), np.zeros(1), np.array([True]), np.zeros(1))
+
+
+def test_node_forgets_who_left_the_cells_heard_never_a_lost_neighbour_nearby() -> None:
+    node = node_at()
+    assert node.cells is not None
+    now = time.time()
+    node.client.follow([(100.0, 100.0)])
+    node.cells.added(node.cells.plan([(100.0, 100.0)]).add)  # as if the broker acknowledged
+    hear(node, 2, 150.0, 120.0, 0.0, now, 1)  # 50 m away
+    hear(node, 3, 260.0, 100.0, 0.0, now, 1)  # 160 m away, fresh
+    hear(node, 4, 370.0, 100.0, 5.0, now, 1)  # stale, 30 m from the unheard column 2 (x >= 400)
+    hear(node, 5, 390.0, 100.0, 5.0, now, 1)  # stale, 10 m from column 2: may have flown into it
+    hear(node, 6, 120.0, 90.0, 5.0, now, 1)  # stale (lost?) right next to us
+    node.plan_input(own_at(100.0, 100.0), now)
+    assert sorted(k for k, _, _ in node.table.positions()) == [2, 3, 4, 6]
+    assert node.forgotten == 1
+    # Our aircraft moves 400 m east: columns -1 and 0 are dropped once the new ones are up.
+    node.client.follow([(500.0, 100.0)])
+    ch = node.cells.plan([(500.0, 100.0)])
+    node.plan_input(own_at(500.0, 100.0), now)  # the new cells are not acknowledged yet:
+    assert len(node.table) == 4  # nobody is judged on an incomplete view
+    node.cells.added(ch.add)
+    node.cells.removed(ch.remove)
+    node.plan_input(own_at(500.0, 100.0), now)
+    # 3 and the stale 4 lie in column 1, still heard, far from any unheard cell: kept.
+    assert sorted(k for k, _, _ in node.table.positions()) == [3, 4]
+    assert "cells (" in node.status_line()
+
+
+def test_node_keeps_everyone_while_the_broker_is_away() -> None:
+    node = node_at()
+    assert node.cells is not None
+    now = time.time()
+    node.cells.added(node.cells.plan([(100.0, 100.0)]).add)
+    hear(node, 2, 150.0, 120.0, 0.0, now, 1)
+    node.cells.reset()  # connection lost: no subscription in the new session yet
+    for dt in (1.0, 5.0, 10.0):
+        node.plan_input(own_at(100.0, 100.0), now + dt)
+    assert len(node.table) == 1  # still there: it repels, grows, and the brake can see it
+    inp, brake = node.plan_input(own_at(100.0, 100.0), now + 10.0)
+    assert brake[0] and inp.extra_radius_m is not None and inp.extra_radius_m[1] > 0.0
