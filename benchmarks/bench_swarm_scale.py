@@ -22,7 +22,7 @@ a companion's view square that did not arrive), and missed neighbours: pairs wit
 r_u + s of each other at a check instant whose state was not fresh in the companion's table.
 
 Run: ``nice -n 19 .venv/bin/python -m benchmarks.bench_swarm_scale [--sizes 100,1000,10000]
-[--brokers 1,2] [--rate-hz 0.1] [--periods 12] [--json]``
+[--brokers 1,2] [--rate-hz 0.2] [--periods 12] [--json]``
 """
 
 from __future__ import annotations
@@ -47,9 +47,10 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import aiomqtt
 import numpy as np
+import paho.mqtt.client as mqtt
 from numpy.typing import NDArray
+from paho.mqtt.enums import CallbackAPIVersion
 
 from companion.apf.data import FleetInput
 from companion.config import GeoPoint, parse_config
@@ -212,60 +213,71 @@ async def _start_time(t0: Any) -> float:
 
 
 def _publisher(sw: Swarm, rows: list[int], ports: list[int], password: str, ca: str,
-               t0: Any, periods: int, ready: Any, out: Any) -> None:
-    asyncio.run(_publish(sw, np.array(rows, dtype=np.int64), ports, password, ca, t0, periods,
-                         ready, out))
-
-
-async def _publish(sw: Swarm, rows: NDArray[np.int64], ports: list[int], password: str, ca: str,
-                   start: Any, periods: int, ready: Any, out: Any) -> None:
+               start: Any, periods: int, ready: Any, out: Any) -> None:
+    """Child process: publish the states of ``rows`` on schedule (paho, no event loop: the
+    cheapest real client, so that the publishers leave the cores to broker and companions)."""
     frame = EnuFrame(ORIGIN)
+    rws = np.array(rows, dtype=np.int64)
     centres, _, _, sid = sw.layout()
     region = region_of(centres, len(ports))
     grid = CellGrid(CELL_M)
-    glat, glon, _ = frame.to_geodetic(np.column_stack([centres[rows], np.full(len(rows), ALT_UP_M)]))
+    glat, glon, _ = frame.to_geodetic(np.column_stack([centres[rws], np.full(len(rws), ALT_UP_M)]))
     tpls = [template(int(sid[r]), GeoPoint(float(glat[k]), float(glon[k]), ORIGIN.alt_m + ALT_UP_M))
-            for k, r in enumerate(rows)]
-    slot = sw.slot_of()[rows]
+            for k, r in enumerate(rws)]
+    slot = sw.slot_of()[rws]
     by_slot = [np.flatnonzero(slot == s) for s in range(SLOTS)]
     ctx = ssl.create_default_context(cafile=ca)
+    clients = []
+    for b, port in enumerate(ports):
+        c = mqtt.Client(CallbackAPIVersion.VERSION2, client_id=f"bench-pub-{os.getpid()}-{b}",
+                        protocol=mqtt.MQTTv311)
+        c.username_pw_set("bench", password)
+        c.tls_set_context(ctx)
+        c.max_queued_messages_set(0)
+        c.connect(HOST, port, keepalive=60)
+        sock = c.socket()
+        if isinstance(sock, socket.socket):
+            sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        deadline = time.monotonic() + 30.0
+        while not c.is_connected():
+            c.loop(0.1)
+            if time.monotonic() > deadline:
+                raise RuntimeError("publisher could not connect")
+        clients.append(c)
+    ready.set()
+    while start.value <= 0.0:
+        time.sleep(0.02)
+    t0 = float(start.value)
     sent = 0
     lag: list[float] = []
-    clients = [aiomqtt.Client(HOST, p, username="bench", password=password, tls_context=ctx,
-                              identifier=f"bench-pub-{os.getpid()}-{k}",
-                              max_queued_outgoing_messages=1_000_000,
-                              socket_options=((socket.IPPROTO_TCP, socket.TCP_NODELAY, 1),))
-               for k, p in enumerate(ports)]
-    for c in clients:
-        await c.__aenter__()
-    ready.set()
-    t0 = await _start_time(start)
     cpu0 = time.process_time()
-    try:
-        for m in range(periods):
-            for s in range(SLOTS):
-                ks = by_slot[s]
-                if ks.size == 0:
-                    continue
-                t_rel = (m + s / SLOTS) / sw.rate_hz
-                await asyncio.sleep(max(0.0, t0 + t_rel - time.time()))
-                lag.append(time.time() - (t0 + t_rel))
-                en = sw.positions(t_rel, rows[ks])
-                vel = sw.velocities(t_rel, rows[ks])
-                lat, lon, _ = frame.to_geodetic(np.column_stack([en, np.full(ks.size, ALT_UP_M)]))
-                travelled = STEP_M * m
-                for j, k in enumerate(ks):
-                    r = int(rows[k])
-                    payload = stamp(tpls[k], int(time.time() * 1000), m + 1, float(lat[j]),
-                                    float(lon[j]), float(vel[j, 1]), float(vel[j, 0]), travelled)
-                    cell = grid.cell(float(en[j, 0]), float(en[j, 1]))
-                    await clients[int(region[r])].publish(
-                        TOPICS.cell_state(cell, int(sid[r])), payload, qos=0)
-                    sent += 1
-    finally:
-        cpu = time.process_time() - cpu0
-        for c in clients:
-            await c.__aexit__(None, None, None)
+    for m in range(periods):
+        for s in range(SLOTS):
+            ks = by_slot[s]
+            if ks.size == 0:
+                continue
+            t_rel = (m + s / SLOTS) / sw.rate_hz
+            while (wait := t0 + t_rel - time.time()) > 0.0:
+                for c in clients:
+                    c.loop(min(wait, 0.5))  # keepalive, acks; returns early on traffic
+            lag.append(time.time() - (t0 + t_rel))
+            en = sw.positions(t_rel, rws[ks])
+            vel = sw.velocities(t_rel, rws[ks])
+            lat, lon, _ = frame.to_geodetic(np.column_stack([en, np.full(ks.size, ALT_UP_M)]))
+            travelled = STEP_M * m
+            for j, k in enumerate(ks):
+                r = int(rws[k])
+                payload = stamp(tpls[k], int(time.time() * 1000), m + 1, float(lat[j]),
+                                float(lon[j]), float(vel[j, 1]), float(vel[j, 0]), travelled)
+                cell = grid.cell(float(en[j, 0]), float(en[j, 1]))
+                info = clients[int(region[r])].publish(TOPICS.cell_state(cell, int(sid[r])), payload, 0)
+                if info.rc != mqtt.MQTT_ERR_SUCCESS:
+                    raise RuntimeError(f"publish failed: {mqtt.error_string(info.rc)}")
+                sent += 1
+    cpu = time.process_time() - cpu0
+    for c in clients:
+        c.loop(0.2)
+        c.disconnect()
     out.put({"sent": sent, "cpu_s": cpu, "lag_p99_s": _pct(lag, 99.0) if lag else 0.0})
 
 
@@ -499,7 +511,7 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--sizes", default="100,1000,10000")
     p.add_argument("--brokers", default="1,2")
-    p.add_argument("--rate-hz", type=float, default=0.1)
+    p.add_argument("--rate-hz", type=float, default=0.2)
     p.add_argument("--periods", type=int, default=12, help="states per aircraft in each run")
     p.add_argument("--json", action="store_true")
     a = p.parse_args()
