@@ -75,10 +75,10 @@ ID_TILE = 15  # system ids repeat every 15 x 15 grid points (1.5 km): farther th
 SAMPLES = 8  # subscriber companions
 BORDER_M = 600.0  # samples stay this far inside the swarm: their cells are full at every N
 PUBLISHERS = 2  # publisher processes
-SLOTS = 20  # each period's publishes are spread over this many slots
+PER_SLOT = 20  # publishes per slot: a period is cut into N / PER_SLOT slots (at least 20)
 CHECKS_PER_PERIOD = 4  # companion ticks (follow, prune, missed-neighbour check) per state period
 WARMUP_PERIODS = 3  # not judged: connections, first subscriptions, first states
-SETTLE_S = 1.0
+SETTLE_S = 3.0  # companions listen this long after the last publish
 START_DELAY_S = 1.0  # once all are connected, every process starts on one instant this far ahead
 LOSS_MARGIN_M = 5.0  # states expected from inside the view square shrunk by this
 SENSING_M = 115.0  # r_u + s of the default planner: a pair this close must know each other
@@ -135,12 +135,17 @@ class Swarm:
         v = ORBIT_M * self.omega * sg[rows]
         return np.stack([-v * np.sin(a), v * np.cos(a)], axis=-1)
 
+    @property
+    def slots(self) -> int:
+        """Each period's publishes are spread evenly over this many slots (no bursts)."""
+        return max(20, math.ceil(self.n / PER_SLOT))
+
     def slot_of(self) -> NDArray[np.int64]:
-        return (np.arange(self.n) * SLOTS) // max(self.n, 1)
+        return (np.arange(self.n) * self.slots) // max(self.n, 1)
 
     def publish_time(self, i: NDArray[np.int64], m: int | NDArray[np.int64]) -> FloatArray:
         """Seconds since the start at which aircraft i sends its state m (seq m + 1)."""
-        out: FloatArray = (np.asarray(m) + self.slot_of()[i] / SLOTS) / self.rate_hz
+        out: FloatArray = (np.asarray(m) + self.slot_of()[i] / self.slots) / self.rate_hz
         return out
 
 
@@ -225,7 +230,7 @@ def _publisher(sw: Swarm, rows: list[int], ports: list[int], password: str, ca: 
     tpls = [template(int(sid[r]), GeoPoint(float(glat[k]), float(glon[k]), ORIGIN.alt_m + ALT_UP_M))
             for k, r in enumerate(rws)]
     slot = sw.slot_of()[rws]
-    by_slot = [np.flatnonzero(slot == s) for s in range(SLOTS)]
+    by_slot = [np.flatnonzero(slot == s) for s in range(sw.slots)]
     ctx = ssl.create_default_context(cafile=ca)
     clients = []
     for b, port in enumerate(ports):
@@ -252,11 +257,11 @@ def _publisher(sw: Swarm, rows: list[int], ports: list[int], password: str, ca: 
     lag: list[float] = []
     cpu0 = time.process_time()
     for m in range(periods):
-        for s in range(SLOTS):
+        for s in range(sw.slots):
             ks = by_slot[s]
             if ks.size == 0:
                 continue
-            t_rel = (m + s / SLOTS) / sw.rate_hz
+            t_rel = (m + s / sw.slots) / sw.rate_hz
             while (wait := t0 + t_rel - time.time()) > 0.0:
                 for c in clients:
                     c.loop(min(wait, 0.5))  # keepalive, acks; returns early on traffic
@@ -314,12 +319,13 @@ cell_size_m = {CELL_M}
 
 
 def _companions(sw: Swarm, picks: list[int], ports: list[int], creds: list[str], ca: str,
-                t0: Any, periods: int, ready: Any, out: Any) -> None:
-    out.put(asyncio.run(_fly_companions(sw, picks, ports, creds, ca, t0, periods, ready)))
+                t0: Any, stop: Any, periods: int, ready: Any, out: Any) -> None:
+    out.put(asyncio.run(_fly_companions(sw, picks, ports, creds, ca, t0, stop, periods, ready)))
 
 
 async def _fly_companions(sw: Swarm, picks: list[int], ports: list[int], creds: list[str],
-                          ca: str, start: Any, periods: int, ready: Any) -> dict[str, Any]:
+                          ca: str, start: Any, stop: Any, periods: int,
+                          ready: Any) -> dict[str, Any]:
     t0 = 0.0
     centres, _, _, sid = sw.layout()
     region = region_of(centres, len(ports))
@@ -347,6 +353,8 @@ async def _fly_companions(sw: Swarm, picks: list[int], ports: list[int], creds: 
     view = view_m(nodes[0].table.planner, nodes[0].table.swarm)
     missed: set[tuple[int, int]] = set()
     checks = 0
+    in_cells: list[list[int]] = [[] for _ in picks]  # aircraft in the cells heard, per check
+    grid = CellGrid(CELL_M)
     own_rows = np.array(picks, dtype=np.int64)
     async with asyncio.TaskGroup() as tg:
         tasks = [tg.create_task(n.run(), name=f"companion {k}") for k, n in enumerate(nodes)]
@@ -360,12 +368,11 @@ async def _fly_companions(sw: Swarm, picks: list[int], ports: list[int], creds: 
         ready.set()
         t0 = await _start_time(start)
         dt = 1.0 / (sw.rate_hz * CHECKS_PER_PERIOD)
-        t_end = periods / sw.rate_hz + SETTLE_S
         t_warm = WARMUP_PERIODS / sw.rate_hz
         tick = 0
         while True:
             t_rel = time.time() - t0
-            if t_rel > t_end:
+            if 0.0 < stop.value < time.time():  # the publishers are done, and SETTLE_S more
                 break
             everyone = sw.positions(t_rel)
             mine = everyone[own_rows]
@@ -381,6 +388,12 @@ async def _fly_companions(sw: Swarm, picks: list[int], ports: list[int], creds: 
                 if t_rel < t_warm or t_rel > periods / sw.rate_hz:
                     continue
                 checks += 1
+                assert node.cells is not None
+                cx = np.floor(everyone[:, 0] / grid.size_m).astype(np.int64)
+                cy = np.floor(everyone[:, 1] / grid.size_m).astype(np.int64)
+                heard = node.cells.active
+                in_cells[k].append(sum((int(a), int(b)) in heard for a, b in zip(cx, cy, strict=True)
+                                       if abs(a - cx[r]) <= 3 and abs(b - cy[r]) <= 3) - 1)
                 d = np.hypot(everyone[:, 0] - mine[k, 0], everyone[:, 1] - mine[k, 1])
                 for j in np.flatnonzero(d <= SENSING_M):
                     if j == r:
@@ -414,7 +427,9 @@ async def _fly_companions(sw: Swarm, picks: list[int], ports: list[int], creds: 
             for j in near[inside]:
                 expected += 1
                 received += (int(sid[j]), m + 1) in got
-    return {"inbound": inbound, "lat_ms": lat_ms, "expected": expected, "received": received,
+    return {"inbound": inbound, "lat_ms": lat_ms,
+            "cells_aircraft": [float(np.mean(x)) if x else 0.0 for x in in_cells],
+            "expected": expected, "received": received,
             "missed": len(missed), "checks": checks,
             "rejected": [dict(n.validator.rejected) for n in nodes],
             "forgotten": [n.forgotten for n in nodes],
@@ -463,8 +478,9 @@ def run(n: int, brokers: int, rate_hz: float, periods: int) -> dict[str, Any]:
             cout = spawn.Queue()
             ready = [spawn.Event() for _ in range(PUBLISHERS + 1)]
             t0 = spawn.Value("d", 0.0)
+            stop = spawn.Value("d", 0.0)
             comp = spawn.Process(target=_companions, args=(
-                sw, picks, ports, creds, str(pki.ca_crt), t0, periods, ready[0], cout))
+                sw, picks, ports, creds, str(pki.ca_crt), t0, stop, periods, ready[0], cout))
             rows = np.arange(n)
             pubs = [spawn.Process(target=_publisher, args=(
                 sw, [int(r) for r in rows[p::PUBLISHERS]], ports, users["bench"][0],
@@ -478,7 +494,8 @@ def run(n: int, brokers: int, rate_hz: float, periods: int) -> dict[str, Any]:
             t0.value = time.time() + START_DELAY_S
             wall = periods / rate_hz + SETTLE_S + START_DELAY_S + 60.0
             pub = [out.get(timeout=wall + 60) for _ in pubs]
-            res = cout.get(timeout=wall + 120)
+            stop.value = time.time() + SETTLE_S  # states sent late still count when they arrive
+            res = cout.get(timeout=120)
             cpu1 = [_cpu_s(b.proc.pid) for b in bs if b.proc is not None]
             for p in [*pubs, comp]:
                 p.join(10)
@@ -486,12 +503,15 @@ def run(n: int, brokers: int, rate_hz: float, periods: int) -> dict[str, Any]:
             for b in bs:
                 b.stop()
     inbound = float(np.mean(res["inbound"]))
+    # What the cells heard hold: their aircraft x the rate (inbound should match it).
+    cells_msg_s = float(np.mean(res["cells_aircraft"])) * rate_hz
     loss = 1.0 - res["received"] / res["expected"] if res["expected"] else 0.0
     seconds = periods / rate_hz
     return {
         "n": n, "brokers": brokers, "rate_hz": rate_hz,
         "inbound_per_companion_msg_s": round(inbound, 2),
         "inbound_min_max_msg_s": [round(min(res["inbound"]), 2), round(max(res["inbound"]), 2)],
+        "cells_aircraft_x_rate_msg_s": round(cells_msg_s, 2),
         "broker_out_msg_s": round(n * inbound, 1),
         "unsharded_broker_out_msg_s": round(float(n) * n * rate_hz, 1),
         "published_msg_s": round(sum(p["sent"] for p in pub) / seconds, 1),
@@ -503,6 +523,7 @@ def run(n: int, brokers: int, rate_hz: float, periods: int) -> dict[str, Any]:
         "publisher_lag_p99_ms": round(1000.0 * max(p["lag_p99_s"] for p in pub), 1),
         "broker_cpu_pct": [round(100.0 * (b - a) / seconds, 1) for a, b in zip(cpu0, cpu1, strict=True)],
         "rejected": res["rejected"], "cell_changes": res["cells"], "forgotten": res["forgotten"],
+        "load_average_1min": round(os.getloadavg()[0], 1),
     }
 
 
@@ -540,7 +561,9 @@ def main() -> None:
                   f"{r['missed_neighbours']:>6}", flush=True)
             print(f"       published {r['published_msg_s']:.0f} msg/s, publishers "
                   f"{r['publisher_cpu_pct']:.0f} % of a core (lag p99 {r['publisher_lag_p99_ms']:.0f} ms), "
-                  f"broker(s) {r['broker_cpu_pct']} %; {r['expected']} states expected, "
+                  f"cells' aircraft x rate {r['cells_aircraft_x_rate_msg_s']:.2f}/s, "
+                  f"broker(s) {r['broker_cpu_pct']} %; load average {r['load_average_1min']}; "
+                  f"{r['expected']} states expected, "
                   f"{r['checks']} checks; rejected {r['rejected']}", file=sys.stderr, flush=True)
     if a.json:
         keys = ("n", "brokers", "rate_hz", "inbound_per_companion_msg_s", "broker_out_msg_s",
