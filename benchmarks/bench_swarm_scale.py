@@ -22,7 +22,7 @@ a companion's view square that did not arrive), and missed neighbours: pairs wit
 r_u + s of each other at a check instant whose state was not fresh in the companion's table.
 
 Run: ``nice -n 19 .venv/bin/python -m benchmarks.bench_swarm_scale [--sizes 100,1000,10000]
-[--brokers 1,2] [--rate-hz 0.2] [--periods 12] [--json]``
+[--brokers 1,2] [--rate-hz 0.1] [--periods 12] [--json]``
 """
 
 from __future__ import annotations
@@ -532,7 +532,7 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--sizes", default="100,1000,10000")
     p.add_argument("--brokers", default="1,2")
-    p.add_argument("--rate-hz", type=float, default=0.2)
+    p.add_argument("--rate-hz", type=float, default=0.1)
     p.add_argument("--periods", type=int, default=12, help="states per aircraft in each run")
     p.add_argument("--json", action="store_true")
     a = p.parse_args()

@@ -265,3 +265,17 @@ def test_node_keeps_everyone_while_the_broker_is_away() -> None:
     assert len(node.table) == 1  # still there: it repels, grows, and the brake can see it
     inp, brake = node.plan_input(own_at(100.0, 100.0), now + 10.0)
     assert brake[0] and inp.extra_radius_m is not None and inp.extra_radius_m[1] > 0.0
+
+
+@pytest.mark.filterwarnings("ignore:invalid value encountered:RuntimeWarning")
+def test_node_with_no_position_yet_neither_follows_nor_publishes() -> None:
+    node = node_at()
+    assert node.cells is not None
+    nan = np.full((1, 3), np.nan)
+    node.plan_input(own_at(float("nan"), float("nan")), time.time())  # no crash, no cells
+    assert not node.cells.plan([]).add and not node.cells.active
+    assert node.publish([1], nan, np.zeros((1, 3)), np.zeros((1, 3)), np.zeros(1), ["flying"],
+                        np.zeros(1)) == 0
+    inf = np.array([[np.inf, 0.0, 10.0]])
+    assert node.publish([1], inf, np.zeros((1, 3)), np.zeros((1, 3)), np.zeros(1), ["flying"],
+                        np.zeros(1)) == 0

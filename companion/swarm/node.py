@@ -147,7 +147,9 @@ class SwarmNode:
     def _follow(self, own_pos: FloatArray, now_utc_s: float) -> None:
         """Move the cell subscriptions with the own vehicles; forget who left the cells heard."""
         assert self.cells is not None
-        pts = [(float(p[0]), float(p[1])) for p in np.asarray(own_pos).reshape(-1, 3)]
+        # A vehicle with no position yet (NaN) has no cell: it neither leads nor publishes.
+        pts = [(float(p[0]), float(p[1])) for p in np.asarray(own_pos).reshape(-1, 3)
+               if np.isfinite(p[0]) and np.isfinite(p[1])]
         self.client.follow(pts)
         if self.cells.plan(pts).add:
             return  # the view is incomplete (connecting, or just moved): judge nobody yet
@@ -198,7 +200,7 @@ class SwarmNode:
             try:
                 cell = None if grid is None else grid.cell(float(pos[j][0]), float(pos[j][1]))
                 sent += self.client.publish(s, cell)
-            except ValueError as exc:  # a value peers would refuse (e.g. a wild position)
+            except (ValueError, OverflowError) as exc:  # a value peers would refuse (NaN, infinity)
                 log.warning("sysid %d: state not published: %s", s.sysid, exc)
         return sent
 
