@@ -1110,7 +1110,7 @@ def parse_config(text: str, file: str = "<config>") -> Config:
             f"{swarm.cell_size_m:g} m is smaller than the sensing range plus what two aircraft "
             f"close in state_stale_s ({min_cell_size_m(planner, swarm):g} m = danger_radius_m + "
             "warning_band_m + 2 x max_speed_mps x state_stale_s)",
-            ctx.lines.line("swarm.cell_size_m") or ctx.lines.line("swarm.cells"),
+            ctx.lines.line("swarm.cell_size_m"),
         ))
     if swarm.enabled and origin is None:
         ctx.errors.append(ConfigError(
