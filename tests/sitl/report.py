@@ -8,13 +8,13 @@ from pathlib import Path
 
 COLUMNS = [("flight", "flight"), ("autopilot", "autopilot"), ("vehicles", "vehicles"),
            ("arrived", "arrived"), ("time_s", "time s"), ("min_separation_m", "min separation m"),
-           ("clearance_m", "clearance m"), ("entries", "entries")]
+           ("clearance_m", "clearance m"), ("entries", "entries"), ("notes", "notes")]
 
 
 def table(rows: list[dict[str, object]]) -> str:
     """A Markdown table of the flights, one row each."""
     head = "| " + " | ".join(h for _, h in COLUMNS) + " |"
-    rule = "|" + "|".join("---" if k in ("flight", "autopilot") else "---:" for k, _ in COLUMNS) + "|"
+    rule = "|" + "|".join("---" if k in ("flight", "autopilot", "notes") else "---:" for k, _ in COLUMNS) + "|"
     body = ["| " + " | ".join("" if r.get(k) is None else str(r.get(k)) for k, _ in COLUMNS) + " |"
             for r in rows]
     return "\n".join([head, rule, *body])

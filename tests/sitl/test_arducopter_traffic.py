@@ -112,11 +112,12 @@ def test_arducopter_adsb_traffic_heard_logged_and_avoided() -> None:
                     h = np.hypot(*(uav[:, :2] - ac[:, :2]).T)
                     v = np.abs(uav[:, 2] - ac[:, 2])
                     closest = min(closest, float(np.min(np.hypot(h, v))))
-                    entries += int(np.count_nonzero((h < PROTECT_H_M) & (v < PROTECT_V_M)))
+                    entries += int(bool(((h < PROTECT_H_M) & (v < PROTECT_V_M)).any()))
         threat_icaos = {int(str(e["detail"]["icao"]), 16) for e in threats}
         f.report({"autopilot": "ArduCopter", "vehicles": 2, "arrived": None,
                   "min_separation_m": round(closest, 1), "clearance_m": None, "entries": entries,
-                  "aircraft": len(icaos_logged), "threats": len(threat_icaos)})
+                  "notes": f"{len(icaos_logged)} aircraft heard, {len(threat_icaos)} threats; "
+                           "separation and entries: UAV to aircraft"})
         assert seen[1] and seen[2], seen  # ArduCopter reported aircraft on the monitor's link
         assert seen[1] | seen[2] <= icaos_logged, (seen, icaos_logged)
         assert misses and float(np.median(misses)) < POSITION_MATCH_M, misses
