@@ -14,7 +14,8 @@ COLUMNS = [("flight", "flight"), ("autopilot", "autopilot"), ("vehicles", "vehic
 def table(rows: list[dict[str, object]]) -> str:
     """A Markdown table of the flights, one row each."""
     head = "| " + " | ".join(h for _, h in COLUMNS) + " |"
-    rule = "|" + "|".join("---" if k in ("flight", "autopilot", "notes") else "---:" for k, _ in COLUMNS) + "|"
+    text = ("flight", "autopilot", "notes")
+    rule = "|" + "|".join("---" if k in text else "---:" for k, _ in COLUMNS) + "|"
     body = ["| " + " | ".join("" if r.get(k) is None else str(r.get(k)) for k, _ in COLUMNS) + " |"
             for r in rows]
     return "\n".join([head, rule, *body])
