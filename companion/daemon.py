@@ -6,7 +6,7 @@ asyncio layer, only moves bytes and keeps time: one TaskGroup with named tasks (
 the control loop, our HEARTBEAT, STATUS, and the surfaces companion.assemble hands it: the
 control socket and HTTP listener) feeding the core the loop's clock.
 
-Why one file of ~760 lines: it holds one job, the control loop, as its two halves (the
+Why one file of ~780 lines: it holds one job, the control loop, as its two halves (the
 sans-IO tick, ~450 lines, and the asyncio loop that drives it, ~180); they change together
 (a new per-tick step is a core method and a line of the loop). Logging set-up
 (companion.logsetup), signing keys (companion.keys), flight-log records
