@@ -34,7 +34,7 @@ from sitl_stub.truth import read_truth_log, read_truth_traffic
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIOS = ROOT / "config" / "scenarios"
 RESTART_DELAY_S = 2.0  # systemd/companion.service RestartSec=
-STUB_READY_TIMEOUT_S = 15.0
+STUB_READY_TIMEOUT_S = 60.0  # generous: a loaded machine starts Python slowly
 
 
 @dataclass(frozen=True)
