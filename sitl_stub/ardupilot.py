@@ -71,8 +71,10 @@ MINIMAL_S: dict[int, float] = {
     M.MAVLINK_MSG_ID_ATTITUDE: 0.25, M.MAVLINK_MSG_ID_SYS_STATUS: 1.0,
     M.MAVLINK_MSG_ID_GPS_RAW_INT: 1.0, M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 1.0,
 }
-# Also settable by SET_MESSAGE_INTERVAL though in no group (Copter sends them on request).
-ON_REQUEST = (M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, M.MAVLINK_MSG_ID_HOME_POSITION)
+# Also settable by SET_MESSAGE_INTERVAL though in no group (Copter sends them on request);
+# ADSB_VEHICLE's stream (MAVn_ADSB) is 0 on every link until a client asks.
+ON_REQUEST = (M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, M.MAVLINK_MSG_ID_HOME_POSITION,
+              M.MAVLINK_MSG_ID_ADSB_VEHICLE)
 
 class ArduCopter(Autopilot):
     """ArduCopter's rules (see module doc)."""
@@ -83,13 +85,15 @@ class ArduCopter(Autopilot):
     setpoint_frames = frozenset({M.MAV_FRAME_LOCAL_NED, M.MAV_FRAME_LOCAL_OFFSET_NED,
                                  M.MAV_FRAME_BODY_NED, M.MAV_FRAME_BODY_OFFSET_NED})
     armable = frozenset({FlightMode.STABILIZE, FlightMode.GUIDED, FlightMode.LOITER})
-    refusal = RESULT_FAILED  # ArduPilot refuses with 4 and a "PreArm:"/"Arm:" STATUSTEXT
+    refusal = RESULT_FAILED  # ArduPilot refuses with 4 and a "Arm: ..." STATUSTEXT
     version_word = VERSION_WORD
 
     # Measured on ArduCopter SITL: uploads ask with MISSION_REQUEST (40) (mavlink-facts.md).
     mission_request_id = M.MAVLINK_MSG_ID_MISSION_REQUEST
     # Measured on ArduCopter SITL: item 0 is home; MISSION_CURRENT's total excludes it.
     mission_home_item = True
+    # Measured on ArduCopter SITL: ADSB_VEHICLE on a link only once it asked (tests/probes.py).
+    adsb_on_request = True
 
     def __init__(self, cfg: StubConfig) -> None:
         super().__init__(cfg)
@@ -163,7 +167,7 @@ class ArduCopter(Autopilot):
 
     def arm_refusal(self, v: Vehicle) -> str:
         if v.readiness is Readiness.NO_ESTIMATE:
-            return "PreArm: Need Position Estimate"
+            return "Arm: Need Position Estimate"  # an arm command's checks say "Arm:"
         if v.mode not in self.armable:
             return "Arm: Mode not armable"
         return ""

@@ -26,6 +26,7 @@ M = mavlink
 
 # COMMAND_ACK results, typed (pymavlink's constants are untyped).
 RESULT_ACCEPTED: int = M.MAV_RESULT_ACCEPTED
+RESULT_TEMPORARILY_REJECTED: int = M.MAV_RESULT_TEMPORARILY_REJECTED
 RESULT_DENIED: int = M.MAV_RESULT_DENIED
 RESULT_FAILED: int = M.MAV_RESULT_FAILED
 RESULT_UNSUPPORTED: int = M.MAV_RESULT_UNSUPPORTED
@@ -63,7 +64,7 @@ class FlightMode(enum.Enum):
 class Readiness(enum.Enum):
     """How far the boot-time checks have come (measured: not one moment)."""
 
-    NO_ESTIMATE = 0  # GUIDED accepted, arming refused: "PreArm: Need Position Estimate"
+    NO_ESTIMATE = 0  # GUIDED accepted, arming refused: "Arm: Need Position Estimate"
     ESTIMATE = 1  # arming accepted, NAV_TAKEOFF refused (ArduPilot)
     READY = 2  # arming and take-off accepted
 
@@ -111,6 +112,12 @@ class Autopilot:
     # Item 0 of the mission is home (ArduPilot): MISSION_CURRENT's total leaves it out, as the
     # MAVLink definition of the field says and ArduPilot's send_mission_current does.
     mission_home_item: bool = False
+    # ADSB_VEHICLE only on a peer that asked for it (SET_MESSAGE_INTERVAL 246), one aircraft per
+    # message, each list at most once a second (ArduPilot's AP_ADSB::send_adsb_vehicle; its
+    # MAVn_ADSB rate is 0). False: every report forwarded to every peer.
+    adsb_on_request: bool = False
+    # MISSION_CURRENT's total with no mission (PX4: UINT16_MAX, measured).
+    mission_empty_total: int = 0
 
     def __init__(self, cfg: StubConfig) -> None:
         self.cfg = cfg
@@ -175,6 +182,14 @@ class Autopilot:
     def arm_refusal(self, v: Vehicle) -> str:
         """Why arming is refused now ('' if it may arm)."""
         raise NotImplementedError
+
+    def refuse_arm(self, v: Vehicle, why: str) -> int:
+        """The answer to an arm command refused for ``why`` (STATUSTEXT and ``refusal``)."""
+        return v.refuse(why)
+
+    def unknown_mode(self, v: Vehicle, custom_mode: int) -> int:
+        """The answer to a mode word that names no mode (ArduPilot: "No such mode N", refused)."""
+        return v.refuse(f"No such mode {custom_mode}")
 
     def takeoff(self, v: Vehicle, c: Command, now_s: float) -> int:
         """MAV_CMD_NAV_TAKEOFF as this autopilot reads its params."""

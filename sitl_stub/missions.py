@@ -119,10 +119,22 @@ class MissionStore:
             self._ack(peer, client, M.MAV_MISSION_INVALID_SEQUENCE, mtype)
             return
         it = plan[seq]
+        if seq == 0 and mtype == M.MAV_MISSION_TYPE_MISSION and self.v.ap.mission_home_item:
+            it = self._home_item(it)
         self.v.send(peer, peer.mav.mission_item_int_encode(
             client[0], client[1], it.seq, it.frame, it.command,
             1 if mtype == 0 and seq == self.current else 0, it.autocontinue,
             *it.params, it.x, it.y, it.z, mtype))
+
+    def _home_item(self, stored: Item) -> Item:
+        """ArduPilot's item 0 as downloaded: the vehicle's home (AMSL, MAV_FRAME_GLOBAL), not
+        what was uploaded there (measured); the stored item until home exists."""
+        home = self.v.home_enu
+        if home is None:
+            return stored
+        lat, lon, alt = (float(x) for x in self.v.world.frame.to_geodetic(home))
+        return Item(0, M.MAV_FRAME_GLOBAL, M.MAV_CMD_NAV_WAYPOINT, 0, 1, (0.0, 0.0, 0.0, 0.0),
+                    round(lat * 1e7), round(lon * 1e7), alt)
 
     # --- uploads (the vehicle asks) ----------------------------------------------------
 
@@ -228,4 +240,6 @@ class MissionStore:
         n = len(self.plans[0])
         if self.v.ap.mission_home_item and n > 0:
             n -= 1
+        if n == 0:
+            n = self.v.ap.mission_empty_total
         return enc.mission_current_encode(self.current, n, 0, 0)

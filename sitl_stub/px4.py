@@ -18,6 +18,7 @@ from sitl_stub import wire
 from sitl_stub.autopilot import (
     RESULT_ACCEPTED,
     RESULT_DENIED,
+    RESULT_TEMPORARILY_REJECTED,
     Autopilot,
     Command,
     FlightMode,
@@ -119,6 +120,7 @@ class Px4(Autopilot):
     # Real sensor and estimator values are never exactly zero, so PX4's frames are full
     # length; the stub's noise-free zeros must not shrink the measured ~24 kB/s.
     truncate_payloads = False
+    mission_empty_total = 0xFFFF  # measured: MISSION_CURRENT total with no mission
     version_word = VERSION_WORD
 
     def __init__(self, cfg: StubConfig) -> None:
@@ -148,7 +150,7 @@ class Px4(Autopilot):
         return px4_custom_mode(int(p[1]) & 0xFF, int(p[2]) & 0xFF)
 
     def can_enter(self, v: Vehicle, mode: FlightMode, now_s: float) -> int:
-        if mode is FlightMode.GUIDED:
+        if mode is FlightMode.GUIDED and v.armed:  # measured: disarmed, accepted without a stream
             streaming = now_s - v.last_setpoint_s <= self.setpoint_gap_s
             if not streaming or now_s - v.stream_start_s < OFFBOARD_STREAM_S:
                 v.statustext("Offboard denied: no setpoint stream", M.MAV_SEVERITY_WARNING)
@@ -201,6 +203,18 @@ class Px4(Autopilot):
             return "Arm: Mode not armable"
         return ""
 
+    def refuse_arm(self, v: Vehicle, why: str) -> int:
+        # Measured on SIH: before the estimate the arm command gets TEMPORARILY_REJECTED (1)
+        # and no STATUSTEXT; other refusals are DENIED with a text.
+        if v.readiness is Readiness.NO_ESTIMATE:
+            return RESULT_TEMPORARILY_REJECTED
+        return v.refuse(why)
+
+    def unknown_mode(self, v: Vehicle, custom_mode: int) -> int:
+        # Measured: commander answers a main mode it does not know with ACCEPTED and stays
+        # where it is (the transition is "not changed", which is not a refusal).
+        return RESULT_ACCEPTED
+
     def takeoff(self, v: Vehicle, c: Command, now_s: float) -> int:
         """param5/6 target lat/lon (NaN: here), param7 altitude AMSL (NaN: MIS_TAKEOFF_ALT).
 
@@ -208,8 +222,12 @@ class Px4(Autopilot):
         AUTO.TAKEOFF, no climb, disarmed by the land detector. The stub climbs over where it
         is and never flies towards the target lat/lon.
         """
-        if not v.armed or v.home_enu is None:
-            return v.refuse("Takeoff denied: disarmed")
+        if not v.armed:
+            # Measured: accepted while disarmed; the mode becomes AUTO.TAKEOFF, nothing climbs.
+            v.mode = FlightMode.TAKEOFF
+            return RESULT_ACCEPTED
+        if v.home_enu is None:
+            return v.refuse("Takeoff denied: no home position")
         alt = c.p[6]
         f = v.flight
         here_amsl = float(v.world.frame.to_geodetic(f.pos)[2])
@@ -241,6 +259,7 @@ class Px4(Autopilot):
                 self.no_climb_since = None
                 v.disarm("Disarmed by land detector")
         loss_s = v.params.get("COM_OF_LOSS_T", self.cfg.offboard_loss_s)
-        if v.mode is FlightMode.GUIDED and now_s - v.last_setpoint_s > loss_s:
-            v.statustext("Failsafe: offboard signal lost, holding", M.MAV_SEVERITY_WARNING)
-            v.set_mode(FlightMode.LOITER, now_s)
+        if v.mode is FlightMode.GUIDED and v.armed and now_s - v.last_setpoint_s > loss_s:
+            # COM_OBL_RC_ACT's default with no RC, measured on SIH: straight to Return.
+            v.statustext("Failsafe: offboard signal lost, returning", M.MAV_SEVERITY_WARNING)
+            v.set_mode(FlightMode.RTL, now_s)

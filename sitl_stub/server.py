@@ -316,7 +316,8 @@ class StubServer:
         )
 
     def _traffic_step(self, now_s: float) -> None:
-        """Aircraft into the truth log every step; ADSB_VEHICLE on every link when due."""
+        """Aircraft into the truth log every step; at ``rate_hz`` what the receivers hear (sent
+        on the links that asked, or on every link, as the personality does)."""
         tr = self.traffic
         assert tr is not None
         t = now_s - self._start_s

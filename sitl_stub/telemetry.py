@@ -99,6 +99,8 @@ def payload(v: Vehicle, peer: Peer, mid: int, now_s: float) -> bytes | Any | Non
         return autopilot_version(v, enc)
     if mid == M.MAVLINK_MSG_ID_MISSION_CURRENT:
         return v.missions.mission_current(enc)
+    if mid == M.MAVLINK_MSG_ID_ADSB_VEHICLE:
+        return v.next_adsb(peer, now_s)
     t = v.ap.fillers.get(mid)
     return t.build(since_boot) if t is not None else None
 

@@ -55,6 +55,7 @@ M = mavlink
 REBOOT_DOWNTIME_S = 1.0  # silent, deaf, after a reboot
 SIGNING_EPOCH_UNIX_S = 1420070400.0  # 2015-01-01 00:00 UTC
 SIGNING_TICKS_PER_S = 100_000  # 10 us units
+ADSB_LIST_PERIOD_S = 1.0  # AP_ADSB: a new pass over the aircraft list at most this often
 MAX_PER_TICK = 8  # at most this many of one message per peer per tick (then skip ahead)
 FORCE_DISARM_MAGIC = 21196.0  # COMPONENT_ARM_DISARM param2: disarm even in flight
 # Leading params a command turns into ints or intervals (they must be finite).
@@ -92,6 +93,9 @@ class Peer:
     next_due: float = 0.0
     # With a signing key: frames are split and their signatures checked before pymavlink.
     splitter: mc.FrameSplitter | None = None
+    # ADSB_VEHICLE on request (ArduPilot): the next aircraft of the list, when the list began.
+    adsb_index: int = 0
+    adsb_list_start_s: float = -math.inf
 
 
 class Vehicle:
@@ -133,6 +137,9 @@ class Vehicle:
         self._next_link_id = 0
         self.reboots = 0
         self.statustexts: list[str] = []  # every STATUSTEXT sent (tests, logs)
+        # What its ADS-B receiver hears (ADSB_VEHICLE fields per aircraft), for the peers that
+        # asked (personality ``adsb_on_request``).
+        self.traffic: list[tuple[int | bytes, ...]] = []
         self._last_tick_s = start_s
         self._down_until = -math.inf
         self._boot(start_s)
@@ -384,7 +391,7 @@ class Vehicle:
             return RESULT_ACCEPTED
         why = self.ap.arm_refusal(self)
         if why:
-            return self.refuse(why)
+            return self.ap.refuse_arm(self, why)
         self.arm(now_s)
         self.statustext("Arming motors", M.MAV_SEVERITY_INFO)
         return RESULT_ACCEPTED
@@ -402,7 +409,7 @@ class Vehicle:
         """SET_MODE / DO_SET_MODE with a custom_mode word in the personality's encoding."""
         mode = self.ap.decode_mode(custom_mode)
         if mode is None:
-            return self.refuse("Flight mode change failed")
+            return self.ap.unknown_mode(self, custom_mode)
         return self.request_mode(mode, now_s)
 
     def set_interval(self, peer: Peer, mid: int, interval_us: float, now_s: float) -> int:
@@ -463,12 +470,31 @@ class Vehicle:
     # -- manned traffic (sitl_stub/traffic.py) ----------------------------------------------
 
     def forward_traffic(self, reports: list[tuple[int | bytes, ...]], now_s: float) -> None:
-        """ADSB_VEHICLE to every peer for each report (its receiver heard them), if running."""
+        """What the receiver heard now: kept for the peers that ask (``adsb_on_request``), else
+        ADSB_VEHICLE to every peer for each report; nothing while rebooting."""
         if now_s < self._down_until:
+            return
+        if self.ap.adsb_on_request:
+            self.traffic = reports
             return
         for peer in self.peers.values():
             for fields in reports:
                 self.send(peer, peer.mav.adsb_vehicle_encode(*fields))
+
+    def next_adsb(self, peer: Peer, now_s: float) -> Any:
+        """ArduPilot's ADSB_VEHICLE stream: one aircraft per message; a new pass over the list
+        at most once a second after the last began; None when there is nothing to send."""
+        traffic = self.traffic
+        if not traffic:
+            return None
+        if peer.adsb_index >= len(traffic):
+            if now_s - peer.adsb_list_start_s < ADSB_LIST_PERIOD_S:
+                return None
+            peer.adsb_list_start_s = now_s
+            peer.adsb_index = 0
+        fields = traffic[peer.adsb_index]
+        peer.adsb_index += 1
+        return peer.mav.adsb_vehicle_encode(*fields)
 
     def statustext(self, text: str, severity: int) -> None:
         """STATUSTEXT to every peer."""

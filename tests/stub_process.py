@@ -42,9 +42,11 @@ def free_consecutive_udp_ports(n: int) -> int:
 class StubProcess:
     """``with StubProcess(args) as p``: start, wait for every 'vehicle N' ready line, stop."""
 
-    def __init__(self, args: list[str], n_vehicles: int = 1) -> None:
+    def __init__(self, args: list[str], n_vehicles: int = 1,
+                 ready_timeout_s: float = READY_TIMEOUT_S) -> None:
         self.args = args
         self.n = n_vehicles
+        self.ready_timeout_s = ready_timeout_s
         self.proc: subprocess.Popen[str] | None = None
         self.ready_lines: list[str] = []
         self.returncode: int | None = None
@@ -57,7 +59,7 @@ class StubProcess:
             stderr=subprocess.PIPE, stdout=subprocess.DEVNULL, text=True, env=env,
         )
         assert self.proc.stderr is not None
-        deadline = time.monotonic() + READY_TIMEOUT_S
+        deadline = time.monotonic() + self.ready_timeout_s
         while len(self.ready_lines) < self.n:
             line = self.proc.stderr.readline()
             if not line:

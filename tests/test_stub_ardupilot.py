@@ -97,7 +97,7 @@ def test_mavftp_naks_the_param_file_at_once_and_acks_session_resets() -> None:
 def test_mode_numbers_and_refusals_are_arducopters() -> None:
     h, g = copter()
     assert g.command(ARM, 1) == M.MAV_RESULT_FAILED  # 4 before the position estimate
-    assert "PreArm: Need Position Estimate" in [t.text for t in g.take("STATUSTEXT")]
+    assert "Arm: Need Position Estimate" in [t.text for t in g.take("STATUSTEXT")]
     h.run(1.05)
     hb = g.take("HEARTBEAT")[-1]
     assert hb.autopilot == 3 and hb.custom_mode == 0  # ARDUPILOTMEGA, STABILIZE

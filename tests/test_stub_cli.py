@@ -72,7 +72,7 @@ def test_arducopter_sequence_over_udp(tmp_path: Path) -> None:
         # Arming before the estimate: refused with 4 and the ArduPilot text.
         TEXTS.clear()
         assert command(conn, M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_FAILED
-        assert "PreArm: Need Position Estimate" in TEXTS
+        assert "Arm: Need Position Estimate" in TEXTS
         assert command(conn, M.MAV_CMD_DO_SET_MODE, 1, 4) == M.MAV_RESULT_ACCEPTED
         until_accepted(conn, M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
         until_accepted(conn, M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 3.0)

@@ -163,16 +163,28 @@ def test_mode_words_are_px4s_and_target_component_0_or_1_is_accepted() -> None:
     assert not g.take("COMMAND_ACK") and h.vehicles[0].mode_name == "POSCTL"
 
 
-def test_refusals_are_denied_with_a_statustext() -> None:
+def test_answers_before_the_estimate_and_disarmed_are_px4s() -> None:
+    """As measured on PX4 SIH (tests/probes.py): arming before the estimate is TEMPORARILY_REJECTED
+    with no text; disarmed, NAV_TAKEOFF and OFFBOARD (no setpoints) are accepted, and a main
+    mode PX4 does not know is accepted and changes nothing."""
     h, g = px4()
-    assert g.command(ARM, 1) == M.MAV_RESULT_DENIED  # 2, not ArduPilot's 4
-    assert "Arming denied: no valid position estimate" in [t.text for t in g.take("STATUSTEXT")]
+    assert g.command(ARM, 1) == M.MAV_RESULT_TEMPORARILY_REJECTED  # 1, not ArduPilot's 4
+    assert not g.take("STATUSTEXT")
     h.run(FAST.position_estimate_s + 0.1)
-    assert g.command(TAKEOFF, *([NAN] * 7)) == M.MAV_RESULT_DENIED  # disarmed
-    assert g.command(MODE, 1, 6, 0) == M.MAV_RESULT_DENIED  # OFFBOARD without setpoints
-    assert "Offboard denied: no setpoint stream" in [t.text for t in g.take("STATUSTEXT")]
-    assert g.command(MODE, 1, 9, 0) == M.MAV_RESULT_DENIED  # no main mode 9
+    v = h.vehicles[0]
+    assert g.command(MODE, 1, 9, 0) == M.MAV_RESULT_ACCEPTED  # no main mode 9: unchanged
+    assert v.mode_name == "HOLD"
+    assert g.command(TAKEOFF, *([NAN] * 7)) == M.MAV_RESULT_ACCEPTED  # disarmed
+    assert v.mode_name == "TAKEOFF" and not v.armed
+    h.run(2.0)
+    assert h.world.pos[0, 2] < 0.1  # nothing climbs
+    assert g.command(MODE, 1, 6, 0) == M.MAV_RESULT_ACCEPTED  # OFFBOARD, disarmed, no stream
+    h.run(2.0)  # past COM_OF_LOSS_T: disarmed, no failsafe
+    assert v.mode_name == "OFFBOARD"
+    assert g.command(MODE, 1, 4, 3) == M.MAV_RESULT_ACCEPTED
     assert g.command(ARM, 1) == M.MAV_RESULT_ACCEPTED  # ~2 s after boot (measured)
+    assert g.command(MODE, 1, 6, 0) == M.MAV_RESULT_DENIED  # armed: OFFBOARD needs setpoints
+    assert "Offboard denied: no setpoint stream" in [t.text for t in g.take("STATUSTEXT")]
 
 
 def test_offboard_flies_from_the_ground_in_local_and_body_frames_only() -> None:
@@ -206,7 +218,7 @@ def test_hand_over_to_hold_from_offboard_as_the_stopping_daemon_sends_it() -> No
     h.run(5.0)  # no setpoints any more: well past COM_OF_LOSS_T (1 s)
     assert v.mode_name == "HOLD" and v.armed
     assert abs(h.world.vel[0, 0]) < 0.2 and abs(h.world.vel[0, 1]) < 0.2  # stopped, holding
-    assert "Failsafe: offboard signal lost, holding" not in [t.text for t in g.take("STATUSTEXT")]
+    assert "Failsafe: offboard signal lost, returning" not in [t.text for t in g.take("STATUSTEXT")]
     assert g.take("HEARTBEAT")[-1].custom_mode == HOLD
 
 
@@ -219,8 +231,8 @@ def test_without_the_hand_over_silence_in_offboard_is_the_failsafe() -> None:
     h.run(0.8)
     assert h.vehicles[0].mode_name == "OFFBOARD"  # inside COM_OF_LOSS_T = 1 s
     h.run(0.5)
-    assert h.vehicles[0].mode_name == "HOLD"
-    assert "Failsafe: offboard signal lost, holding" in [t.text for t in g.take("STATUSTEXT")]
+    assert h.vehicles[0].mode_name == "RTL"  # COM_OBL_RC_ACT's default without RC (measured)
+    assert "Failsafe: offboard signal lost, returning" in [t.text for t in g.take("STATUSTEXT")]
 
 
 def test_signed_links_carry_the_full_stream_signed() -> None:

@@ -37,7 +37,7 @@ def test_readiness_is_staged_and_refusals_are_explicit(byte_by_byte: bool) -> No
     assert g.command(MODE, 1, 4) == M.MAV_RESULT_ACCEPTED  # GUIDED at boot
     assert g.command(ARM, 1) == M.MAV_RESULT_FAILED  # 4: no position estimate yet
     texts = [t.text for t in g.take("STATUSTEXT")]
-    assert "PreArm: Need Position Estimate" in texts
+    assert "Arm: Need Position Estimate" in texts
     h.run(FAST.position_estimate_s + 0.05)
     assert g.command(ARM, 1) == M.MAV_RESULT_ACCEPTED
     assert g.command(TAKEOFF, 0, 0, 0, 0, 0, 0, 5) == M.MAV_RESULT_FAILED  # not yet
@@ -217,7 +217,7 @@ def test_signing_rejects_unsigned_and_signs_everything() -> None:
         load_signing_key(b"short")
 
 
-def test_px4_offboard_needs_a_stream_and_fails_safe_to_hold() -> None:
+def test_px4_offboard_needs_a_stream_and_fails_safe_to_return() -> None:
     h = Harness(personality=Personality.PX4)
     g = h.peer()
     h.run(FAST.position_estimate_s + 0.1)
@@ -225,7 +225,7 @@ def test_px4_offboard_needs_a_stream_and_fails_safe_to_hold() -> None:
     assert hb.autopilot == M.MAV_AUTOPILOT_PX4
     assert hb.custom_mode == px4_custom_mode(4, 3)  # AUTO.LOITER
     assert g.command(ARM, 1) == M.MAV_RESULT_ACCEPTED
-    # Offboard without a setpoint stream: denied.
+    # Offboard without a setpoint stream, armed: denied.
     assert g.command(MODE, 1, 6, 0) == M.MAV_RESULT_DENIED
     h.run(0.5, every=0.1, action=lambda: g.velocity(0, 0, -1.0))
     assert g.command(MODE, 1, 6, 0) == M.MAV_RESULT_DENIED  # streamed only 0.5 s
@@ -236,9 +236,9 @@ def test_px4_offboard_needs_a_stream_and_fails_safe_to_hold() -> None:
     assert h.world.pos[0, 2] > 1.5 and h.world.pos[0, 1] > 1.0
     h.run(0.9)
     assert h.vehicles[0].mode_name == "OFFBOARD"
-    h.run(0.3)  # > COM_OF_LOSS_T (1 s) without setpoints
-    assert h.vehicles[0].mode_name == "HOLD"
-    assert heartbeat(h).custom_mode == px4_custom_mode(4, 3)
+    h.run(0.3)  # > COM_OF_LOSS_T (1 s) without setpoints: Return, as measured on SIH
+    assert h.vehicles[0].mode_name == "RTL"
+    assert heartbeat(h).custom_mode == px4_custom_mode(4, 5)
 
 
 def test_px4_takeoff_goes_auto_takeoff_then_loiter() -> None:
