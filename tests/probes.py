@@ -26,6 +26,7 @@ __all__ = ["ARDUPILOT", "PROBES", "PX4", "Link", "Target", "probe_names"]
 
 TAKEOFF_TIMEOUT_S = 40.0
 SETPOINT_RATE_HZ = 10.0
+MISSION_RETRY_S = 2.0  # a mission-protocol request unanswered this long is sent again
 NAN = math.nan
 
 # Literal values of the real autopilots (measured, docs/mavlink-facts.md).
@@ -190,8 +191,12 @@ def upload(t: Target, items: list[Wp]) -> tuple[int | None, list[int]]:
     asked: list[int] = []
     deadline = time.monotonic() + 20.0
     seen = 0
+    resend_at = t0 + MISSION_RETRY_S
     while time.monotonic() < deadline:
         recs = link.since(t0)
+        if not asked and time.monotonic() > resend_at:  # MISSION_COUNT lost: again
+            link.send(lambda mav: mav.mission_count_send(t.sysid, 1, len(items), 0))
+            resend_at += MISSION_RETRY_S
         for r in recs[seen:]:
             if r.kind in ("MISSION_REQUEST", "MISSION_REQUEST_INT") and r.msg.mission_type == 0:
                 asked.append(r.msg.get_msgId())
@@ -214,9 +219,12 @@ def _is_seq(seq: int, m: Any) -> bool:
 def download(t: Target) -> list[Any]:
     """Download the mission on link 1: its MISSION_ITEM_INTs (count = len)."""
     link = t.l1
-    t0 = time.monotonic()
-    link.send(lambda mav: mav.mission_request_list_send(t.sysid, 1, 0))
-    r = link.wait("MISSION_COUNT", lambda m: m.mission_type == 0, 5.0, since=t0)
+    for _ in range(3):  # retried as ground stations do (a datagram lost, a busy autopilot)
+        t0 = time.monotonic()
+        link.send(lambda mav: mav.mission_request_list_send(t.sysid, 1, 0))
+        r = link.wait("MISSION_COUNT", lambda m: m.mission_type == 0, 2.0, since=t0)
+        if r is not None:
+            break
     assert r is not None, f"{t.name}: no MISSION_COUNT"
     items = []
     for seq in range(int(r.msg.count)):
@@ -235,10 +243,13 @@ def download(t: Target) -> list[Any]:
 
 def clear_mission(t: Target) -> int | None:
     """MISSION_CLEAR_ALL on link 1: the MISSION_ACK type."""
-    t0 = time.monotonic()
-    t.l1.send(lambda mav: mav.mission_clear_all_send(t.sysid, 1, 0))
-    r = t.l1.wait("MISSION_ACK", lambda m: m.mission_type == 0, 5.0, since=t0)
-    return None if r is None else int(r.msg.type)
+    for _ in range(3):
+        t0 = time.monotonic()
+        t.l1.send(lambda mav: mav.mission_clear_all_send(t.sysid, 1, 0))
+        r = t.l1.wait("MISSION_ACK", lambda m: m.mission_type == 0, 2.0, since=t0)
+        if r is not None:
+            return int(r.msg.type)
+    return None
 
 
 def mission_current(t: Target) -> Any:
@@ -360,8 +371,7 @@ def probe_takeoff_params(t: Target) -> None:
         out["relative_10"] = takeoff_when_ready(t, 0, 0, 0, 0, 0, 0, 10.0)
         assert out["relative_10"][0] == M.MAV_RESULT_ACCEPTED, out
         out["climb_s"] = round(climb_until(t, 10.0), 1)
-        land(t)
-        return
+        return  # left hovering: the next probe flies from here
     out["disarmed"] = t.l1.command(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, NAN, NAN, NAN, NAN)
     time.sleep(1.0)
     out["disarmed_mode"] = t.mode()
@@ -388,8 +398,7 @@ def probe_takeoff_params(t: Target) -> None:
     amsl = home_amsl_m(t) + 8.0
     out["amsl_8"] = t.l1.command(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, NAN, NAN, NAN, amsl)
     assert out["amsl_8"][0] == M.MAV_RESULT_ACCEPTED, out
-    out["climb_8_s"] = round(climb_until(t, 8.0), 1)
-    land(t)
+    out["climb_8_s"] = round(climb_until(t, 8.0), 1)  # left hovering for the next probe
 
 
 def probe_setpoints_stop(t: Target) -> None:
