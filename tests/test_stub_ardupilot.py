@@ -161,3 +161,39 @@ def test_guid_timeout_and_guided_only_setpoints_keep_their_literal_values() -> N
     assert h.speed() > 2.8  # held for GUID_TIMEOUT = 3 s ...
     h.run(3.0)
     assert h.speed() < 0.2  # ... then zeroed and braked
+
+
+def _aircraft(icao: int) -> tuple[int | bytes, ...]:
+    """ADSB_VEHICLE fields (adsb_vehicle_encode's order) of one aircraft."""
+    return (icao, -353632610, 1491652300, 1, 634_000, 9000, 3000, 0, b"SIM", 1, 0, 0x4F, 1200)
+
+
+def test_adsb_vehicle_only_on_the_link_that_asked_one_aircraft_a_message() -> None:
+    """As measured on ArduCopter SITL (tests/probes.py) and AP_ADSB::send_adsb_vehicle:
+    nothing until a link asks for 246; then one aircraft per message, each list pass at
+    most once a second (asked 10 Hz with 3 aircraft: 3 a second; asked 1 Hz: 1 a second)."""
+    h, a = copter()
+    b = h.peer("other")
+    v = h.vehicles[0]
+    v.forward_traffic([_aircraft(0xC00000 + k) for k in range(3)], h.t)
+    h.run(3.0)
+    assert not a.take("ADSB_VEHICLE") and not b.take("ADSB_VEHICLE")  # MAVn_ADSB = 0
+    assert a.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, 246, 100_000) == M.MAV_RESULT_ACCEPTED
+    a.take()
+    h.run(4.0)
+    got = a.take("ADSB_VEHICLE")
+    assert not b.take("ADSB_VEHICLE")  # per channel
+    # 3 aircraft, a pass a second for 4 s, plus one: the first pass has no start time, so the
+    # second follows it at once (send_start_ms begins at 0 in ArduPilot too).
+    assert len(got) == 15
+    assert [m.ICAO_address - 0xC00000 for m in got[:6]] == [0, 1, 2, 0, 1, 2]
+    assert a.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, 246, 1_000_000) == M.MAV_RESULT_ACCEPTED
+    a.take()
+    h.run(6.0)
+    # One a second (each aircraft every 3 s); a due time that finds the pass done within its
+    # second sends nothing.
+    assert 5 <= len(a.take("ADSB_VEHICLE")) <= 7
+    assert a.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, 246, -1) == M.MAV_RESULT_ACCEPTED
+    a.take()
+    h.run(2.0)
+    assert not a.take("ADSB_VEHICLE")
