@@ -220,18 +220,19 @@ class Target:
 
     # -- shared ------------------------------------------------------------------------------
     def boot(self) -> None:
-        """(Re)start and watch positions on link 2."""
+        """(Re)start; back as soon as link 1 hears the autopilot (PX4 SIH can arm ~3 s after
+        its start: a probe of the refusal must ask before then)."""
         if self.link1 is not None:
             self.stop()
         self.link1, self.link2 = self.start()
         self.boot_t = time.monotonic()
         self.probes_since_boot = 0
         self.l1.heartbeat(CONNECT_TIMEOUT_S)
-        self.l2.heartbeat(CONNECT_TIMEOUT_S)
         self.after_start()
 
     def watch(self) -> None:
         """GLOBAL_POSITION_INT on link 2 at WATCH_RATE_HZ (retried: a busy boot drops acks)."""
+        self.l2.heartbeat(CONNECT_TIMEOUT_S)
         for _ in range(5):
             if self.l2.set_interval(M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, WATCH_RATE_HZ) == 0:
                 return
@@ -256,7 +257,7 @@ class Target:
                 or (fresh_streams and self.l1.streams_asked):
             self.boot()
         self.probes_since_boot += 1
-        if not fresh_streams:
+        if not (fresh or fresh_streams):  # those look at the autopilot as it booted
             self.watch()
         out: dict[str, Any] = {}
         self.measured[probe] = out

@@ -30,7 +30,7 @@ MISSION_RETRY_S = 2.0  # a mission-protocol request unanswered this long is sent
 NAN = math.nan
 
 # Literal values of the real autopilots (measured, docs/mavlink-facts.md).
-AP_GUIDED, AP_LOITER, AP_RTL, AP_LAND, AP_BRAKE, AP_STABILIZE = 4, 5, 6, 9, 17, 0
+AP_STABILIZE, AP_GUIDED, AP_LOITER, AP_BRAKE = 0, 4, 5, 17
 
 
 def px4_mode(main: int, sub: int = 0) -> int:
@@ -43,7 +43,6 @@ PX4_OFFBOARD = px4_mode(6)  # 393216
 PX4_TAKEOFF = px4_mode(4, 2)  # 33816576
 PX4_HOLD = px4_mode(4, 3)  # 50593792 (AUTO.LOITER)
 PX4_RTL = px4_mode(4, 5)  # 84148224
-PX4_LAND = px4_mode(4, 6)  # 100925440
 PX4_MIS_TAKEOFF_ALT_M = 2.5
 AP_GUID_TIMEOUT_S = 3.0
 PX4_COM_OF_LOSS_T_S = 1.0
@@ -85,11 +84,6 @@ def disarm(t: Target) -> None:
     """Disarm on the ground (landed or never flown)."""
     result, texts = t.l1.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 0)
     assert result == M.MAV_RESULT_ACCEPTED, (result, texts)
-
-
-def guided_mode(t: Target) -> int:
-    """The mode setpoints fly in: ArduCopter GUIDED 4, PX4 OFFBOARD."""
-    return AP_GUIDED if t.autopilot == ARDUPILOT else PX4_OFFBOARD
 
 
 def home_amsl_m(t: Target) -> float:
@@ -353,9 +347,13 @@ def probe_modes(t: Target) -> None:
         time.sleep(2.5)
         out["offboard_without_setpoints"] = [result, texts, sorted(
             {int(r.msg.custom_mode) for r in t.l1.since(t1, "HEARTBEAT") if r.msg.get_srcComponent() == 1})]
+        assert t.l1.set_mode(PX4, PX4_HOLD) == M.MAV_RESULT_ACCEPTED
+        # Measured only (arm_after): once, after this and a disarmed take-off, PX4 SIH refused
+        # every arm (1) for minutes; the probes after this one get a fresh boot.
+        out["arm_after"] = t.l1.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1, tries=1)
+        t.boot()
         # Disarmed, OFFBOARD is entered without a setpoint stream (and kept: no failsafe).
         assert result == M.MAV_RESULT_ACCEPTED and out["offboard_without_setpoints"][2] == [PX4_OFFBOARD], out
-        assert t.l1.set_mode(PX4, PX4_HOLD) == M.MAV_RESULT_ACCEPTED
 
 
 def probe_takeoff_params(t: Target) -> None:
@@ -386,7 +384,7 @@ def probe_takeoff_params(t: Target) -> None:
     out["ardupilot_form_alt_m"] = round(t.position().relative_alt / 1000.0, 2)
     out["ardupilot_form_mode"] = t.mode()
     assert out["ardupilot_form"][0] == M.MAV_RESULT_ACCEPTED, out
-    assert out["ardupilot_form_alt_m"] < 0.5, out
+    assert out["ardupilot_form_alt_m"] < 1.0, out  # on the ground (the estimate wanders ~0.5 m)
     if not t.mode()[1]:
         arm_when_ready(t)
     out["nan"] = t.l1.command(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, NAN, NAN, NAN, NAN)
@@ -438,7 +436,8 @@ def probe_setpoints_stop(t: Target) -> None:
     out["modes_after"] = sorted({int(x.msg.custom_mode) for x in t.l1.since(last, "HEARTBEAT")
                                  if x.msg.get_srcComponent() == 1})
     out["texts"] = t.l1.texts(t0)
-    assert r.t - last <= PX4_COM_OF_LOSS_T_S + 1.5, out  # 1 s and a heartbeat period
+    # COM_OF_LOSS_T, seen through 1 Hz heartbeats (measured 1.1-2.5 s on a busy machine)
+    assert r.t - last <= PX4_COM_OF_LOSS_T_S + 2.0, out
     assert out["then_mode"] == PX4_RTL, out  # COM_OBL_RC_ACT's default, no RC: Return
     land(t)
 
