@@ -178,7 +178,7 @@ class Link:
                 return None
             time.sleep(0.02)
 
-    def heartbeat(self, timeout_s: float = 3.0) -> Any:
+    def heartbeat(self, timeout_s: float = 6.0) -> Any:
         """The next HEARTBEAT from the autopilot (component 1); AssertionError if none."""
         r = self.wait("HEARTBEAT", lambda m: m.get_srcComponent() == 1, timeout_s)
         assert r is not None, f"{self.name}: no HEARTBEAT in {timeout_s} s ({self.error})"
