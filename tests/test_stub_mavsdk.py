@@ -161,5 +161,10 @@ async def test_mavsdk_mission_raw_uploads_and_downloads_a_mission_and_a_fence(
         finally:
             m.destroy()
         assert stub.stop() == 0
-    assert [(i.seq, i.command, i.param1, i.x, i.y, i.z) for i in got] == \
-        [(i.seq, i.command, i.param1, i.x, i.y, i.z) for i in mission]
+    want = [(i.seq, i.command, i.param1, i.x, i.y, i.z) for i in mission]
+    if autopilot == "ardupilot":
+        # ArduCopter's item 0 downloads as home (AMSL, frame GLOBAL) whatever was uploaded
+        # there (measured on ArduCopter SITL by tests/probes.py): here the vehicle's start.
+        assert got[0].frame == 0 and got[0].z == pytest.approx(584.0, abs=0.01)
+        want[0] = (0, 16, 0.0, lat, lon, got[0].z)
+    assert [(i.seq, i.command, i.param1, i.x, i.y, i.z) for i in got] == want
