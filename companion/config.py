@@ -120,8 +120,10 @@ class TrafficConfig:
     action: TrafficAction = "descend"  # inside the predicted volume: descend, or hold
     # ADSB_VEHICLE asked of each autopilot on the daemon's link (SET_MESSAGE_INTERVAL #246):
     # ArduCopter sends none until asked (its MAVn_ADSB rate is 0) and sends one aircraft of its
-    # list per message, so this is about how many aircraft are refreshed each second.
-    stream_rate_hz: float = 10.0
+    # list per message and each aircraft at most once a second (measured on ArduCopter SITL):
+    # 25 Hz keeps every aircraft of its default list (ADSB_LIST_MAX 25) at 1 Hz, and it costs
+    # no more than the aircraft there are.
+    stream_rate_hz: float = 25.0
 
 
 @dataclass(frozen=True)
@@ -143,7 +145,7 @@ class AdsbSimConfig:
     alt_m: float = 1000.0  # ENU up of the random aircraft
     speed_mps: float = 60.0
     seed: int = 0
-    rate_hz: float = 2.0  # ADSB_VEHICLE reports per aircraft per second (1-5 Hz)
+    rate_hz: float = 2.0  # how often the simulated receiver refreshes its aircraft (1-5 Hz)
 
 
 @dataclass(frozen=True)

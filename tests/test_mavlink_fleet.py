@@ -209,7 +209,7 @@ def test_message_interval_retried_until_ack() -> None:
             f.handle(mc.CommandAck(1, 1, 511, 0, 250, 191), t)
     # 0.0, 1.0, 2.0; acked at 2.5; then ADSB_VEHICLE (traffic avoidance is on by default).
     assert sent == [(0.0, (33.0, 100000.0)), (1.0, (33.0, 100000.0)), (2.0, (33.0, 100000.0)),
-                    (2.6, (246.0, 100000.0))]
+                    (2.6, (246.0, 40000.0))]
 
 
 @pytest.mark.parametrize(("adsb", "asked"), [("", [33.0, 246.0]), ("[adsb]\nenabled = false\n", [33.0]),
@@ -230,7 +230,7 @@ def test_adsb_vehicle_is_asked_for_only_when_traffic_is_avoided(adsb: str, asked
                 f.handle(mc.CommandAck(1, 1, 511, 4 if o.command.params[0] == 246 else 0, 250, 191), t)
     assert [p[0] for p in got] == asked
     if 246.0 in asked:
-        assert got[-1][1] == (250000.0 if "4" in adsb else 100000.0)
+        assert got[-1][1] == (250000.0 if "4" in adsb else 40000.0)
         notes = [n.detail for n in f.drain_notes() if n.event == "interval"]
         assert "ADSB_VEHICLE refused the rate asked (result 4): no manned traffic will be heard " \
                "from this vehicle" in notes

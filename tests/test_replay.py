@@ -242,7 +242,7 @@ def test_px4_gets_positions_at_the_tick_rate_and_its_unused_streams_switched_off
                 ap.seq += 1
                 feed(fleet, link, ack, 0.1 * k + 0.01)
     assert asked == [(33.0, 100_000.0)] + [(float(m), -1.0) for m in PX4_QUIET_IDS] \
-        + [(246.0, 100_000.0)]  # ADSB_VEHICLE: traffic avoidance is on by default
+        + [(246.0, 40_000.0)]  # ADSB_VEHICLE: traffic avoidance is on by default
     assert PX4_QUIET_IDS == (30, 31, 32, 105, 331)
     assert fleet.vehicles[1].interval_acked
 
