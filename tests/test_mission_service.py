@@ -133,6 +133,10 @@ def test_arducopters_total_without_home_is_the_same_plan_once_a_second() -> None
         assert mission_requests(core.tick(20.0 + k)) == []
     core.missions.receive(mc.MissionCurrent(1, 1, 1, 0), 31.0, link)  # cleared: home only
     assert [m.get_type() for m in mission_requests(core._take())] == ["MISSION_REQUEST_LIST"]
+    serve(core, [], 31.1)  # ArduCopter after MISSION_CLEAR_ALL: 0 items, not even home
+    for k in range(5):  # and its total 0 is that same empty plan: no download loop
+        core.missions.receive(mc.MissionCurrent(1, 1, 1, 0), 32.0 + k, link)
+        assert mission_requests(core.tick(32.0 + k)) == []
 
 
 @pytest.mark.parametrize(("total", "home_item", "supported", "count"), [

@@ -141,7 +141,10 @@ class MissionService:
                 told = reported_total(ev.total, home_item=_home_item(v),
                                       supported=plan.total_supported)
                 plan.total_supported |= ev.total not in (MISSION_TOTAL_UNSUPPORTED, MISSION_TOTAL_NONE)
-                if told is not None and told != plan.total:
+                # ArduCopter's 0 after MISSION_CLEAR_ALL is a download of 0 items, not even
+                # home (measured on ArduCopter SITL): home-only and empty are the same plan.
+                empty = told == 1 and plan.total == 0 and _home_item(v)
+                if told is not None and told != plan.total and not empty:
                     self._changed(v, plan, now, f"the plan now has {ev.total} items")
             return
         for p, kind in ((plan, "mission"), (self.fence if self.fence_vid == v.vid else None,
