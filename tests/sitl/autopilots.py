@@ -31,6 +31,7 @@ PX4_ONBOARD_IN_BASE = 14580
 PX4_GCS_BASE = 18570
 START_TIMEOUT_S = 30.0  # the process listens / starts its simulator within this
 STOP_TIMEOUT_S = 10.0
+PORT_FREE_TIMEOUT_S = 20.0  # a stopping autopilot releases its ports within this
 # ArduPilot's SITL home of its autotests (Canberra model airfield) and PX4's (Zurich).
 AP_HOME = (-35.363261, 149.165230, 584.0)
 PX4_HOME = (47.397742, 8.545594, 488.0)
@@ -78,6 +79,16 @@ def _port_free_tcp(port: int) -> bool:
             s.bind(("0.0.0.0", port))
         except OSError:
             return False
+    return True
+
+
+def _wait_port_free(port: int, timeout_s: float) -> bool:
+    """True once nothing listens on tcp ``port`` (a previous flight's autopilot closing)."""
+    deadline = time.monotonic() + timeout_s
+    while not _port_free_tcp(port):
+        if time.monotonic() > deadline:
+            return False
+        time.sleep(0.1)
     return True
 
 
@@ -153,7 +164,9 @@ class ArduCopter(_Process):
         return f"tcp:127.0.0.1:{self.serial0}"
 
     def __enter__(self) -> ArduCopter:
-        if not _port_free_tcp(self.serial0):
+        # The shell that waits exits at once; the previous flight's autopilot under it may
+        # still be closing the same ports.
+        if not _wait_port_free(self.serial0, PORT_FREE_TIMEOUT_S):
             raise RuntimeError(f"tcp {self.serial0} is in use: another ArduCopter instance {self.instance}?")
         defaults = str(self.bins.ap_defaults)
         if self.params:
