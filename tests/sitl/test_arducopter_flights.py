@@ -30,6 +30,8 @@ from tests.sitl.flight import BIN, Flight, vehicle_block
 from tests.sitl.judge import final_distance, polygon_clearance, waypoint_times
 
 OBSTACLE_R_M = 10.0
+HOLD_SETTLE_S = 11.0  # from 6 m/s: braked, back on the held point (measured ~10 s)
+HOLD_WATCH_S = 18.0
 
 
 def test_three_arducopters_cross_past_an_obstacle() -> None:
@@ -162,11 +164,13 @@ def test_goto_and_hold_over_the_control_socket_on_a_flying_arducopter() -> None:
         f.wait_for(m, lambda m: abs(m.samples[-1].vel_ned[1]) > 4.0, 30.0, "cruise west")
         _control(f, "hold", "--vehicle", str(ap.sysid))
         t_hold = time.time()
-        time.sleep(12.0)
+        time.sleep(HOLD_WATCH_S)
         track = f.tracks(AP_HOME)[0]
         rc = f.stop_daemon()
-        held = track.enu[track.t > t_hold + 6.0]
-        speeds = [math.hypot(s.vel_ned[0], s.vel_ned[1]) for s in m.samples if s.t > t_hold + 6.0]
+        # Held where it was told: from cruise it brakes past the point and comes back to it.
+        held = track.enu[track.t > t_hold + HOLD_SETTLE_S]
+        speeds = [math.hypot(s.vel_ned[0], s.vel_ned[1]) for s in m.samples
+                  if s.t > t_hold + HOLD_SETTLE_S]
         f.report({"autopilot": "ArduCopter", "vehicles": 1, "arrived": 1,
                   "min_separation_m": None, "clearance_m": None, "entries": 0})
         retasks = [e["detail"] for e in f.events("retask")]
