@@ -11,6 +11,7 @@ asks on SERIAL1 to see what ArduCopter reports, the daemon on SERIAL0.
 from __future__ import annotations
 
 import time
+from typing import Any
 
 import numpy as np
 import pymap3d
@@ -34,6 +35,32 @@ WATCH_S = 75.0  # flown this long after take-off, then judged
 REPORT_SKEW_S = 2.0  # ArduCopter sends its list round robin, link by link (0.8 s a pass)
 POSITION_MATCH_M = 3.0  # a logged report is where ArduCopter said the aircraft was
 DESCENT_SEEN_M = 5.0  # the descend action aims below the volume (cruise holds within 1 m)
+DESCENT_CMD_MPS = 0.3  # a commanded vertical speed below this is the descend action
+DESCENT_CMD_MIN_M = 1.5  # the daemon took the action: beyond the cruise's 1 m hold
+FOLLOW_FRACTION = 0.5  # ArduCopter's own altitude drops at least this share of the command
+
+
+def commanded_drop_m(steps: list[dict[str, Any]], sysid: int, cruise_from_m: float) -> float:
+    """The deepest descent the daemon commanded one vehicle in one go after its climb (m).
+
+    Integrates the commanded vertical speed (ENU, m/s) over each run of downward commands.
+    """
+    best = run = 0.0
+    t_prev: float | None = None
+    up = False
+    for rec in steps:
+        v = next((v for v in rec["vehicles"] if v["sysid"] == sysid), None)
+        if v is None:
+            continue
+        up = up or v["pos"][2] > cruise_from_m
+        vz = v["cmd"][2] if v["cmd"] is not None else None
+        if up and t_prev is not None and vz is not None and vz < -DESCENT_CMD_MPS:
+            run += -vz * (rec["t"] - t_prev)
+            best = max(best, run)
+        else:
+            run = 0.0
+        t_prev = rec["t"]
+    return best
 
 
 def _enu(r: Report) -> np.ndarray:
@@ -130,5 +157,10 @@ def test_arducopter_adsb_traffic_heard_logged_and_avoided() -> None:
         clear = threat_icaos - ambiguous
         assert clear and clear <= heard[1], (threat_icaos, ambiguous, heard)
         assert not clear & heard[2], clear & heard[2]
-        # The descend action: vehicle 1 left its cruise height for the floor under the volume.
-        assert min(low_alts) < UAV_UP_M - DESCENT_SEEN_M, min(low_alts)
+        # The descend action: the daemon sent vehicle 1 down while it was inside a volume
+        # (how far depends on how long the random traffic kept it inside), and ArduCopter's
+        # own altitude followed.
+        drop_cmd = commanded_drop_m(f.records("step"), 1, UAV_UP_M - 3.0)
+        assert drop_cmd > DESCENT_CMD_MIN_M, drop_cmd
+        seen_drop = UAV_UP_M - min(low_alts)
+        assert seen_drop > min(DESCENT_SEEN_M, FOLLOW_FRACTION * drop_cmd), (seen_drop, drop_cmd)
