@@ -36,6 +36,7 @@ M = mavlink
 
 # COMMAND_ACK results, typed (pymavlink's constants are untyped).
 RESULT_ACCEPTED: int = M.MAV_RESULT_ACCEPTED
+RESULT_TEMPORARILY_REJECTED: int = M.MAV_RESULT_TEMPORARILY_REJECTED
 RESULT_DENIED: int = M.MAV_RESULT_DENIED
 RESULT_FAILED: int = M.MAV_RESULT_FAILED
 RESULT_UNSUPPORTED: int = M.MAV_RESULT_UNSUPPORTED
@@ -86,6 +87,9 @@ class Peer:
     next_due: float = 0.0
     # With a signing key: frames are split and their signatures checked before pymavlink.
     splitter: mc.FrameSplitter | None = None
+    # ADSB_VEHICLE on request (ArduPilot): the next aircraft of the list, when the list began.
+    adsb_index: int = 0
+    adsb_list_start_s: float = -math.inf
 
 
 class Missions(Protocol):
@@ -167,6 +171,9 @@ class VehicleState(Protocol):
     def statustext(self, text: str, severity: int) -> None:
         """STATUSTEXT to every peer."""
 
+    def next_adsb(self, peer: Peer, now_s: float) -> Any:
+        """The next ADSB_VEHICLE of the on-request stream for ``peer`` (None: nothing now)."""
+
 
 class Autopilot:
     """One autopilot's rules. Subclasses fill in the class attributes and override hooks."""
@@ -187,6 +194,12 @@ class Autopilot:
     # Item 0 of the mission is home (ArduPilot): MISSION_CURRENT's total leaves it out, as the
     # MAVLink definition of the field says and ArduPilot's send_mission_current does.
     mission_home_item: bool = False
+    # ADSB_VEHICLE only on a peer that asked for it (SET_MESSAGE_INTERVAL 246), one aircraft per
+    # message, each list at most once a second (ArduPilot's AP_ADSB::send_adsb_vehicle; its
+    # MAVn_ADSB rate is 0). False: every report forwarded to every peer.
+    adsb_on_request: bool = False
+    # MISSION_CURRENT's total with no mission (PX4: UINT16_MAX, measured).
+    mission_empty_total: int = 0
 
     def __init__(self, cfg: StubConfig) -> None:
         self.cfg = cfg
@@ -251,6 +264,14 @@ class Autopilot:
     def arm_refusal(self, v: VehicleState) -> str:
         """Why arming is refused now ('' if it may arm)."""
         raise NotImplementedError
+
+    def refuse_arm(self, v: VehicleState, why: str) -> int:
+        """The answer to an arm command refused for ``why`` (STATUSTEXT and ``refusal``)."""
+        return v.refuse(why)
+
+    def unknown_mode(self, v: VehicleState, custom_mode: int) -> int:
+        """The answer to a mode word that names no mode (ArduPilot: "No such mode N", refused)."""
+        return v.refuse(f"No such mode {custom_mode}")
 
     def takeoff(self, v: VehicleState, c: Command, now_s: float) -> int:
         """MAV_CMD_NAV_TAKEOFF as this autopilot reads its params."""

@@ -29,6 +29,6 @@ class FlightMode(enum.Enum):
 class Readiness(enum.Enum):
     """How far the boot-time checks have come (measured: not one moment)."""
 
-    NO_ESTIMATE = 0  # GUIDED accepted, arming refused: "PreArm: Need Position Estimate"
+    NO_ESTIMATE = 0  # GUIDED accepted, arming refused: "Arm: Need Position Estimate"
     ESTIMATE = 1  # arming accepted, NAV_TAKEOFF refused (ArduPilot)
     READY = 2  # arming and take-off accepted

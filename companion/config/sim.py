@@ -32,7 +32,7 @@ class AdsbSimConfig:
     alt_m: float = 1000.0  # ENU up of the random aircraft
     speed_mps: float = 60.0
     seed: int = 0
-    rate_hz: float = 2.0  # ADSB_VEHICLE reports per aircraft per second (1-5 Hz)
+    rate_hz: float = 2.0  # how often the simulated receiver refreshes its aircraft (1-5 Hz)
 
 
 @dataclass(frozen=True)
