@@ -19,7 +19,7 @@ import time
 from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Protocol
 
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
@@ -191,6 +191,13 @@ class Link:
         return {mid: n / (t1 - t0) for mid, n in sorted(counts.items())}
 
 
+class Process(Protocol):
+    """What a backend runs the autopilot in: it can be stopped."""
+
+    def stop(self) -> object:
+        """Stop it (and wait); what it returns is not used."""
+
+
 @dataclass
 class Target:
     """An autopilot under probe. Subclasses start and stop it; ``boot()`` gives fresh links."""
@@ -205,6 +212,7 @@ class Target:
     link2: Link | None = None
     boot_t: float = 0.0
     probes_since_boot: int = 0
+    proc: Process | None = None  # the running autopilot, set by ``start``
 
     # -- what a backend provides --------------------------------------------------------------
     def start(self) -> tuple[Link, Link]:
@@ -213,7 +221,13 @@ class Target:
 
     def stop(self) -> None:
         """Close the links and stop the autopilot."""
-        raise NotImplementedError
+        for link in (self.link1, self.link2):
+            if link is not None:
+                link.close()
+        self.link1 = self.link2 = None
+        if self.proc is not None:
+            self.proc.stop()
+            self.proc = None
 
     def after_start(self) -> None:
         """Anything the backend does once the links are up (ArduCopter: SIM_ADSB_COUNT)."""

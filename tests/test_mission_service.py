@@ -15,7 +15,7 @@ from companion.control import Refused
 from companion.daemon import DaemonCore
 from companion.geodesy import EnuFrame
 from companion.mission.commands import retask_handlers
-from companion.mission.service import reported_total
+from companion.mission.service import reported_totals
 from tests.configs import ORIGIN, header, obstacle, udpout
 
 GUIDED = 4
@@ -139,12 +139,13 @@ def test_arducopters_total_without_home_is_the_same_plan_once_a_second() -> None
         assert mission_requests(core.tick(32.0 + k)) == []
 
 
-@pytest.mark.parametrize(("total", "home_item", "supported", "count"), [
-    (3, True, False, 4), (3, False, False, 3), (0, False, False, None), (0, True, False, None),
-    (0, True, True, 1), (0xFFFF, False, False, 0), (0xFFFF, True, False, 1)])
-def test_reported_total_reads_the_field_as_mavlink_defines_it(
-        total: int, home_item: bool, supported: bool, count: int | None) -> None:
-    assert reported_total(total, home_item=home_item, supported=supported) == count
+@pytest.mark.parametrize(("total", "home_item", "supported", "counts"), [
+    (3, True, False, {4}), (3, False, False, {3}), (0, False, False, None), (0, True, False, None),
+    (0, True, True, {0, 1}), (0, False, True, {0}), (0xFFFF, False, False, {0}),
+    (0xFFFF, True, False, {0, 1})])
+def test_reported_totals_read_the_field_as_mavlink_defines_it(
+        total: int, home_item: bool, supported: bool, counts: set[int] | None) -> None:
+    assert reported_totals(total, home_item=home_item, supported=supported) == counts
 
 
 def test_a_point_inside_an_obstacle_refuses_the_mission(caplog: pytest.LogCaptureFixture) -> None:

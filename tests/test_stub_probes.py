@@ -41,7 +41,6 @@ class StubTarget(Target):
         super().__init__(f"stub-{autopilot}", autopilot, SYSID,
                          traffic=ADSB_AIRCRAFT if autopilot == ARDUPILOT else 0)
         self.root = root
-        self.proc: StubProcess | None = None
         lat, lon, alt = SITE[autopilot]
         text = f"[origin]\nlat_deg = {lat}\nlon_deg = {lon}\nalt_m = {alt}\n"
         text += f'[stub]\nautopilot = "{autopilot}"\n'
@@ -66,15 +65,6 @@ class StubTarget(Target):
             return (Link(url, SYSID, 245, "tcp 1").open(), Link(url, SYSID, 246, "tcp 2").open())
         return (Link(f"udpin:127.0.0.1:{self.onboard}", SYSID, 245, "onboard").open(),
                 Link(f"udpout:127.0.0.1:{self.gcs}", SYSID, 246, "gcs").open())
-
-    def stop(self) -> None:
-        for link in (self.link1, self.link2):
-            if link is not None:
-                link.close()
-        self.link1 = self.link2 = None
-        if self.proc is not None:
-            self.proc.stop()
-            self.proc = None
 
 
 def _target(autopilot: str, tmp_path_factory: pytest.TempPathFactory) -> Iterator[StubTarget]:

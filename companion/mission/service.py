@@ -74,19 +74,20 @@ def _home_item(v: Vehicle) -> bool:
     return v.hb is not None and v.hb.autopilot == mc.MAV_AUTOPILOT_ARDUPILOTMEGA
 
 
-def reported_total(total: int, *, home_item: bool, supported: bool) -> int | None:
-    """The MISSION_COUNT a MISSION_CURRENT total stands for, or None when it tells nothing.
+def reported_totals(total: int, *, home_item: bool, supported: bool) -> frozenset[int] | None:
+    """The MISSION_COUNTs a MISSION_CURRENT total may stand for, or None when it tells nothing.
 
     The field leaves out a home item 0 (ArduPilot: send_mission_current, "exclude home
     location from the count"), so ArduPilot's 3 is a download of 4 items. UINT16_MAX is "no
     mission"; 0 is "not supported" unless the vehicle has reported a non-zero total before
-    (``supported``): then it is an empty plan (ArduPilot: home only).
+    (``supported``): then it is an empty plan, which ArduPilot downloads as home only (1 item)
+    or, after MISSION_CLEAR_ALL, as 0 items (measured on ArduCopter SITL): the same plan.
     """
     if total == MISSION_TOTAL_NONE or (total == MISSION_TOTAL_UNSUPPORTED and supported):
-        return 1 if home_item else 0
+        return frozenset({0, 1}) if home_item else frozenset({0})
     if total == MISSION_TOTAL_UNSUPPORTED:
         return None
-    return total + 1 if home_item else total
+    return frozenset({total + 1 if home_item else total})
 
 
 @dataclass
@@ -138,13 +139,10 @@ class MissionService:
         plan = self.missions.get(v.vid)
         if isinstance(ev, mc.MissionCurrent):
             if plan is not None and plan.total >= 0:
-                told = reported_total(ev.total, home_item=_home_item(v),
-                                      supported=plan.total_supported)
+                told = reported_totals(ev.total, home_item=_home_item(v),
+                                       supported=plan.total_supported)
                 plan.total_supported |= ev.total not in (MISSION_TOTAL_UNSUPPORTED, MISSION_TOTAL_NONE)
-                # ArduCopter's 0 after MISSION_CLEAR_ALL is a download of 0 items, not even
-                # home (measured on ArduCopter SITL): home-only and empty are the same plan.
-                empty = told == 1 and plan.total == 0 and _home_item(v)
-                if told is not None and told != plan.total and not empty:
+                if told is not None and plan.total not in told:
                     self._changed(v, plan, now, f"the plan now has {ev.total} items")
             return
         for p, kind in ((plan, "mission"), (self.fence if self.fence_vid == v.vid else None,

@@ -50,7 +50,6 @@ class SitlTarget(Target):
         self.instance = instance
         self.root = root
         self.bins = SitlBinaries.from_env()
-        self.proc: ArduCopter | Px4 | None = None
         self.boots = 0
 
     def start(self) -> tuple[Link, Link]:
@@ -78,15 +77,6 @@ class SitlTarget(Target):
         if self.autopilot == ARDUPILOT:
             self.l1.send(lambda mav: mav.param_set_send(self.sysid, 1, b"SIM_ADSB_COUNT",
                                                         float(self.traffic), 9))
-
-    def stop(self) -> None:
-        for link in (self.link1, self.link2):
-            if link is not None:
-                link.close()
-        self.link1 = self.link2 = None
-        if self.proc is not None:
-            self.proc.stop()
-            self.proc = None
 
 
 def _target(autopilot: str) -> Iterator[SitlTarget]:
