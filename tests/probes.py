@@ -294,11 +294,13 @@ def probe_default_streams(t: Target) -> None:
         out["total_hz"] = round(total, 1)
         # PX4 SITL runs in lockstep with its simulator: on a busy two-core machine its clock
         # falls behind the wall clock (measured: 250 of ~400 msg/s, 2.6 Hz asked 4), so the
-        # bands are wide; what matters is hundreds of frames a second, unasked.
-        assert 150.0 <= total <= 500.0, total
-        for mid, lo, hi in ((M.MAVLINK_MSG_ID_ATTITUDE, 40.0, 120.0),
-                            (M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, 20.0, 60.0),
-                            (M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 12.0, 36.0),
+        # bands are wide (the lower ones at about a third of PX4's rates: a boot on a loaded
+        # machine fell below half once); what matters is a hundred frames a second or more,
+        # unasked, where ArduCopter sends one HEARTBEAT.
+        assert 100.0 <= total <= 500.0, total
+        for mid, lo, hi in ((M.MAVLINK_MSG_ID_ATTITUDE, 25.0, 120.0),
+                            (M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, 12.0, 60.0),
+                            (M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 8.0, 36.0),
                             (M.MAVLINK_MSG_ID_HEARTBEAT, 0.5, 1.3)):
             assert lo <= rates.get(mid, 0.0) <= hi, (mid, rates)
 
