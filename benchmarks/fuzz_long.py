@@ -14,6 +14,7 @@ import time
 import numpy as np
 
 from benchmarks import fuzzgen as fg
+from benchmarks.progress import track
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -34,7 +35,7 @@ def main(argv: list[str] | None = None) -> int:
                               255, 190)]
     t0 = time.perf_counter()
     n_stub = 0
-    for i in range(a.datagrams):
+    for i in track(range(a.datagrams), "fuzz", unit="datagrams"):
         d = fg.random_datagram(rng, (*fg.DAEMON_IDS, 30), (1, 2, 3, 9, 255), VALID)
         rig.plan = i % 10 == 0
         rig.feed(d)
@@ -49,8 +50,6 @@ def main(argv: list[str] | None = None) -> int:
             h.collect()
             assert np.all(np.isfinite(h.world.pos)) and np.all(np.isfinite(h.world.vel))
             n_stub += 1
-        if i % 200_000 == 0 and i:
-            print(f"{i} datagrams, {i / (time.perf_counter() - t0):.0f}/s", file=sys.stderr)
     c = rig.link.counters
     assert accounted(c) == c.frames, (accounted(c), c.frames)
     dt = time.perf_counter() - t0

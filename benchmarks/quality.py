@@ -12,6 +12,7 @@ from typing import Any
 import numpy as np
 
 from benchmarks import orca
+from benchmarks.progress import track
 from benchmarks.scenarios import FAMILIES, make
 from companion.config import PlannerConfig
 from companion.report import Tracks
@@ -93,17 +94,19 @@ def _cost(task: Task) -> float:
     return float(make(family, seed, circle_max_n=n_max).spec.n ** 1.5)
 
 
-def run_tasks(tasks: Sequence[Task], workers: int = 2) -> list[dict[str, Any]]:
-    """Run every task, in ``workers`` processes (1: in-process), ordered as given."""
+def run_tasks(tasks: Sequence[Task], workers: int = 2, *, desc: str = "quality") -> list[dict[str, Any]]:
+    """Run every task, in ``workers`` processes (1: in-process), ordered as given; progress on stderr."""
     order = sorted(range(len(tasks)), key=lambda i: -_cost(tasks[i]))
     ordered = [tasks[i] for i in order]
     if workers <= 1:
-        out = [run_one(t) for t in ordered]
+        out = [run_one(t) for t in track(ordered, desc, unit="scenario runs")]
     else:
-        # Fork keeps start-up cheap; the workers only compute and return plain dicts.
+        # Fork keeps start-up cheap; the workers only compute and return plain dicts. imap
+        # (not map) hands each result back as it is ready, in order, so the progress ticks.
         ctx = multiprocessing.get_context("fork")
         with ctx.Pool(workers) as pool:
-            out = pool.map(run_one, ordered, chunksize=1)
+            out = list(track(pool.imap(run_one, ordered, chunksize=1), desc,
+                             total=len(ordered), unit="scenario runs"))
     result: list[dict[str, Any]] = [{}] * len(tasks)
     for i, rec in zip(order, out, strict=True):
         result[i] = rec

@@ -17,6 +17,7 @@ import multiprocessing
 import time
 from typing import Any
 
+from benchmarks.progress import Progress
 from benchmarks.quality import STEP_S
 from benchmarks.scenarios import FULL_COUNTS, make
 from companion.apf import pairs as pairs_mod
@@ -76,18 +77,24 @@ def main(argv: list[str] | None = None) -> int:
     print("| setting | not finished | danger entries | traffic entries | closest aircraft m | wall s |")
     print("|---|---|---:|---:|---:|---:|")
     ctx = multiprocessing.get_context("fork")  # each worker patches only its own module copy
-    for label, tasks in _rows(a.rule, a.seeds):
-        t0 = time.perf_counter()
-        with ctx.Pool(a.workers) as pool:
-            out = pool.map(_run, tasks, chunksize=1)
-        failed = [f"{r['family']} {r['seed']}" for r in out if not r["reached"]]
-        closest = [r["min_traffic_m"] for r in out if r["min_traffic_m"] is not None]
-        traffic = sum(r["traffic_entries"] for r in out)
-        # The report's danger entries include the traffic ones: shown apart here.
-        print(f"| {label} | {len(failed)}: {', '.join(failed) or '-'} | "
-              f"{sum(r['danger'] for r in out) - traffic} | {traffic} | "
-              f"{f'{min(closest):.1f}' if closest else '-'} | {time.perf_counter() - t0:.0f} |",
-              flush=True)
+    rows = _rows(a.rule, a.seeds)
+    # One progress over every row's scenario runs (stderr); the rows still print to stdout.
+    with Progress(f"rule_sweep {a.rule}", sum(len(t) for _, t in rows), "scenario runs") as p:
+        for label, tasks in rows:
+            t0 = time.perf_counter()
+            out = []
+            with ctx.Pool(a.workers) as pool:
+                # imap: results in task order as they finish, so the progress ticks.
+                for r in pool.imap(_run, tasks, chunksize=1):
+                    out.append(r)
+                    p.update()
+            failed = [f"{r['family']} {r['seed']}" for r in out if not r["reached"]]
+            closest = [r["min_traffic_m"] for r in out if r["min_traffic_m"] is not None]
+            traffic = sum(r["traffic_entries"] for r in out)
+            # The report's danger entries include the traffic ones: shown apart here.
+            p.write(f"| {label} | {len(failed)}: {', '.join(failed) or '-'} | "
+                    f"{sum(r['danger'] for r in out) - traffic} | {traffic} | "
+                    f"{f'{min(closest):.1f}' if closest else '-'} | {time.perf_counter() - t0:.0f} |")
     return 0
 
 

@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 
 from benchmarks import orca, quality, speed
+from benchmarks.progress import Progress, track
 from benchmarks.scenarios import FAMILIES, suite
 
 FULL_SIZES = [10, 100, 1000, 5000]
@@ -59,10 +60,23 @@ def _version(dist: str) -> str | None:
 
 def collect(quick: bool, *, workers: int = 2, per_family: int | None = None,
             sizes: list[int] | None = None, ticks: int = 30,
-            families: tuple[str, ...] | None = None) -> dict[str, Any]:
-    """Run the benchmark and return the results dict written to bench-results.json."""
+            families: tuple[str, ...] | None = None,
+            variants: tuple[str, ...] | None = None) -> dict[str, Any]:
+    """Run the benchmark and return the results dict written to bench-results.json.
+
+    ``families`` and ``variants`` (default: all, ``quality.all_variants()``) select what the
+    quality stage flies; the variants keep the order of ``all_variants()`` whatever the order
+    asked, so the tables' columns do not depend on how the command line was typed.
+    """
     t0 = time.perf_counter()
-    variants = quality.all_variants()
+    known = quality.all_variants()
+    if variants is not None:
+        unknown = [v for v in variants if v not in known]
+        if unknown:
+            raise ValueError(f"unknown variants {unknown}; expected some of {list(known)}")
+        variants = tuple(v for v in known if v in variants)
+    else:
+        variants = known
     scenarios = [s for s in suite(quick, per_family) if families is None or s[0] in families]
     # ORCA has no notion of a non-cooperative aircraft: it is not flown on the traffic family.
     tasks = [(f, s, n_max, v) for (f, s, n_max) in scenarios for v in variants
@@ -70,10 +84,20 @@ def collect(quick: bool, *, workers: int = 2, per_family: int | None = None,
     records = quality.run_tasks(tasks, workers)
     t_quality = time.perf_counter() - t0
     sizes = sizes if sizes is not None else (QUICK_SIZES if quick else FULL_SIZES)
-    ours, theirs = speed.tick_times(sizes, ticks)
+    # One call per size, for a progress line per size (N = 5000 takes minutes): each size
+    # builds and times its own fleets, so the figures are those of a single call over all.
+    ours: dict[str, float] = {}
+    theirs: dict[str, float | None] = {}
+    for n in track(sizes, "speed", unit="sizes"):
+        o, t = speed.tick_times([n], ticks)
+        ours.update(o)
+        theirs.update(t)
     ratio = {n: (round(ours[n] / o, 4) if o else None) for n, o in theirs.items()}
-    guide = {str(n): speed.guide_times(n) for n in sizes if n in GUIDE_SIZES}
-    mav = speed.mavlink_throughput()
+    guide = {str(n): speed.guide_times(n)
+             for n in track([n for n in sizes if n in GUIDE_SIZES], "guide", unit="sizes")}
+    with Progress("mavlink codec", 1, "run") as p:
+        mav = speed.mavlink_throughput()
+        p.update()
     return {
         "mode": "quick" if quick else "full",
         "machine": machine(),
@@ -132,6 +156,18 @@ QUALITY_COLUMNS = (
 )
 
 
+# The per-family tables, one column per variant, in this order (docs/benchmarks.md quotes them;
+# new ones go at the end).
+FAMILY_TABLES = (
+    ("success_rate", "success rate"),
+    ("danger_entries", "danger entries"),
+    ("median_path_ratio", "median path / straight"),
+    ("energy", "energy / straight m"),
+    ("stalls", "stalled vehicles"),
+    ("median_time_to_goal_s", "median time to goal s"),
+)
+
+
 def markdown(res: dict[str, Any]) -> str:
     """The tables of bench-results.md, every figure taken from ``res``."""
     q = res["quality"]
@@ -152,9 +188,7 @@ def markdown(res: dict[str, Any]) -> str:
         lines.append(f"| {v} | {e['scenarios']} | "
                      + " | ".join(fmt(e[k]) for k, _ in QUALITY_COLUMNS) + " |")
     lines += ["", "## Quality per family", ""]
-    for key, title in (("success_rate", "success rate"), ("danger_entries", "danger entries"),
-                       ("median_path_ratio", "median path / straight"), ("energy", "energy / straight m"),
-                       ("stalls", "stalled vehicles")):
+    for key, title in FAMILY_TABLES:
         lines.append(f"**{title}**")
         lines.append("")
         lines.append("| family | " + " | ".join(variants) + " | ORCA better than default |")
@@ -318,10 +352,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--no-plots", action="store_true")
     ap.add_argument("--families", default=None,
                     help="only these families, e.g. traffic,layered (default: all)")
+    ap.add_argument("--variants", default=None,
+                    help="only these variants, e.g. default,orca (default: all; unknown names are "
+                         "listed with the known ones)")
     args = ap.parse_args(argv)
-    if not orca.available():
-        print("note: pyrvo not installed, ORCA figures are null (pip install --no-deps pyrvo)",
-              file=sys.stderr)
     sizes = [int(s) for s in args.sizes.split(",")] if args.sizes else None
     families = None
     if args.families:
@@ -331,8 +365,24 @@ def main(argv: list[str] | None = None) -> int:
             print(f"unknown families: {', '.join(unknown)}; expected some of "
                   f"{', '.join(FAMILIES)}", file=sys.stderr)
             return 2
+    variants = None
+    if args.variants is not None:
+        variants = tuple(v.strip() for v in args.variants.split(",") if v.strip())
+        known = quality.all_variants()
+        unknown = [v for v in variants if v not in known]
+        if unknown or not variants:
+            # orca is known only with pyrvo installed: say so rather than leave it a mystery.
+            hint = ("; orca needs pyrvo (pip install --no-deps pyrvo)"
+                    if "orca" in unknown and not orca.available() else "")
+            print(f"unknown variants: {', '.join(unknown) or '(none given)'}; expected some of "
+                  f"{', '.join(known)}{hint}", file=sys.stderr)
+            return 2
+    # After the checks of the arguments, so that a wrong one is the only line printed.
+    if not orca.available():
+        print("note: pyrvo not installed, ORCA figures are null (pip install --no-deps pyrvo)",
+              file=sys.stderr)
     res = collect(args.quick, workers=args.workers, per_family=args.per_family, sizes=sizes,
-                  ticks=args.ticks, families=families)
+                  ticks=args.ticks, families=families, variants=variants)
     js, md = write(res, Path(args.out), draw=not args.no_plots)
     print(md.read_text(encoding="utf-8"))
     print(f"wrote {js} and {md}", file=sys.stderr)

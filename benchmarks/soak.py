@@ -23,6 +23,7 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 
 from benchmarks.faultrun import start_stub
+from benchmarks.progress import Progress
 from companion.demo import free_udp_ports
 from tests.harness import stop_processes
 
@@ -101,6 +102,8 @@ def run_soak(n: int, seconds: float, out: Path) -> list[Sample]:
     legs = timed_out = 0
     arrived_at_swap = 0
     t0 = leg_t0 = time.monotonic()
+    # Time-based: the progress counts seconds flown of the soak's total (stderr).
+    prog = Progress("soak", round(seconds), "s")
     try:
         while time.monotonic() - t0 < seconds:
             time.sleep(SAMPLE_PERIOD_S)
@@ -134,7 +137,11 @@ def run_soak(n: int, seconds: float, out: Path) -> list[Sample]:
                 flip = not flip
                 cfg.write_text(config(n, ports, flip, tmp / "state"))
                 daemon.send_signal(signal.SIGHUP)
+            prog.update(min(int(time.monotonic() - t0), prog.total) - prog.done)
+        prog.update(prog.total - prog.done)  # the loop ends on time, not on a whole second
+        prog.close()
     finally:
+        prog.close(ok=False)  # a no-op after the close above; "stopped at" if the soak failed
         stop_processes(daemon, stub)
         ns.close()
     (out / "soak.json").write_text(json.dumps([asdict(s) for s in samples]))

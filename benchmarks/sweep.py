@@ -19,6 +19,7 @@ from typing import Any
 
 import numpy as np
 
+from benchmarks.progress import track
 from benchmarks.quality import STEP_S
 from benchmarks.scenarios import FAMILIES, make
 from companion.config import PlannerConfig
@@ -66,7 +67,9 @@ def run(per_family: int, workers: int) -> dict[str, Any]:
     tasks = [(p, v, f, s) for p, vals in SWEEP.items() for v in vals for f, s in seeds]
     ctx = multiprocessing.get_context("fork")
     with ctx.Pool(workers) as pool:
-        recs = pool.map(_run, tasks, chunksize=1)
+        # imap hands results back in task order as they finish, so the progress (stderr) ticks.
+        recs = list(track(pool.imap(_run, tasks, chunksize=1), "sweep", total=len(tasks),
+                          unit="scenario runs"))
     rows: list[dict[str, Any]] = []
     defaults = dataclasses.asdict(PlannerConfig())
     for p, vals in SWEEP.items():

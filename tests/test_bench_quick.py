@@ -98,6 +98,21 @@ def test_markdown_matches_json(results: tuple[dict[str, Any], str]) -> None:
                                      else pytest.approx(res["orca_step_ms"][n], abs=half))
 
 
+def test_per_family_tables_for_every_variant(results: tuple[dict[str, Any], str]) -> None:
+    res, md = results
+    half = 5e-4 + 1e-9
+    section = md.split("## Quality per family", 1)[1]
+    for key, title in run.FAMILY_TABLES:
+        rows = _table_rows(section, f"**{title}**")
+        assert set(rows) == set(FAMILIES), title
+        for f, cells in rows.items():
+            for v, cell in zip(res["variants"], cells, strict=False):
+                want = res["quality"][v]["by_family"].get(f, {}).get(key)
+                got = _num(cell)
+                assert got == (None if want is None else pytest.approx(want, abs=half)), (title, f, v)
+    assert [k for k, _ in run.FAMILY_TABLES][-1] == "median_time_to_goal_s"
+
+
 def test_default_has_no_danger_entries_on_pairs(results: tuple[dict[str, Any], str]) -> None:
     res, _ = results
     fam = res["quality"]["default"]["by_family"]
