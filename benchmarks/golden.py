@@ -1,6 +1,9 @@
 """Tracks and reports of a fixed sample of benchmark scenarios, dumped to and compared with a file.
 
-A refactor must leave them bit for bit equal (np.array_equal, NaN equal to NaN).
+A refactor must leave them equal: every report leaf and integer array exactly, float arrays to
+within FLOAT_TOLERANCE (NaN equal to NaN). The tolerance is for the last bits that another numpy
+build or CPU's vector paths give a sum (1e-13 m seen in tracks.pos), not for a change of rule:
+a rule change moves a track by metres.
 Run: ``python -m benchmarks.golden dump benchmarks/golden.npz`` (write) or
 ``python -m benchmarks.golden check benchmarks/golden.npz`` (compare; non-zero on a difference).
 """
@@ -25,6 +28,9 @@ from companion.simulate import apply_variant, simulate_scenario
 SAMPLE: tuple[tuple[str, int, str], ...] = (
     ("crossing", 0, "default"),
     ("head-on", 1, "default"),
+    ("crossing", 0, "classic"),
+    ("head-on", 1, "classic"),
+    ("circle", 0, "default"),
     ("crossing", 0, "no-guide"),
     ("crossing", 0, "symmetric"),
     ("pocket", 0, "no-escape"),
@@ -36,6 +42,7 @@ SAMPLE: tuple[tuple[str, int, str], ...] = (
     ("layered", 0, "default"),
 )
 CIRCLE_MAX_N = 16
+FLOAT_TOLERANCE = 1e-9  # absolute, in the arrays' units (m, s, m/s)
 
 
 def _leaves(prefix: str, obj: Any) -> Iterator[tuple[str, np.ndarray[Any, Any]]]:
@@ -73,13 +80,18 @@ def sample() -> dict[str, np.ndarray[Any, Any]]:
 
 def differences(want: dict[str, np.ndarray[Any, Any]],
                 got: dict[str, np.ndarray[Any, Any]]) -> list[str]:
-    """The names whose arrays are missing, extra or not np.array_equal (NaN equals NaN)."""
+    """The names whose arrays are missing, extra or unequal (floats within FLOAT_TOLERANCE)."""
     bad = [f"missing: {k}" for k in sorted(want.keys() - got.keys())]
     bad += [f"extra: {k}" for k in sorted(got.keys() - want.keys())]
     for k in sorted(want.keys() & got.keys()):
         a, b = want[k], got[k]
         nan_ok = a.dtype.kind in "fc" and b.dtype.kind in "fc"
-        if a.shape != b.shape or not np.array_equal(a, b, equal_nan=nan_ok):
+        if nan_ok:
+            same = a.shape == b.shape and np.allclose(a, b, rtol=0.0, atol=FLOAT_TOLERANCE,
+                                                      equal_nan=True)
+        else:
+            same = a.shape == b.shape and np.array_equal(a, b)
+        if not same:
             bad.append(f"differs: {k}")
     return bad
 

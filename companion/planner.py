@@ -22,6 +22,7 @@ from companion.apf.arrays import (
     BoolArray,
     FloatArray,
     IntArray,
+    row_dot,
     row_norm,
     take_rows,
     true_rows,
@@ -42,6 +43,7 @@ from companion.apf.pairs import (
     OVERDUE_TIE_S,
     PREDICT_HORIZON_S,
     PREDICT_MIN_REL_SPEED_MPS,
+    GiveWay,
     overdue_times,
     uav_forces,
 )
@@ -224,6 +226,20 @@ class Planner:
             getattr(out, name)[valid] = getattr(sub, name)
         return out
 
+    @staticmethod
+    def _give_way(f_u: FloatArray, give: GiveWay, f_push: FloatArray) -> FloatArray:
+        """The UAV push with each give-way taken, unless it turns against an obstacle's push.
+
+        A yield is a change of velocity towards the side that clears the other UAV; where
+        that side is into an obstacle's or an aircraft's push (``f_push``, m/s), the classic
+        repulsion of the same pairs is flown instead, which the obstacle's push and the
+        safety filter balance (a yield once steered a UAV into a protection volume).
+        """
+        against = give.giving & (row_dot(give.change, f_push) < 0.0)
+        take = np.where(against[:, None], give.push, give.change)
+        out: FloatArray = f_u + take
+        return out
+
     def _step(self, fleet: FleetInput, dt_s: float) -> PlanOutput:
         """One tick over finite rows: the parts in order, force to velocity, memory updated."""
         cfg = self.cfg
@@ -284,15 +300,12 @@ class Planner:
         overdue = overdue_times(cfg, mem, self._t, d_route, active)
         cand = self._cand = candidates(self._cand, cfg, self._field, ids, p, extra)
         vel_h = np.ascontiguousarray(vel[:, :2])
-        f_u, yielding, uav_best, pairs = uav_forces(
+        f_u, yielding, uav_best, pairs, give = uav_forces(
             cfg, cand, p, ids, travelled, active, extra, vel_h, d_goal, arrived, mem.settled & ctrl,
-            pos[:, 2], overdue,
+            pos[:, 2], overdue, f_a,
         )
         f_o, obs_best, obs_best_mag, obs_best_unit, obs_pairs = obstacle_forces(
             cfg, self._field, cand, p)
-        if cfg.obstacle_priority and (self.obstacles.m or self._field.index is not None):
-            push_off_obstacles(self._field, p, ids, f_u, obs_best, obs_best_unit)
-        f = f_a + f_u + f_o
         traffic_pairs = None
         in_traffic = None
         f_t: FloatArray | None = None
@@ -300,6 +313,12 @@ class Planner:
         if self._traffic is not None:
             f_t, in_traffic, z_below, traffic_pairs = traffic_forces(
                 cfg, self.traffic_cfg, self._traffic, p, pos[:, 2])
+        if give is not None:
+            f_u = self._give_way(f_u, give, f_o if f_t is None else f_o + f_t)
+        if cfg.obstacle_priority and (self.obstacles.m or self._field.index is not None):
+            push_off_obstacles(self._field, p, ids, f_u, obs_best, obs_best_unit)
+        f = f_a + f_u + f_o
+        if f_t is not None:
             f_o = f_o + f_t  # reported with the obstacles' push: traffic is a moving obstacle
             f = f + f_t
 

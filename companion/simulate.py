@@ -27,7 +27,7 @@ from sitl_stub.kinematics import PointMassFleet, VehicleModel
 
 FloatArray = NDArray[np.float64]
 
-VARIANTS = ("default", "no-guide", "symmetric", "no-escape", "paper")
+VARIANTS = ("default", "classic", "no-guide", "symmetric", "no-escape", "paper")
 SETTLE_AFTER_ARRIVAL_S = 1.0  # keep simulating this long once every vehicle has arrived
 RECORD_EVERY_S = 0.1  # trajectory sample spacing kept for the report and the plot
 TRAFFIC_REPORT_S = 0.5  # `[[traffic]]` aircraft are heard at 2 Hz, as the stub sends them
@@ -37,6 +37,9 @@ def apply_variant(cfg: PlannerConfig, variant: str) -> PlannerConfig:
     """Return the planner config of a named baseline (spec: Departures, and the printed form)."""
     if variant == "default":
         return cfg
+    if variant == "classic":
+        # The planner before the give-way: every yielder pushed by the repulsion of [5]-[6].
+        return dataclasses.replace(cfg, velocity_yield=False)
     if variant == "no-guide":
         return dataclasses.replace(cfg, global_guide=False)
     if variant == "symmetric":
@@ -56,6 +59,7 @@ def apply_variant(cfg: PlannerConfig, variant: str) -> PlannerConfig:
             floor_in_free_flight_only=False,
             safety_filter=False,
             predictive_repulsion=False,
+            velocity_yield=False,
         )
     raise ValueError(f"unknown variant {variant!r}; expected one of {', '.join(VARIANTS)}")
 

@@ -23,7 +23,10 @@ from companion.planner import (
     uav_repulsion_magnitude,
 )
 
-CFG = PlannerConfig()
+# The classic push of [5]-[6] for every yielder: these tests take its mechanics apart (who is
+# pushed, how hard, the escape, the filter). In transit the default gives way by a velocity
+# change instead, on the same choice of yielder: tests/test_giveway.py.
+CFG = PlannerConfig(velocity_yield=False)
 
 
 def fleet(pos: list[list[float]], goals: list[list[float]], **kw: object) -> FleetInput:

@@ -21,6 +21,7 @@ from companion.apf.arrays import (
     unit_or_spread,
 )
 from companion.apf.data import Memory
+from companion.apf.giveway import inside_obstacle, smallest_change
 from companion.apf.neighbours import Candidates
 from companion.apf.potentials import uav_repulsion_magnitude
 from companion.config import PlannerConfig
@@ -30,6 +31,7 @@ PREDICT_MIN_REL_SPEED_MPS = 0.5  # below this relative speed the pair is treated
 OVERDUE_TIE_S = 1.0  # overdue within this of each other: Algorithm 1 decides
 OVERDUE_GOAL_RADII = 2.0  # no UAV nearer its goal than this many r_g is raised overdue
 OVERDUE_PROGRESS_M = 1.0  # nearer than the best so far by this much is progress (overdue guard)
+GIVE_WAY_GOAL_RADII = 2.0  # within this many r_g of its goal a UAV is settling: no give-way
 
 
 @dataclass(frozen=True)
@@ -44,6 +46,15 @@ class Pairs:
     a_yields: BoolArray
     b_yields: BoolArray
     closing: FloatArray  # closing speed along unit (m/s, >= 0)
+
+
+@dataclass(frozen=True)
+class GiveWay:
+    """Per row (N, 2): the velocity changes of the give-way, and the push they stand in for."""
+
+    change: FloatArray  # summed smallest changes of velocity (m/s), added to the resultant
+    push: FloatArray  # the classic push of the same pairs, flown where the change is refused
+    giving: BoolArray  # rows with a change this tick
 
 
 def overdue_times(
@@ -93,18 +104,21 @@ def uav_forces(
     settled: BoolArray | None = None,
     z: FloatArray | None = None,
     overdue: FloatArray | None = None,
-) -> tuple[FloatArray, BoolArray, IntArray, Pairs | None]:
+    v_pref: FloatArray | None = None,
+) -> tuple[FloatArray, BoolArray, IntArray, Pairs | None, GiveWay | None]:
     """Sum of f_ij over neighbours per Algorithm 1; also each vehicle's strongest neighbour.
 
     Pairs further apart in height than the vertical danger and warning bands (``z``, ENU
-    up) do not repel: they pass over each other.
+    up) do not repel: they pass over each other. With ``velocity_yield`` and ``v_pref`` (the
+    preferred velocities, m/s), pairs in transit that are not tight give way by the smallest
+    change of velocity instead (companion.apf.giveway): the returned GiveWay, not in f.
     """
     n = p.shape[0]
     f = np.zeros((n, 2))
     yielding = np.zeros(n, dtype=bool)
     best = np.full(n, NO_TARGET, dtype=np.int64)
     if n < 2 or cand.a.size == 0:
-        return f, yielding, best, None
+        return f, yielding, best, None, None
     a, b = cand.a, cand.b
     delta = take_rows(p, a) - take_rows(p, b)
     d2 = delta[:, 0] * delta[:, 0] + delta[:, 1] * delta[:, 1]
@@ -237,15 +251,79 @@ def uav_forces(
     wb = mag_b * b_yields
     rows = np.concatenate([a, b])
     cols = np.concatenate([b, a])
+    give: GiveWay | None = None
+    if cfg.velocity_yield and v_pref is not None:
+        # Two UAVs in transit, not tight: the yielder's velocity change replaces the push.
+        # Near a goal the settling rules decide (right of way, goal fade): not a give-way.
+        transit = ~tight & active[a] & active[b]
+        if settled is not None:
+            transit &= ~(settled[a] | settled[b])
+        if d_goal is not None:
+            settling = GIVE_WAY_GOAL_RADII * cfg.goal_radius_m
+            transit &= (d_goal[a] > settling) & (d_goal[b] > settling)
+        ts = true_rows(transit)
+        if ts.size:
+            give, ga, gb = _give_way(cfg, n, ts, a, b, delta, r, vel, v_pref, a_yields,
+                                     b_yields, push_a, wa, wb)
+            wa = np.where(transit, 0.0, wa)
+            wb = np.where(transit, 0.0, wb)
     w = np.concatenate([wa, wb])
     ux = np.ascontiguousarray(push_a[:, 0])
     uy = np.ascontiguousarray(push_a[:, 1])
     f[:, 0] = np.bincount(rows, weights=np.concatenate([ux * wa, -ux * wb]), minlength=n)
     f[:, 1] = np.bincount(rows, weights=np.concatenate([uy * wa, -uy * wb]), minlength=n)
+    if give is not None:
+        # The give-way's size stands for its weight: it is the neighbour yielded to.
+        w = w + np.concatenate([ga, gb])
     yielding[rows[w > 0.0]] = True
     # Strongest applied neighbour per vehicle (for the head-on escape).
     best, _ = argmax_per_row(rows, cols, w, n)
-    return f, yielding, best, pairs
+    return f, yielding, best, pairs, give
+
+
+def _give_way(
+    cfg: PlannerConfig, n: int, ts: IntArray, a: IntArray, b: IntArray, delta: FloatArray,
+    r: FloatArray, vel: FloatArray, v_pref: FloatArray, a_yields: BoolArray,
+    b_yields: BoolArray, push_a: FloatArray, wa: FloatArray, wb: FloatArray,
+) -> tuple[GiveWay, FloatArray, FloatArray]:
+    """The give-way of the transit pairs ``ts``, and each pair's change size for a and for b."""
+    aa, bb = a[ts], b[ts]
+    # Clear of the mutual-yield distance too: a pass inside it would make both give way.
+    radius = np.maximum(r[ts], cfg.mutual_yield_distance_m) + cfg.yield_margin_m
+    horizon = cfg.yield_horizon_s
+    d_ab = take_rows(delta, ts)  # p_a - p_b
+    # Each side sees the other's position relative to its own, its own preferred velocity
+    # against the other's present one (the other may not yield: Algorithm 1).
+    rel_a = take_rows(v_pref, aa) - take_rows(vel, bb)
+    rel_b = take_rows(v_pref, bb) - take_rows(vel, aa)
+    in_a = a_yields[ts] & inside_obstacle(-d_ab, rel_a, radius, horizon)
+    in_b = b_yields[ts] & inside_obstacle(d_ab, rel_b, radius, horizon)
+    # Both yield: each takes half, as in ORCA; one yields: it takes the whole change.
+    share = np.where(a_yields[ts] & b_yields[ts], 0.5, 1.0)[:, None]
+    v_a, v_b = take_rows(vel, aa), take_rows(vel, bb)
+    u_a = np.where(in_a[:, None], smallest_change(-d_ab, rel_a, radius, horizon, v_b) * share, 0.0)
+    u_b = np.where(in_b[:, None], smallest_change(d_ab, rel_b, radius, horizon, v_a) * share, 0.0)
+    rows = np.concatenate([aa, bb])
+    change = np.zeros((n, 2))
+    u = np.concatenate([u_a, u_b])
+    change[:, 0] = np.bincount(rows, weights=u[:, 0], minlength=n)
+    change[:, 1] = np.bincount(rows, weights=u[:, 1], minlength=n)
+    # The classic push of the same pairs, flown instead where the change is refused
+    # (planner.py): the rule the give-way replaces, whole.
+    pa = take_rows(push_a, ts)
+    ca, cb = wa[ts], wb[ts]
+    push = np.zeros((n, 2))
+    push[:, 0] = np.bincount(rows, weights=np.concatenate([pa[:, 0] * ca, -pa[:, 0] * cb]),
+                             minlength=n)
+    push[:, 1] = np.bincount(rows, weights=np.concatenate([pa[:, 1] * ca, -pa[:, 1] * cb]),
+                             minlength=n)
+    giving = np.zeros(n, dtype=bool)
+    giving[aa[in_a]] = True
+    giving[bb[in_b]] = True
+    ga, gb = np.zeros(a.shape[0]), np.zeros(a.shape[0])
+    ga[ts] = row_norm(u_a)
+    gb[ts] = row_norm(u_b)
+    return GiveWay(change, push, giving), ga, gb
 
 
 def predictive_direction(

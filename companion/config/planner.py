@@ -48,6 +48,10 @@ class PlannerConfig:
     safety_decel_mps2: float = 1.5  # braking assumed by the filter (below a: the vehicle lags)
     safety_margin_m: float = 3.0  # the filter stops this far outside a danger radius
     safety_lag_s: float = 1.0  # response lag of the vehicle's velocity loop the filter allows for
+    # Giving way (docs/tuning.md): keep these together.
+    velocity_yield: bool = True  # in transit the yielder takes the smallest velocity change
+    yield_margin_m: float = 5.0  # ... that keeps the pair this far outside the tight distance
+    yield_horizon_s: float = 10.0  # ... over conflicts this far ahead
     escape_enabled: bool = True  # Algorithm 2
     escape_tolerance_deg: float = 20.0  # f_a and f_o opposite within this of 180 deg
     escape_min_resultant_mps: float = 0.5  # a resultant this small is a stall
@@ -144,6 +148,10 @@ def read_planner(r: Reader | None) -> PlannerConfig:
         safety_decel_mps2=r.number("safety_decel_mps2", d.safety_decel_mps2, lo=0.0, lo_open=True),
         safety_margin_m=r.number("safety_margin_m", d.safety_margin_m, lo=0.0),
         safety_lag_s=r.number("safety_lag_s", d.safety_lag_s, lo=0.0, hi=10.0),
+        velocity_yield=r.boolean("velocity_yield", d.velocity_yield),
+        yield_margin_m=r.number("yield_margin_m", d.yield_margin_m, lo=0.0, hi=1000.0),
+        yield_horizon_s=r.number("yield_horizon_s", d.yield_horizon_s, lo=0.0, lo_open=True,
+                                 hi=600.0),
         escape_enabled=r.boolean("escape_enabled", d.escape_enabled),
         escape_tolerance_deg=r.number("escape_tolerance_deg", d.escape_tolerance_deg, lo=0.0, hi=90.0),
         escape_min_resultant_mps=r.number(

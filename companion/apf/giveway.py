@@ -1,0 +1,77 @@
+"""Giving way by the smallest change of velocity: a one-sided velocity obstacle per UAV pair.
+
+Algorithm 1 picks who gives way; this module decides how (docs/tuning.md, "Giving way"). The
+yielder's preferred velocity (its attraction, m/s, ENU) is tested against the truncated
+velocity obstacle of the other UAV: the relative velocities that bring the pair within
+R = r + yield_margin_m inside yield_horizon_s. Inside it, the yielder takes the smallest
+change that puts the relative velocity on the obstacle's boundary (slowing down where that is
+the nearest way out, a turn where that is); outside it, nothing, so a yielder returns to its
+line as soon as the conflict is resolved. The construction is ORCA's (van den Berg et al.,
+2011, as in RVO2's computeNewVelocity), but only the UAV that yields under Algorithm 1 takes
+the change, in full; both take half only where both yield.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from companion.apf.arrays import EPS, BoolArray, FloatArray, row_dot, stack_xy
+
+# The right leg passes "clearly ahead" of the other when its nearest point lies more than
+# this fraction of the radius along the other's direction of flight (0.3: tuned on head-on
+# and crossing seeds 0-5, circle seeds 0-5; docs/tuning.md shows the full run's other seeds).
+BEHIND_FRACTION = 0.3
+
+
+def inside_obstacle(rel_pos: FloatArray, rel_vel: FloatArray, radius: FloatArray,
+                    horizon_s: float) -> BoolArray:
+    """True where relative velocity ``rel_vel`` brings the pair within ``radius`` in the horizon.
+
+    ``rel_pos`` is the other's position minus mine (m), ``rel_vel`` my velocity minus the
+    other's (m/s): the gap at time t is rel_pos - rel_vel t, for t in [0, horizon_s].
+    """
+    vv = row_dot(rel_vel, rel_vel)
+    t = np.minimum(np.maximum(row_dot(rel_pos, rel_vel) / np.maximum(vv, EPS), 0.0), horizon_s)
+    gap = rel_pos - rel_vel * t[:, None]
+    out: BoolArray = row_dot(gap, gap) < radius * radius
+    return out
+
+
+def smallest_change(rel_pos: FloatArray, rel_vel: FloatArray, radius: FloatArray,
+                    horizon_s: float, v_other: FloatArray) -> FloatArray:
+    """The change u of ``rel_vel`` (m/s) that puts it on the truncated velocity obstacle's edge.
+
+    ``v_other`` is the other's velocity (m/s): the change passes behind it where it can.
+
+    For pairs already closer than ``radius`` the change is zero here: the tight pair's push
+    and the safety filter separate them (companion.apf.pairs, companion.apf.safety). Head-on,
+    both UAVs of a pair that yield turn right (rules of the air).
+    """
+    dist_sq = row_dot(rel_pos, rel_pos)
+    r = radius
+    w = rel_vel - rel_pos / horizon_s  # from the cut-off circle's centre
+    w_sq = row_dot(w, w)
+    dot1 = row_dot(w, rel_pos)
+    # The cut-off circle (closest approach later than the horizon would be) or a leg.
+    on_circle = (dot1 < 0.0) & (dot1 * dot1 > r * r * w_sq)
+    w_len = np.sqrt(np.maximum(w_sq, EPS))
+    u_circle = ((r / horizon_s - w_len) / w_len)[:, None] * w
+    leg = np.sqrt(np.maximum(dist_sq - r * r, 0.0))
+    px, py = rel_pos[:, 0], rel_pos[:, 1]
+    inv = 1.0 / np.maximum(dist_sq, EPS)
+    right = stack_xy(-(px * leg + py * r) * inv, -(-px * r + py * leg) * inv)
+    # The right-hand leg by default: the yielder turns right, and head-on both turn right,
+    # as the rules of the air have it. ORCA's nearest leg lets yielders in a crowd pick
+    # either side and lock the middle of a circle swap (docs/tuning.md); one side for all
+    # makes a roundabout of it.
+    # Where the right leg passes clearly ahead of the other (its nearest point lies along
+    # the other's velocity), the left leg passes behind it, and the yielder takes that.
+    left = stack_xy((px * leg - py * r) * inv, (px * r + py * leg) * inv)
+    q = row_dot(right, rel_pos)[:, None] * right - rel_pos  # from the other to the leg
+    speed_o = np.sqrt(row_dot(v_other, v_other))
+    ahead = row_dot(q, v_other) > BEHIND_FRACTION * speed_o * r
+    leg_dir = np.where(ahead[:, None], left, right)
+    u_leg = row_dot(rel_vel, leg_dir)[:, None] * leg_dir - rel_vel
+    u = np.where(on_circle[:, None], u_circle, u_leg)
+    out: FloatArray = np.where((dist_sq > r * r)[:, None], u, 0.0)
+    return out

@@ -1,0 +1,147 @@
+"""Giving way in transit: the smallest change of velocity (companion.apf.giveway) and its use."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, assume, given, settings
+from hypothesis import strategies as st
+
+from companion.apf.giveway import inside_obstacle, smallest_change
+from companion.config import PlannerConfig
+from companion.planner import FleetInput, Obstacles, Planner
+
+CFG = PlannerConfig()
+CLASSIC = dataclasses.replace(CFG, velocity_yield=False)
+
+
+def row(*v: float) -> np.ndarray:
+    return np.array([v], dtype=np.float64)
+
+
+def test_head_on_change_grazes_the_radius_and_both_take_the_same_side() -> None:
+    # Other 100 m east closing at 20 m/s; radius 35 m over 10 s.
+    rel_pos, rel_vel, r = row(100.0, 0.0), row(20.0, 0.0), np.array([35.0])
+    assert inside_obstacle(rel_pos, rel_vel, r, 10.0).tolist() == [True]
+    u = smallest_change(rel_pos, rel_vel, r, 10.0, row(-10.0, 0.0))
+    # The right leg's nearest point would lie r^2/d = 12.25 m ahead of the other along its
+    # track, over 0.3 r: the left leg at asin(35/100) is taken (north, when eastbound).
+    leg = np.sqrt(100.0**2 - 35.0**2)
+    d = np.array([leg, 35.0]) / 100.0
+    np.testing.assert_allclose(u[0], 20.0 * d[0] * d - np.array([20.0, 0.0]), atol=1e-12)
+    assert u[0].tolist() == pytest.approx([-2.45, 6.557248], abs=1e-6)
+    after = rel_vel + u
+    t = (rel_pos @ after[0]) / (after[0] @ after[0])
+    miss = np.linalg.norm(rel_pos[0] - after[0] * t)
+    assert miss == pytest.approx(35.0, abs=1e-9)
+    # The other UAV, looking back, takes the mirror side (south, when westbound): they pass.
+    u2 = smallest_change(-rel_pos, -rel_vel, r, 10.0, row(10.0, 0.0))
+    np.testing.assert_allclose(u2, -u, atol=1e-12)
+
+
+def test_a_pair_already_inside_the_radius_gets_no_change() -> None:
+    u = smallest_change(row(20.0, 0.0), row(5.0, 0.0), np.array([35.0]), 10.0, row(0.0, 0.0))
+    assert u.tolist() == [[0.0, 0.0]]
+
+
+def test_the_change_passes_behind_a_uav_crossing_ahead() -> None:
+    # The other crosses 60 m ahead from west to east (a right turn would run along with it).
+    rel_pos = row(0.0, 60.0)
+    v_other = row(10.0, 0.0)
+    rel_vel = row(0.0, 10.0) - v_other
+    u = smallest_change(rel_pos, rel_vel, np.array([20.0]), 10.0, v_other)
+    after = rel_vel[0] + u[0]
+    # My closest point to it lies behind it (against its velocity), 20 m off.
+    q = after * (rel_pos[0] @ after) / (after @ after) - rel_pos[0]
+    assert q @ v_other[0] < 0.0
+    assert np.linalg.norm(q) == pytest.approx(20.0, abs=1e-9)
+    # The right leg would have run along with it, ahead of it.
+    assert (row(0.0, 10.0) + u)[0, 0] < v_other[0, 0]
+
+
+vec = st.tuples(st.floats(-20.0, 20.0), st.floats(-20.0, 20.0))
+
+
+@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.filter_too_much])
+@given(pos=st.tuples(st.floats(-120.0, 120.0), st.floats(-120.0, 120.0)), vel=vec, other=vec,
+       radius=st.floats(16.0, 40.0))
+def test_after_the_change_the_relative_velocity_leaves_the_obstacle(
+    pos: tuple[float, float], vel: tuple[float, float], other: tuple[float, float], radius: float,
+) -> None:
+    rel_pos, rel_vel, r = row(*pos), row(*vel), np.array([radius])
+    assume(float(np.hypot(*pos)) > radius * 1.01)
+    assume(bool(inside_obstacle(rel_pos, rel_vel, r, 10.0)[0]))
+    u = smallest_change(rel_pos, rel_vel, r, 10.0, row(*other))
+    assert np.isfinite(u).all()
+    assert not inside_obstacle(rel_pos, rel_vel + 1.001 * u, r * 0.999, 10.0)[0]
+
+
+def fleet(pos: list[list[float]], vel: list[list[float]], goals: list[list[float]],
+          travelled: list[float], ids: list[int] | None = None) -> FleetInput:
+    n = len(pos)
+    z = np.full((n, 1), 20.0)
+    return FleetInput(
+        ids=np.array(ids or list(range(1, n + 1)), dtype=np.int64),
+        pos=np.hstack([np.array(pos, dtype=float), z]),
+        vel=np.hstack([np.array(vel, dtype=float), np.zeros((n, 1))]),
+        goals=np.hstack([np.array(goals, dtype=float), z]),
+        travelled_m=np.array(travelled, dtype=float),
+    )
+
+
+def head_on(travelled: list[float], ids: list[int] | None = None) -> FleetInput:
+    # 110 m apart at 10 m/s each: a conflict 5.5 s ahead, not yet tight (4 s, 30 m).
+    return fleet([[0.0, 0.0], [110.0, 0.0]], [[10.0, 0.0], [-10.0, 0.0]],
+                 [[900.0, 0.0], [-900.0, 0.0]], travelled, ids)
+
+
+def test_algorithm1_picks_who_gives_way_the_other_keeps_its_line() -> None:
+    out = Planner(CFG).step(head_on([100.0, 300.0]), 0.1)
+    assert out.yielding.tolist() == [True, False]
+    assert out.f_uav[1].tolist() == [0.0, 0.0, 0.0]
+    assert abs(out.v_cmd[1, 1]) < 1e-9 and out.v_cmd[1, 0] < 0.0
+    assert out.v_cmd[0, 1] > 0.0  # the yielder turns off its line (the side of the test above)
+
+
+@pytest.mark.parametrize("ids", [[1, 2], [2, 1], [7, 3]])
+def test_a_tie_gives_way_by_the_lower_id(ids: list[int]) -> None:
+    out = Planner(CFG).step(head_on([200.0, 200.5], ids), 0.1)
+    lower = int(np.argmin(ids))
+    assert out.yielding.tolist() == [i == lower for i in range(2)]
+
+
+def test_uavs_whose_courses_pass_clear_do_not_push_each_other() -> None:
+    # Parallel lanes 60 m apart, flying the same way: no conflict, no push (classic: a push).
+    f = fleet([[0.0, 0.0], [0.0, 60.0]], [[10.0, 0.0], [10.0, 0.0]],
+              [[900.0, 0.0], [900.0, 60.0]], [100.0, 300.0])
+    out = Planner(CFG).step(f, 0.1)
+    assert out.yielding.tolist() == [False, False]
+    assert np.all(out.f_uav == 0.0)
+    classic = Planner(CLASSIC).step(f, 0.1)
+    assert classic.yielding.tolist() == [True, False]
+    assert np.linalg.norm(classic.f_uav[0]) > 0.0
+
+
+def test_a_give_way_into_an_obstacle_push_is_refused_for_the_classic_push() -> None:
+    f = head_on([100.0, 300.0])
+    free = Planner(CFG).step(f, 0.1)
+    assert not np.allclose(free.f_uav[0], Planner(CLASSIC).step(f, 0.1).f_uav[0])
+    assert free.v_cmd[0, 1] > 0.0  # the give-way turns it north
+    # An obstacle north-east of the yielder pushes it south: the turn north is refused.
+    obstacles = Obstacles(np.array([[50.0, 45.0]]), np.array([20.0]))
+    out = Planner(CFG, obstacles).step(f, 0.1)
+    classic = Planner(CLASSIC, obstacles).step(f, 0.1)
+    assert out.f_obstacle[0, 1] < 0.0
+    np.testing.assert_array_equal(out.f_uav, classic.f_uav)
+    assert out.yielding.tolist() == [True, False]
+
+
+def test_the_yielder_returns_to_its_line_once_the_conflict_is_resolved() -> None:
+    # Offset 40 m sideways already (beyond 30 m + 5 m): the same head-on gives no change.
+    f = fleet([[0.0, 0.0], [110.0, 40.0]], [[10.0, 0.0], [-10.0, 0.0]],
+              [[900.0, 0.0], [-900.0, 40.0]], [100.0, 300.0])
+    out = Planner(CFG).step(f, 0.1)
+    assert out.yielding.tolist() == [False, False]
+    assert abs(out.v_cmd[0, 1]) < 1e-9
