@@ -236,9 +236,10 @@ class Planner:
         safety filter balance (a yield once steered a UAV into a protection volume).
         """
         against = give.giving & (row_dot(give.change, f_push) < 0.0)
-        take = np.where(against[:, None], give.push, give.change)
-        out: FloatArray = f_u + take
-        return out
+        if not against.any():
+            out: FloatArray = f_u + give.change
+            return out
+        return f_u + np.where(against[:, None], give.push(), give.change)
 
     def _step(self, fleet: FleetInput, dt_s: float) -> PlanOutput:
         """One tick over finite rows: the parts in order, force to velocity, memory updated."""

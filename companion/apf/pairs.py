@@ -53,8 +53,17 @@ class GiveWay:
     """Per row (N, 2): the velocity changes of the give-way, and the push they stand in for."""
 
     change: FloatArray  # summed smallest changes of velocity (m/s), added to the resultant
-    push: FloatArray  # the classic push of the same pairs, flown where the change is refused
     giving: BoolArray  # rows with a change this tick
+    rows: IntArray  # the rows of push_w
+    push_w: FloatArray  # the classic push of each side of the pairs (m/s)
+
+    def push(self) -> FloatArray:
+        """Per row, the classic push of the same pairs: flown where the change is refused."""
+        n = self.change.shape[0]
+        out = np.zeros((n, 2))
+        out[:, 0] = np.bincount(self.rows, weights=self.push_w[:, 0], minlength=n)
+        out[:, 1] = np.bincount(self.rows, weights=self.push_w[:, 1], minlength=n)
+        return out
 
 
 def overdue_times(
@@ -288,42 +297,46 @@ def _give_way(
 ) -> tuple[GiveWay, FloatArray, FloatArray]:
     """The give-way of the transit pairs ``ts``, and each pair's change size for a and for b."""
     aa, bb = a[ts], b[ts]
+    k = ts.shape[0]
     # Clear of the mutual-yield distance too: a pass inside it would make both give way.
     radius = np.maximum(r[ts], cfg.mutual_yield_distance_m) + cfg.yield_margin_m
     horizon = cfg.yield_horizon_s
     d_ab = take_rows(delta, ts)  # p_a - p_b
-    # Each side sees the other's position relative to its own, its own preferred velocity
-    # against the other's present one (the other may not yield: Algorithm 1).
-    rel_a = take_rows(v_pref, aa) - take_rows(vel, bb)
-    rel_b = take_rows(v_pref, bb) - take_rows(vel, aa)
-    in_a = a_yields[ts] & inside_obstacle(-d_ab, rel_a, radius, horizon)
-    in_b = b_yields[ts] & inside_obstacle(d_ab, rel_b, radius, horizon)
+    ya, yb = a_yields[ts], b_yields[ts]
     # Both yield: each takes half, as in ORCA; one yields: it takes the whole change.
-    share = np.where(a_yields[ts] & b_yields[ts], 0.5, 1.0)[:, None]
-    v_a, v_b = take_rows(vel, aa), take_rows(vel, bb)
-    u_a = np.where(in_a[:, None], smallest_change(-d_ab, rel_a, radius, horizon, v_b) * share, 0.0)
-    u_b = np.where(in_b[:, None], smallest_change(d_ab, rel_b, radius, horizon, v_a) * share, 0.0)
+    share = np.where(ya & yb, 0.5, 1.0)
+    # One row per yielding side: a's sides first, then b's (the sums below keep that order).
+    side = np.concatenate([true_rows(ya), k + true_rows(yb)])
+    pair = np.where(side < k, side, side - k)
+    me = np.where(side < k, aa[pair], bb[pair])
+    other = np.where(side < k, bb[pair], aa[pair])
+    # The other's position relative to mine; my preferred velocity against the other's
+    # present one (the other may not yield: Algorithm 1).
+    rel_pos = take_rows(d_ab, pair) * np.where(side < k, -1.0, 1.0)[:, None]
+    v_other = take_rows(vel, other)
+    rel_vel = take_rows(v_pref, me) - v_other
+    rad = radius[pair]
+    conflict = true_rows(inside_obstacle(rel_pos, rel_vel, rad, horizon))
+    u = np.zeros((2 * k, 2))
+    if conflict.size:
+        c = conflict
+        u[side[c]] = smallest_change(take_rows(rel_pos, c), take_rows(rel_vel, c), rad[c],
+                                     horizon, take_rows(v_other, c)) * share[pair[c]][:, None]
     rows = np.concatenate([aa, bb])
     change = np.zeros((n, 2))
-    u = np.concatenate([u_a, u_b])
     change[:, 0] = np.bincount(rows, weights=u[:, 0], minlength=n)
     change[:, 1] = np.bincount(rows, weights=u[:, 1], minlength=n)
-    # The classic push of the same pairs, flown instead where the change is refused
-    # (planner.py): the rule the give-way replaces, whole.
+    giving = np.zeros(n, dtype=bool)
+    giving[me[conflict]] = True
+    # The classic push of the same pairs, flown instead where the change is refused.
     pa = take_rows(push_a, ts)
     ca, cb = wa[ts], wb[ts]
-    push = np.zeros((n, 2))
-    push[:, 0] = np.bincount(rows, weights=np.concatenate([pa[:, 0] * ca, -pa[:, 0] * cb]),
-                             minlength=n)
-    push[:, 1] = np.bincount(rows, weights=np.concatenate([pa[:, 1] * ca, -pa[:, 1] * cb]),
-                             minlength=n)
-    giving = np.zeros(n, dtype=bool)
-    giving[aa[in_a]] = True
-    giving[bb[in_b]] = True
+    push_w = np.concatenate([pa * ca[:, None], -pa * cb[:, None]])
+    size = row_norm(u)
     ga, gb = np.zeros(a.shape[0]), np.zeros(a.shape[0])
-    ga[ts] = row_norm(u_a)
-    gb[ts] = row_norm(u_b)
-    return GiveWay(change, push, giving), ga, gb
+    ga[ts] = size[:k]
+    gb[ts] = size[k:]
+    return GiveWay(change, giving, rows, push_w), ga, gb
 
 
 def predictive_direction(
