@@ -39,6 +39,7 @@ SAMPLE: tuple[tuple[str, int, str], ...] = (
     ("polygons", 0, "default"),
     ("fenced", 0, "default"),
     ("traffic", 0, "default"),
+    ("traffic", 0, "classic"),
     ("layered", 0, "default"),
 )
 CIRCLE_MAX_N = 16

@@ -36,6 +36,7 @@ from companion.apf.obstacles import (
     obstacle_forces,
     push_off_obstacles,
     traffic_forces,
+    traffic_waits,
 )
 from companion.apf.pairs import (
     OVERDUE_GOAL_RADII,
@@ -241,6 +242,26 @@ class Planner:
             return out
         return f_u + np.where(against[:, None], give.push(), give.change)
 
+    def _wait_for_traffic(
+        self, f: FloatArray, f_u: FloatArray, f_o: FloatArray, f_t: FloatArray, p: FloatArray,
+        to_t: FloatArray, z: FloatArray, active: BoolArray,
+    ) -> tuple[FloatArray, BoolArray | None]:
+        """The resultant with the attraction left out where a UAV waits for an aircraft to pass.
+
+        A waiting UAV keeps every push (UAVs, obstacles) but the aircraft's only while it is
+        inside half of the traffic band, so it hovers at the edge of the band rather than
+        being pushed out to its far side (companion.apf.obstacles.traffic_waits).
+        """
+        assert self._traffic is not None
+        waits, clear = traffic_waits(self.cfg, self.traffic_cfg, self._traffic, p, to_t, z)
+        waits &= active
+        if not waits.any():
+            return f, None
+        near = (clear < 0.5 * self.traffic_cfg.warning_band_m)[:, None]
+        held = f_o - np.where(near, 0.0, f_t) + f_u
+        out: FloatArray = np.where(waits[:, None], held, f)
+        return out, waits
+
     def _step(self, fleet: FleetInput, dt_s: float) -> PlanOutput:
         """One tick over finite rows: the parts in order, force to velocity, memory updated."""
         cfg = self.cfg
@@ -319,19 +340,26 @@ class Planner:
         if cfg.obstacle_priority and (self.obstacles.m or self._field.index is not None):
             push_off_obstacles(self._field, p, ids, f_u, obs_best, obs_best_unit)
         f = f_a + f_u + f_o
+        waiting: BoolArray | None = None
         if f_t is not None:
             f_o = f_o + f_t  # reported with the obstacles' push: traffic is a moving obstacle
             f = f + f_t
+            if cfg.traffic_wait and self._traffic is not None:
+                f, waiting = self._wait_for_traffic(f, f_u, f_o, f_t, p, to_t, pos[:, 2], active)
 
         escaping = np.zeros(n, dtype=bool)
         target = np.full(n, NO_TARGET, dtype=np.int64)
         if cfg.escape_enabled and n:
+            # A UAV waiting for an aircraft to pass is not stuck in a local minimum.
+            free = active if waiting is None else active & ~waiting
             f, escaping, target = escape(
-                cfg, mem, self._t, self._field, p, to_t, ids, f_a, f_u, f_o, f, active, uav_best,
+                cfg, mem, self._t, self._field, p, to_t, ids, f_a, f_u, f_o, f, free, uav_best,
                 obs_best, obs_best_mag, extra, d_route,
             )
 
         repelled = (row_norm(f_u) + row_norm(f_o)) > 0.0
+        if waiting is not None:
+            repelled |= waiting  # no speed floor: it slows to a hover
         # A holding UAV that steps aside for a settling one flies (filtered) instead of braking;
         # so does one an aircraft's predicted volume comes at (traffic never yields).
         pushed = yielding & arrived

@@ -39,7 +39,7 @@ def apply_variant(cfg: PlannerConfig, variant: str) -> PlannerConfig:
         return cfg
     if variant == "classic":
         # The planner before the give-way: every yielder pushed by the repulsion of [5]-[6].
-        return dataclasses.replace(cfg, velocity_yield=False)
+        return dataclasses.replace(cfg, velocity_yield=False, traffic_wait=False)
     if variant == "no-guide":
         return dataclasses.replace(cfg, global_guide=False)
     if variant == "symmetric":
@@ -60,6 +60,7 @@ def apply_variant(cfg: PlannerConfig, variant: str) -> PlannerConfig:
             safety_filter=False,
             predictive_repulsion=False,
             velocity_yield=False,
+            traffic_wait=False,
         )
     raise ValueError(f"unknown variant {variant!r}; expected one of {', '.join(VARIANTS)}")
 

@@ -10,6 +10,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from companion import mavlink as mc
+from companion.apf.obstacles import traffic_waits
 from companion.config import PlannerConfig, TrafficConfig, parse_config
 from companion.mavlink import AdsbVehicle, MavlinkPeer, adsb_event
 from companion.planner import FleetInput, Obstacles, Planner
@@ -227,6 +228,48 @@ def test_inside_the_predicted_volume_descend_or_hold() -> None:
     hold = Planner(cfg, traffic_cfg=TrafficConfig(action="hold"))
     vh = _one(hold, [0, 0, 60], [0, 800, 60], [0, 0, 0], inside)
     assert vh[2] == pytest.approx(0.0) and np.hypot(vh[0], vh[1]) == pytest.approx(0.0)
+
+
+def _east(x0: float, speed: float) -> TrafficTracks:
+    # An aircraft on the x axis flying east (m/s) at the UAV's altitude, heard at x0 (m).
+    return tracks_of(TrafficConfig(), np.array([1]), np.array([[x0, 0.0, 30.0]]),
+                     np.array([[speed, 0.0, 0.0]]))
+
+
+def _waits(tr: TrafficTracks, to_t: list[float]) -> tuple[bool, float]:
+    # One UAV 400 m south of the track (100 m outside its 300 m volume, in the 200 m band).
+    wait, clear = traffic_waits(PlannerConfig(), TrafficConfig(), tr, np.array([[0.0, -400.0]]),
+                                np.array([to_t]), np.array([30.0]))
+    return bool(wait[0]), float(clear[0])
+
+
+def test_a_leg_across_a_fast_aircrafts_track_waits_at_the_edge_of_its_volume() -> None:
+    # 60 m/s against 10 m/s: the volume grows ahead faster than a detour round it.
+    assert _waits(_east(-1200.0, 60.0), [0.0, 1200.0]) == (True, 100.0)
+    # A goal on this side of the track, or a still aircraft (a disk: flown round), no wait.
+    assert _waits(_east(-1200.0, 60.0), [0.0, -300.0]) == (False, math.inf)
+    assert _waits(_east(-1200.0, 0.0), [0.0, 1200.0]) == (False, math.inf)
+
+
+def test_a_slow_aircraft_is_waited_for_only_when_that_is_sooner_than_the_detour() -> None:
+    # 5 m/s: the detour is half the volume's circumference at 10 m/s, pi 300 / 10 = 94 s.
+    # Crossing 100 m ahead of it: past in (100 + 300) / 5 = 80 s, wait; 1200 m: 300 s, go round.
+    assert _waits(_east(-100.0, 5.0), [0.0, 1200.0])[0]
+    assert not _waits(_east(-1200.0, 5.0), [0.0, 1200.0])[0]
+
+
+@pytest.mark.parametrize(("wait", "stops_beyond_m"), [(True, 385.0), (False, 340.0)])
+def test_a_waiting_uav_hovers_outside_the_band_the_classic_push_lets_it_enter(
+    wait: bool, stops_beyond_m: float
+) -> None:
+    planner = Planner(PlannerConfig(traffic_wait=wait))
+    pos, vel = np.array([0.0, -400.0, 30.0]), np.array([0.0, 10.0, 0.0])
+    for k in range(100):  # 10 s at 10 Hz, the aircraft flown on by 6 m a tick
+        vel = _one(planner, list(pos), [0.0, 800.0, 30.0], list(vel), _east(-1200.0 + 6.0 * k, 60.0))
+        pos = pos + 0.1 * vel
+    assert np.hypot(vel[0], vel[1]) < 1.5 and abs(pos[0]) < 1e-6
+    assert -pos[1] > stops_beyond_m
+    assert (-pos[1] > 385.0) == wait
 
 
 def test_altitude_hold_respects_the_altitude_limits() -> None:

@@ -52,6 +52,9 @@ class PlannerConfig:
     velocity_yield: bool = True  # in transit the yielder takes the smallest velocity change
     yield_margin_m: float = 5.0  # ... that keeps the pair this far outside the tight distance
     yield_horizon_s: float = 10.0  # ... over conflicts this far ahead
+    # A UAV whose line crosses an aircraft's predicted volume waits at its edge for the
+    # aircraft to pass, where that is sooner than flying round it (docs/tuning.md).
+    traffic_wait: bool = True
     escape_enabled: bool = True  # Algorithm 2
     escape_tolerance_deg: float = 20.0  # f_a and f_o opposite within this of 180 deg
     escape_min_resultant_mps: float = 0.5  # a resultant this small is a stall
@@ -152,6 +155,7 @@ def read_planner(r: Reader | None) -> PlannerConfig:
         yield_margin_m=r.number("yield_margin_m", d.yield_margin_m, lo=0.0, hi=1000.0),
         yield_horizon_s=r.number("yield_horizon_s", d.yield_horizon_s, lo=0.0, lo_open=True,
                                  hi=600.0),
+        traffic_wait=r.boolean("traffic_wait", d.traffic_wait),
         escape_enabled=r.boolean("escape_enabled", d.escape_enabled),
         escape_tolerance_deg=r.number("escape_tolerance_deg", d.escape_tolerance_deg, lo=0.0, hi=90.0),
         escape_min_resultant_mps=r.number(
