@@ -36,7 +36,6 @@ from companion.apf.obstacles import (
     obstacle_forces,
     push_off_obstacles,
     traffic_forces,
-    traffic_waits,
 )
 from companion.apf.pairs import (
     OVERDUE_GOAL_RADII,
@@ -65,6 +64,13 @@ from companion.apf.routes import (
     RouteFollower,
 )
 from companion.apf.safety import brake, shape_velocity, slide, speed_limits
+from companion.apf.traffic_exits import (
+    Course,
+    drop_rows,
+    timed_clear,
+    traffic_exits,
+    traffic_waits,
+)
 from companion.config import PlannerConfig, TrafficConfig
 from companion.geometry.guide import GuideJob, GuideResult
 from companion.geometry.shapes import Shapes
@@ -244,16 +250,17 @@ class Planner:
 
     def _wait_for_traffic(
         self, f: FloatArray, f_u: FloatArray, f_o: FloatArray, f_t: FloatArray, p: FloatArray,
-        to_t: FloatArray, z: FloatArray, active: BoolArray,
+        to_t: FloatArray, z: FloatArray, active: BoolArray, course: Course | None,
     ) -> tuple[FloatArray, BoolArray | None]:
         """The resultant with the attraction left out where a UAV waits for an aircraft to pass.
 
         A waiting UAV keeps every push (UAVs, obstacles) but the aircraft's only while it is
         inside half of the traffic band, so it hovers at the edge of the band rather than
-        being pushed out to its far side (companion.apf.obstacles.traffic_waits).
+        being pushed out to its far side (companion.apf.traffic_exits.traffic_waits).
         """
         assert self._traffic is not None
-        waits, clear = traffic_waits(self.cfg, self.traffic_cfg, self._traffic, p, to_t, z)
+        waits, clear = traffic_waits(self.cfg, self.traffic_cfg, self._traffic, p, to_t, z,
+                                    course)
         waits &= active
         if not waits.any():
             return f, None
@@ -261,6 +268,25 @@ class Planner:
         held = f_o - np.where(near, 0.0, f_t) + f_u
         out: FloatArray = np.where(waits[:, None], held, f)
         return out, waits
+
+    def _exit_traffic(
+        self, p: FloatArray, course: Course, z: FloatArray, vel_h: FloatArray, ctrl: BoolArray,
+        in_traffic: BoolArray | None,
+    ) -> tuple[BoolArray, FloatArray, FloatArray] | None:
+        """Rows that fly to a corridor's edge, the leg there (N, 2; m) and its length (N,; m).
+
+        A user who asked to ``hold`` inside a predicted volume gets that: such rows have none.
+        """
+        assert self._traffic is not None
+        has, e = traffic_exits(self.cfg, self.traffic_cfg, self._traffic, p, course[0], z, course,
+                               vel_h, self._mem.exiting)
+        has &= ctrl
+        if self.traffic_cfg.action == "hold" and in_traffic is not None:
+            has &= ~in_traffic
+        if not has.any():
+            return None
+        to_e = e - p
+        return has, to_e, row_norm(to_e)
 
     def _step(self, fleet: FleetInput, dt_s: float) -> PlanOutput:
         """One tick over finite rows: the parts in order, force to velocity, memory updated."""
@@ -332,6 +358,7 @@ class Planner:
         in_traffic = None
         f_t: FloatArray | None = None
         z_below = np.full(n, np.inf)
+        course = (to_t, row_norm(vel_h), cfg.max_speed_mps) if cfg.traffic_timed else None
         if self._traffic is not None:
             f_t, in_traffic, z_below, traffic_pairs = traffic_forces(
                 cfg, self.traffic_cfg, self._traffic, p, pos[:, 2])
@@ -341,19 +368,41 @@ class Planner:
             push_off_obstacles(self._field, p, ids, f_u, obs_best, obs_best_unit)
         f = f_a + f_u + f_o
         waiting: BoolArray | None = None
+        exiting = np.zeros(n, dtype=bool)
         if f_t is not None:
+            assert self._traffic is not None
+            if course is not None:
+                # A leg that, timed, keeps clear of every aircraft near needs no push.
+                free = timed_clear(cfg, self.traffic_cfg, self._traffic, p, pos[:, 2], to_t, vel_h)
+                free &= (f_t[:, 0] != 0.0) | (f_t[:, 1] != 0.0)
+                if free.any():
+                    f_t = np.where(free[:, None], 0.0, f_t)
+                    traffic_pairs = drop_rows(traffic_pairs, free)
             f_o = f_o + f_t  # reported with the obstacles' push: traffic is a moving obstacle
             f = f + f_t
-            if cfg.traffic_wait and self._traffic is not None:
-                f, waiting = self._wait_for_traffic(f, f_u, f_o, f_t, p, to_t, pos[:, 2], active)
+            if cfg.traffic_wait:
+                f, waiting = self._wait_for_traffic(f, f_u, f_o, f_t, p, to_t, pos[:, 2], active,
+                                                    course)
+            exits = (None if course is None
+                     else self._exit_traffic(p, course, pos[:, 2], vel_h, ctrl, in_traffic))
+            if exits is not None:
+                exiting, to_e, d_e = exits
+                # To the corridor's edge and hold there: attraction to it, the other pushes
+                # kept, the aircraft's left out, and the filter's hard form of it too (an exit
+                # may cross the track's line ahead of the aircraft: it is timed, every tick).
+                f_e = attraction_toward(cfg, to_e, d_e) + f_u + f_o - f_t
+                f = np.where(exiting[:, None], f_e, f)
+                d_route = np.where(exiting, d_e, d_route)
+                waiting = exiting if waiting is None else waiting | exiting
+                traffic_pairs = drop_rows(traffic_pairs, exiting)
 
         escaping = np.zeros(n, dtype=bool)
         target = np.full(n, NO_TARGET, dtype=np.int64)
         if cfg.escape_enabled and n:
             # A UAV waiting for an aircraft to pass is not stuck in a local minimum.
-            free = active if waiting is None else active & ~waiting
+            stuck = active if waiting is None else active & ~waiting
             f, escaping, target = escape(
-                cfg, mem, self._t, self._field, p, to_t, ids, f_a, f_u, f_o, f, free, uav_best,
+                cfg, mem, self._t, self._field, p, to_t, ids, f_a, f_u, f_o, f, stuck, uav_best,
                 obs_best, obs_best_mag, extra, d_route,
             )
 
@@ -365,6 +414,8 @@ class Planner:
         pushed = yielding & arrived
         if f_t is not None:
             pushed |= arrived & ctrl & ((f_t[:, 0] != 0.0) | (f_t[:, 1] != 0.0))
+        if waiting is not None:
+            pushed |= arrived & waiting  # a UAV holding at its goal flies to a corridor's edge
         moving = active | pushed
         limit = (speed_limits(cfg, vel_h, moving, obs_pairs, traffic_pairs, pairs, hold)
                  if cfg.safety_filter else None)
@@ -403,6 +454,7 @@ class Planner:
         mem.had_cmd = ctrl.copy()
         mem.arrived = arrived
         mem.settled |= arrived
+        mem.exiting = exiting
         self._follow.track(self._t, ids, p, g, active)
         zero = ~active
         yielding &= active

@@ -39,7 +39,8 @@ def apply_variant(cfg: PlannerConfig, variant: str) -> PlannerConfig:
         return cfg
     if variant == "classic":
         # The planner before the give-way: every yielder pushed by the repulsion of [5]-[6].
-        return dataclasses.replace(cfg, velocity_yield=False, traffic_wait=False)
+        return dataclasses.replace(cfg, velocity_yield=False, traffic_wait=False,
+                                   traffic_timed=False)
     if variant == "no-guide":
         return dataclasses.replace(cfg, global_guide=False)
     if variant == "symmetric":
@@ -61,6 +62,7 @@ def apply_variant(cfg: PlannerConfig, variant: str) -> PlannerConfig:
             predictive_repulsion=False,
             velocity_yield=False,
             traffic_wait=False,
+            traffic_timed=False,
         )
     raise ValueError(f"unknown variant {variant!r}; expected one of {', '.join(VARIANTS)}")
 

@@ -10,7 +10,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from companion import mavlink as mc
-from companion.apf.obstacles import traffic_waits
+from companion.apf.traffic_exits import timed_clear, timed_miss, traffic_exits, traffic_waits
 from companion.config import PlannerConfig, TrafficConfig, parse_config
 from companion.mavlink import AdsbVehicle, MavlinkPeer, adsb_event
 from companion.planner import FleetInput, Obstacles, Planner
@@ -262,7 +262,7 @@ def test_a_slow_aircraft_is_waited_for_only_when_that_is_sooner_than_the_detour(
 def test_a_waiting_uav_hovers_outside_the_band_the_classic_push_lets_it_enter(
     wait: bool, stops_beyond_m: float
 ) -> None:
-    planner = Planner(PlannerConfig(traffic_wait=wait))
+    planner = Planner(PlannerConfig(traffic_wait=wait, traffic_timed=False))
     pos, vel = np.array([0.0, -400.0, 30.0]), np.array([0.0, 10.0, 0.0])
     for k in range(100):  # 10 s at 10 Hz, the aircraft flown on by 6 m a tick
         vel = _one(planner, list(pos), [0.0, 800.0, 30.0], list(vel), _east(-1200.0 + 6.0 * k, 60.0))
@@ -270,6 +270,66 @@ def test_a_waiting_uav_hovers_outside_the_band_the_classic_push_lets_it_enter(
     assert np.hypot(vel[0], vel[1]) < 1.5 and abs(pos[0]) < 1e-6
     assert -pos[1] > stops_beyond_m
     assert (-pos[1] > 385.0) == wait
+
+
+def test_timed_miss_is_the_closest_approach_of_the_two_flights() -> None:
+    p, a, v = np.array([[0.0, -400.0]]), np.array([[-1200.0, 0.0]]), np.array([[60.0, 0.0]])
+    still = timed_miss(p, np.zeros((1, 2)), np.zeros(1), a, v, 90.0)
+    # North at 10 m/s against east at 60 m/s: closest at t = 76000 / 3700 s, 197.3 m.
+    north = timed_miss(p, np.array([[0.0, 1200.0]]), np.array([10.0]), a, v, 90.0)
+    # A leg that ends 100 m short of the track: held there, 300 m when the aircraft is abeam.
+    short = timed_miss(p, np.array([[0.0, 100.0]]), np.array([10.0]), a, v, 90.0)
+    assert float(still[0]) == pytest.approx(400.0)
+    assert float(north[0]) == pytest.approx(197.3, abs=0.05)
+    assert float(short[0]) == pytest.approx(300.0)
+
+
+def _exit(x0: float, pos: list[float], goal: list[float]) -> tuple[bool, np.ndarray]:
+    cfg, tc = PlannerConfig(), TrafficConfig()
+    p, leg = np.array([pos]), np.array([goal]) - np.array([pos])
+    has, e = traffic_exits(cfg, tc, _east(x0, 60.0), p, leg, np.array([30.0]),
+                           (leg, np.zeros(1), cfg.max_speed_mps), np.zeros((1, 2)),
+                           np.zeros(1, dtype=bool))
+    return bool(has[0]), e[0]
+
+
+def test_inside_the_corridor_the_exit_is_the_goals_reflection_in_the_near_edge() -> None:
+    # 100 m south of the track, goal 400 m east: via the south edge (350 m out) the path is
+    # |(400, -500)| = 640 m, through (200, -350); via the north edge 985 m.
+    has, e = _exit(-3000.0, [0.0, -100.0], [400.0, -100.0])
+    assert has
+    np.testing.assert_allclose(e, [200.0, -350.0], atol=1e-9)
+    # The same UAV with the aircraft 600 m out (10 s): no exit in time, the repulsion acts.
+    assert not _exit(-600.0, [0.0, -100.0], [400.0, -100.0])[0]
+
+
+def test_a_leg_across_the_corridor_waits_on_its_own_side() -> None:
+    # Both edges give the straight leg's length: the near one is taken, where the leg meets it.
+    has, e = _exit(-3000.0, [0.0, -400.0], [0.0, 800.0])
+    assert has
+    np.testing.assert_allclose(e, [0.0, -350.0], atol=1e-9)
+
+
+def test_a_leg_clear_of_the_aircraft_itself_is_not_pushed() -> None:
+    cfg, tc = PlannerConfig(), TrafficConfig()
+    p = np.array([[0.0, -400.0], [0.0, -400.0]])
+    legs = np.array([[0.0, -300.0], [0.0, 1200.0]])  # away from the track, across it
+    free = timed_clear(cfg, tc, _east(-1200.0, 60.0), p, np.full(2, 30.0), legs, np.zeros((2, 2)))
+    assert free.tolist() == [True, False]
+
+
+def test_a_timed_crossing_holds_at_the_exit_and_goes_on_once_the_aircraft_is_past() -> None:
+    planner = Planner(PlannerConfig())
+    pos, vel = np.array([0.0, -400.0, 30.0]), np.array([0.0, 10.0, 0.0])
+    closest = math.inf
+    for k in range(400):  # 40 s; the aircraft is abeam at 20 s
+        ac = -1200.0 + 6.0 * k
+        vel = _one(planner, list(pos), [0.0, 800.0, 30.0], list(vel), _east(ac, 60.0))
+        pos = pos + 0.1 * vel
+        closest = min(closest, math.hypot(pos[0] - ac, pos[1]))
+    # Held 350 m out (the 300 m radius plus the 50 m margin), then on its way north again.
+    assert 348.0 < closest < 352.0
+    assert pos[1] > -250.0 and vel[1] > 9.0
 
 
 def test_altitude_hold_respects_the_altitude_limits() -> None:

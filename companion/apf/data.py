@@ -96,6 +96,7 @@ class Memory:
     overdue: BoolArray = field(default_factory=lambda: np.zeros(0, dtype=bool))
     release_d: FloatArray = field(default_factory=lambda: np.zeros(0))
     overdue_t: FloatArray = field(default_factory=lambda: np.zeros(0))  # when it was raised
+    exiting: BoolArray = field(default_factory=lambda: np.zeros(0, dtype=bool))  # a corridor's
 
     def align(self, ids: IntArray, now: float, goals: FloatArray, d_goal: FloatArray) -> None:
         """Re-key the memory to ``ids``: known vehicles keep their state, new ones start fresh."""
@@ -122,6 +123,7 @@ class Memory:
             overdue=np.zeros(n, dtype=bool),
             release_d=np.zeros(n),
             overdue_t=np.zeros(n),
+            exiting=np.zeros(n, dtype=bool),
         )
         if self.ids.size:
             order = np.argsort(self.ids)
@@ -131,7 +133,7 @@ class Memory:
             src = order[k[found]]
             for name in ("prev_cmd", "had_cmd", "side", "target", "arrived", "window_t0",
                          "window_dist", "goal", "wp", "wp_rest", "has_wp", "need_route", "settled",
-                         "best_d", "best_t", "overdue", "release_d", "overdue_t"):
+                         "best_d", "best_t", "overdue", "release_d", "overdue_t", "exiting"):
                 getattr(new, name)[found] = getattr(self, name)[src]
             # Escape targets that name UAV rows are positional: forget them on re-keying.
             new.target[new.target <= -2] = NO_TARGET

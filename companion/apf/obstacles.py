@@ -23,7 +23,6 @@ from companion.config import PlannerConfig, TrafficConfig
 from companion.traffic import TrafficTracks, segment_clearance, vertical_gap
 
 TRAFFIC_VERTICAL_MARGIN_M = 10.0  # "descend" goes this far below the protection volume
-TRAFFIC_STILL_MPS = 0.5  # an aircraft slower than this is not waited for: the detour it is
 
 # The safety filter's constraints from this tick's forces: rows, clearance (m), unit away
 # from the hazard, and for traffic the aircraft's own approach speed along it (m/s).
@@ -132,8 +131,7 @@ def traffic_forces(
     clearance drives the clearance form of [7]-[8] with every length scaled by the ratio
     of the bands (the traffic band is wider: an aircraft closes at 60 m/s, not 0). Also
     returns the safety filter's constraints. Returns the force (N, 2), inside (N,), the
-    height (N,) below every volume a UAV is inside (for the "descend" action) and the pairs.
-    """
+    height (N,) below every volume a UAV is inside (for the "descend" action) and the pairs.    """
     n = p.shape[0]
     f = np.zeros((n, 2))
     inside = np.zeros(n, dtype=bool)
@@ -172,57 +170,3 @@ def traffic_forces(
     np.minimum.at(z_below, i[inn], floor[inn])
     return f, inside, z_below, pairs
 
-
-def traffic_waits(
-    cfg: PlannerConfig, tc: TrafficConfig, tr: TrafficTracks, p: FloatArray, to_t: FloatArray,
-    z: FloatArray,
-) -> tuple[BoolArray, FloatArray]:
-    """Rows that wait outside a predicted volume their line crosses, and each row's clearance.
-
-    A UAV whose leg to its aim point (``to_t``, m) crosses the track of an aircraft it is
-    near (in the warning band, outside the volume) has two ways over: round the volume, or
-    a wait until the aircraft is past. The volume of an aircraft faster than the UAV grows
-    ahead of it faster than the UAV can fly round it, so the detour is along its side until it
-    has passed: a wait at the edge costs the same time and no path. Round a slower one (a
-    hovering helicopter: a disk) the detour is half its circumference; the wait, until it is
-    protect_h past the crossing point, is taken when that is sooner. Returns the waiting rows
-    and the smallest clearance (m) of each row to the volumes it waits for (inf elsewhere).
-    """
-    n = p.shape[0]
-    wait = np.zeros(n, dtype=bool)
-    clear = np.full(n, np.inf)
-    ok = np.asarray(np.isfinite(tr.pos[:, :2]).all(axis=1) & np.isfinite(tr.vel).all(axis=1),
-                    dtype=bool)
-    kk = true_rows(ok)
-    if not kk.size or not n:
-        return wait, clear
-    i = np.repeat(np.arange(n, dtype=np.int64), kk.size)
-    k = np.tile(kk, n)
-    a = take_rows(tr.pos[:, :2], k)
-    v = take_rows(tr.vel[:, :2], k)
-    d, _, _ = segment_clearance(take_rows(p, i), a, v * tr.horizon_s)
-    gap = vertical_gap(z[i], tr.pos[k, 2], tr.vel[k, 2] * tr.horizon_s)
-    level = np.where(np.isnan(gap), True, gap < tr.protect_v_m)
-    c = d - tr.protect_h_m
-    speed = row_norm(v)
-    near = true_rows(level & (c > 0.0) & (c <= tc.warning_band_m) & (speed > TRAFFIC_STILL_MPS))
-    if not near.size:
-        return wait, clear
-    i, c, speed = i[near], c[near], speed[near]
-    along = take_rows(v, near) / speed[:, None]
-    normal = np.stack([-along[:, 1], along[:, 0]], axis=-1)
-    rel0 = take_rows(p, i) - take_rows(a, near)
-    rel1 = rel0 + take_rows(to_t, i)
-    h0, h1 = row_dot(rel0, normal), row_dot(rel1, normal)
-    across = h0 * h1 < 0.0  # the leg crosses the track's line
-    frac = h0 / np.where(across, h0 - h1, 1.0)
-    x = row_dot(rel0 + (rel1 - rel0) * frac[:, None], along)  # crossing point, m along track
-    span = speed * tr.horizon_s
-    across &= (x > -tr.protect_h_m) & (x < span + tr.protect_h_m)
-    t_wait = (x + tr.protect_h_m) / speed
-    t_detour = np.where(speed < cfg.max_speed_mps,
-                        np.pi * tr.protect_h_m / cfg.max_speed_mps, np.inf)
-    w = true_rows(across & (t_wait <= t_detour))
-    wait[i[w]] = True
-    np.minimum.at(clear, i[w], c[w])
-    return wait, clear

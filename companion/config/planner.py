@@ -55,6 +55,11 @@ class PlannerConfig:
     # A UAV whose line crosses an aircraft's predicted volume waits at its edge for the
     # aircraft to pass, where that is sooner than flying round it (docs/tuning.md).
     traffic_wait: bool = True
+    # Only aircraft whose timed closest approach to a UAV's course comes within the volume
+    # plus the band act on it; one whose leg enters the corridor flies to the cheapest point
+    # this far outside the corridor's edge and holds there until the aircraft is past.
+    traffic_timed: bool = True
+    traffic_exit_margin_m: float = 50.0
     escape_enabled: bool = True  # Algorithm 2
     escape_tolerance_deg: float = 20.0  # f_a and f_o opposite within this of 180 deg
     escape_min_resultant_mps: float = 0.5  # a resultant this small is a stall
@@ -156,6 +161,9 @@ def read_planner(r: Reader | None) -> PlannerConfig:
         yield_horizon_s=r.number("yield_horizon_s", d.yield_horizon_s, lo=0.0, lo_open=True,
                                  hi=600.0),
         traffic_wait=r.boolean("traffic_wait", d.traffic_wait),
+        traffic_timed=r.boolean("traffic_timed", d.traffic_timed),
+        traffic_exit_margin_m=r.number("traffic_exit_margin_m", d.traffic_exit_margin_m, lo=0.0,
+                                       hi=10000.0),
         escape_enabled=r.boolean("escape_enabled", d.escape_enabled),
         escape_tolerance_deg=r.number("escape_tolerance_deg", d.escape_tolerance_deg, lo=0.0, hi=90.0),
         escape_min_resultant_mps=r.number(
