@@ -1,12 +1,17 @@
-"""The sweeps behind two defaults in docs/tuning.md: the overdue rule and the ADS-B look-ahead.
+"""The sweeps behind three defaults in docs/tuning.md: the overdue rule, the ADS-B look-ahead
+and the traffic exit margin.
 
 ``--rule overdue``: the default variant on the full run's 60 circle swaps (``circle_max_n``
 50) and 40 crowded grids, with the rule off, at its defaults, at other settings, and raised
 near the goal too. ``--rule lookahead``: the default variant on the 40 ``traffic`` scenarios
-at several ``[adsb] lookahead_s``. Each row prints the scenarios not finished and the
-protection-volume entries, so the figures in docs/tuning.md come from here.
+at several ``[adsb] lookahead_s``. ``--rule traffic_exit``: the 40 ``traffic`` scenarios
+with timed conflicts off and at several ``traffic_exit_margin_m``, then the same rows on 40
+seeds the setting was not chosen on (40-79). Each row prints the scenarios not finished,
+the protection-volume entries, the median path / straight and time to goal, so the figures
+in docs/tuning.md come from here.
 
-Run: ``.venv/bin/python -m benchmarks.rule_sweep --rule overdue|lookahead [--seeds N] [--workers 2]``
+Run: ``.venv/bin/python -m benchmarks.rule_sweep --rule overdue|lookahead|traffic_exit``
+``[--seeds N] [--workers 2]``
 """
 
 from __future__ import annotations
@@ -14,6 +19,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import multiprocessing
+import statistics
 import time
 from typing import Any
 
@@ -37,6 +43,13 @@ OVERDUE_ROWS: tuple[tuple[str, dict[str, Any], bool], ...] = (
     ("raised near the goal too", {}, True),
 )
 LOOKAHEAD_S = (30.0, 45.0, 60.0, 75.0, 90.0, 120.0)
+EXIT_ROWS: tuple[tuple[str, dict[str, Any]], ...] = (
+    ("timed off", {"traffic_timed": False}),
+    ("margin 30 m", {"traffic_exit_margin_m": 30.0}),
+    ("default (margin 50 m)", {}),
+    ("margin 80 m", {"traffic_exit_margin_m": 80.0}),
+)
+HELD_OUT_FIRST_SEED = 40  # the traffic_exit rows again on seeds from here (not tuned on)
 
 Task = tuple[str, int, dict[str, Any], bool, float]  # family, seed, overrides, near, lookahead
 
@@ -49,7 +62,10 @@ def _run(task: Task) -> dict[str, Any]:
     res = simulate_scenario(case.scenario, dataclasses.replace(PlannerConfig(), **over),
                             case.time_limit_s, STEP_S, adsb=TrafficConfig(lookahead_s=lookahead))
     s = res.report["system"]
+    veh = res.report["vehicles"]
     return {"family": family, "seed": seed, "reached": bool(s["all_reached"]),
+            "path": [v["path_length_m"] / max(v["straight_line_m"], 1e-9) for v in veh],
+            "ttg": [v["time_to_goal_s"] for v in veh if v["time_to_goal_s"] is not None],
             "traffic_entries": int(s.get("danger_entries_traffic", 0)),
             "danger": int(s["danger_entries"]),
             "min_traffic_m": s.get("min_traffic_distance_m")}
@@ -63,19 +79,29 @@ def _rows(rule: str, seeds: int | None) -> list[tuple[str, list[Task]]]:
     if rule == "overdue":
         return [(label, [(f, k, over, near, base) for f in ("circle", "crowded")
                          for k in range(n(f))]) for label, over, near in OVERDUE_ROWS]
+    if rule == "traffic_exit":
+        seeds_of = (("", range(n("traffic"))),
+                    (" (held out)", range(HELD_OUT_FIRST_SEED, HELD_OUT_FIRST_SEED + n("traffic"))))
+        return [(f"{label}{tag}", [("traffic", k, over, False, base) for k in ks])
+                for tag, ks in seeds_of for label, over in EXIT_ROWS]
     return [(f"lookahead {t:g} s", [("traffic", k, {}, False, t) for k in range(n("traffic"))])
             for t in LOOKAHEAD_S]
+
+
+def _median(xs: list[float]) -> str:
+    return f"{statistics.median(xs):.3f}" if xs else "-"
 
 
 def main(argv: list[str] | None = None) -> int:
     """Print one Markdown row per setting."""
     ap = argparse.ArgumentParser(description=__doc__)
-    ap.add_argument("--rule", choices=("overdue", "lookahead"), required=True)
+    ap.add_argument("--rule", choices=("overdue", "lookahead", "traffic_exit"), required=True)
     ap.add_argument("--seeds", type=int, default=None, help="cap seeds per family (default: the full run's)")
     ap.add_argument("--workers", type=int, default=2)
     a = ap.parse_args(argv)
-    print("| setting | not finished | danger entries | traffic entries | closest aircraft m | wall s |")
-    print("|---|---|---:|---:|---:|---:|")
+    print("| setting | not finished | danger entries | traffic entries | closest aircraft m "
+          "| median path / straight | median time to goal s | wall s |")
+    print("|---|---|---:|---:|---:|---:|---:|---:|")
     ctx = multiprocessing.get_context("fork")  # each worker patches only its own module copy
     rows = _rows(a.rule, a.seeds)
     # One progress over every row's scenario runs (stderr); the rows still print to stdout.
@@ -94,7 +120,9 @@ def main(argv: list[str] | None = None) -> int:
             # The report's danger entries include the traffic ones: shown apart here.
             p.write(f"| {label} | {len(failed)}: {', '.join(failed) or '-'} | "
                     f"{sum(r['danger'] for r in out) - traffic} | {traffic} | "
-                    f"{f'{min(closest):.1f}' if closest else '-'} | {time.perf_counter() - t0:.0f} |")
+                    f"{f'{min(closest):.1f}' if closest else '-'} | "
+                    f"{_median([x for r in out for x in r['path']])} | "
+                    f"{_median([x for r in out for x in r['ttg']])} | {time.perf_counter() - t0:.0f} |")
     return 0
 
 

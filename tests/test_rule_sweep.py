@@ -13,3 +13,15 @@ def test_lookahead_sweep_prints_a_row_per_setting(capsys: pytest.CaptureFixture[
     assert [r.split("|")[1].strip() for r in rows] == [
         f"lookahead {t:g} s" for t in rule_sweep.LOOKAHEAD_S]
 
+
+
+def test_traffic_exit_sweep_shows_the_seeds_it_was_not_tuned_on(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    assert rule_sweep.main(["--rule", "traffic_exit", "--seeds", "1", "--workers", "1"]) == 0
+    rows = [ln.split("|") for ln in capsys.readouterr().out.splitlines() if ln.startswith("| ")]
+    labels = [r[1].strip() for r in rows[1:]]
+    tuned = [label for label, _ in rule_sweep.EXIT_ROWS]
+    assert labels == tuned + [f"{label} (held out)" for label in tuned]
+    # Every row flew its scenario: a median path ratio of at least 1 (the straight line).
+    assert all(float(r[6]) >= 0.99 for r in rows[1:])
