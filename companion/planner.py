@@ -240,9 +240,10 @@ class Planner:
         A yield is a change of velocity towards the side that clears the other UAV; where
         that side is into an obstacle's or an aircraft's push (``f_push``, m/s), the classic
         repulsion of the same pairs is flown instead, which the obstacle's push and the
-        safety filter balance (a yield once steered a UAV into a protection volume).
+        safety filter balance (a yield once steered a UAV into a protection volume); so is
+        it for a UAV in conflict with several at once (``GiveWay.crowd``).
         """
-        against = give.giving & (row_dot(give.change, f_push) < 0.0)
+        against = (give.giving & (row_dot(give.change, f_push) < 0.0)) | give.crowd
         if not against.any():
             out: FloatArray = f_u + give.change
             return out

@@ -145,3 +145,17 @@ def test_the_yielder_returns_to_its_line_once_the_conflict_is_resolved() -> None
     out = Planner(CFG).step(f, 0.1)
     assert out.yielding.tolist() == [False, False]
     assert abs(out.v_cmd[0, 1]) < 1e-9
+
+
+def test_a_converging_ring_is_pushed_as_before_not_given_way_to() -> None:
+    # Four UAVs 50 m from a common centre at 10 m/s, each bound 500 m through it: every one
+    # is in three transit pairs at once (71 m and 100 m apart, 5 s from the centre: not yet
+    # tight), a crowd, so the classic push of those pairs is flown, as with velocity_yield off.
+    ring = [[50.0, 0.0], [0.0, 50.0], [-50.0, 0.0], [0.0, -50.0]]
+    pos = [[x, y] for x, y in ring]
+    vel = [[-x / 5.0, -y / 5.0] for x, y in ring]
+    goals = [[-10.0 * x, -10.0 * y] for x, y in ring]
+    f = fleet(pos, vel, goals, [10.0, 20.0, 30.0, 40.0])
+    ring_cmd = Planner(CFG).step(f, 0.1).v_cmd
+    classic = Planner(dataclasses.replace(CFG, velocity_yield=False)).step(f, 0.1).v_cmd
+    np.testing.assert_array_equal(ring_cmd, classic)

@@ -32,6 +32,7 @@ OVERDUE_TIE_S = 1.0  # overdue within this of each other: Algorithm 1 decides
 OVERDUE_GOAL_RADII = 2.0  # no UAV nearer its goal than this many r_g is raised overdue
 OVERDUE_PROGRESS_M = 1.0  # nearer than the best so far by this much is progress (overdue guard)
 GIVE_WAY_GOAL_RADII = 2.0  # within this many r_g of its goal a UAV is settling: no give-way
+CROWD_PAIRS = 3  # a UAV in this many transit pairs at once is pushed, as before (a crowd)
 
 
 @dataclass(frozen=True)
@@ -54,6 +55,7 @@ class GiveWay:
 
     change: FloatArray  # summed smallest changes of velocity (m/s), added to the resultant
     giving: BoolArray  # rows with a change this tick
+    crowd: BoolArray  # rows in transit pairs with several UAVs at once: the classic push
     rows: IntArray  # the rows of push_w
     push_w: FloatArray  # the classic push of each side of the pairs (m/s)
 
@@ -328,6 +330,10 @@ def _give_way(
     change[:, 1] = np.bincount(rows, weights=u[:, 1], minlength=n)
     giving = np.zeros(n, dtype=bool)
     giving[me[conflict]] = True
+    # A UAV among several at once (a circle swap's converging ring) is pushed as before:
+    # one-sided changes, each blind to the others, let the ring close up, and the full run's
+    # swaps finished 56 of 60 with them against 60 of 60 so (docs/tuning.md).
+    crowd = np.bincount(np.concatenate([aa, bb]), minlength=n) >= CROWD_PAIRS
     # The classic push of the same pairs, flown instead where the change is refused.
     pa = take_rows(push_a, ts)
     ca, cb = wa[ts], wb[ts]
@@ -336,7 +342,7 @@ def _give_way(
     ga, gb = np.zeros(a.shape[0]), np.zeros(a.shape[0])
     ga[ts] = size[:k]
     gb[ts] = size[k:]
-    return GiveWay(change, giving, rows, push_w), ga, gb
+    return GiveWay(change, giving, crowd, rows, push_w), ga, gb
 
 
 def predictive_direction(
