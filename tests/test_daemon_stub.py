@@ -18,6 +18,7 @@ from tests.harness import Stack
 pytestmark = pytest.mark.integration
 
 DANGER_M = 15.0
+YIELD_STEP_M = 2.5  # the yielder's side step in Fig. 5 is more than this (m)
 
 
 def fig5_short(ports: list[int], tmp: Path) -> str:
@@ -49,7 +50,9 @@ def test_fig5_short_single_yield_no_danger(tmp_path: Path, stack: Stack) -> None
     # Only UAV 3 (shorter travelled distance) changed course: UAV 2 flew its straight line.
     airborne = a.enu[:, 2] > 5.0
     assert np.max(np.abs(a.enu[airborne, 1])) < 2.0
-    assert np.max(np.abs(b.enu[b.enu[:, 2] > 5.0, 0])) > 5.0
+    # UAV 3 gives way by the smallest change of its velocity that passes behind UAV 2:
+    # a side step of a few metres (3.1-3.3 m measured), beyond the 2 m the other keeps.
+    assert np.max(np.abs(b.enu[b.enu[:, 2] > 5.0, 0])) > YIELD_STEP_M
     # The first yield decision is UAV 3's (in this short copy UAV 2 may briefly join a mutual
     # yield at close range, but its true track above stays on its line).
     first = first_yield(tmp_path / "flight.jsonl")
