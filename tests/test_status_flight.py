@@ -22,7 +22,7 @@ pytestmark = pytest.mark.integration
 
 SAMPLE_GAP_S = 2.0  # between two reads of a flight
 MAX_SPEED_MPS = 10.0  # the planner's default v_max
-WATCH_STOP_S = 10.0
+WATCH_STOP_S = 30.0  # Ctrl-C to exit: a loaded two-core CI machine took over 10 s
 
 
 def metric(text: str, name: str, labels: str = "") -> float:
