@@ -331,7 +331,19 @@ class Planner:
             mem.goal = goals.copy()
 
         tol = cfg.arrival_tolerance_m
-        arrived = ctrl & ((d_goal <= tol) | (mem.arrived & (d_goal <= ARRIVAL_HYSTERESIS * tol)))
+        vel_h = np.ascontiguousarray(vel[:, :2])
+        # Arrival also needs the point where the vehicle would come to rest within the
+        # tolerance: braking at the acceleration limit, as an arrived one does, after the
+        # velocity loop's lag (safety_lag_s). One that reaches its goal at speed (the daemon
+        # restarted mid-cruise) would otherwise stop beyond it, inside the hysteresis ring,
+        # and hold there; not arrived, the attraction brings it back.
+        at_goal = d_goal <= tol
+        if at_goal.any():
+            speed = row_norm(vel_h)
+            ahead_s = cfg.safety_lag_s + speed / (2.0 * cfg.max_accel_mps2)
+            rest = to_g - vel_h * ahead_s[:, None]
+            at_goal &= row_dot(rest, rest) <= tol * tol
+        arrived = ctrl & (at_goal | (mem.arrived & (d_goal <= ARRIVAL_HYSTERESIS * tol)))
         active = ctrl & ~arrived
 
         f_a = attraction_toward(cfg, to_g, d_goal)
@@ -348,7 +360,6 @@ class Planner:
             f_a[routed] = cfg.attraction_gain_per_s * take_rows(to_t, routed) * scale[:, None]
         overdue = overdue_times(cfg, mem, self._t, d_route, active)
         cand = self._cand = candidates(self._cand, cfg, self._field, ids, p, extra)
-        vel_h = np.ascontiguousarray(vel[:, :2])
         f_u, yielding, uav_best, pairs, give = uav_forces(
             cfg, cand, p, ids, travelled, active, extra, vel_h, d_goal, arrived, mem.settled & ctrl,
             pos[:, 2], overdue, f_a,

@@ -544,3 +544,22 @@ def test_a_fleet_moving_together_keeps_its_neighbour_lists_and_its_setpoints() -
         assert np.array_equal(a.yielding, b.yielding)
         f = dataclasses.replace(f, pos=f.pos + f.vel * 0.1)  # the fleet flies its own velocities
     assert searches <= 3
+
+
+def test_a_vehicle_at_its_goal_at_speed_arrives_only_where_it_can_stop_there() -> None:
+    # Its rest point: the velocity loop's lag, then braking at the acceleration limit.
+    tol, a, lag = CFG.arrival_tolerance_m, CFG.max_accel_mps2, CFG.safety_lag_s
+
+    def arrived(y: float, vy: float) -> bool:
+        out = Planner(CFG).step(fleet([[0.0, y]], [[0.0, 150.0]],
+                                      vel=np.array([[0.0, vy, 0.0]])), 0.1)
+        return bool(out.arrived[0])
+
+    # 1.6 m short at 4.5 m/s (a restart mid-cruise): at rest 6.3 m past the goal, not arrived.
+    assert 4.5 * lag + 4.5**2 / (2 * a) - 1.6 > tol and not arrived(148.4, 4.5)
+    # Coming in slowly, as the attraction brings it (k_a d): arrived where it is.
+    assert arrived(148.4, 0.4)
+    # 1.9 m past and still moving away at 1.5 m/s: at rest 3.8 m past, not arrived.
+    assert 1.9 + 1.5 * lag + 1.5**2 / (2 * a) > tol and not arrived(151.9, 1.5)
+    # Standing 1.9 m off: arrived.
+    assert arrived(151.9, 0.0)
