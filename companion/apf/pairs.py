@@ -56,15 +56,16 @@ class GiveWay:
     change: FloatArray  # summed smallest changes of velocity (m/s), added to the resultant
     giving: BoolArray  # rows with a change this tick
     crowd: BoolArray  # rows in transit pairs with several UAVs at once: the classic push
-    rows: IntArray  # the rows of push_w
-    push_w: FloatArray  # the classic push of each side of the pairs (m/s)
+    rows: IntArray  # the rows of push_x and push_y
+    push_x: FloatArray  # the classic push of each side of the pairs (m/s, east) ...
+    push_y: FloatArray  # ... and north
 
     def push(self) -> FloatArray:
         """Per row, the classic push of the same pairs: flown where the change is refused."""
         n = self.change.shape[0]
         out = np.zeros((n, 2))
-        out[:, 0] = np.bincount(self.rows, weights=self.push_w[:, 0], minlength=n)
-        out[:, 1] = np.bincount(self.rows, weights=self.push_w[:, 1], minlength=n)
+        out[:, 0] = np.bincount(self.rows, weights=self.push_x, minlength=n)
+        out[:, 1] = np.bincount(self.rows, weights=self.push_y, minlength=n)
         return out
 
 
@@ -142,14 +143,16 @@ def uav_forces(
         lim_s = min(cfg.danger_radius_m + cfg.warning_band_m, cfg.communication_range_m)
         sel = true_rows(d2 <= lim_s * lim_s)
         r = np.full(sel.shape[0], cfg.danger_radius_m)
+    a, b = a[sel], b[sel]
     if z is not None and sel.size:
-        dz = np.abs(z[a[sel]] - z[b[sel]])
+        dz = np.abs(z[a] - z[b])
         level = true_rows(dz < cfg.vertical_danger_band_m + cfg.vertical_warning_band_m)
         if level.size < sel.size:
-            sel, r = sel[level], r[level]
-    a, b, delta, d = a[sel], b[sel], take_rows(delta, sel), np.sqrt(d2[sel])
+            sel, r, a, b = sel[level], r[level], a[level], b[level]
+    delta, d = take_rows(delta, sel), np.sqrt(d2[sel])
     mag = uav_repulsion_magnitude(cfg, d, r)
-    unit = unit_or_spread(delta, d, (ids[a], ids[b]))
+    id_a, id_b = ids[a], ids[b]
+    unit = unit_or_spread(delta, d, (id_a, id_b))
 
     # Tight: too close already, or the closest approach at current velocities is inside
     # r_u and too soon for one UAV to clear alone.
@@ -166,7 +169,7 @@ def uav_forces(
     # yield_tie_m) go to the lower system id; a vehicle that cannot act never yields.
     ds = travelled[a] - travelled[b]
     tie = np.abs(ds) <= cfg.yield_tie_m
-    a_first = np.where(tie, ids[a] < ids[b], ds < 0.0)
+    a_first = np.where(tie, id_a < id_b, ds < 0.0)
     if overdue is not None:
         # An overdue UAV goes before one that is not, and of two the one overdue longer
         # (Algorithm 1 decides between equals: within OVERDUE_TIE_S).
@@ -187,7 +190,10 @@ def uav_forces(
             b_yields |= tight
     movable = active
     both = None
-    if cfg.settle_right_of_way and settled is not None and d_goal is not None:
+    pair_settled: BoolArray | None = None
+    if settled is not None and settled.any():
+        pair_settled = settled[a] | settled[b]
+    if cfg.settle_right_of_way and pair_settled is not None and d_goal is not None:
         # Right of way among UAVs at their goals (docs/tuning.md): a UAV still coming to
         # its goal goes before one that has settled on its own (arrived there once), and
         # of two settled UAVs the one further from its goal goes first. The other steps
@@ -195,11 +201,11 @@ def uav_forces(
         # the gap), and its goal's attraction brings it back. Settling is for good, so a
         # settled UAV never blocks one still coming, and the settled UAV with the most
         # left to fly always makes progress: a grid of goals fills up instead of locking.
-        pair_settled = settled[a] | settled[b]
+        assert settled is not None
         both = pair_settled & (movable | settled)[a] & (movable | settled)[b]
         if both.any():
             dd = d_goal[a] - d_goal[b]
-            a_near = np.where(np.abs(dd) <= cfg.yield_tie_m, ids[a] < ids[b], dd < 0.0)
+            a_near = np.where(np.abs(dd) <= cfg.yield_tie_m, id_a < id_b, dd < 0.0)
             # Unsettled before settled; between settled ones, further from the goal first.
             a_gives = np.where(settled[a] & ~settled[b], True,
                                np.where(settled[b] & ~settled[a], False, a_near))
@@ -211,6 +217,8 @@ def uav_forces(
             both = None
     a_yields &= movable[a]
     b_yields &= movable[b]
+    if holding is not None and not holding.any():
+        holding = None
     if holding is not None and (holding[a] | holding[b]).any():
         # A UAV holding on its goal is a static obstacle: its warning ring is the obstacle
         # band t, not the band s sized for UAVs closing at speed.
@@ -267,14 +275,14 @@ def uav_forces(
         # Two UAVs in transit, not tight: the yielder's velocity change replaces the push.
         # Near a goal the settling rules decide (right of way, goal fade): not a give-way.
         transit = ~tight & active[a] & active[b]
-        if settled is not None:
-            transit &= ~(settled[a] | settled[b])
+        if pair_settled is not None:
+            transit &= ~pair_settled
         if d_goal is not None:
             settling = GIVE_WAY_GOAL_RADII * cfg.goal_radius_m
             transit &= (d_goal[a] > settling) & (d_goal[b] > settling)
         ts = true_rows(transit)
         if ts.size:
-            give, ga, gb = _give_way(cfg, n, ts, a, b, delta, r, vel, v_pref, a_yields,
+            give, g_size = _give_way(cfg, n, ts, a, b, delta, r, vel, v_pref, a_yields,
                                      b_yields, push_a, wa, wb)
             wa = np.where(transit, 0.0, wa)
             wb = np.where(transit, 0.0, wb)
@@ -285,7 +293,7 @@ def uav_forces(
     f[:, 1] = np.bincount(rows, weights=np.concatenate([uy * wa, -uy * wb]), minlength=n)
     if give is not None:
         # The give-way's size stands for its weight: it is the neighbour yielded to.
-        w = w + np.concatenate([ga, gb])
+        w = w + g_size
     yielding[rows[w > 0.0]] = True
     # Strongest applied neighbour per vehicle (for the head-on escape).
     best, _ = argmax_per_row(rows, cols, w, n)
@@ -296,53 +304,54 @@ def _give_way(
     cfg: PlannerConfig, n: int, ts: IntArray, a: IntArray, b: IntArray, delta: FloatArray,
     r: FloatArray, vel: FloatArray, v_pref: FloatArray, a_yields: BoolArray,
     b_yields: BoolArray, push_a: FloatArray, wa: FloatArray, wb: FloatArray,
-) -> tuple[GiveWay, FloatArray, FloatArray]:
-    """The give-way of the transit pairs ``ts``, and each pair's change size for a and for b."""
-    aa, bb = a[ts], b[ts]
+) -> tuple[GiveWay, FloatArray]:
+    """The give-way of the transit pairs ``ts``; each side's change size (a's sides, then b's)."""
+    m = a.shape[0]
     k = ts.shape[0]
-    # Clear of the mutual-yield distance too: a pass inside it would make both give way.
-    radius = np.maximum(r[ts], cfg.mutual_yield_distance_m) + cfg.yield_margin_m
-    horizon = cfg.yield_horizon_s
-    d_ab = take_rows(delta, ts)  # p_a - p_b
+    aa, bb = a[ts], b[ts]
     ya, yb = a_yields[ts], b_yields[ts]
-    # Both yield: each takes half, as in ORCA; one yields: it takes the whole change.
-    share = np.where(ya & yb, 0.5, 1.0)
-    # One row per yielding side: a's sides first, then b's (the sums below keep that order).
+    # One row per yielding side: a's sides first, then b's; every sum below keeps that order.
     side = np.concatenate([true_rows(ya), k + true_rows(yb)])
-    pair = np.where(side < k, side, side - k)
-    me = np.where(side < k, aa[pair], bb[pair])
-    other = np.where(side < k, bb[pair], aa[pair])
+    on_a = side < k
+    pair = np.where(on_a, side, side - k)
+    tp = ts[pair]  # the side's pair among all pairs
+    me = np.where(on_a, a[tp], b[tp])
+    other = np.where(on_a, b[tp], a[tp])
     # The other's position relative to mine; my preferred velocity against the other's
     # present one (the other may not yield: Algorithm 1).
-    rel_pos = take_rows(d_ab, pair) * np.where(side < k, -1.0, 1.0)[:, None]
+    rel_pos = take_rows(delta, tp) * np.where(on_a, -1.0, 1.0)[:, None]
     v_other = take_rows(vel, other)
     rel_vel = take_rows(v_pref, me) - v_other
-    rad = radius[pair]
-    conflict = true_rows(inside_obstacle(rel_pos, rel_vel, rad, horizon))
-    u = np.zeros((2 * k, 2))
-    if conflict.size:
-        c = conflict
-        u[side[c]] = smallest_change(take_rows(rel_pos, c), take_rows(rel_vel, c), rad[c],
-                                     horizon, take_rows(v_other, c)) * share[pair[c]][:, None]
-    rows = np.concatenate([aa, bb])
+    # Clear of the mutual-yield distance too: a pass inside it would make both give way.
+    rad = np.maximum(r[tp], cfg.mutual_yield_distance_m) + cfg.yield_margin_m
+    horizon = cfg.yield_horizon_s
+    c = true_rows(inside_obstacle(rel_pos, rel_vel, rad, horizon))
     change = np.zeros((n, 2))
-    change[:, 0] = np.bincount(rows, weights=u[:, 0], minlength=n)
-    change[:, 1] = np.bincount(rows, weights=u[:, 1], minlength=n)
     giving = np.zeros(n, dtype=bool)
-    giving[me[conflict]] = True
+    size = np.zeros(2 * m)
+    if c.size:
+        pc = pair[c]
+        # Both yield: each takes half, as in ORCA; one yields: it takes the whole change.
+        share = np.where(ya[pc] & yb[pc], 0.5, 1.0)
+        u = smallest_change(take_rows(rel_pos, c), take_rows(rel_vel, c), rad[c], horizon,
+                            take_rows(v_other, c)) * share[:, None]
+        mc = me[c]
+        change[:, 0] = np.bincount(mc, weights=u[:, 0], minlength=n)
+        change[:, 1] = np.bincount(mc, weights=u[:, 1], minlength=n)
+        giving[mc] = True
+        size[np.where(on_a[c], tp[c], m + tp[c])] = row_norm(u)
+    rows = np.concatenate([aa, bb])
     # A UAV among several at once (a circle swap's converging ring) is pushed as before:
     # one-sided changes, each blind to the others, let the ring close up, and the full run's
     # swaps finished 56 of 60 with them against 60 of 60 so (docs/tuning.md).
-    crowd = np.bincount(np.concatenate([aa, bb]), minlength=n) >= CROWD_PAIRS
+    crowd = np.bincount(rows, minlength=n) >= CROWD_PAIRS
     # The classic push of the same pairs, flown instead where the change is refused.
-    pa = take_rows(push_a, ts)
     ca, cb = wa[ts], wb[ts]
-    push_w = np.concatenate([pa * ca[:, None], -pa * cb[:, None]])
-    size = row_norm(u)
-    ga, gb = np.zeros(a.shape[0]), np.zeros(a.shape[0])
-    ga[ts] = size[:k]
-    gb[ts] = size[k:]
-    return GiveWay(change, giving, crowd, rows, push_w), ga, gb
+    px, py = push_a[ts, 0], push_a[ts, 1]
+    # Column by column: numpy broadcasts (k, 1) against (k, 2) several times slower.
+    push_x = np.concatenate([px * ca, -px * cb])
+    push_y = np.concatenate([py * ca, -py * cb])
+    return GiveWay(change, giving, crowd, rows, push_x, push_y), size
 
 
 def predictive_direction(
