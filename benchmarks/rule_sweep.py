@@ -5,10 +5,10 @@ and the traffic exit margin.
 50) and 40 crowded grids, with the rule off, at its defaults, at other settings, and raised
 near the goal too. ``--rule lookahead``: the default variant on the 40 ``traffic`` scenarios
 at several ``[adsb] lookahead_s``. ``--rule traffic_exit``: the 40 ``traffic`` scenarios
-with timed conflicts off and at several ``traffic_exit_margin_m``, then the same rows on 40
-seeds the setting was not chosen on (40-79). Each row prints the scenarios not finished,
-the protection-volume entries, the median path / straight and time to goal, so the figures
-in docs/tuning.md come from here.
+with timed conflicts off and at several ``traffic_exit_margin_m``, then the same rows on two
+blocks of 40 seeds the setting was not chosen on (40-79, 80-119). Each row prints the
+scenarios not finished, the protection-volume entries, the closest aircraft, the median path
+/ straight and time to goal, so the figures in docs/tuning.md come from here.
 
 Run: ``.venv/bin/python -m benchmarks.rule_sweep --rule overdue|lookahead|traffic_exit``
 ``[--seeds N] [--workers 2]``
@@ -46,10 +46,11 @@ LOOKAHEAD_S = (30.0, 45.0, 60.0, 75.0, 90.0, 120.0)
 EXIT_ROWS: tuple[tuple[str, dict[str, Any]], ...] = (
     ("timed off", {"traffic_timed": False}),
     ("margin 30 m", {"traffic_exit_margin_m": 30.0}),
-    ("default (margin 50 m)", {}),
-    ("margin 80 m", {"traffic_exit_margin_m": 80.0}),
+    ("default (margin 40 m)", {}),
+    ("margin 50 m", {"traffic_exit_margin_m": 50.0}),
 )
-HELD_OUT_FIRST_SEED = 40  # the traffic_exit rows again on seeds from here (not tuned on)
+# The traffic_exit rows again on two blocks of seeds the margin was not chosen on.
+HELD_OUT_FIRST_SEEDS = (40, 80)
 
 Task = tuple[str, int, dict[str, Any], bool, float]  # family, seed, overrides, near, lookahead
 
@@ -81,7 +82,8 @@ def _rows(rule: str, seeds: int | None) -> list[tuple[str, list[Task]]]:
                          for k in range(n(f))]) for label, over, near in OVERDUE_ROWS]
     if rule == "traffic_exit":
         seeds_of = (("", range(n("traffic"))),
-                    (" (held out)", range(HELD_OUT_FIRST_SEED, HELD_OUT_FIRST_SEED + n("traffic"))))
+                    *((f" (held out, {k0}-{k0 + n('traffic') - 1})", range(k0, k0 + n("traffic")))
+                      for k0 in HELD_OUT_FIRST_SEEDS))
         return [(f"{label}{tag}", [("traffic", k, over, False, base) for k in ks])
                 for tag, ks in seeds_of for label, over in EXIT_ROWS]
     return [(f"lookahead {t:g} s", [("traffic", k, {}, False, t) for k in range(n("traffic"))])

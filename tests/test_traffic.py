@@ -293,12 +293,18 @@ def _exit(x0: float, pos: list[float], goal: list[float]) -> tuple[bool, np.ndar
     return bool(has[0]), e[0]
 
 
+def _edge_m() -> float:
+    # The corridor's edge: the protection radius plus the exit margin (300 + 40 m by default).
+    return TrafficConfig().protect_horizontal_m + PlannerConfig().traffic_exit_margin_m
+
+
 def test_inside_the_corridor_the_exit_is_the_goals_reflection_in_the_near_edge() -> None:
-    # 100 m south of the track, goal 400 m east: via the south edge (350 m out) the path is
-    # |(400, -500)| = 640 m, through (200, -350); via the north edge 985 m.
+    # 100 m south of the track, goal 400 m east: via the south edge (E = 340 m out) the path
+    # is |(400, 200 - 2E)| = 625 m, through (200, -E), the goal's reflection's line meeting
+    # the edge halfway; via the north edge 967 m.
     has, e = _exit(-3000.0, [0.0, -100.0], [400.0, -100.0])
     assert has
-    np.testing.assert_allclose(e, [200.0, -350.0], atol=1e-9)
+    np.testing.assert_allclose(e, [200.0, -_edge_m()], atol=1e-9)
     # The same UAV with the aircraft 600 m out (10 s): no exit in time, the repulsion acts.
     assert not _exit(-600.0, [0.0, -100.0], [400.0, -100.0])[0]
 
@@ -307,7 +313,7 @@ def test_a_leg_across_the_corridor_waits_on_its_own_side() -> None:
     # Both edges give the straight leg's length: the near one is taken, where the leg meets it.
     has, e = _exit(-3000.0, [0.0, -400.0], [0.0, 800.0])
     assert has
-    np.testing.assert_allclose(e, [0.0, -350.0], atol=1e-9)
+    np.testing.assert_allclose(e, [0.0, -_edge_m()], atol=1e-9)
 
 
 def test_a_leg_clear_of_the_aircraft_itself_is_not_pushed() -> None:
@@ -327,8 +333,8 @@ def test_a_timed_crossing_holds_at_the_exit_and_goes_on_once_the_aircraft_is_pas
         vel = _one(planner, list(pos), [0.0, 800.0, 30.0], list(vel), _east(ac, 60.0))
         pos = pos + 0.1 * vel
         closest = min(closest, math.hypot(pos[0] - ac, pos[1]))
-    # Held 350 m out (the 300 m radius plus the 50 m margin), then on its way north again.
-    assert 348.0 < closest < 352.0
+    # Held at the edge (the 300 m radius plus the margin), then on its way north again.
+    assert _edge_m() - 2.0 < closest < _edge_m() + 2.0
     assert pos[1] > -250.0 and vel[1] > 9.0
 
 

@@ -59,7 +59,7 @@ class PlannerConfig:
     # plus the band act on it; one whose leg enters the corridor flies to the cheapest point
     # this far outside the corridor's edge and holds there until the aircraft is past.
     traffic_timed: bool = True
-    traffic_exit_margin_m: float = 50.0
+    traffic_exit_margin_m: float = 40.0
     escape_enabled: bool = True  # Algorithm 2
     escape_tolerance_deg: float = 20.0  # f_a and f_o opposite within this of 180 deg
     escape_min_resultant_mps: float = 0.5  # a resultant this small is a stall
