@@ -33,6 +33,8 @@ from companion.apf.field import ObstacleField
 from companion.apf.neighbours import NEIGHBOUR_SKIN_M, Candidates, candidates
 from companion.apf.obstacles import (
     TRAFFIC_VERTICAL_MARGIN_M,
+    LevelPairs,
+    level_pairs,
     obstacle_forces,
     push_off_obstacles,
     traffic_forces,
@@ -65,7 +67,9 @@ from companion.apf.routes import (
 )
 from companion.apf.safety import brake, shape_velocity, slide, speed_limits
 from companion.apf.traffic_exits import (
+    Conflicts,
     Course,
+    conflicts,
     drop_rows,
     timed_clear,
     traffic_exits,
@@ -252,6 +256,7 @@ class Planner:
     def _wait_for_traffic(
         self, f: FloatArray, f_u: FloatArray, f_o: FloatArray, f_t: FloatArray, p: FloatArray,
         to_t: FloatArray, z: FloatArray, active: BoolArray, course: Course | None,
+        got: Conflicts,
     ) -> tuple[FloatArray, BoolArray | None]:
         """The resultant with the attraction left out where a UAV waits for an aircraft to pass.
 
@@ -261,7 +266,7 @@ class Planner:
         """
         assert self._traffic is not None
         waits, clear = traffic_waits(self.cfg, self.traffic_cfg, self._traffic, p, to_t, z,
-                                    course)
+                                    course, got)
         waits &= active
         if not waits.any():
             return f, None
@@ -272,7 +277,7 @@ class Planner:
 
     def _exit_traffic(
         self, p: FloatArray, course: Course, z: FloatArray, vel_h: FloatArray, ctrl: BoolArray,
-        in_traffic: BoolArray | None,
+        in_traffic: BoolArray | None, got: Conflicts,
     ) -> tuple[BoolArray, FloatArray, FloatArray] | None:
         """Rows that fly to a corridor's edge, the leg there (N, 2; m) and its length (N,; m).
 
@@ -280,7 +285,7 @@ class Planner:
         """
         assert self._traffic is not None
         has, e = traffic_exits(self.cfg, self.traffic_cfg, self._traffic, p, course[0], z, course,
-                               vel_h, self._mem.exiting)
+                               vel_h, self._mem.exiting, got)
         has &= ctrl
         if self.traffic_cfg.action == "hold" and in_traffic is not None:
             has &= ~in_traffic
@@ -371,9 +376,12 @@ class Planner:
         f_t: FloatArray | None = None
         z_below = np.full(n, np.inf)
         course = (to_t, row_norm(vel_h), cfg.max_speed_mps) if cfg.traffic_timed else None
+        lp: LevelPairs | None = None
         if self._traffic is not None:
+            # The (UAV, aircraft) pairs at one level in the band: one set for every traffic rule.
+            lp = level_pairs(self.traffic_cfg, self._traffic, p, pos[:, 2])
             f_t, in_traffic, z_below, traffic_pairs = traffic_forces(
-                cfg, self.traffic_cfg, self._traffic, p, pos[:, 2])
+                cfg, self.traffic_cfg, self._traffic, p, pos[:, 2], lp)
         if give is not None:
             f_u = self._give_way(f_u, give, f_o if f_t is None else f_o + f_t)
         if cfg.obstacle_priority and (self.obstacles.m or self._field.index is not None):
@@ -385,18 +393,21 @@ class Planner:
             assert self._traffic is not None
             if course is not None:
                 # A leg that, timed, keeps clear of every aircraft near needs no push.
-                free = timed_clear(cfg, self.traffic_cfg, self._traffic, p, pos[:, 2], to_t, vel_h)
+                free = timed_clear(cfg, self.traffic_cfg, self._traffic, p, pos[:, 2], to_t, vel_h,
+                                   lp)
                 free &= (f_t[:, 0] != 0.0) | (f_t[:, 1] != 0.0)
                 if free.any():
                     f_t = np.where(free[:, None], 0.0, f_t)
                     traffic_pairs = drop_rows(traffic_pairs, free)
             f_o = f_o + f_t  # reported with the obstacles' push: traffic is a moving obstacle
             f = f + f_t
+            # The timed conflicts (both rules below ask for the same ones).
+            got = conflicts(self.traffic_cfg, self._traffic, p, pos[:, 2], course, lp)
             if cfg.traffic_wait:
                 f, waiting = self._wait_for_traffic(f, f_u, f_o, f_t, p, to_t, pos[:, 2], active,
-                                                    course)
+                                                    course, got)
             exits = (None if course is None
-                     else self._exit_traffic(p, course, pos[:, 2], vel_h, ctrl, in_traffic))
+                     else self._exit_traffic(p, course, pos[:, 2], vel_h, ctrl, in_traffic, got))
             if exits is not None:
                 exiting, to_e, d_e = exits
                 # To the corridor's edge and hold there: attraction to it, the other pushes

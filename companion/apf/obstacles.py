@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from companion.apf.arrays import (
@@ -121,8 +123,48 @@ def push_off_obstacles(
     f_u[has] -= into[:, None] * nrm
 
 
+@dataclass(frozen=True)
+class LevelPairs:
+    """(UAV, aircraft) pairs at one level within the traffic band, UAV-major, aircraft in order.
+
+    ``c`` is the clearance to the aircraft's predicted volume (m, negative inside), ``unit``
+    the unit away from the volume's nearest point. Built once per tick (level_pairs) for the
+    repulsion, the timed-clear test and the conflicts of companion.apf.traffic_exits.
+    """
+
+    i: IntArray
+    k: IntArray
+    c: FloatArray
+    unit: FloatArray
+
+
+def level_pairs(tc: TrafficConfig, tr: TrafficTracks, p: FloatArray, z: FloatArray) -> LevelPairs | None:
+    """Every (UAV row, finite aircraft) pair at one level within the band, or None."""
+    n = p.shape[0]
+    ok = np.asarray(np.isfinite(tr.pos[:, :2]).all(axis=1) & np.isfinite(tr.vel).all(axis=1),
+                    dtype=bool)
+    kk = true_rows(ok)
+    if not kk.size or not n:
+        return None
+    # Every (UAV, aircraft) pair: K is a handful, so N K stays small.
+    i = np.repeat(np.arange(n, dtype=np.int64), kk.size)
+    k = np.tile(kk, n)
+    a = take_rows(tr.pos[:, :2], k)
+    ab = take_rows(tr.vel[:, :2], k) * tr.horizon_s
+    d, unit, _ = segment_clearance(take_rows(p, i), a, ab)
+    gap = vertical_gap(z[i], tr.pos[k, 2], tr.vel[k, 2] * tr.horizon_s)
+    # An aircraft of unknown height is at every height.
+    level = np.where(np.isnan(gap), True, gap < tr.protect_v_m)
+    c = d - tr.protect_h_m
+    near = true_rows(level & (c <= tc.warning_band_m))
+    if not near.size:
+        return None
+    return LevelPairs(i[near], k[near], c[near], take_rows(unit, near))
+
+
 def traffic_forces(
-    cfg: PlannerConfig, tc: TrafficConfig, tr: TrafficTracks, p: FloatArray, z: FloatArray
+    cfg: PlannerConfig, tc: TrafficConfig, tr: TrafficTracks, p: FloatArray, z: FloatArray,
+    lp: LevelPairs | None = None,
 ) -> tuple[FloatArray, BoolArray, FloatArray, TrafficPairs | None]:
     """Repulsion from the aircraft's predicted protection volumes; who is inside one.
 
@@ -131,31 +173,19 @@ def traffic_forces(
     clearance drives the clearance form of [7]-[8] with every length scaled by the ratio
     of the bands (the traffic band is wider: an aircraft closes at 60 m/s, not 0). Also
     returns the safety filter's constraints. Returns the force (N, 2), inside (N,), the
-    height (N,) below every volume a UAV is inside (for the "descend" action) and the pairs.    """
+    height (N,) below every volume a UAV is inside (for the "descend" action) and the pairs.
+    ``lp``: this tick's level_pairs, if already built.
+    """
     n = p.shape[0]
     f = np.zeros((n, 2))
     inside = np.zeros(n, dtype=bool)
     z_below = np.full(n, np.inf)
-    ok = np.asarray(np.isfinite(tr.pos[:, :2]).all(axis=1) & np.isfinite(tr.vel).all(axis=1),
-                    dtype=bool)
-    kk = true_rows(ok)
-    if not kk.size or not n:
+    if lp is None:
+        lp = level_pairs(tc, tr, p, z)
+    if lp is None:
         return f, inside, z_below, None
-    # Every (UAV, aircraft) pair: K is a handful, so N K stays small.
-    i = np.repeat(np.arange(n, dtype=np.int64), kk.size)
-    k = np.tile(kk, n)
-    a = take_rows(tr.pos[:, :2], k)
-    ab = take_rows(tr.vel[:, :2], k) * tr.horizon_s
-    d, unit, _ = segment_clearance(take_rows(p, i), a, ab)
+    i, k, c, unit = lp.i, lp.k, lp.c, lp.unit
     z0 = tr.pos[k, 2]
-    gap = vertical_gap(z[i], z0, tr.vel[k, 2] * tr.horizon_s)
-    # An aircraft of unknown height is at every height.
-    level = np.where(np.isnan(gap), True, gap < tr.protect_v_m)
-    c = d - tr.protect_h_m
-    near = true_rows(level & (c <= tc.warning_band_m))
-    if not near.size:
-        return f, inside, z_below, None
-    i, k, c, unit = i[near], k[near], c[near], take_rows(unit, near)
     scale = cfg.obstacle_warning_band_m / tc.warning_band_m
     mag = clearance_repulsion_magnitude(cfg, c * scale)
     for col in range(2):
@@ -165,7 +195,7 @@ def traffic_forces(
     pairs = (i, c, unit, approach)
     inn = c <= 0.0
     inside[i[inn]] = True
-    low = np.minimum(z0[near], z0[near] + tr.vel[k, 2] * tr.horizon_s)
+    low = np.minimum(z0, z0 + tr.vel[k, 2] * tr.horizon_s)
     floor = np.where(np.isnan(low), np.inf, low - tr.protect_v_m - TRAFFIC_VERTICAL_MARGIN_M)
     np.minimum.at(z_below, i[inn], floor[inn])
     return f, inside, z_below, pairs

@@ -11,12 +11,14 @@ repulsion. All lengths in m, speeds in m/s, times in s, ENU.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from companion.apf.arrays import BoolArray, FloatArray, IntArray, row_dot, row_norm, take_rows, true_rows
-from companion.apf.obstacles import TrafficPairs
+from companion.apf.obstacles import LevelPairs, TrafficPairs, level_pairs
 from companion.config import PlannerConfig, TrafficConfig
-from companion.traffic import TrafficTracks, segment_clearance, vertical_gap
+from companion.traffic import TrafficTracks, vertical_gap
 
 TRAFFIC_STILL_MPS = 0.5  # an aircraft slower than this is a disk to fly round, not a track
 EXIT_FEASIBLE_FRACTION = 0.5  # an exit counts if reached with this share of its margin to spare
@@ -108,35 +110,37 @@ def in_conflict(
     return out
 
 
-def _pairs(
+@dataclass(frozen=True)
+class Conflicts:
+    """The (UAV, moving aircraft) pairs at one level within the band, timed when a course is
+    given: rows, aircraft, clearance to the predicted volume (m). Empty: none."""
+
+    i: IntArray
+    k: IntArray
+    c: FloatArray
+
+
+def conflicts(
     tc: TrafficConfig, tr: TrafficTracks, p: FloatArray, z: FloatArray, course: Course | None,
-) -> tuple[IntArray, IntArray, FloatArray] | None:
-    """The (UAV, moving aircraft) pairs at one level within the band (timed when a course is
-    given): rows, aircraft, clearance to the predicted volume (m)."""
-    n = p.shape[0]
-    ok = np.asarray(np.isfinite(tr.pos[:, :2]).all(axis=1) & np.isfinite(tr.vel).all(axis=1)
-                    & (row_norm(np.nan_to_num(tr.vel[:, :2])) > TRAFFIC_STILL_MPS), dtype=bool)
-    kk = true_rows(ok)
-    if not kk.size or not n:
-        return None
-    i = np.repeat(np.arange(n, dtype=np.int64), kk.size)
-    k = np.tile(kk, n)
-    d, _, _ = segment_clearance(take_rows(p, i), take_rows(tr.pos[:, :2], k),
-                                take_rows(tr.vel[:, :2], k) * tr.horizon_s)
-    gap = vertical_gap(z[i], tr.pos[k, 2], tr.vel[k, 2] * tr.horizon_s)
-    level = np.where(np.isnan(gap), True, gap < tr.protect_v_m)
-    c = d - tr.protect_h_m
-    near = true_rows(level & (c <= tc.warning_band_m))
+    lp: LevelPairs | None = None,
+) -> Conflicts:
+    """This tick's conflicts, from its level_pairs (``lp``; built here if not given)."""
+    if lp is None:
+        lp = level_pairs(tc, tr, p, z)
+    if lp is None:
+        z_i = np.zeros(0, dtype=np.int64)
+        return Conflicts(z_i, z_i, np.zeros(0))
+    # A still aircraft is a disk to fly round (the repulsion does that): no track to time.
+    moving = row_norm(np.nan_to_num(tr.vel[:, :2])) > TRAFFIC_STILL_MPS
+    near = true_rows(moving[lp.k])
     if course is not None and near.size:
-        near = near[in_conflict(tc, tr, p, course, i[near], k[near])]
-    if not near.size:
-        return None
-    return i[near], k[near], c[near]
+        near = near[in_conflict(tc, tr, p, course, lp.i[near], lp.k[near])]
+    return Conflicts(lp.i[near], lp.k[near], lp.c[near])
 
 
 def traffic_waits(
     cfg: PlannerConfig, tc: TrafficConfig, tr: TrafficTracks, p: FloatArray, to_t: FloatArray,
-    z: FloatArray, course: Course | None = None,
+    z: FloatArray, course: Course | None = None, got: Conflicts | None = None,
 ) -> tuple[BoolArray, FloatArray]:
     """Rows that wait outside a predicted volume their leg enters, and each row's clearance.
 
@@ -147,15 +151,17 @@ def traffic_waits(
     passed: a wait at the edge costs the same time and no path. Round a slower one (a
     hovering helicopter: a disk) the detour is half its circumference; the wait, until it is
     protect_h past the leg, is taken when that is sooner. Returns the waiting rows and the
-    smallest clearance (m) of each row to the volumes it waits for (inf elsewhere).
+    smallest clearance (m) of each row to the volumes it waits for (inf elsewhere). ``got``:
+    this tick's conflicts for ``course``, if already found.
     """
     n = p.shape[0]
     wait = np.zeros(n, dtype=bool)
     clear = np.full(n, np.inf)
-    got = _pairs(tc, tr, p, z, course)
     if got is None:
+        got = conflicts(tc, tr, p, z, course)
+    if not got.i.size:
         return wait, clear
-    i, k, c = got
+    i, k, c = got.i, got.k, got.c
     # Only a UAV outside every volume whose every near aircraft is waited for waits: the
     # wait leaves the aircraft's push out.
     near_count = np.bincount(i, minlength=n)
@@ -200,6 +206,7 @@ def _turn_s(cfg: PlannerConfig, vel: FloatArray, to_e: FloatArray) -> FloatArray
 def traffic_exits(
     cfg: PlannerConfig, tc: TrafficConfig, tr: TrafficTracks, p: FloatArray, to_t: FloatArray,
     z: FloatArray, course: Course, vel: FloatArray, exiting: BoolArray,
+    got: Conflicts | None = None,
 ) -> tuple[BoolArray, FloatArray]:
     """Rows to fly to a point on a corridor's edge and hold there, and that point (N, 2; m).
 
@@ -209,14 +216,16 @@ def traffic_exits(
     where the leg meets the edge otherwise), among those the UAV reaches at cruise speed while
     the aircraft stays more than protect_h plus half the margin away. A UAV with exits from
     two aircraft, or none in time, has none (the repulsion and the configured action act).
+    ``got``: this tick's conflicts for ``course``, if already found.
     """
     n = p.shape[0]
     has = np.zeros(n, dtype=bool)
     exit_pt = p.copy()
-    got = _pairs(tc, tr, p, z, course)
     if got is None:
+        got = conflicts(tc, tr, p, z, course)
+    if not got.i.size:
         return has, exit_pt
-    i, k, _ = got
+    i, k = got.i, got.k
     a = take_rows(tr.pos[:, :2], k)
     v = take_rows(tr.vel[:, :2], k)
     along = v / row_norm(v)[:, None]
@@ -311,28 +320,20 @@ def _clear_of_all(
 
 def timed_clear(
     cfg: PlannerConfig, tc: TrafficConfig, tr: TrafficTracks, p: FloatArray, z: FloatArray,
-    to_t: FloatArray, vel: FloatArray,
+    to_t: FloatArray, vel: FloatArray, lp: LevelPairs | None = None,
 ) -> BoolArray:
     """Rows whose leg, flown now at cruise speed, keeps protect_h plus the exit margin from
-    every aircraft near them (timed): the predicted volume need not push them."""
+    every aircraft near them (timed): the predicted volume need not push them. ``lp``: this
+    tick's level_pairs, if already built."""
     n = p.shape[0]
     free = np.ones(n, dtype=bool)
-    ok = np.asarray(np.isfinite(tr.pos[:, :2]).all(axis=1) & np.isfinite(tr.vel).all(axis=1),
-                    dtype=bool)
-    kk = true_rows(ok)
-    if not kk.size or not n:
+    if lp is None:
+        lp = level_pairs(tc, tr, p, z)
+    if lp is None:
         return free
-    i = np.repeat(np.arange(n, dtype=np.int64), kk.size)
-    k = np.tile(kk, n)
-    a = take_rows(tr.pos[:, :2], k)
-    v = take_rows(tr.vel[:, :2], k)
-    d, _, _ = segment_clearance(take_rows(p, i), a, v * tr.horizon_s)
-    gap = vertical_gap(z[i], tr.pos[k, 2], tr.vel[k, 2] * tr.horizon_s)
-    level = np.where(np.isnan(gap), True, gap < tr.protect_v_m)
-    near = true_rows(level & (d - tr.protect_h_m <= tc.warning_band_m))
-    if not near.size:
-        return free
-    i, a, v = i[near], take_rows(a, near), take_rows(v, near)
+    i = lp.i
+    a = take_rows(tr.pos[:, :2], lp.k)
+    v = take_rows(tr.vel[:, :2], lp.k)
     leg = take_rows(to_t, i)
     pi = take_rows(p, i)
     miss = timed_miss(pi, leg, np.full(i.size, cfg.max_speed_mps), a, v, tr.horizon_s,
