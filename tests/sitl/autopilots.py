@@ -12,6 +12,7 @@ the autopilots' own conventions (docs in the SITL directory's README):
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
 import signal
@@ -110,17 +111,30 @@ class _Process:
         out.close()
 
     def stop(self) -> None:
-        """SIGTERM to the group, then SIGKILL after STOP_TIMEOUT_S."""
-        if self.proc is None or self.proc.poll() is not None:
+        """SIGTERM to the group, then SIGKILL after STOP_TIMEOUT_S; back once all of it is gone."""
+        if self.proc is None:
             return
-        try:
-            os.killpg(self.proc.pid, signal.SIGTERM)
-            self.proc.wait(timeout=STOP_TIMEOUT_S)
-        except subprocess.TimeoutExpired:
-            os.killpg(self.proc.pid, signal.SIGKILL)
-            self.proc.wait()
-        except ProcessLookupError:
-            pass
+        group = self.proc.pid
+        if self.proc.poll() is None:
+            try:
+                os.killpg(group, signal.SIGTERM)
+                self.proc.wait(timeout=STOP_TIMEOUT_S)
+            except subprocess.TimeoutExpired:
+                os.killpg(group, signal.SIGKILL)
+                self.proc.wait()
+            except ProcessLookupError:
+                pass
+        # The shell exits at once; the autopilot under it may still be shutting down. The next
+        # flight's instance of the same number must not start beside it: a PX4 started 4 ms
+        # after the last one printed "Exiting NOW" lost its simulated baro and compass after
+        # take-off, failed safe to a landing and never armed again.
+        deadline = time.monotonic() + STOP_TIMEOUT_S
+        while _group_alive(group):
+            if time.monotonic() > deadline:
+                with contextlib.suppress(ProcessLookupError):
+                    os.killpg(group, signal.SIGKILL)
+                break
+            time.sleep(0.05)
 
     def stdout_text(self) -> str:
         """What the autopilot printed so far."""
@@ -185,6 +199,21 @@ class ArduCopter(_Process):
     def __exit__(self, et: type[BaseException] | None, e: BaseException | None,
                  tb: TracebackType | None) -> None:
         self.stop()
+
+
+def _group_alive(group: int) -> bool:
+    """True while a process of process group ``group`` runs (zombies, waiting to be reaped
+    by init, do not count)."""
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            text = stat.read_text()
+        except OSError:  # it exited while we looked
+            continue
+        # pid (comm) state ppid pgrp ...: comm may hold spaces and parentheses.
+        fields = text[text.rfind(")") + 2:].split()
+        if len(fields) > 2 and int(fields[2]) == group and fields[0] != "Z":
+            return True
+    return False
 
 
 def _wait_tcp_listen(port: int, timeout_s: float, proc: subprocess.Popen[bytes]) -> None:
