@@ -25,6 +25,11 @@ pytestmark = pytest.mark.swarm
 
 GRID = CellGrid(200.0)
 DELIVERY_S = 1.5
+# The view (175 m) leads the neighbour (90 m ahead) by 85 m, 8.5 ticks of 10 m: at 0.2 s a tick
+# a new cell's SUBSCRIBE has 1.7 s to be acknowledged before the neighbour publishes in it (on
+# a loaded two-core machine 0.85 s was not always enough; at 10 m/s a real vehicle gives 8.5 s).
+TICK_S = 0.2
+FIRST_VIEW_S = 10.0
 
 
 @pytest.fixture(scope="module")
@@ -64,7 +69,7 @@ async def test_acl_lets_a_vehicle_publish_only_its_own_sysid_in_any_cell(broker:
 
 
 async def test_cell_subscriptions_follow_the_vehicle_with_no_gap(broker: Mosquitto) -> None:
-    """A receiver flying east at 10 m/s across cell edges hears a neighbour that stays within
+    """A receiver flying east 10 m a tick across cell edges hears a neighbour that stays within
     100 m of it in every tick; a vehicle 1 km away is never delivered."""
     got: list[tuple[str, float]] = []
     view = CellView(GRID, 175.0)
@@ -74,6 +79,12 @@ async def test_cell_subscriptions_follow_the_vehicle_with_no_gap(broker: Mosquit
     async with raw_client(broker, "vehicle4") as v4, raw_client(broker, "vehicle5") as v5, rx:
         await rx.wait_subscribed()
         e, seq = -150.0, 0
+        # The first position starts the cell subscriptions: what is published before the broker
+        # acknowledged them is not a gap in following, so the neighbour starts once they are.
+        rx.follow([(e, 10.0)])
+        async with asyncio.timeout(FIRST_VIEW_S):
+            while view.plan([(e, 10.0)]).add:
+                await asyncio.sleep(0.02)
         while e < 450.0:  # 60 ticks, 10 m each: crosses the edges at x = 0 and x = 200
             rx.follow([(e, 10.0)])
             seq += 1
@@ -83,7 +94,7 @@ async def test_cell_subscriptions_follow_the_vehicle_with_no_gap(broker: Mosquit
             await v5.publish(TOPICS.cell_state(GRID.cell(e + 1000.0, 10.0), 5),
                              encode_state(state(5, seq)), qos=0)
             far.append(TOPICS.cell_state(GRID.cell(e + 1000.0, 10.0), 5))
-            await asyncio.sleep(0.1)
+            await asyncio.sleep(TICK_S)
             e += 10.0
         await asyncio.sleep(0.5)
         changes = view.changes
