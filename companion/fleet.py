@@ -299,7 +299,9 @@ class Fleet:
             return  # a camera or gimbal of that system, or our own echo
         if isinstance(ev, mc.GlobalPosition):
             verdict = v.boot.judge(ev.time_boot_ms, now, v.hb_t)
-            if verdict == "old":  # reordered, duplicated or replayed (companion.replay)
+            if verdict != "old":
+                v.hb_confirm.position(ev.time_boot_ms)  # the vehicle's clock (companion.replay)
+            if verdict in ("old", "candidate"):  # reordered, duplicated, replayed; a new boot
                 self.rejected["position_out_of_order"] += 1
                 return
             if verdict == "reboot":

@@ -15,12 +15,17 @@ time_boot_ms and the heartbeat's own rhythm cannot be pushed that way. What is d
   recorded frame from the middle of a flight, replayed later, has a boot instant long before
   the vehicle's last position: it can never pass for a reboot.
 - **Heartbeats.** A HEARTBEAT that changes the mode or the armed state is believed once
-  another agrees at least HB_CONFIRM_S later with none in between saying otherwise. The
-  autopilot sends one a second, so a change nobody asked for (a pilot's, a failsafe's) is
-  taken two seconds late (setpoints outside GUIDED/OFFBOARD are ignored by the autopilot
-  meanwhile); replayed old heartbeats are contradicted by a real one before they are. A
-  change the daemon asked for and the autopilot acknowledged is taken at once. Replays of the
-  state before a change can delay its confirmation for as long as they keep coming.
+  another agrees at least HB_CONFIRM_S later with none in between saying otherwise, and the
+  vehicle's own clock says that much time went by meanwhile: positions taken since the change
+  was first seen span HB_CONFIRM_S of ``time_boot_ms``. The autopilot sends one heartbeat a
+  second, so a change nobody asked for (a pilot's, a failsafe's) is taken two seconds late
+  (setpoints outside GUIDED/OFFBOARD are ignored by the autopilot meanwhile); replayed old
+  heartbeats are contradicted by a real one before they are, even when the vehicle's stream
+  stalls for seconds (a loaded link or computer): a stalled stream advances no vehicle clock.
+  With no position taken (none yet, or the stream gone) the change is believed after
+  HB_CONFIRM_SILENT_S of agreement. A change the daemon asked for and the autopilot
+  acknowledged is taken at once. Replays of the state before a change can delay its
+  confirmation for as long as they keep coming.
 
 What only signing protects against: forged frames (any content, made up by whoever can send
 to the link), and a replay of a whole recorded stream in order and in real time.
@@ -37,6 +42,10 @@ BOOT_SLOP_S = 2.0  # latency and clock drift allowed between boot-instant estima
 # otherwise: 1.5 heartbeat periods (autopilots send HEARTBEAT at 1 Hz), so that any two
 # replays this far apart have a real heartbeat between them.
 HB_CONFIRM_S = 1.5
+HB_CONFIRM_MS = int(HB_CONFIRM_S * 1000)  # the same span on the vehicle's clock
+# With no position stream to tell the vehicle's time by, a change that nothing contradicts for
+# this long is believed: a real heartbeat would have come in between unless the link is gone.
+HB_CONFIRM_SILENT_S = 10.0
 # A change the daemon asked for and the autopilot accepted (COMMAND_ACK) is taken with the
 # first heartbeat that shows it, within this long of the ACK: a take-off cannot wait out
 # ArduCopter's disarm-on-the-ground timer while replays of the old state keep coming.
@@ -60,7 +69,8 @@ class BootTimeline:
         self._cand: _Candidate | None = None
 
     def judge(self, time_boot_ms: int, now: float, hb_at_s: float) -> str:
-        """'take' (same boot, newer), 'reboot' (a confirmed new boot: take it) or 'old' (refuse).
+        """'take' (same boot, newer), 'reboot' (a confirmed new boot: take it), 'old' (refuse)
+        or 'candidate' (refuse: a fix of what may be a new boot, not yet confirmed).
 
         ``hb_at_s``: arrival time of the vehicle's latest HEARTBEAT (a new boot heartbeats).
         """
@@ -75,7 +85,7 @@ class BootTimeline:
         c = self._cand
         if c is None or abs(boot_at - c.boot_at_s) > BOOT_SLOP_S or time_boot_ms <= c.last_ms:
             self._cand = _Candidate(boot_at, time_boot_ms, 1, now)
-            return "old"
+            return "candidate"
         c.fixes += 1
         c.last_ms = time_boot_ms
         if c.fixes >= REBOOT_CONFIRM_FIXES and hb_at_s > c.since_s \
@@ -83,11 +93,19 @@ class BootTimeline:
             self._cand = None
             self._took(time_boot_ms, now)
             return "reboot"
-        return "old"
+        return "candidate"
 
     def _took(self, time_boot_ms: int, now: float) -> None:
         self.last_ms = time_boot_ms
         self.last_at_s = now
+
+
+@dataclass
+class _Pending:
+    state: tuple[int, bool]
+    since_s: float  # when it was first seen, on our clock
+    first_ms: int | None = None  # time_boot_ms of the first position taken since
+    last_ms: int | None = None  # ... and of the latest
 
 
 class HeartbeatConfirm:
@@ -95,12 +113,25 @@ class HeartbeatConfirm:
 
     def __init__(self) -> None:
         self.state: tuple[int, bool] | None = None  # (custom_mode, armed) believed
-        self._pending: tuple[tuple[int, bool], float] | None = None
+        self._pending: _Pending | None = None
         self._expect: tuple[bool | None, bool, float] | None = None  # armed, mode, until
 
     def expect(self, now: float, *, armed: bool | None = None, mode: bool = False) -> None:
         """An accepted command will change the armed state (to ``armed``) or the mode."""
         self._expect = (armed, mode, now + EXPECT_S)
+
+    def position(self, time_boot_ms: int) -> None:
+        """A position that is not old (BootTimeline: taken, or a new boot's): its clock went on.
+
+        A new boot's fixes count before the boot is confirmed, since that takes a believed
+        heartbeat: its changed state (disarmed) must not wait for the boot.
+        """
+        p = self._pending
+        if p is None:
+            return
+        if p.first_ms is None or time_boot_ms < p.first_ms:  # the first, or a new boot's
+            p.first_ms = time_boot_ms
+        p.last_ms = time_boot_ms
 
     def see(self, custom_mode: int, armed: bool, now: float) -> bool:
         """True if a HEARTBEAT with this state is to be believed now (False: wait, or a replay)."""
@@ -118,10 +149,14 @@ class HeartbeatConfirm:
                 self._pending = self._expect = None
                 return True
         p = self._pending
-        if p is None or p[0] != st:
-            self._pending = (st, now)
+        if p is None or p.state != st:
+            self._pending = _Pending(st, now)
             return False
-        if now - p[1] < HB_CONFIRM_S:
+        waited = now - p.since_s
+        if p.first_ms is None or p.last_ms is None:
+            if waited < HB_CONFIRM_SILENT_S:
+                return False
+        elif waited < HB_CONFIRM_S or p.last_ms - p.first_ms < HB_CONFIRM_MS:
             return False
         self.state = st
         self._pending = None

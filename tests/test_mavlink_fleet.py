@@ -349,15 +349,17 @@ def test_a_reboot_in_flight_starts_the_takeoff_over_a_landing_does_not() -> None
     # The autopilot reboots: silent for a second, then a new boot (time near zero, counting
     # up with our clock), heartbeats disarmed in STABILIZE. Believed after five fixes of it
     # and a heartbeat (companion.replay).
-    for k in range(16):
+    for k in range(26):
         t = 2.0 + 0.1 * k
-        if k in (0, 15):  # a change of state is believed when seen again 1.5 s later
+        # A change of state is believed when seen again 1.5 s later on our clock and on the
+        # vehicle's (positions taken since it was first seen: from the fifth fix of the boot).
+        if k in (0, 25):
             f.handle(hb(1, 0, False), t)
         f.handle(gp(1, up_m=0.0, t_ms=1_000 + 100 * k), t)
     assert v.takeoff.state is TakeoffState.WAIT
     assert [n.event for n in f.drain_notes()].count("reboot") == 1
-    f.update(3.6)
-    cmds = [o.command.command for o in f.poll(3.6) if o.sysid == 1]
+    f.update(4.6)
+    cmds = [o.command.command for o in f.poll(4.6) if o.sysid == 1]
     assert mc.MAV_CMD_DO_SET_MODE in cmds  # the sequence starts over: GUIDED first
     # A vehicle that simply lands (disarms, same boot) is left on the ground.
     g = Fleet(cfg({"auto_takeoff": True}))
@@ -369,6 +371,7 @@ def test_a_reboot_in_flight_starts_the_takeoff_over_a_landing_does_not() -> None
     g.update(0.1)
     g.poll(0.1)
     g.handle(hb(1, mc.COPTER_LAND, False), 5.0)
+    for k in range(1, 5):  # positions on, 1.5 s on the vehicle's clock too
+        g.handle(gp(1, up_m=0.0, t_ms=65_000 + 500 * k), 5.0 + 0.5 * k)
     g.handle(hb(1, mc.COPTER_LAND, False), 7.0)  # a change of state is believed when seen again
-    g.handle(gp(1, up_m=0.0, t_ms=67_000), 7.0)
     assert w.takeoff.state is TakeoffState.HANDS_OFF

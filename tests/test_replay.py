@@ -22,7 +22,12 @@ from companion.config import PlannerConfig, parse_config
 from companion.daemon import DaemonCore
 from companion.fleet import PX4_QUIET_IDS, Fleet, LinkState
 from companion.planner import FleetInput, Obstacles, Planner
-from companion.replay import REBOOT_CONFIRM_FIXES, BootTimeline, HeartbeatConfirm
+from companion.replay import (
+    HB_CONFIRM_SILENT_S,
+    REBOOT_CONFIRM_FIXES,
+    BootTimeline,
+    HeartbeatConfirm,
+)
 from companion.takeoff import takeoff_command
 from companion.transport import MAX_INGRESS_DATAGRAM_BYTES, LinkCore
 from tests.configs import header, udpin, vehicle
@@ -86,7 +91,8 @@ def test_replayed_positions_never_count_as_a_reboot(replays: list[tuple[int, boo
     now += 60.0
     for t_ms, gap in replays:
         now += silence_s if gap else 0.01
-        assert b.judge(t_ms, now, now) == "old"
+        # After a long silence a replay may look like a new boot starting, never a confirmed one.
+        assert b.judge(t_ms, now, now) in ("old", "candidate")
 
 
 def test_a_real_reboot_is_believed_after_its_fixes_and_a_heartbeat() -> None:
@@ -96,7 +102,7 @@ def test_a_real_reboot_is_believed_after_its_fixes_and_a_heartbeat() -> None:
     # Silent 3 s, then a new boot: boot time near zero, counting up with our clock.
     t0 = 22.9
     verdicts = [b.judge(1_500 + 100 * k, t0 + 0.1 * k, t0 + 0.05) for k in range(REBOOT_CONFIRM_FIXES)]
-    assert verdicts == ["old"] * (REBOOT_CONFIRM_FIXES - 1) + ["reboot"]
+    assert verdicts == ["candidate"] * (REBOOT_CONFIRM_FIXES - 1) + ["reboot"]
     assert b.judge(1_500 + 100 * REBOOT_CONFIRM_FIXES, t0 + 0.5, t0) == "take"
 
 
@@ -104,11 +110,11 @@ def test_a_new_boot_without_a_heartbeat_or_interrupted_by_the_old_one_is_not_bel
     b = BootTimeline()
     b.judge(600_000, 10.0, 10.0)
     for k in range(10):  # fixes of a new boot, but no heartbeat since it began
-        assert b.judge(1_000 + 100 * k, 12.0 + 0.1 * k, 9.0) == "old"
+        assert b.judge(1_000 + 100 * k, 12.0 + 0.1 * k, 9.0) == "candidate"
     c = BootTimeline()
     c.judge(600_000, 10.0, 10.0)
     for k in range(10):  # the old boot keeps reporting in between: it never stopped
-        assert c.judge(1_000 + 100 * k, 11.0 + 0.1 * k, 12.0) == "old"
+        assert c.judge(1_000 + 100 * k, 11.0 + 0.1 * k, 12.0) == "candidate"
         assert c.judge(600_100 + 100 * k, 11.05 + 0.1 * k, 12.0) == "take"
 
 
@@ -125,8 +131,31 @@ def test_a_change_of_state_needs_a_second_heartbeat_and_a_replay_between_real_on
     assert h.see(GUIDED, True, 30.0)
     assert h.state == (GUIDED, True)
     assert not h.see(STABILIZE, False, 31.0)  # a real change ...
+    for k in range(1, 10):
+        h.position(31_000 + 100 * k)  # positions at 10 Hz: the vehicle's clock goes on
     assert not h.see(STABILIZE, False, 32.0)
+    for k in range(10, 20):
+        h.position(31_000 + 100 * k)
     assert h.see(STABILIZE, False, 33.0)  # ... taken with the third heartbeat, 2 s later
+    assert h.state == (STABILIZE, False)
+
+
+def test_replays_across_a_stalled_stream_are_not_believed_until_the_vehicles_clock_goes_on() -> None:
+    """The vehicle's stream stalls for 3 s (a loaded link): two replays 1.5 s apart in the gap
+    confirm nothing, and the real heartbeat that ends the gap contradicts them."""
+    h = HeartbeatConfirm()
+    assert h.see(GUIDED, True, 0.0)
+    h.position(10_000)
+    assert not h.see(STABILIZE, False, 0.5)  # replay, then the stream stalls ...
+    assert not h.see(STABILIZE, False, 2.1)  # ... and a replay 1.6 s later, no position between
+    h.position(13_000)  # the stream comes back: one position, 3 s later on its clock ...
+    assert not h.see(STABILIZE, False, 3.51)  # ... is no span, a replay right after it neither
+    assert h.see(GUIDED, True, 3.52)  # the real heartbeat
+    assert h.state == (GUIDED, True)
+    # With no position stream at all, agreement for HB_CONFIRM_SILENT_S is what believes.
+    assert not h.see(STABILIZE, False, 10.0)
+    assert not h.see(STABILIZE, False, 10.0 + HB_CONFIRM_SILENT_S - 0.1)
+    assert h.see(STABILIZE, False, 10.0 + HB_CONFIRM_SILENT_S)
     assert h.state == (STABILIZE, False)
 
 

@@ -32,17 +32,26 @@ def metric(text: str, name: str, labels: str = "") -> float:
     return float(m.group(1))
 
 
-def watch_twice(config: Path) -> list[dict[str, Any]]:
+def watch_twice(config: Path, err: Path) -> list[dict[str, Any]]:
     """Two answers of `companion status --watch --json`, then Ctrl-C (which must exit 0)."""
-    proc = subprocess.Popen([sys.executable, "-m", "companion", "status", "--watch", "--json",
-                             "--config", str(config)], stdout=subprocess.PIPE, text=True)
+    # -X faulthandler: should Ctrl-C not end it, SIGABRT makes it print where it is.
+    with err.open("w") as stderr:
+        proc = subprocess.Popen([sys.executable, "-X", "faulthandler", "-m", "companion", "status",
+                                 "--watch", "--json", "--config", str(config)],
+                                stdout=subprocess.PIPE, stderr=stderr, text=True)
     assert proc.stdout is not None
     try:
         lines = [proc.stdout.readline() for _ in range(2)]
     finally:
         proc.send_signal(signal.SIGINT)
-        rc = proc.wait(WATCH_STOP_S)
-    assert rc == 0
+        try:
+            rc = proc.wait(WATCH_STOP_S)
+        except subprocess.TimeoutExpired:
+            proc.send_signal(signal.SIGABRT)
+            proc.wait(WATCH_STOP_S)
+            raise AssertionError(f"Ctrl-C did not end it within {WATCH_STOP_S:g} s; where it was:\n"
+                                 + err.read_text()) from None
+    assert rc == 0, err.read_text()
     return [json.loads(line) for line in lines]
 
 
@@ -60,7 +69,7 @@ def test_status_and_metrics_during_a_flight(tmp_path: Path) -> None:
         table = companion("status", "--config", str(f.config))
         code, snap_text = http_get(f.url + "/snapshot.json")
         assert code == 200
-        watched = watch_twice(f.config)
+        watched = watch_twice(f.config, tmp_path / "watch.err")
     # --watch --json: one compact JSON answer per line, each newer than the one before.
     assert len(watched) == 2 and watched[1]["t_s"] > watched[0]["t_s"]
     assert [v["sysid"] for v in watched[1]["vehicles"]] == [1, 2]

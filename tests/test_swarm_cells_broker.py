@@ -30,6 +30,7 @@ DELIVERY_S = 1.5
 # a loaded two-core machine 0.85 s was not always enough; at 10 m/s a real vehicle gives 8.5 s).
 TICK_S = 0.2
 FIRST_VIEW_S = 10.0
+POLL_S = 0.02
 
 
 @pytest.fixture(scope="module")
@@ -82,9 +83,11 @@ async def test_cell_subscriptions_follow_the_vehicle_with_no_gap(broker: Mosquit
         # The first position starts the cell subscriptions: what is published before the broker
         # acknowledged them is not a gap in following, so the neighbour starts once they are.
         rx.follow([(e, 10.0)])
-        async with asyncio.timeout(FIRST_VIEW_S):
-            while view.plan([(e, 10.0)]).add:
-                await asyncio.sleep(0.02)
+        for _ in range(round(FIRST_VIEW_S / POLL_S)):  # a view polled, no event to wait on
+            if not view.plan([(e, 10.0)]).add:
+                break
+            await asyncio.sleep(POLL_S)
+        assert not view.plan([(e, 10.0)]).add, f"first view not acknowledged in {FIRST_VIEW_S} s"
         while e < 450.0:  # 60 ticks, 10 m each: crosses the edges at x = 0 and x = 200
             rx.follow([(e, 10.0)])
             seq += 1
