@@ -32,12 +32,22 @@ def metric(text: str, name: str, labels: str = "") -> float:
     return float(m.group(1))
 
 
+# `python -m companion ARGS` as from a terminal: Ctrl-C raises KeyboardInterrupt and is not
+# blocked, whatever the test worker's signal state (an ignored or blocked SIGINT is inherited
+# across exec, and Python keeps an ignored one).
+AS_FROM_A_TERMINAL = (
+    "import runpy, signal, sys; signal.signal(signal.SIGINT, signal.default_int_handler); "
+    "signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT}); "
+    "sys.argv = ['companion', *sys.argv[1:]]; runpy.run_module('companion', run_name='__main__')"
+)
+
+
 def watch_twice(config: Path, err: Path) -> list[dict[str, Any]]:
     """Two answers of `companion status --watch --json`, then Ctrl-C (which must exit 0)."""
     # -X faulthandler: should Ctrl-C not end it, SIGABRT makes it print where it is.
     with err.open("w") as stderr:
-        proc = subprocess.Popen([sys.executable, "-X", "faulthandler", "-m", "companion", "status",
-                                 "--watch", "--json", "--config", str(config)],
+        proc = subprocess.Popen([sys.executable, "-X", "faulthandler", "-c", AS_FROM_A_TERMINAL,
+                                 "status", "--watch", "--json", "--config", str(config)],
                                 stdout=subprocess.PIPE, stderr=stderr, text=True)
     assert proc.stdout is not None
     try:
@@ -47,10 +57,12 @@ def watch_twice(config: Path, err: Path) -> list[dict[str, Any]]:
         try:
             rc = proc.wait(WATCH_STOP_S)
         except subprocess.TimeoutExpired:
+            sig = [line for line in Path(f"/proc/{proc.pid}/status").read_text().splitlines()
+                   if line.startswith(("SigBlk", "SigIgn", "SigCgt", "State"))]
             proc.send_signal(signal.SIGABRT)
             proc.wait(WATCH_STOP_S)
-            raise AssertionError(f"Ctrl-C did not end it within {WATCH_STOP_S:g} s; where it was:\n"
-                                 + err.read_text()) from None
+            raise AssertionError(f"Ctrl-C did not end it within {WATCH_STOP_S:g} s ({sig}); where "
+                                 "it was:\n" + err.read_text()) from None
     assert rc == 0, err.read_text()
     return [json.loads(line) for line in lines]
 
