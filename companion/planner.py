@@ -343,9 +343,10 @@ class Planner:
         # restarted mid-cruise) would otherwise stop beyond it, inside the hysteresis ring,
         # and hold there; not arrived, the attraction brings it back.
         at_goal = d_goal <= tol
+        speed_h = row_norm(vel_h) if cfg.traffic_timed or at_goal.any() else None
         if at_goal.any():
-            speed = row_norm(vel_h)
-            ahead_s = cfg.safety_lag_s + speed / (2.0 * cfg.max_accel_mps2)
+            assert speed_h is not None
+            ahead_s = cfg.safety_lag_s + speed_h / (2.0 * cfg.max_accel_mps2)
             rest = to_g - vel_h * ahead_s[:, None]
             at_goal &= row_dot(rest, rest) <= tol * tol
         arrived = ctrl & (at_goal | (mem.arrived & (d_goal <= ARRIVAL_HYSTERESIS * tol)))
@@ -375,7 +376,10 @@ class Planner:
         in_traffic = None
         f_t: FloatArray | None = None
         z_below = np.full(n, np.inf)
-        course = (to_t, row_norm(vel_h), cfg.max_speed_mps) if cfg.traffic_timed else None
+        course = None
+        if cfg.traffic_timed:
+            assert speed_h is not None
+            course = (to_t, speed_h, cfg.max_speed_mps)
         lp: LevelPairs | None = None
         if self._traffic is not None:
             # The (UAV, aircraft) pairs at one level in the band: one set for every traffic rule.
@@ -401,13 +405,17 @@ class Planner:
                     traffic_pairs = drop_rows(traffic_pairs, free)
             f_o = f_o + f_t  # reported with the obstacles' push: traffic is a moving obstacle
             f = f + f_t
-            # The timed conflicts (both rules below ask for the same ones).
-            got = conflicts(self.traffic_cfg, self._traffic, p, pos[:, 2], course, lp)
+            # The timed conflicts (both rules below ask for the same ones; neither, none).
+            got = (conflicts(self.traffic_cfg, self._traffic, p, pos[:, 2], course, lp)
+                   if cfg.traffic_wait or course is not None else None)
             if cfg.traffic_wait:
+                assert got is not None
                 f, waiting = self._wait_for_traffic(f, f_u, f_o, f_t, p, to_t, pos[:, 2], active,
                                                     course, got)
-            exits = (None if course is None
-                     else self._exit_traffic(p, course, pos[:, 2], vel_h, ctrl, in_traffic, got))
+            exits = None
+            if course is not None:
+                assert got is not None
+                exits = self._exit_traffic(p, course, pos[:, 2], vel_h, ctrl, in_traffic, got)
             if exits is not None:
                 exiting, to_e, d_e = exits
                 # To the corridor's edge and hold there: attraction to it, the other pushes
