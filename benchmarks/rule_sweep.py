@@ -1,16 +1,18 @@
-"""The sweeps behind three defaults in docs/tuning.md: the overdue rule, the ADS-B look-ahead
-and the traffic exit margin.
+"""The sweeps behind four defaults in docs/tuning.md: the overdue rule, the ADS-B look-ahead,
+the traffic exit margin and the settling band.
 
 ``--rule overdue``: the default variant on the full run's 60 circle swaps (``circle_max_n``
 50) and 40 crowded grids, with the rule off, at its defaults, at other settings, and raised
 near the goal too. ``--rule lookahead``: the default variant on the 40 ``traffic`` scenarios
 at several ``[adsb] lookahead_s``. ``--rule traffic_exit``: the 40 ``traffic`` scenarios
 with timed conflicts off and at several ``traffic_exit_margin_m``, then the same rows on two
-blocks of 40 seeds the setting was not chosen on (40-79, 80-119). Each row prints the
+blocks of 40 seeds the setting was not chosen on (40-79, 80-119). ``--rule settling_band``:
+the 40 ``crowded`` grids at several ``settling_band_m`` (0: the band s everywhere), then the
+same rows on the two held-out blocks. Each row prints the
 scenarios not finished, the protection-volume entries, the closest aircraft, the median path
 / straight and time to goal, so the figures in docs/tuning.md come from here.
 
-Run: ``.venv/bin/python -m benchmarks.rule_sweep --rule overdue|lookahead|traffic_exit``
+Run: ``.venv/bin/python -m benchmarks.rule_sweep --rule overdue|lookahead|traffic_exit|settling_band``
 ``[--seeds N] [--workers 2]``
 """
 
@@ -49,7 +51,14 @@ EXIT_ROWS: tuple[tuple[str, dict[str, Any]], ...] = (
     ("default (margin 40 m)", {}),
     ("margin 50 m", {"traffic_exit_margin_m": 50.0}),
 )
-# The traffic_exit rows again on two blocks of seeds the margin was not chosen on.
+SETTLING_ROWS: tuple[tuple[str, dict[str, Any]], ...] = (
+    ("off (band s, 100 m)", {"settling_band_m": 0.0}),
+    ("30 m", {"settling_band_m": 30.0}),
+    ("40 m", {"settling_band_m": 40.0}),
+    ("default (50 m, = t)", {}),
+    ("60 m", {"settling_band_m": 60.0}),
+)
+# The traffic_exit and settling_band rows again on two blocks of seeds not chosen on.
 HELD_OUT_FIRST_SEEDS = (40, 80)
 
 Task = tuple[str, int, dict[str, Any], bool, float]  # family, seed, overrides, near, lookahead
@@ -80,12 +89,14 @@ def _rows(rule: str, seeds: int | None) -> list[tuple[str, list[Task]]]:
     if rule == "overdue":
         return [(label, [(f, k, over, near, base) for f in ("circle", "crowded")
                          for k in range(n(f))]) for label, over, near in OVERDUE_ROWS]
-    if rule == "traffic_exit":
-        seeds_of = (("", range(n("traffic"))),
-                    *((f" (held out, {k0}-{k0 + n('traffic') - 1})", range(k0, k0 + n("traffic")))
+    if rule in ("traffic_exit", "settling_band"):
+        family, settings = (("traffic", EXIT_ROWS) if rule == "traffic_exit"
+                            else ("crowded", SETTLING_ROWS))
+        seeds_of = (("", range(n(family))),
+                    *((f" (held out, {k0}-{k0 + n(family) - 1})", range(k0, k0 + n(family)))
                       for k0 in HELD_OUT_FIRST_SEEDS))
-        return [(f"{label}{tag}", [("traffic", k, over, False, base) for k in ks])
-                for tag, ks in seeds_of for label, over in EXIT_ROWS]
+        return [(f"{label}{tag}", [(family, k, over, False, base) for k in ks])
+                for tag, ks in seeds_of for label, over in settings]
     return [(f"lookahead {t:g} s", [("traffic", k, {}, False, t) for k in range(n("traffic"))])
             for t in LOOKAHEAD_S]
 
@@ -97,7 +108,8 @@ def _median(xs: list[float]) -> str:
 def main(argv: list[str] | None = None) -> int:
     """Print one Markdown row per setting."""
     ap = argparse.ArgumentParser(description=__doc__)
-    ap.add_argument("--rule", choices=("overdue", "lookahead", "traffic_exit"), required=True)
+    ap.add_argument("--rule", choices=("overdue", "lookahead", "traffic_exit", "settling_band"),
+                    required=True)
     ap.add_argument("--seeds", type=int, default=None, help="cap seeds per family (default: the full run's)")
     ap.add_argument("--workers", type=int, default=2)
     a = ap.parse_args(argv)

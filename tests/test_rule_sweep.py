@@ -26,3 +26,15 @@ def test_traffic_exit_sweep_shows_the_seeds_it_was_not_tuned_on(
                               for label in tuned]
     # Every row flew its scenario: a median path ratio of at least 1 (the straight line).
     assert all(float(r[6]) >= 0.99 for r in rows[1:])
+
+
+def test_settling_band_sweep_shows_the_seeds_it_was_not_tuned_on(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    assert rule_sweep.main(["--rule", "settling_band", "--seeds", "1", "--workers", "1"]) == 0
+    rows = [ln.split("|") for ln in capsys.readouterr().out.splitlines() if ln.startswith("| ")]
+    labels = [r[1].strip() for r in rows[1:]]
+    tuned = [label for label, _ in rule_sweep.SETTLING_ROWS]
+    assert labels == tuned + [f"{label} (held out, {k0}-{k0})" for k0 in rule_sweep.HELD_OUT_FIRST_SEEDS
+                              for label in tuned]
+    assert all(float(r[6]) >= 0.99 for r in rows[1:])

@@ -39,6 +39,7 @@ class PlannerConfig:
     mutual_yield_distance_m: float = 30.0  # below this both UAVs yield (0 disables)
     mutual_yield_time_s: float = 4.0  # closest approach inside r_u sooner than this: both yield
     goal_fade: bool = True  # repulsion fades near the own goal (not when tight)
+    settling_band_m: float = 50.0  # UAV warning band of a pair settling on goals (0: s everywhere)
     obstacle_priority: bool = True  # no UAV push towards the nearest obstacle
     floor_in_free_flight_only: bool = True  # v_min only while nothing repels
     predictive_repulsion: bool = True  # push along the predicted miss vector, not the line now
@@ -147,6 +148,7 @@ def read_planner(r: Reader | None) -> PlannerConfig:
         ),
         mutual_yield_time_s=r.number("mutual_yield_time_s", d.mutual_yield_time_s, lo=0.0),
         goal_fade=r.boolean("goal_fade", d.goal_fade),
+        settling_band_m=r.number("settling_band_m", d.settling_band_m, lo=0.0),
         obstacle_priority=r.boolean("obstacle_priority", d.obstacle_priority),
         floor_in_free_flight_only=r.boolean("floor_in_free_flight_only", d.floor_in_free_flight_only),
         predictive_repulsion=r.boolean("predictive_repulsion", d.predictive_repulsion),
