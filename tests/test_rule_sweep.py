@@ -14,27 +14,17 @@ def test_lookahead_sweep_prints_a_row_per_setting(capsys: pytest.CaptureFixture[
         f"lookahead {t:g} s" for t in rule_sweep.LOOKAHEAD_S]
 
 
-
-def test_traffic_exit_sweep_shows_the_seeds_it_was_not_tuned_on(
+@pytest.mark.parametrize(("rule", "settings"), [("traffic_exit", rule_sweep.EXIT_ROWS),
+                                                ("settling_band", rule_sweep.SETTLING_ROWS)])
+def test_a_sweep_that_picks_a_default_shows_the_seeds_it_was_not_tuned_on(
+    rule: str, settings: tuple[tuple[str, dict[str, object]], ...],
     capsys: pytest.CaptureFixture[str],
 ) -> None:
-    assert rule_sweep.main(["--rule", "traffic_exit", "--seeds", "1", "--workers", "1"]) == 0
+    assert rule_sweep.main(["--rule", rule, "--seeds", "1", "--workers", "1"]) == 0
     rows = [ln.split("|") for ln in capsys.readouterr().out.splitlines() if ln.startswith("| ")]
     labels = [r[1].strip() for r in rows[1:]]
-    tuned = [label for label, _ in rule_sweep.EXIT_ROWS]
+    tuned = [label for label, _ in settings]
     assert labels == tuned + [f"{label} (held out, {k0}-{k0})" for k0 in rule_sweep.HELD_OUT_FIRST_SEEDS
                               for label in tuned]
     # Every row flew its scenario: a median path ratio of at least 1 (the straight line).
-    assert all(float(r[6]) >= 0.99 for r in rows[1:])
-
-
-def test_settling_band_sweep_shows_the_seeds_it_was_not_tuned_on(
-    capsys: pytest.CaptureFixture[str],
-) -> None:
-    assert rule_sweep.main(["--rule", "settling_band", "--seeds", "1", "--workers", "1"]) == 0
-    rows = [ln.split("|") for ln in capsys.readouterr().out.splitlines() if ln.startswith("| ")]
-    labels = [r[1].strip() for r in rows[1:]]
-    tuned = [label for label, _ in rule_sweep.SETTLING_ROWS]
-    assert labels == tuned + [f"{label} (held out, {k0}-{k0})" for k0 in rule_sweep.HELD_OUT_FIRST_SEEDS
-                              for label in tuned]
     assert all(float(r[6]) >= 0.99 for r in rows[1:])
