@@ -1,5 +1,5 @@
-"""The sweeps behind four defaults in docs/tuning.md: the overdue rule, the ADS-B look-ahead,
-the traffic exit margin and the settling band.
+"""The sweeps behind four settings in docs/tuning.md: the overdue rule, the ADS-B look-ahead,
+the traffic exit margin and the (opt-in) settling band.
 
 ``--rule overdue``: the default variant on the full run's 60 circle swaps (``circle_max_n``
 50) and 40 crowded grids, with the rule off, at its defaults, at other settings, and raised
@@ -52,10 +52,10 @@ EXIT_ROWS: tuple[tuple[str, dict[str, Any]], ...] = (
     ("margin 50 m", {"traffic_exit_margin_m": 50.0}),
 )
 SETTLING_ROWS: tuple[tuple[str, dict[str, Any]], ...] = (
-    ("off (band s, 100 m)", {"settling_band_m": 0.0}),
+    ("default (off: band s, 100 m)", {}),
     ("30 m", {"settling_band_m": 30.0}),
     ("40 m", {"settling_band_m": 40.0}),
-    ("default (50 m, = t)", {}),
+    ("50 m (= t)", {"settling_band_m": 50.0}),
     ("60 m", {"settling_band_m": 60.0}),
 )
 # The traffic_exit and settling_band rows again on two blocks of seeds not chosen on.

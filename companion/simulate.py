@@ -56,7 +56,7 @@ def apply_variant(cfg: PlannerConfig, variant: str) -> PlannerConfig:
             mutual_yield_time_s=0.0,
             brake_angle_deg=180.0,
             goal_fade=False,
-            settling_band_m=0.0,
+            settling_band_m=0.0,  # off by default too; kept off here whatever the default
             obstacle_priority=False,
             floor_in_free_flight_only=False,
             safety_filter=False,

@@ -565,7 +565,7 @@ def test_a_vehicle_at_its_goal_at_speed_arrives_only_where_it_can_stop_there() -
     assert arrived(151.9, 0.0)
 
 
-def test_a_pair_settling_on_goals_repels_within_the_band_t_not_s() -> None:
+def test_with_a_settling_band_a_pair_near_its_goals_repels_within_it_not_within_s() -> None:
     """80 m apart: outside r_u + t (65 m), inside r_u + s (115 m)."""
 
     def push(goal_north_1: float, cfg: PlannerConfig) -> float:
@@ -573,14 +573,14 @@ def test_a_pair_settling_on_goals_repels_within_the_band_t_not_s() -> None:
                   travelled_m=np.array([0.0, 50.0]))  # UAV 1 yields (Algorithm 1)
         return float(np.abs(Planner(cfg).step(f, 0.1).f_uav).max())
 
-    assert CFG.settling_band_m == CFG.obstacle_warning_band_m == 50.0
-    off = dataclasses.replace(CFG, settling_band_m=0.0)
+    assert CFG.settling_band_m == 0.0  # opt-in (docs/tuning.md)
+    on = dataclasses.replace(CFG, settling_band_m=CFG.obstacle_warning_band_m)
     # UAV 1 within 2 r_g of its goal: the pair is settling, and 80 m is outside its ring.
-    assert push(60.0, CFG) == 0.0
-    assert push(60.0, off) > 0.0  # the band s everywhere: pushed
+    assert push(60.0, on) == 0.0
+    assert push(60.0, CFG) > 0.0  # off: the band s everywhere, pushed
     # Both in transit (goals 300 m on): the band s, as before.
-    assert push(300.0, CFG) > 0.0
+    assert push(300.0, on) > 0.0
     # Inside r_u + t the settling pair is pushed too.
     near = fleet([[0.0, 0.0], [50.0, 0.0]], [[0.0, 60.0], [50.0, 300.0]],
                  travelled_m=np.array([0.0, 50.0]))
-    assert float(np.abs(Planner(CFG).step(near, 0.1).f_uav).max()) > 0.0
+    assert float(np.abs(Planner(on).step(near, 0.1).f_uav).max()) > 0.0

@@ -225,12 +225,12 @@ def uav_forces(
         t_band = np.full(d.shape, cfg.obstacle_warning_band_m)
         mag = np.where(holding[a] | holding[b], uav_repulsion_magnitude(cfg, d, r, t_band), mag)
     if cfg.settling_band_m > 0.0 and d_goal is not None:
-        # A pair settling on goals (either within the settling radius of its goal, where the
-        # give-way leaves them to these rules) repels within settling_band_m (t by default,
-        # as a static obstacle), not s: s is sized for UAVs closing at cruise, and a grid of
-        # goals 40-55 m apart keeps every arriving UAV inside the rings of all its neighbours
-        # (docs/tuning.md, "Why a settling band"). Tight pairs keep their full push, and a
-        # pair with a holding UAV its band t (above).
+        # Opt-in: a pair settling on goals (either within the settling radius of its goal,
+        # where the give-way leaves them to these rules) repels within settling_band_m, not
+        # s: s is sized for UAVs closing at cruise, and a grid of goals 40-55 m apart keeps
+        # every arriving UAV inside the rings of all its neighbours (docs/tuning.md, "A
+        # settling band"). Tight pairs keep their full push, and a pair with a holding UAV
+        # its band t (above).
         settle_r = GIVE_WAY_GOAL_RADII * cfg.goal_radius_m
         near_goals = ~tight & ((d_goal[a] <= settle_r) | (d_goal[b] <= settle_r))
         if holding is not None:

@@ -39,7 +39,7 @@ class PlannerConfig:
     mutual_yield_distance_m: float = 30.0  # below this both UAVs yield (0 disables)
     mutual_yield_time_s: float = 4.0  # closest approach inside r_u sooner than this: both yield
     goal_fade: bool = True  # repulsion fades near the own goal (not when tight)
-    settling_band_m: float = 50.0  # UAV warning band of a pair settling on goals (0: s everywhere)
+    settling_band_m: float = 0.0  # UAV warning band of a pair settling on goals (0: s, the default)
     obstacle_priority: bool = True  # no UAV push towards the nearest obstacle
     floor_in_free_flight_only: bool = True  # v_min only while nothing repels
     predictive_repulsion: bool = True  # push along the predicted miss vector, not the line now
