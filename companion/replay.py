@@ -22,7 +22,8 @@ time_boot_ms and the heartbeat's own rhythm cannot be pushed that way. What is d
   (setpoints outside GUIDED/OFFBOARD are ignored by the autopilot meanwhile); replayed old
   heartbeats are contradicted by a real one before they are, even when the vehicle's stream
   stalls for seconds (a loaded link or computer): a stalled stream advances no vehicle clock.
-  With no position taken (none yet, or the stream gone) the change is believed after
+  With the vehicle's clock stopped (no position taken: none yet, or the stream gone after
+  the change, as when a GNSS loss sends it to LAND) the change is believed after
   HB_CONFIRM_SILENT_S of agreement. A change the daemon asked for and the autopilot
   acknowledged is taken at once. Replays of the state before a change can delay its
   confirmation for as long as they keep coming.
@@ -153,10 +154,9 @@ class HeartbeatConfirm:
             self._pending = _Pending(st, now)
             return False
         waited = now - p.since_s
-        if p.first_ms is None or p.last_ms is None:
-            if waited < HB_CONFIRM_SILENT_S:
-                return False
-        elif waited < HB_CONFIRM_S or p.last_ms - p.first_ms < HB_CONFIRM_MS:
+        # The vehicle's clock must go on too, unless it stopped (positions gone) long since.
+        span_ms = 0 if p.first_ms is None or p.last_ms is None else p.last_ms - p.first_ms
+        if waited < HB_CONFIRM_SILENT_S and (waited < HB_CONFIRM_S or span_ms < HB_CONFIRM_MS):
             return False
         self.state = st
         self._pending = None

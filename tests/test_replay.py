@@ -34,7 +34,7 @@ from tests.configs import header, udpin, vehicle
 
 ADDR = ("127.0.0.1", 5000)
 LAT_E7, LON_E7 = -353632610, 1491652300
-GUIDED, STABILIZE = 4, 0
+GUIDED, STABILIZE, LAND = 4, 0, 9  # ArduCopter custom modes
 ARMED, DISARMED = 129, 1
 
 
@@ -157,6 +157,12 @@ def test_replays_across_a_stalled_stream_are_not_believed_until_the_vehicles_clo
     assert not h.see(STABILIZE, False, 10.0 + HB_CONFIRM_SILENT_S - 0.1)
     assert h.see(STABILIZE, False, 10.0 + HB_CONFIRM_SILENT_S)
     assert h.state == (STABILIZE, False)
+    # A change after which the positions stop (one more, then none): believed after as long.
+    assert not h.see(LAND, False, 30.0)
+    h.position(40_000)
+    assert not h.see(LAND, False, 32.0)  # 2 s on our clock, no span on the vehicle's
+    assert not h.see(LAND, False, 30.0 + HB_CONFIRM_SILENT_S - 0.1)
+    assert h.see(LAND, False, 30.0 + HB_CONFIRM_SILENT_S)
 
 
 def test_a_change_asked_for_and_acknowledged_is_taken_at_once() -> None:
