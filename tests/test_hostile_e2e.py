@@ -25,13 +25,19 @@ pytestmark = pytest.mark.integration
 RATE_PER_S = 300.0
 SEED = 3
 TIME_RATIO_MAX = 1.2  # the issue's target: hostile flight time against the clean one
+# The two UAVs fly the same distance to where they meet, so Algorithm 1's yielder is whichever
+# took off later, by a second or two: on a loaded machine the hostile flight's UAV 2 once took
+# off 2.6 s after UAV 1 (ArduCopter refuses a take-off for a while after arming), yielded in
+# UAV 1's place and flew 31 % longer. A tie this wide (the lower id yields) makes every flight
+# give way the same way, so the time ratio compares like with like.
+SAME_YIELDER = "\n[planner]\nyield_tie_m = 60.0\n"
 
 
 @pytest.fixture(scope="module")
 def flights(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, tuple[Flight, Path]]]:
     root = tmp_path_factory.mktemp("hostile")
     src = root / "crossing.toml"
-    src.write_text(CROSSING)
+    src.write_text(CROSSING + SAME_YIELDER)
     runs = {"clean": (0.0, False), "unsigned": (RATE_PER_S, False), "signed": (RATE_PER_S, True)}
     with ThreadPoolExecutor(len(runs)) as ex:
         futs: dict[str, tuple[Future[Flight], Path]] = {
