@@ -343,9 +343,8 @@ class Planner:
         # restarted mid-cruise) would otherwise stop beyond it, inside the hysteresis ring,
         # and hold there; not arrived, the attraction brings it back.
         at_goal = d_goal <= tol
-        speed_h = row_norm(vel_h) if cfg.traffic_timed or at_goal.any() else None
+        speed_h = row_norm(vel_h)
         if at_goal.any():
-            assert speed_h is not None
             ahead_s = cfg.safety_lag_s + speed_h / (2.0 * cfg.max_accel_mps2)
             rest = to_g - vel_h * ahead_s[:, None]
             at_goal &= row_dot(rest, rest) <= tol * tol
@@ -376,10 +375,7 @@ class Planner:
         in_traffic = None
         f_t: FloatArray | None = None
         z_below = np.full(n, np.inf)
-        course = None
-        if cfg.traffic_timed:
-            assert speed_h is not None
-            course = (to_t, speed_h, cfg.max_speed_mps)
+        course = (to_t, speed_h, cfg.max_speed_mps) if cfg.traffic_timed else None
         lp: LevelPairs | None = None
         if self._traffic is not None:
             # The (UAV, aircraft) pairs at one level in the band: one set for every traffic rule.

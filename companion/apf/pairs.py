@@ -224,6 +224,8 @@ def uav_forces(
         # band t, not the band s sized for UAVs closing at speed.
         t_band = np.full(d.shape, cfg.obstacle_warning_band_m)
         mag = np.where(holding[a] | holding[b], uav_repulsion_magnitude(cfg, d, r, t_band), mag)
+    # Within this of its goal a UAV is settling: the give-way leaves it to the rules below.
+    settle_r = GIVE_WAY_GOAL_RADII * cfg.goal_radius_m
     if cfg.settling_band_m > 0.0 and d_goal is not None:
         # Opt-in: a pair settling on goals (either within the settling radius of its goal,
         # where the give-way leaves them to these rules) repels within settling_band_m, not
@@ -231,7 +233,6 @@ def uav_forces(
         # every arriving UAV inside the rings of all its neighbours (docs/tuning.md, "A
         # settling band"). Tight pairs keep their full push, and a pair with a holding UAV
         # its band t (above).
-        settle_r = GIVE_WAY_GOAL_RADII * cfg.goal_radius_m
         near_goals = ~tight & ((d_goal[a] <= settle_r) | (d_goal[b] <= settle_r))
         if holding is not None:
             near_goals &= ~(holding[a] | holding[b])
@@ -292,8 +293,7 @@ def uav_forces(
         if pair_settled is not None:
             transit &= ~pair_settled
         if d_goal is not None:
-            settling = GIVE_WAY_GOAL_RADII * cfg.goal_radius_m
-            transit &= (d_goal[a] > settling) & (d_goal[b] > settling)
+            transit &= (d_goal[a] > settle_r) & (d_goal[b] > settle_r)
         ts = true_rows(transit)
         if ts.size:
             give, g_size = _give_way(cfg, n, ts, a, b, delta, r, vel, v_pref, a_yields,
