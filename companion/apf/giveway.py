@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from companion.apf.arrays import EPS, BoolArray, FloatArray, row_dot, stack_xy
+from companion.apf.arrays import EPS, BoolArray, FloatArray, stack_xy
 
 # The right leg passes "clearly ahead" of the other when its nearest point lies more than
 # this fraction of the radius along the other's direction of flight (0.3: tuned on head-on
@@ -30,10 +30,11 @@ def inside_obstacle(rel_pos: FloatArray, rel_vel: FloatArray, radius: FloatArray
     ``rel_pos`` is the other's position minus mine (m), ``rel_vel`` my velocity minus the
     other's (m/s): the gap at time t is rel_pos - rel_vel t, for t in [0, horizon_s].
     """
-    vv = row_dot(rel_vel, rel_vel)
-    t = np.minimum(np.maximum(row_dot(rel_pos, rel_vel) / np.maximum(vv, EPS), 0.0), horizon_s)
-    gap = rel_pos - rel_vel * t[:, None]
-    out: BoolArray = row_dot(gap, gap) < radius * radius
+    px, py, vx, vy = rel_pos[:, 0], rel_pos[:, 1], rel_vel[:, 0], rel_vel[:, 1]
+    vv = vx * vx + vy * vy
+    t = np.minimum(np.maximum((px * vx + py * vy) / np.maximum(vv, EPS), 0.0), horizon_s)
+    gx, gy = px - vx * t, py - vy * t
+    out: BoolArray = gx * gx + gy * gy < radius * radius
     return out
 
 
@@ -47,31 +48,35 @@ def smallest_change(rel_pos: FloatArray, rel_vel: FloatArray, radius: FloatArray
     and the safety filter separate them (companion.apf.pairs, companion.apf.safety). Head-on,
     both UAVs of a pair that yield turn right (rules of the air).
     """
-    dist_sq = row_dot(rel_pos, rel_pos)
+    # Column by column: numpy broadcasts (k, 1) against (k, 2) several times slower.
+    px, py, vx, vy = rel_pos[:, 0], rel_pos[:, 1], rel_vel[:, 0], rel_vel[:, 1]
+    ox, oy = v_other[:, 0], v_other[:, 1]
+    dist_sq = px * px + py * py
     r = radius
-    w = rel_vel - rel_pos / horizon_s  # from the cut-off circle's centre
-    w_sq = row_dot(w, w)
-    dot1 = row_dot(w, rel_pos)
+    wx, wy = vx - px / horizon_s, vy - py / horizon_s  # from the cut-off circle's centre
+    w_sq = wx * wx + wy * wy
+    dot1 = wx * px + wy * py
     # The cut-off circle (closest approach later than the horizon would be) or a leg.
     on_circle = (dot1 < 0.0) & (dot1 * dot1 > r * r * w_sq)
     w_len = np.sqrt(np.maximum(w_sq, EPS))
-    u_circle = ((r / horizon_s - w_len) / w_len)[:, None] * w
+    k_circle = (r / horizon_s - w_len) / w_len
     leg = np.sqrt(np.maximum(dist_sq - r * r, 0.0))
-    px, py = rel_pos[:, 0], rel_pos[:, 1]
     inv = 1.0 / np.maximum(dist_sq, EPS)
-    right = stack_xy(-(px * leg + py * r) * inv, -(-px * r + py * leg) * inv)
+    rx, ry = -(px * leg + py * r) * inv, -(-px * r + py * leg) * inv
     # The right-hand leg by default: the yielder turns right, and head-on both turn right,
     # as the rules of the air have it. ORCA's nearest leg lets yielders in a crowd pick
     # either side and lock the middle of a circle swap (docs/tuning.md); one side for all
     # makes a roundabout of it.
     # Where the right leg passes clearly ahead of the other (its nearest point lies along
     # the other's velocity), the left leg passes behind it, and the yielder takes that.
-    left = stack_xy((px * leg - py * r) * inv, (px * r + py * leg) * inv)
-    q = row_dot(right, rel_pos)[:, None] * right - rel_pos  # from the other to the leg
-    speed_o = np.sqrt(row_dot(v_other, v_other))
-    ahead = row_dot(q, v_other) > BEHIND_FRACTION * speed_o * r
-    leg_dir = np.where(ahead[:, None], left, right)
-    u_leg = row_dot(rel_vel, leg_dir)[:, None] * leg_dir - rel_vel
-    u = np.where(on_circle[:, None], u_circle, u_leg)
-    out: FloatArray = np.where((dist_sq > r * r)[:, None], u, 0.0)
-    return out
+    lx, ly = (px * leg - py * r) * inv, (px * r + py * leg) * inv
+    qd = rx * px + ry * py
+    qx, qy = qd * rx - px, qd * ry - py  # from the other to the leg
+    speed_o = np.sqrt(ox * ox + oy * oy)
+    ahead = qx * ox + qy * oy > BEHIND_FRACTION * speed_o * r
+    dx, dy = np.where(ahead, lx, rx), np.where(ahead, ly, ry)
+    ld = vx * dx + vy * dy
+    outside = dist_sq > r * r
+    ux = np.where(on_circle, k_circle * wx, ld * dx - vx)
+    uy = np.where(on_circle, k_circle * wy, ld * dy - vy)
+    return stack_xy(np.where(outside, ux, 0.0), np.where(outside, uy, 0.0))

@@ -3,12 +3,13 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.spatial import cKDTree
 
-from companion.apf.arrays import FloatArray, IntArray, row_norm
+from companion.apf.arrays import FloatArray, IntArray
 from companion.apf.field import ObstacleField
 from companion.config import PlannerConfig
 
@@ -50,12 +51,16 @@ class Candidates:
         if not ids.size:
             return True
         step = p - self.anchor
-        moved = float(row_norm(step).max())
+        sx, sy = step[:, 0], step[:, 1]
+        # Squared lengths and the root of the largest only: the same maximum (sqrt is monotone).
+        moved = math.sqrt(float((sx * sx + sy * sy).max()))
         # A pair's distance changed by at most |step_a - step_b| <= |step_a - c| + |step_b - c|
         # for any c: with c the middle of the steps, a fleet that moves together (a formation
         # in transit) keeps its UAV pairs however far it flies. Obstacles stay where they are.
-        c = 0.5 * (step.max(axis=0) + step.min(axis=0))
-        spread = float(row_norm(step - c).max())
+        # Column by column: numpy reduces an (N, 2) array along axis 0 thirty times slower.
+        ex = sx - 0.5 * (float(sx.max()) + float(sx.min()))
+        ey = sy - 0.5 * (float(sy.max()) + float(sy.min()))
+        spread = math.sqrt(float((ex * ex + ey * ey).max()))
         return reach_u + 2.0 * spread <= self.reach_u and (
             not self.obstacles or (reach_o + moved <= self.reach_o
                                    and (self.reach_p == 0.0 or reach_p + moved <= self.reach_p)))

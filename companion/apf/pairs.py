@@ -278,7 +278,8 @@ def uav_forces(
             behind = predictive_direction(cfg, take_rows(dv, sel), vv[sel], take_rows(miss, sel),
                                                 passer, v_other)
             push_a = unit.copy()
-            push_a[sel] = passer[:, None] * behind
+            push_a[sel, 0] = passer * behind[:, 0]
+            push_a[sel, 1] = passer * behind[:, 1]
     # Each pair acts on both rows: a pushed along push_a, b the opposite way, each with
     # its own magnitude and only if it yields.
     wa = mag_a * a_yields
@@ -325,18 +326,18 @@ def _give_way(
     aa, bb = a[ts], b[ts]
     ya, yb = a_yields[ts], b_yields[ts]
     # One row per yielding side: a's sides first, then b's; every sum below keeps that order.
-    side = np.concatenate([true_rows(ya), k + true_rows(yb)])
+    ia, ib = true_rows(ya), true_rows(yb)
+    side = np.concatenate([ia, k + ib])
     on_a = side < k
-    pair = np.where(on_a, side, side - k)
-    tp = ts[pair]  # the side's pair among all pairs
-    me = np.where(on_a, a[tp], b[tp])
-    other = np.where(on_a, b[tp], a[tp])
+    pair = np.concatenate([ia, ib])
+    tp = ts.take(pair)  # the side's pair among all pairs
+    me = np.concatenate([aa.take(ia), bb.take(ib)])
+    other = np.concatenate([bb.take(ia), aa.take(ib)])
     # The other's position relative to mine; my preferred velocity against the other's
-    # present one (the other may not yield: Algorithm 1).
-    rel_pos = take_rows(delta, tp) * np.where(on_a, -1.0, 1.0)[:, None]
+    # present one (the other may not yield: Algorithm 1). delta points b -> a.
+    rel_pos = np.concatenate([-take_rows(delta, tp[:ia.size]), take_rows(delta, tp[ia.size:])])
     v_other = take_rows(vel, other)
     rel_vel = take_rows(v_pref, me) - v_other
-    # Clear of the mutual-yield distance too: a pass inside it would make both give way.
     rad = np.maximum(r[tp], cfg.mutual_yield_distance_m) + cfg.yield_margin_m
     horizon = cfg.yield_horizon_s
     c = true_rows(inside_obstacle(rel_pos, rel_vel, rad, horizon))
@@ -348,7 +349,9 @@ def _give_way(
         # Both yield: each takes half, as in ORCA; one yields: it takes the whole change.
         share = np.where(ya[pc] & yb[pc], 0.5, 1.0)
         u = smallest_change(take_rows(rel_pos, c), take_rows(rel_vel, c), rad[c], horizon,
-                            take_rows(v_other, c)) * share[:, None]
+                            take_rows(v_other, c))
+        u[:, 0] *= share
+        u[:, 1] *= share
         mc = me[c]
         change[:, 0] = np.bincount(mc, weights=u[:, 0], minlength=n)
         change[:, 1] = np.bincount(mc, weights=u[:, 1], minlength=n)
@@ -383,12 +386,15 @@ def predictive_direction(
     an exact collision course it passes behind the other (or to the right, head-on).
     ``passer`` is +1 where row a passes (b -> a frame) and -1 where row b does.
     """
-    s = passer[:, None]
-    rel = s * dv / np.sqrt(np.maximum(vv, EPS))[:, None]
-    right = stack_xy(rel[:, 1], -rel[:, 0])  # right of the passer's relative motion
+    # Column by column: numpy broadcasts (k, 1) against (k, 2) several times slower.
+    q = np.sqrt(np.maximum(vv, EPS))
+    rel_x = passer * dv[:, 0] / q
+    rel_y = passer * dv[:, 1] / q
+    # right of the passer's relative motion: (rel_y, -rel_x)
     # Of the two perpendiculars take the one against the other's velocity (behind it).
-    behind = -row_dot(right, v_other)
-    side = np.where(np.abs(behind) > 1e-6, np.sign(behind), 1.0)[:, None] * right
-    blend = s * miss + side * cfg.danger_radius_m
-    out: FloatArray = blend / np.maximum(row_norm(blend), EPS)[:, None]
-    return out
+    behind = -(rel_y * v_other[:, 0] + -rel_x * v_other[:, 1])
+    side = np.where(np.abs(behind) > 1e-6, np.sign(behind), 1.0)
+    blend_x = passer * miss[:, 0] + side * rel_y * cfg.danger_radius_m
+    blend_y = passer * miss[:, 1] + side * -rel_x * cfg.danger_radius_m
+    norm = np.maximum(np.sqrt(blend_x * blend_x + blend_y * blend_y), EPS)
+    return stack_xy(blend_x / norm, blend_y / norm)
