@@ -26,6 +26,7 @@ from companion.apf.arrays import (
     row_norm,
     take_rows,
     true_rows,
+    where_rows,
 )
 from companion.apf.data import FleetInput, Memory, Obstacles, PlanOutput
 from companion.apf.escape import SIDE_LEFT, SIDE_RIGHT, UAV_ESCAPE_RADIUS_FACTOR, escape
@@ -131,6 +132,14 @@ def _rows(f: FleetInput, keep: BoolArray) -> FleetInput:
         extra_radius_m=None if f.extra_radius_m is None else np.asarray(f.extra_radius_m)[keep],
         hold_s=None if f.hold_s is None else np.asarray(f.hold_s)[keep],
     )
+
+
+def _with_zero_up(v: FloatArray) -> FloatArray:
+    """(N, 2) ENU rows as (N, 3) with a zero up component."""
+    out: FloatArray = np.zeros((v.shape[0], 3))
+    out[:, 0] = v[:, 0]
+    out[:, 1] = v[:, 1]
+    return out
 
 
 class Planner:
@@ -251,7 +260,7 @@ class Planner:
         if not against.any():
             out: FloatArray = f_u + give.change
             return out
-        return f_u + np.where(against[:, None], give.push(), give.change)
+        return f_u + where_rows(against, give.push(), give.change)
 
     def _wait_for_traffic(
         self, f: FloatArray, f_u: FloatArray, f_o: FloatArray, f_t: FloatArray, p: FloatArray,
@@ -450,7 +459,7 @@ class Planner:
             f = slide(f, limit)
         prev_h = np.ascontiguousarray(mem.prev_cmd[:, :2])
         v_h = shape_velocity(cfg, f, d_route, prev_h, vel_h, mem.had_cmd, dt_s, repelled, limit)
-        v_h = np.where((arrived & ~pushed)[:, None], brake(cfg, prev_h, dt_s), v_h)
+        v_h = where_rows(arrived & ~pushed, brake(cfg, prev_h, dt_s), v_h)
         # The altitude hold aims at the goal's height within the altitude limits.
         z_goal = np.minimum(np.maximum(goals[:, 2], cfg.min_altitude_m), cfg.max_altitude_m)
         if in_traffic is not None and in_traffic.any():
@@ -468,8 +477,11 @@ class Planner:
         prev_z = np.where(mem.had_cmd, mem.prev_cmd[:, 2], vel[:, 2])
         dz = cfg.max_accel_mps2 * dt_s
         vz = np.minimum(np.maximum(vz, prev_z - dz), prev_z + dz)
-        v_cmd = np.concatenate([v_h, vz[:, None]], axis=1)
-        v_cmd = np.where(ctrl[:, None], v_cmd, 0.0)
+        # Column by column: concatenating and broadcasting (N, 1) masks is several times slower.
+        v_cmd = np.empty((n, 3))
+        v_cmd[:, 0] = np.where(ctrl, v_h[:, 0], 0.0)
+        v_cmd[:, 1] = np.where(ctrl, v_h[:, 1], 0.0)
+        v_cmd[:, 2] = np.where(ctrl, vz, 0.0)
 
         # Stall window for Algorithm 2's third trigger.
         due = self._t - mem.window_t0 >= cfg.stall_window_s
@@ -486,14 +498,14 @@ class Planner:
         zero = ~active
         yielding &= active
         escaping &= active
-        f_a = np.where(zero[:, None], 0.0, f_a)
+        f_a = where_rows(zero, 0.0, f_a)
         return PlanOutput(
             v_cmd=v_cmd,
             arrived=arrived,
             yielding=yielding,
             escaping=escaping,
-            f_attract=np.concatenate([f_a, np.zeros((n, 1))], axis=1),
-            f_uav=np.concatenate([f_u, np.zeros((n, 1))], axis=1),
-            f_obstacle=np.concatenate([f_o, np.zeros((n, 1))], axis=1),
+            f_attract=_with_zero_up(f_a),
+            f_uav=_with_zero_up(f_u),
+            f_obstacle=_with_zero_up(f_o),
             escape_target=target,
         )

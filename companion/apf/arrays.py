@@ -38,6 +38,36 @@ def stack_xy(x: FloatArray, y: FloatArray) -> FloatArray:
     return out
 
 
+def scale_rows(v: FloatArray, s: FloatArray) -> FloatArray:
+    """Each row of an (M, 2) array times its (M,) factor: v * s[:, None], column by column.
+
+    numpy broadcasts (M, 1) against (M, 2) several times slower than two (M,) products; the
+    values are the same.
+    """
+    out: FloatArray = np.empty((v.shape[0], 2))
+    np.multiply(v[:, 0], s, out=out[:, 0])
+    np.multiply(v[:, 1], s, out=out[:, 1])
+    return out
+
+
+def div_rows(v: FloatArray, s: FloatArray) -> FloatArray:
+    """Each row of an (M, 2) array over its (M,) divisor: v / s[:, None], column by column."""
+    out: FloatArray = np.empty((v.shape[0], 2))
+    np.divide(v[:, 0], s, out=out[:, 0])
+    np.divide(v[:, 1], s, out=out[:, 1])
+    return out
+
+
+def where_rows(mask: BoolArray, x: FloatArray | float, y: FloatArray | float) -> FloatArray:
+    """Rows of x where ``mask`` else of y (either may be a scalar): np.where(mask[:, None], x, y)."""
+    out: FloatArray = np.empty((mask.shape[0], 2))
+    for c in range(2):
+        xc = x if isinstance(x, float) else x[:, c]
+        yc = y if isinstance(y, float) else y[:, c]
+        out[:, c] = np.where(mask, xc, yc)
+    return out
+
+
 def row_dot(u: FloatArray, v: FloatArray) -> FloatArray:
     """Row-wise dot product of two (M, 2) arrays (several times faster than einsum here)."""
     out: FloatArray = u[:, 0] * v[:, 0] + u[:, 1] * v[:, 1]
@@ -53,13 +83,14 @@ def row_norm(v: FloatArray) -> FloatArray:
 
 
 def rotate_rows(v: FloatArray, ang: FloatArray) -> FloatArray:
+    """Each row of an (M, 2) array rotated anticlockwise by its angle (rad)."""
     c, s = np.cos(ang), np.sin(ang)
     return stack_xy(c * v[:, 0] - s * v[:, 1], s * v[:, 0] + c * v[:, 1])
 
 
 def cap_norm(f: FloatArray, cap: float) -> FloatArray:
     n = row_norm(f)
-    return f * np.where(n > cap, cap / np.maximum(n, EPS), 1.0)[:, None]
+    return scale_rows(f, np.where(n > cap, cap / np.maximum(n, EPS), 1.0))
 
 
 def argmax_per_row(
@@ -87,7 +118,7 @@ def unit_or_spread(
 
     ``ids`` may be a pair of id arrays: the lower of the two is used (a UAV pair's spread).
     """
-    unit = delta / np.maximum(dist, EPS)[:, None]
+    unit = div_rows(delta, np.maximum(dist, EPS))
     tiny = dist < 1e-6
     if tiny.any():
         tid = np.minimum(ids[0][tiny], ids[1][tiny]) if isinstance(ids, tuple) else ids[tiny]

@@ -16,6 +16,7 @@ from companion.apf.arrays import (
     row_dot,
     row_norm,
     take_rows,
+    where_rows,
 )
 from companion.apf.data import Memory
 from companion.apf.field import ObstacleField
@@ -55,15 +56,15 @@ def escape(
     ui = np.maximum(uav_best, 0)
     # Another UAV: the disk both danger radii span (it moves, so the tangent to its own
     # danger disk alone would graze it).
-    centre = np.where(has_uav[:, None], take_rows(p, ui), 0.0)
+    centre = where_rows(has_uav, take_rows(p, ui), 0.0)
     radius = np.where(has_uav, UAV_ESCAPE_RADIUS_FACTOR * cfg.danger_radius_m + extra[ui],
                       0.0)
     if geo.disk_r.size:
         # Circles are their own disks; a polygon's is its smallest enclosing circle.
         oi = np.maximum(obs_best, 0)
-        centre = np.where(has_obs[:, None], take_rows(geo.disk_c, oi), centre)
+        centre = where_rows(has_obs, take_rows(geo.disk_c, oi), centre)
         radius = np.where(has_obs, geo.disk_r[oi], radius)
-    f_t = np.where(has_obs[:, None], f_o, np.where(has_uav[:, None], f_u, 0.0))
+    f_t = where_rows(has_obs, f_o, where_rows(has_uav, f_u, 0.0))
     tgt_code = np.where(has_obs, obs_best, np.where(has_uav, -2 - uav_best, NO_TARGET))
     has_t = (has_obs | has_uav) & active
     nt = row_norm(f_t)
@@ -108,7 +109,7 @@ def escape(
         # theta <= phi: f_i = f_a (rotated); theta > phi: f_i = f_a (rotated) + f_o. The
         # other kind of repulsion (UAVs for an obstacle target, obstacles for a UAV) stays.
         others = take_rows(f, idx) - fa_i - ft_i
-        out[idx] = others + np.where((theta <= phi)[:, None], rotated, rotated + ft_i)
+        out[idx] = others + where_rows(theta <= phi, rotated, rotated + ft_i)
         mem.window_t0[idx[stalled[idx]]] = t
         mem.window_dist[idx[stalled[idx]]] = d_goal[idx[stalled[idx]]]
     return out, trig, np.where(trig, tgt_code, NO_TARGET)

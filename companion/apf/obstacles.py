@@ -17,6 +17,7 @@ from companion.apf.arrays import (
     take_rows,
     true_rows,
     unit_or_spread,
+    where_rows,
 )
 from companion.apf.field import ObstacleField
 from companion.apf.neighbours import Candidates
@@ -86,9 +87,8 @@ def obstacle_forces(
     k = np.concatenate(codes)
     unit = np.concatenate(units)
     mag = np.concatenate(mags)
-    fv = unit * mag[:, None]
     for c in range(2):
-        f[:, c] = np.bincount(i, weights=fv[:, c], minlength=n)
+        f[:, c] = np.bincount(i, weights=unit[:, c] * mag, minlength=n)
     fence_code = obs.m + (index.n_polygons if index is not None else 0)
     target = true_rows(k < fence_code) if index is not None and index.has_fence else None
     if target is None:
@@ -99,7 +99,7 @@ def obstacle_forces(
     if has.any():
         # The unit of each vehicle's strongest pair (codes are unique per vehicle).
         sel = true_rows(has[i] & (k == best[i]))
-        best_unit[i[sel]] = unit[sel]
+        best_unit[i.take(sel)] = take_rows(unit, sel)
     return f, best, best_mag, best_unit, (i, np.concatenate(clear), unit)
 
 
@@ -118,9 +118,10 @@ def push_off_obstacles(
                             else np.zeros((has.size, 2)))
     nrm = unit_or_spread(away, row_norm(away), ids[has])
     # A polygon's push direction is its boundary normal (the strongest pair's unit).
-    nrm = np.where(circ[:, None], nrm, take_rows(obs_best_unit, has))
+    nrm = where_rows(circ, nrm, take_rows(obs_best_unit, has))
     into = np.minimum(row_dot(take_rows(f_u, has), nrm), 0.0)
-    f_u[has] -= into[:, None] * nrm
+    f_u[has, 0] -= into * nrm[:, 0]
+    f_u[has, 1] -= into * nrm[:, 1]
 
 
 @dataclass(frozen=True)

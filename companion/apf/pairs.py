@@ -15,6 +15,7 @@ from companion.apf.arrays import (
     argmax_per_row,
     row_dot,
     row_norm,
+    scale_rows,
     stack_xy,
     take_rows,
     true_rows,
@@ -161,7 +162,7 @@ def uav_forces(
     dv = take_rows(vel, a) - take_rows(vel, b)
     vv = row_dot(dv, dv)
     t_cpa = -row_dot(delta, dv) / np.maximum(vv, EPS)
-    miss = delta + dv * np.minimum(np.maximum(t_cpa, 0.0), PREDICT_HORIZON_S)[:, None]
+    miss = delta + scale_rows(dv, np.minimum(np.maximum(t_cpa, 0.0), PREDICT_HORIZON_S))
     if cfg.mutual_yield_time_s > 0.0:
         tight |= (t_cpa > 0.0) & (t_cpa < cfg.mutual_yield_time_s) & (row_norm(miss) < r)
 
@@ -309,7 +310,7 @@ def uav_forces(
     if give is not None:
         # The give-way's size stands for its weight: it is the neighbour yielded to.
         w = w + g_size
-    yielding[rows[w > 0.0]] = True
+    yielding[rows.take(true_rows(w > 0.0))] = True
     # Strongest applied neighbour per vehicle (for the head-on escape).
     best, _ = argmax_per_row(rows, cols, w, n)
     return f, yielding, best, pairs, give

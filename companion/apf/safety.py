@@ -13,9 +13,11 @@ from companion.apf.arrays import (
     IntArray,
     cap_norm,
     row_norm,
+    scale_rows,
     stack_xy,
     take_rows,
     true_rows,
+    where_rows,
 )
 from companion.apf.obstacles import ObstaclePairs, TrafficPairs
 from companion.apf.pairs import Pairs
@@ -41,8 +43,12 @@ def slide(f: FloatArray, constraint: Constraint) -> FloatArray:
     if not over.size:
         return f
     out = f.copy()
-    # Only the constraints that bind: usually a few of the many rows in range.
-    np.add.at(out, rows[over], (inward[over] - allow[over])[:, None] * take_rows(nrm, over))
+    # Only the constraints that bind: usually a few of the many rows in range. Column by
+    # column, each sum in the same order as one 2-D add.at (the same values, faster).
+    r_over, excess = rows[over], inward[over] - allow[over]
+    n_over = take_rows(nrm, over)
+    np.add.at(out[:, 0], r_over, excess * n_over[:, 0])
+    np.add.at(out[:, 1], r_over, excess * n_over[:, 1])
     return out
 
 
@@ -59,7 +65,7 @@ def shape_velocity(
 ) -> FloatArray:
     """Speed clamp, turn-rate limit phi*dt, then acceleration limit a*dt (spec, 1-4)."""
     # Vehicles we did not command last tick start from what they are doing now.
-    base = np.where(had_cmd[:, None], prev, vel)
+    base = where_rows(had_cmd, prev, vel)
     speed = row_norm(f)
     lo = np.where(d_goal <= cfg.goal_radius_m, 0.0, cfg.min_speed_mps)
     if cfg.floor_in_free_flight_only:
@@ -82,11 +88,11 @@ def shape_velocity(
     hv = stack_xy(np.cos(h), np.sin(h))
     if limit is not None:
         s_des = np.minimum(s_des, speed_cap(hv, limit))
-    cand = hv * s_des[:, None]
+    cand = scale_rows(hv, s_des)
     dv = cand - base
     ndv = row_norm(dv)
     lim = cfg.max_accel_mps2 * dt_s
-    out: FloatArray = base + dv * np.where(ndv > lim, lim / np.maximum(ndv, EPS), 1.0)[:, None]
+    out: FloatArray = base + scale_rows(dv, np.where(ndv > lim, lim / np.maximum(ndv, EPS), 1.0))
     # Only a measured start above v_max can leave the ball; the bound is absolute.
     return cap_norm(out, cfg.max_speed_mps)
 
@@ -149,7 +155,7 @@ def speed_limits(
             allow = np.maximum(share[sel] - np.maximum(other_in, 0.0), 0.0)
             bind = true_rows(allow < cfg.max_speed_mps)
             rows.append(me[sel[bind]])
-            nrms.append(nrm[bind])
+            nrms.append(take_rows(nrm, bind))
             allows.append(allow[bind])
             if cfg.safety_non_yielders:
                 # Algorithm 1 lets the non-yielder fly on as if the other were not there;
@@ -160,7 +166,7 @@ def speed_limits(
                 allow = room[sel]
                 bind = true_rows(allow < cfg.max_speed_mps)
                 rows.append(me[sel[bind]])
-                nrms.append(nrm[bind])
+                nrms.append(take_rows(nrm, bind))
                 allows.append(allow[bind])
     if not rows:
         return None
@@ -197,5 +203,5 @@ def brake(cfg: PlannerConfig, prev: FloatArray, dt_s: float) -> FloatArray:
     """Hold on arrival: decelerate to zero within the acceleration limit."""
     s = row_norm(prev)
     lim = cfg.max_accel_mps2 * dt_s
-    out: FloatArray = prev * np.where(s > lim, 1.0 - lim / np.maximum(s, EPS), 0.0)[:, None]
+    out: FloatArray = scale_rows(prev, np.where(s > lim, 1.0 - lim / np.maximum(s, EPS), 0.0))
     return out
