@@ -136,23 +136,23 @@ def uav_forces(
     delta = take_rows(p, a) - take_rows(p, b)
     d2 = delta[:, 0] * delta[:, 0] + delta[:, 1] * delta[:, 1]
     if extra.any():
-        r = cfg.danger_radius_m + np.maximum(extra[a], extra[b])
+        r = cfg.danger_radius_m + np.maximum(extra.take(a), extra.take(b))
         lim = np.minimum(r + cfg.warning_band_m, cfg.communication_range_m)
         sel = true_rows(d2 <= lim * lim)
-        r = r[sel]
+        r = r.take(sel)
     else:
         lim_s = min(cfg.danger_radius_m + cfg.warning_band_m, cfg.communication_range_m)
         sel = true_rows(d2 <= lim_s * lim_s)
         r = np.full(sel.shape[0], cfg.danger_radius_m)
-    a, b = a[sel], b[sel]
+    a, b = a.take(sel), b.take(sel)
     if z is not None and sel.size:
-        dz = np.abs(z[a] - z[b])
+        dz = np.abs(z.take(a) - z.take(b))
         level = true_rows(dz < cfg.vertical_danger_band_m + cfg.vertical_warning_band_m)
         if level.size < sel.size:
-            sel, r, a, b = sel[level], r[level], a[level], b[level]
+            sel, r, a, b = sel.take(level), r.take(level), a.take(level), b.take(level)
     delta, d = take_rows(delta, sel), np.sqrt(d2[sel])
     mag = uav_repulsion_magnitude(cfg, d, r)
-    id_a, id_b = ids[a], ids[b]
+    id_a, id_b = ids.take(a), ids.take(b)
     unit = unit_or_spread(delta, d, (id_a, id_b))
 
     # Tight: too close already, or the closest approach at current velocities is inside
@@ -168,13 +168,13 @@ def uav_forces(
 
     # Algorithm 1: the UAV with the shorter travelled distance yields; ties (within
     # yield_tie_m) go to the lower system id; a vehicle that cannot act never yields.
-    ds = travelled[a] - travelled[b]
+    ds = travelled.take(a) - travelled.take(b)
     tie = np.abs(ds) <= cfg.yield_tie_m
     a_first = np.where(tie, id_a < id_b, ds < 0.0)
     if overdue is not None:
         # An overdue UAV goes before one that is not, and of two the one overdue longer
         # (Algorithm 1 decides between equals: within OVERDUE_TIE_S).
-        dw = overdue[a] - overdue[b]
+        dw = overdue.take(a) - overdue.take(b)
         odd = np.abs(dw) > OVERDUE_TIE_S
         a_first = np.where(odd, dw < 0.0, a_first)
     if cfg.yield_rule == "symmetric":
@@ -184,8 +184,8 @@ def uav_forces(
         a_yields = a_first.copy()
         b_yields = ~a_first
         # If the chosen one cannot act (arrived, stale, pilot in control), the other must.
-        a_yields |= b_yields & ~active[b]
-        b_yields |= a_yields & ~active[a]
+        a_yields |= b_yields & ~active.take(b)
+        b_yields |= a_yields & ~active.take(a)
         if cfg.mutual_yield_distance_m > 0.0 or cfg.mutual_yield_time_s > 0.0:
             a_yields |= tight
             b_yields |= tight
@@ -193,7 +193,7 @@ def uav_forces(
     both = None
     pair_settled: BoolArray | None = None
     if settled is not None and settled.any():
-        pair_settled = settled[a] | settled[b]
+        pair_settled = settled.take(a) | settled.take(b)
     if cfg.settle_right_of_way and pair_settled is not None and d_goal is not None:
         # Right of way among UAVs at their goals (docs/tuning.md): a UAV still coming to
         # its goal goes before one that has settled on its own (arrived there once), and
@@ -205,26 +205,26 @@ def uav_forces(
         assert settled is not None
         both = pair_settled & (movable | settled)[a] & (movable | settled)[b]
         if both.any():
-            dd = d_goal[a] - d_goal[b]
+            dd = d_goal.take(a) - d_goal.take(b)
             a_near = np.where(np.abs(dd) <= cfg.yield_tie_m, id_a < id_b, dd < 0.0)
             # Unsettled before settled; between settled ones, further from the goal first.
-            a_gives = np.where(settled[a] & ~settled[b], True,
-                               np.where(settled[b] & ~settled[a], False, a_near))
+            a_gives = np.where(settled.take(a) & ~settled.take(b), True,
+                               np.where(settled.take(b) & ~settled.take(a), False, a_near))
             a_yields = np.where(both, a_gives, a_yields)
             b_yields = np.where(both, ~a_gives, b_yields)
             a_first = np.where(both, a_gives, a_first)
             movable = active | settled
         else:
             both = None
-    a_yields &= movable[a]
-    b_yields &= movable[b]
+    a_yields &= movable.take(a)
+    b_yields &= movable.take(b)
     if holding is not None and not holding.any():
         holding = None
-    if holding is not None and (holding[a] | holding[b]).any():
+    if holding is not None and (holding.take(a) | holding.take(b)).any():
         # A UAV holding on its goal is a static obstacle: its warning ring is the obstacle
         # band t, not the band s sized for UAVs closing at speed.
         t_band = np.full(d.shape, cfg.obstacle_warning_band_m)
-        mag = np.where(holding[a] | holding[b], uav_repulsion_magnitude(cfg, d, r, t_band), mag)
+        mag = np.where(holding.take(a) | holding.take(b), uav_repulsion_magnitude(cfg, d, r, t_band), mag)
     # Within this of its goal a UAV is settling: the give-way leaves it to the rules below.
     settle_r = GIVE_WAY_GOAL_RADII * cfg.goal_radius_m
     if cfg.settling_band_m > 0.0 and d_goal is not None:
@@ -234,9 +234,9 @@ def uav_forces(
         # every arriving UAV inside the rings of all its neighbours (docs/tuning.md, "A
         # settling band"). Tight pairs keep their full push, and a pair with a holding UAV
         # its band t (above).
-        near_goals = ~tight & ((d_goal[a] <= settle_r) | (d_goal[b] <= settle_r))
+        near_goals = ~tight & ((d_goal.take(a) <= settle_r) | (d_goal.take(b) <= settle_r))
         if holding is not None:
-            near_goals &= ~(holding[a] | holding[b])
+            near_goals &= ~(holding.take(a) | holding.take(b))
         if near_goals.any():
             narrow = uav_repulsion_magnitude(cfg, d, r, np.full(d.shape, cfg.settling_band_m))
             mag = np.where(near_goals, narrow, mag)
@@ -249,10 +249,10 @@ def uav_forces(
             # A UAV holding on its goal does not move: inside its own goal radius a UAV
             # only keeps the tight distance from it (the safety filter does the rest).
             near = d_goal <= cfg.goal_radius_m
-            fade_ab = np.where(holding[b] & near[a], 0.0, fade[a])
-            fade_ba = np.where(holding[a] & near[b], 0.0, fade[b])
+            fade_ab = np.where(holding.take(b) & near.take(a), 0.0, fade.take(a))
+            fade_ba = np.where(holding.take(a) & near.take(b), 0.0, fade.take(b))
         else:
-            fade_ab, fade_ba = fade[a], fade[b]
+            fade_ab, fade_ba = fade.take(a), fade.take(b)
         mag_a = np.where(tight, mag, mag * fade_ab)
         mag_b = np.where(tight, mag, mag * fade_ba)
         if both is not None:
@@ -273,10 +273,10 @@ def uav_forces(
         sel = true_rows(
             ~tight & (t_cpa > 0.0) & (vv > PREDICT_MIN_REL_SPEED_MPS**2))
         if sel.size:
-            first = a_first[sel]
+            first = a_first.take(sel)
             passer = np.where(first, 1.0, -1.0)
-            v_other = take_rows(vel, np.where(first, b[sel], a[sel]))
-            behind = predictive_direction(cfg, take_rows(dv, sel), vv[sel], take_rows(miss, sel),
+            v_other = take_rows(vel, np.where(first, b.take(sel), a.take(sel)))
+            behind = predictive_direction(cfg, take_rows(dv, sel), vv.take(sel), take_rows(miss, sel),
                                                 passer, v_other)
             push_a = unit.copy()
             push_a[sel, 0] = passer * behind[:, 0]
@@ -291,11 +291,11 @@ def uav_forces(
     if cfg.velocity_yield and v_pref is not None:
         # Two UAVs in transit, not tight: the yielder's velocity change replaces the push.
         # Near a goal the settling rules decide (right of way, goal fade): not a give-way.
-        transit = ~tight & active[a] & active[b]
+        transit = ~tight & active.take(a) & active.take(b)
         if pair_settled is not None:
             transit &= ~pair_settled
         if d_goal is not None:
-            transit &= (d_goal[a] > settle_r) & (d_goal[b] > settle_r)
+            transit &= (d_goal.take(a) > settle_r) & (d_goal.take(b) > settle_r)
         ts = true_rows(transit)
         if ts.size:
             give, g_size = _give_way(cfg, n, ts, a, b, delta, r, vel, v_pref, a_yields,
@@ -324,8 +324,8 @@ def _give_way(
     """The give-way of the transit pairs ``ts``; each side's change size (a's sides, then b's)."""
     m = a.shape[0]
     k = ts.shape[0]
-    aa, bb = a[ts], b[ts]
-    ya, yb = a_yields[ts], b_yields[ts]
+    aa, bb = a.take(ts), b.take(ts)
+    ya, yb = a_yields.take(ts), b_yields.take(ts)
     # One row per yielding side: a's sides first, then b's; every sum below keeps that order.
     ia, ib = true_rows(ya), true_rows(yb)
     side = np.concatenate([ia, k + ib])
@@ -339,32 +339,32 @@ def _give_way(
     rel_pos = np.concatenate([-take_rows(delta, tp[:ia.size]), take_rows(delta, tp[ia.size:])])
     v_other = take_rows(vel, other)
     rel_vel = take_rows(v_pref, me) - v_other
-    rad = np.maximum(r[tp], cfg.mutual_yield_distance_m) + cfg.yield_margin_m
+    rad = np.maximum(r.take(tp), cfg.mutual_yield_distance_m) + cfg.yield_margin_m
     horizon = cfg.yield_horizon_s
     c = true_rows(inside_obstacle(rel_pos, rel_vel, rad, horizon))
     change = np.zeros((n, 2))
     giving = np.zeros(n, dtype=bool)
     size = np.zeros(2 * m)
     if c.size:
-        pc = pair[c]
+        pc = pair.take(c)
         # Both yield: each takes half, as in ORCA; one yields: it takes the whole change.
-        share = np.where(ya[pc] & yb[pc], 0.5, 1.0)
-        u = smallest_change(take_rows(rel_pos, c), take_rows(rel_vel, c), rad[c], horizon,
+        share = np.where(ya.take(pc) & yb.take(pc), 0.5, 1.0)
+        u = smallest_change(take_rows(rel_pos, c), take_rows(rel_vel, c), rad.take(c), horizon,
                             take_rows(v_other, c))
         u[:, 0] *= share
         u[:, 1] *= share
-        mc = me[c]
+        mc = me.take(c)
         change[:, 0] = np.bincount(mc, weights=u[:, 0], minlength=n)
         change[:, 1] = np.bincount(mc, weights=u[:, 1], minlength=n)
         giving[mc] = True
-        size[np.where(on_a[c], tp[c], m + tp[c])] = row_norm(u)
+        size[np.where(on_a.take(c), tp.take(c), m + tp.take(c))] = row_norm(u)
     rows = np.concatenate([aa, bb])
     # A UAV among several at once (a circle swap's converging ring) is pushed as before:
     # one-sided changes, each blind to the others, let the ring close up, and the full run's
     # swaps finished 56 of 60 with them against 60 of 60 so (docs/tuning.md).
     crowd = np.bincount(rows, minlength=n) >= CROWD_PAIRS
     # The classic push of the same pairs, flown instead where the change is refused.
-    ca, cb = wa[ts], wb[ts]
+    ca, cb = wa.take(ts), wb.take(ts)
     px, py = push_a[ts, 0], push_a[ts, 1]
     # Column by column: numpy broadcasts (k, 1) against (k, 2) several times slower.
     push_x = np.concatenate([px * ca, -px * cb])
