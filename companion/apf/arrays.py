@@ -60,11 +60,11 @@ def div_rows(v: FloatArray, s: FloatArray) -> FloatArray:
 
 def where_rows(mask: BoolArray, x: FloatArray | float, y: FloatArray | float) -> FloatArray:
     """Rows of x where ``mask`` else of y (either may be a scalar): np.where(mask[:, None], x, y)."""
-    out: FloatArray = np.empty((mask.shape[0], 2))
-    for c in range(2):
-        xc = x if isinstance(x, float) else x[:, c]
-        yc = y if isinstance(y, float) else y[:, c]
-        out[:, c] = np.where(mask, xc, yc)
+    # The mask spelled out to (M, 2): broadcasting an (M, 1) one is several times slower.
+    wide = np.empty((mask.shape[0], 2), dtype=bool)
+    wide[:, 0] = mask
+    wide[:, 1] = mask
+    out: FloatArray = np.where(wide, x, y)
     return out
 
 

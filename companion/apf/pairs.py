@@ -220,11 +220,12 @@ def uav_forces(
     b_yields &= movable.take(b)
     if holding is not None and not holding.any():
         holding = None
-    if holding is not None and (holding.take(a) | holding.take(b)).any():
+    held = None if holding is None else holding.take(a) | holding.take(b)
+    if held is not None and held.any():
         # A UAV holding on its goal is a static obstacle: its warning ring is the obstacle
         # band t, not the band s sized for UAVs closing at speed.
         t_band = np.full(d.shape, cfg.obstacle_warning_band_m)
-        mag = np.where(holding.take(a) | holding.take(b), uav_repulsion_magnitude(cfg, d, r, t_band), mag)
+        mag = np.where(held, uav_repulsion_magnitude(cfg, d, r, t_band), mag)
     # Within this of its goal a UAV is settling: the give-way leaves it to the rules below.
     settle_r = GIVE_WAY_GOAL_RADII * cfg.goal_radius_m
     if cfg.settling_band_m > 0.0 and d_goal is not None:
@@ -235,8 +236,8 @@ def uav_forces(
         # settling band"). Tight pairs keep their full push, and a pair with a holding UAV
         # its band t (above).
         near_goals = ~tight & ((d_goal.take(a) <= settle_r) | (d_goal.take(b) <= settle_r))
-        if holding is not None:
-            near_goals &= ~(holding.take(a) | holding.take(b))
+        if held is not None:
+            near_goals &= ~held
         if near_goals.any():
             narrow = uav_repulsion_magnitude(cfg, d, r, np.full(d.shape, cfg.settling_band_m))
             mag = np.where(near_goals, narrow, mag)
@@ -339,6 +340,7 @@ def _give_way(
     rel_pos = np.concatenate([-take_rows(delta, tp[:ia.size]), take_rows(delta, tp[ia.size:])])
     v_other = take_rows(vel, other)
     rel_vel = take_rows(v_pref, me) - v_other
+    # Clear of the mutual-yield distance too: a pass inside it would make both give way.
     rad = np.maximum(r.take(tp), cfg.mutual_yield_distance_m) + cfg.yield_margin_m
     horizon = cfg.yield_horizon_s
     c = true_rows(inside_obstacle(rel_pos, rel_vel, rad, horizon))
