@@ -27,7 +27,7 @@ import numpy as np
 
 from benchmarks.progress import Progress
 from benchmarks.quality import STEP_S
-from benchmarks.scenarios import FAMILIES, FULL_COUNTS, crowded, make
+from benchmarks.scenarios import FAMILIES, FULL_COUNTS, crowded_grid, make
 from companion.config import PlannerConfig
 from companion.scenario import Scenario
 from companion.simulate import simulate_scenario
@@ -57,10 +57,7 @@ class Flight:
 def _scenario(family: str, seed: int) -> tuple[Scenario, float]:
     """The scenario of a family and seed, and the time it has to finish."""
     if family == GRID_FAMILY:
-        spec, sc = crowded(seed)
-        g = sc.goals[:, :2]
-        grid = (g - g.mean(axis=0)) / float(dict(spec.params)["spacing_m"]) * GRID_SPACING_M
-        return dataclasses.replace(sc, goals=np.column_stack([grid, sc.goals[:, 2]])), GRID_LIMIT_S
+        return crowded_grid(seed, GRID_SPACING_M), GRID_LIMIT_S
     case = make(family, seed, circle_max_n=CIRCLE_MAX_N)
     return case.scenario, case.time_limit_s
 
@@ -81,7 +78,7 @@ def fly(run: Run) -> Flight:
 
 
 def runs(families: list[str], repeats: int, seeds: int | None, offset_m: float) -> list[Run]:
-    """Every (family, seed, repeat) to fly, largest families first."""
+    """Every (family, seed, repeat) to fly, in that order."""
     out: list[Run] = []
     for fam in families:
         count = GRID_SEEDS if fam == GRID_FAMILY else FULL_COUNTS[fam]

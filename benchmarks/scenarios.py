@@ -360,6 +360,14 @@ def crowded(seed: int) -> tuple[Spec, Scenario]:
     return spec, _scenario(starts, goals, Obstacles.none())
 
 
+def crowded_grid(seed: int, spacing_m: float) -> Scenario:
+    """The crowded scenario of ``seed`` with its goal grid re-spaced to ``spacing_m`` (the suite's 40 m)."""
+    spec, sc = crowded(seed)
+    g = sc.goals[:, :2]
+    grid = (g - g.mean(axis=0)) / float(dict(spec.params)["spacing_m"]) * spacing_m
+    return dataclasses.replace(sc, goals=np.column_stack([grid, sc.goals[:, 2]]))
+
+
 def traffic(seed: int) -> tuple[Spec, Scenario]:
     """2-6 UAVs crossing a 600-1000 m square; 1-2 aircraft at 50-70 m/s cross it too.
 

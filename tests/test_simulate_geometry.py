@@ -13,7 +13,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from benchmarks.scenarios import crowded, pocket
+from benchmarks.scenarios import crowded, crowded_grid, pocket
 from companion.config import PlannerConfig, load_config
 from companion.flightlog import read_flight_log
 from companion.geometry.shapes import Fence, Shapes
@@ -84,11 +84,8 @@ def test_log_has_routes_and_shapes_and_plot_draws_them(tmp_path: Path) -> None:
 
 @pytest.mark.parametrize("seed", range(6))
 def test_crowded_goal_grid_40_m_all_settle(seed: int) -> None:
-    spec, sc = crowded(seed)
     # Every grid at the hardest spacing: goals 40 m apart, r_u = 15 m.
-    g = sc.goals[:, :2]
-    grid = (g - g.mean(axis=0)) / float(dict(spec.params)["spacing_m"]) * 40.0
-    sc = dataclasses.replace(sc, goals=np.column_stack([grid, sc.goals[:, 2]]))
+    sc = crowded_grid(seed, 40.0)
     rep = simulate_scenario(sc, PlannerConfig(), 240.0, 0.05).report
     assert rep["system"]["danger_entries"] == 0, rep["system"]
     assert rep["system"]["all_reached"], [v["id"] for v in rep["vehicles"] if not v["reached_goal"]]

@@ -324,13 +324,11 @@ def _give_way(
 ) -> tuple[GiveWay, FloatArray]:
     """The give-way of the transit pairs ``ts``; each side's change size (a's sides, then b's)."""
     m = a.shape[0]
-    k = ts.shape[0]
     aa, bb = a.take(ts), b.take(ts)
     ya, yb = a_yields.take(ts), b_yields.take(ts)
     # One row per yielding side: a's sides first, then b's; every sum below keeps that order.
     ia, ib = true_rows(ya), true_rows(yb)
-    side = np.concatenate([ia, k + ib])
-    on_a = side < k
+    on_a = np.arange(ia.size + ib.size) < ia.size
     pair = np.concatenate([ia, ib])
     tp = ts.take(pair)  # the side's pair among all pairs
     me = np.concatenate([aa.take(ia), bb.take(ib)])

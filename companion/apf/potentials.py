@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from companion.apf.arrays import EPS, FloatArray, row_norm
+from companion.apf.arrays import EPS, FloatArray, row_norm, scale_rows
 from companion.config import PlannerConfig
 
 
@@ -18,7 +18,7 @@ def attraction_toward(cfg: PlannerConfig, dg: FloatArray, d: FloatArray) -> Floa
     """f_a of [4] from the vectors to the goals and their lengths."""
     far = d > cfg.goal_radius_m
     scale = np.where(far, cfg.goal_radius_m / np.maximum(d, EPS), 1.0)
-    return cfg.attraction_gain_per_s * dg * scale[:, None]
+    return scale_rows(cfg.attraction_gain_per_s * dg, scale)
 
 
 def uav_repulsion_magnitude(
