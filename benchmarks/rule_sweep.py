@@ -1,5 +1,5 @@
-"""The sweeps behind four settings in docs/tuning.md: the overdue rule, the ADS-B look-ahead,
-the traffic exit margin and the (opt-in) settling band.
+"""The sweeps behind five settings in docs/tuning.md: the overdue rule, the ADS-B look-ahead,
+the traffic exit margin, the (opt-in) settling band and the give-way near the goals.
 
 ``--rule overdue``: the default variant on the full run's 60 circle swaps (``circle_max_n``
 50) and 40 crowded grids, with the rule off, at its defaults, at other settings, and raised
@@ -8,11 +8,14 @@ at several ``[adsb] lookahead_s``. ``--rule traffic_exit``: the 40 ``traffic`` s
 with timed conflicts off and at several ``traffic_exit_margin_m``, then the same rows on two
 blocks of 40 seeds the setting was not chosen on (40-79, 80-119). ``--rule settling_band``:
 the 40 ``crowded`` grids at several ``settling_band_m`` (0: the band s everywhere), then the
-same rows on the two held-out blocks. Each row prints the
+same rows on the two held-out blocks (flown without ``goal_give_way``, the planner it was
+measured on). ``--rule goal_give_way``: the 40 ``crowded`` grids with it off and at several
+``goal_tight_margin_m``, then the same rows on the two held-out blocks. Each row prints the
 scenarios not finished, the protection-volume entries, the closest aircraft, the median path
 / straight and time to goal, so the figures in docs/tuning.md come from here.
 
-Run: ``.venv/bin/python -m benchmarks.rule_sweep --rule overdue|lookahead|traffic_exit|settling_band``
+Run: ``.venv/bin/python -m benchmarks.rule_sweep``
+``--rule overdue|lookahead|traffic_exit|settling_band|goal_give_way``
 ``[--seeds N] [--workers 2]``
 """
 
@@ -51,12 +54,20 @@ EXIT_ROWS: tuple[tuple[str, dict[str, Any]], ...] = (
     ("default (margin 40 m)", {}),
     ("margin 50 m", {"traffic_exit_margin_m": 50.0}),
 )
+# Measured on the planner before goal_give_way (docs/tuning.md), so flown without it.
+_BEFORE = {"goal_give_way": False}
 SETTLING_ROWS: tuple[tuple[str, dict[str, Any]], ...] = (
-    ("default (off: band s, 100 m)", {}),
-    ("30 m", {"settling_band_m": 30.0}),
-    ("40 m", {"settling_band_m": 40.0}),
-    ("50 m (= t)", {"settling_band_m": 50.0}),
-    ("60 m", {"settling_band_m": 60.0}),
+    ("off: band s, 100 m", _BEFORE),
+    ("30 m", {**_BEFORE, "settling_band_m": 30.0}),
+    ("40 m", {**_BEFORE, "settling_band_m": 40.0}),
+    ("50 m (= t)", {**_BEFORE, "settling_band_m": 50.0}),
+    ("60 m", {**_BEFORE, "settling_band_m": 60.0}),
+)
+GOAL_GIVE_WAY_ROWS: tuple[tuple[str, dict[str, Any]], ...] = (
+    ("off", {"goal_give_way": False}),
+    ("margin 0 m", {"goal_tight_margin_m": 0.0}),
+    ("default (margin 5 m)", {}),
+    ("margin 10 m", {"goal_tight_margin_m": 10.0}),
 )
 # The traffic_exit and settling_band rows again on two blocks of seeds not chosen on.
 HELD_OUT_FIRST_SEEDS = (40, 80)
@@ -89,9 +100,10 @@ def _rows(rule: str, seeds: int | None) -> list[tuple[str, list[Task]]]:
     if rule == "overdue":
         return [(label, [(f, k, over, near, base) for f in ("circle", "crowded")
                          for k in range(n(f))]) for label, over, near in OVERDUE_ROWS]
-    if rule in ("traffic_exit", "settling_band"):
-        family, settings = (("traffic", EXIT_ROWS) if rule == "traffic_exit"
-                            else ("crowded", SETTLING_ROWS))
+    if rule in ("traffic_exit", "settling_band", "goal_give_way"):
+        family, settings = {"traffic_exit": ("traffic", EXIT_ROWS),
+                            "settling_band": ("crowded", SETTLING_ROWS),
+                            "goal_give_way": ("crowded", GOAL_GIVE_WAY_ROWS)}[rule]
         seeds_of = (("", range(n(family))),
                     *((f" (held out, {k0}-{k0 + n(family) - 1})", range(k0, k0 + n(family)))
                       for k0 in HELD_OUT_FIRST_SEEDS))
@@ -108,8 +120,8 @@ def _median(xs: list[float]) -> str:
 def main(argv: list[str] | None = None) -> int:
     """Print one Markdown row per setting."""
     ap = argparse.ArgumentParser(description=__doc__)
-    ap.add_argument("--rule", choices=("overdue", "lookahead", "traffic_exit", "settling_band"),
-                    required=True)
+    ap.add_argument("--rule", choices=("overdue", "lookahead", "traffic_exit", "settling_band",
+                                       "goal_give_way"), required=True)
     ap.add_argument("--seeds", type=int, default=None, help="cap seeds per family (default: the full run's)")
     ap.add_argument("--workers", type=int, default=2)
     a = ap.parse_args(argv)

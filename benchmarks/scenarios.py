@@ -368,6 +368,19 @@ def crowded_grid(seed: int, spacing_m: float) -> Scenario:
     return dataclasses.replace(sc, goals=np.column_stack([grid, sc.goals[:, 2]]))
 
 
+def row_swap(spacing_m: float = 40.0) -> Scenario:
+    """Two UAVs swapping goals one spacing apart along a grid's row; six others hold on theirs.
+
+    The swappers come in from 300 m out on either side, so they meet head-on between the
+    goals, in a corridor whose sides are settled UAVs one spacing away (crowded 32's lock).
+    """
+    s = spacing_m
+    held = [(0.0, s), (s, s), (0.0, -s), (s, -s), (-s, 0.0), (2 * s, 0.0)]
+    starts = np.array([*held, (-300.0, 3.0), (s + 300.0, -3.0)])
+    goals = np.array([*held, (s, 0.0), (0.0, 0.0)])
+    return _scenario(starts, goals, Obstacles.none())
+
+
 def traffic(seed: int) -> tuple[Spec, Scenario]:
     """2-6 UAVs crossing a 600-1000 m square; 1-2 aircraft at 50-70 m/s cross it too.
 

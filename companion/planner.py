@@ -456,7 +456,7 @@ class Planner:
         limit = (speed_limits(cfg, vel_h, moving, obs_pairs, traffic_pairs, pairs, hold)
                  if cfg.safety_filter else None)
         if limit is not None and cfg.safety_slide:
-            f = slide(f, limit)
+            f = slide(f, limit, cfg.max_speed_mps if cfg.safety_slide_scaled else None)
         prev_h = np.ascontiguousarray(mem.prev_cmd[:, :2])
         v_h = shape_velocity(cfg, f, d_route, prev_h, vel_h, mem.had_cmd, dt_s, repelled, limit)
         v_h = where_rows(arrived & ~pushed, brake(cfg, prev_h, dt_s), v_h)

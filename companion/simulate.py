@@ -38,9 +38,11 @@ def apply_variant(cfg: PlannerConfig, variant: str) -> PlannerConfig:
     if variant == "default":
         return cfg
     if variant == "classic":
-        # The planner before the give-way: every yielder pushed by the repulsion of [5]-[6].
+        # The planner before the give-way: every yielder pushed by the repulsion of [5]-[6],
+        # the classic push near the goals, the slide at full size.
         return dataclasses.replace(cfg, velocity_yield=False, traffic_wait=False,
-                                   traffic_timed=False)
+                                   traffic_timed=False, goal_give_way=False,
+                                   safety_slide_scaled=False)
     if variant == "no-guide":
         return dataclasses.replace(cfg, global_guide=False)
     if variant == "symmetric":
@@ -62,6 +64,8 @@ def apply_variant(cfg: PlannerConfig, variant: str) -> PlannerConfig:
             safety_filter=False,
             predictive_repulsion=False,
             velocity_yield=False,
+            goal_give_way=False,
+            safety_slide_scaled=False,
             traffic_wait=False,
             traffic_timed=False,
         )

@@ -69,6 +69,8 @@ def test_example_documents_every_key() -> None:
         ("[planner]\nwarning_band_m = \"wide\"\n", "planner.warning_band_m", "expected a number"),
         ("[planner]\nwarning_band_mm = 1\n", "planner.warning_band_mm", "unknown key"),
         ("[planner]\nobstacle_form = \"round\"\n", "planner.obstacle_form", "expected one of"),
+        ("[planner]\ngoal_tight_margin_m = -5\n", "planner.goal_tight_margin_m", ">= 0"),
+        ("[planner]\ngoal_give_way = \"yes\"\n", "planner.goal_give_way", "true or false"),
         ("[daemon]\nauto_takeoff = 1\n", "daemon.auto_takeoff", "true or false"),
         ("[[obstacle]]\ncenter = { east_m = 1, north_m = 2 }\ndanger_radius_m = 0\n",
          "obstacle[0].danger_radius_m", "> 0"),

@@ -11,6 +11,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
+from companion.apf.safety import slide, speed_cap
 from companion.config import PlannerConfig
 from companion.planner import (
     FleetInput,
@@ -477,8 +478,8 @@ def test_safety_filter_slides_a_blocked_pair_past_each_other() -> None:
     obs = Obstacles(np.array([[74.3, 23.7]]), np.array([19.3]))
     goals = [[282.5, -16.9], [0.0, 0.0]]
     result = []
-    for slide in (True, False):
-        planner = Planner(dataclasses.replace(CFG, safety_slide=slide), obs)
+    for sliding in (True, False):
+        planner = Planner(dataclasses.replace(CFG, safety_slide=sliding), obs)
         planner.step(fleet([[-68.6, -1.2], [0.0, 0.0]], goals), 0.1)  # UAV 2 settles
         f = fleet([[11.4, -1.2], [28.4, 4.6]], goals, travelled_m=np.array([300.0, 500.0]))
         closest = np.inf
@@ -491,6 +492,37 @@ def test_safety_filter_slides_a_blocked_pair_past_each_other() -> None:
     assert np.all(slid <= CFG.arrival_tolerance_m + 1e-6)
     assert closest_slid > CFG.danger_radius_m
     assert stuck[0] > 250.0 and stuck[1] > 25.0  # without the slide: the deadlock
+
+
+def test_slide_under_several_allowances_trims_at_v_max_and_keeps_a_way_out() -> None:
+    # crowded 18's lock (docs/tuning.md): a settled UAV pushed at 109 m/s away from the UAV it
+    # gives way to (allowance 0: the first row), into neighbours with allowances 6.7-9.9 m/s.
+    f = np.array([[-11.65, 108.92]])
+    nrm = np.array([[-0.078, 0.997], [0.977, 0.212], [-0.968, 0.253], [-0.806, -0.591],
+                    [-0.011, -1.0]])
+    limit = (np.zeros(5, dtype=np.int64), nrm / np.hypot(nrm[:, 0], nrm[:, 1])[:, None],
+             np.array([0.0, 8.466, 8.524, 9.948, 6.656]))
+
+    def closing(g: np.ndarray) -> np.ndarray:
+        out: np.ndarray = -(limit[1] @ g[0])  # m/s towards each hazard
+        return out
+
+    full = slide(f, limit, None)
+    # At full size the two trims (north, north-east) sum to a resultant into the first row's
+    # hazard: along that heading the filter allows no speed at all.
+    assert closing(full)[0] > 1.0
+    heading = full / np.hypot(*full[0])
+    assert speed_cap(heading, limit)[0] == pytest.approx(0.0, abs=1e-9)
+    scaled = slide(f, limit, CFG.max_speed_mps)
+    # Trimmed at v_max it opens from the first and closes on none faster than allowed.
+    assert closing(scaled)[0] <= 0.0
+    assert np.all(closing(scaled) <= limit[2] + 1e-9)
+    heading = scaled / np.hypot(*scaled[0])
+    assert speed_cap(heading, limit)[0] > 5.0
+    # One binding allowance: the part along the hazard is kept whole, as before.
+    one = (limit[0][4:], limit[1][4:], limit[2][4:])
+    assert slide(f, one, CFG.max_speed_mps)[0] == pytest.approx(slide(f, one, None)[0])
+    assert slide(f, one, CFG.max_speed_mps)[0, 0] == pytest.approx(-11.65 - 0.011 * 102.3, abs=0.1)
 
 
 def test_reused_neighbour_search_gives_the_setpoints_of_a_fresh_one() -> None:

@@ -15,7 +15,8 @@ def test_lookahead_sweep_prints_a_row_per_setting(capsys: pytest.CaptureFixture[
 
 
 @pytest.mark.parametrize(("rule", "settings"), [("traffic_exit", rule_sweep.EXIT_ROWS),
-                                                ("settling_band", rule_sweep.SETTLING_ROWS)])
+                                                ("settling_band", rule_sweep.SETTLING_ROWS),
+                                                ("goal_give_way", rule_sweep.GOAL_GIVE_WAY_ROWS)])
 def test_a_sweep_that_picks_a_default_shows_the_seeds_it_was_not_tuned_on(
     rule: str, settings: tuple[tuple[str, dict[str, object]], ...],
     capsys: pytest.CaptureFixture[str],

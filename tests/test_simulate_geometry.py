@@ -13,7 +13,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from benchmarks.scenarios import crowded, crowded_grid, pocket
+from benchmarks.scenarios import crowded, crowded_grid, pocket, row_swap
 from companion.config import PlannerConfig, load_config
 from companion.flightlog import read_flight_log
 from companion.geometry.shapes import Fence, Shapes
@@ -89,6 +89,32 @@ def test_crowded_goal_grid_40_m_all_settle(seed: int) -> None:
     rep = simulate_scenario(sc, PlannerConfig(), 240.0, 0.05).report
     assert rep["system"]["danger_entries"] == 0, rep["system"]
     assert rep["system"]["all_reached"], [v["id"] for v in rep["vehicles"] if not v["reached_goal"]]
+
+
+def test_row_swap_between_held_goals_passes_instead_of_bouncing() -> None:
+    # Two UAVs swapping goals 40 m apart along a row, settled UAVs 40 m to either side:
+    # near the goals the pair is tight only within r_u + 5 m and gives way by a velocity
+    # change, so they pass each other; with the transit tight distance (30 m, both pushed
+    # apart along the row) they bounce and push the held UAVs about (docs/tuning.md).
+    sc = row_swap()
+    on = simulate_scenario(sc, PlannerConfig(), 200.0, 0.05).report
+    off = simulate_scenario(sc, PlannerConfig(goal_give_way=False), 200.0, 0.05).report
+    for rep in (on, off):
+        assert rep["system"]["all_reached"], rep["vehicles"]
+        assert rep["system"]["danger_entries"] == 0, rep["system"]
+
+    def swappers(rep: dict[str, Any]) -> list[float]:
+        return [v["path_length_m"] / v["straight_line_m"] for v in rep["vehicles"][6:]]
+
+    def held_moved(rep: dict[str, Any]) -> float:
+        return float(sum(v["path_length_m"] for v in rep["vehicles"][:6]))
+
+    assert max(swappers(on)) < 1.10, swappers(on)
+    assert on["system"]["duration_s"] < 65.0, on["system"]
+    assert held_moved(on) < 200.0, on["vehicles"]
+    # Without the rule: one swapper a third longer, the held UAVs twice as far moved.
+    assert max(swappers(off)) > 1.25, swappers(off)
+    assert held_moved(off) > 2 * held_moved(on), (held_moved(off), held_moved(on))
 
 
 def test_crowded_without_right_of_way_leaves_some_circling() -> None:

@@ -25,6 +25,7 @@ from companion.apf.data import Memory
 from companion.apf.giveway import inside_obstacle, smallest_change
 from companion.apf.neighbours import Candidates
 from companion.apf.potentials import uav_repulsion_magnitude
+from companion.apf.settling import aside_direction, near_goals_unsettled
 from companion.config import PlannerConfig
 
 PREDICT_HORIZON_S = 10.0  # closest approaches further ahead than this are taken at 10 s
@@ -32,8 +33,12 @@ PREDICT_MIN_REL_SPEED_MPS = 0.5  # below this relative speed the pair is treated
 OVERDUE_TIE_S = 1.0  # overdue within this of each other: Algorithm 1 decides
 OVERDUE_GOAL_RADII = 2.0  # no UAV nearer its goal than this many r_g is raised overdue
 OVERDUE_PROGRESS_M = 1.0  # nearer than the best so far by this much is progress (overdue guard)
-GIVE_WAY_GOAL_RADII = 2.0  # within this many r_g of its goal a UAV is settling: no give-way
+GIVE_WAY_GOAL_RADII = 2.0  # within this many r_g of its goal a UAV is settling (goal_give_way)
 CROWD_PAIRS = 3  # a UAV in this many transit pairs at once is pushed, as before (a crowd)
+# Only pairs both of whose UAVs are further than this many r_g from their goals count in a
+# crowd: the converging ring of a small circle swap reaches within 2 r_g of the goals (circle
+# 28, radius 153 m), a grid of goals is settled within r_g (docs/tuning.md).
+CROWD_GOAL_RADII = 1.0
 
 
 @dataclass(frozen=True)
@@ -157,7 +162,17 @@ def uav_forces(
 
     # Tight: too close already, or the closest approach at current velocities is inside
     # r_u and too soon for one UAV to clear alone.
-    tight = d < cfg.mutual_yield_distance_m
+    tight_m: FloatArray | None = None
+    settle_r = GIVE_WAY_GOAL_RADII * cfg.goal_radius_m
+    if cfg.goal_give_way and d_goal is not None and cfg.mutual_yield_distance_m > 0.0:
+        # Settling on goals perhaps 40 m apart, a pair is tight only within r plus a
+        # margin (companion.apf.settling).
+        settling = near_goals_unsettled(d_goal, a, b, settle_r, settled)
+        if settling.any():
+            tight_m = np.where(settling, np.minimum(r + cfg.goal_tight_margin_m,
+                                                    cfg.mutual_yield_distance_m),
+                               cfg.mutual_yield_distance_m)
+    tight = d < (cfg.mutual_yield_distance_m if tight_m is None else tight_m)
     vel = np.zeros((n, 2)) if vel is None else vel
     dv = take_rows(vel, a) - take_rows(vel, b)
     vv = row_dot(dv, dv)
@@ -226,8 +241,6 @@ def uav_forces(
         # band t, not the band s sized for UAVs closing at speed.
         t_band = np.full(d.shape, cfg.obstacle_warning_band_m)
         mag = np.where(held, uav_repulsion_magnitude(cfg, d, r, t_band), mag)
-    # Within this of its goal a UAV is settling: the give-way leaves it to the rules below.
-    settle_r = GIVE_WAY_GOAL_RADII * cfg.goal_radius_m
     if cfg.settling_band_m > 0.0 and d_goal is not None:
         # Opt-in: a pair settling on goals (either within the settling radius of its goal,
         # where the give-way leaves them to these rules) repels within settling_band_m, not
@@ -266,6 +279,11 @@ def uav_forces(
     closing = np.maximum(-row_dot(dv, unit), 0.0)
     pairs = Pairs(a, b, unit, d, r, a_yields, b_yields, closing)
     push_a = unit
+    if cfg.goal_give_way and both is not None:
+        # A settled UAV steps off the track of the UAV it gives way to, not ahead along it.
+        assert settled is not None
+        sa, sb = settled.take(a), settled.take(b)
+        push_a = aside_direction(unit, vel, a, b, sa, both & (sa ^ sb))
     if cfg.predictive_repulsion:
         # Algorithm 1's choice passes behind the other; when both yield, the other is
         # pushed the opposite way (ahead), so the two never both brake into an orbit.
@@ -279,7 +297,7 @@ def uav_forces(
             v_other = take_rows(vel, np.where(first, b.take(sel), a.take(sel)))
             behind = predictive_direction(cfg, take_rows(dv, sel), vv.take(sel), take_rows(miss, sel),
                                                 passer, v_other)
-            push_a = unit.copy()
+            push_a = push_a.copy()
             push_a[sel, 0] = passer * behind[:, 0]
             push_a[sel, 1] = passer * behind[:, 1]
     # Each pair acts on both rows: a pushed along push_a, b the opposite way, each with
@@ -290,17 +308,23 @@ def uav_forces(
     cols = np.concatenate([b, a])
     give: GiveWay | None = None
     if cfg.velocity_yield and v_pref is not None:
-        # Two UAVs in transit, not tight: the yielder's velocity change replaces the push.
-        # Near a goal the settling rules decide (right of way, goal fade): not a give-way.
+        # Two UAVs not settled and not tight: the yielder's velocity change replaces the
+        # push. Without goal_give_way, near a goal the settling rules decide (right of way,
+        # goal fade): not a give-way.
         transit = ~tight & active.take(a) & active.take(b)
         if pair_settled is not None:
             transit &= ~pair_settled
+        far: BoolArray | None = None
         if d_goal is not None:
-            transit &= (d_goal.take(a) > settle_r) & (d_goal.take(b) > settle_r)
+            if not cfg.goal_give_way:
+                transit &= (d_goal.take(a) > settle_r) & (d_goal.take(b) > settle_r)
+            crowd_r = CROWD_GOAL_RADII * cfg.goal_radius_m
+            far = (d_goal.take(a) > crowd_r) & (d_goal.take(b) > crowd_r)
         ts = true_rows(transit)
         if ts.size:
             give, g_size = _give_way(cfg, n, ts, a, b, delta, r, vel, v_pref, a_yields,
-                                     b_yields, push_a, wa, wb)
+                                     b_yields, push_a, wa, wb,
+                                     None if far is None else far.take(ts), tight_m)
             wa = np.where(transit, 0.0, wa)
             wb = np.where(transit, 0.0, wb)
     w = np.concatenate([wa, wb])
@@ -321,8 +345,13 @@ def _give_way(
     cfg: PlannerConfig, n: int, ts: IntArray, a: IntArray, b: IntArray, delta: FloatArray,
     r: FloatArray, vel: FloatArray, v_pref: FloatArray, a_yields: BoolArray,
     b_yields: BoolArray, push_a: FloatArray, wa: FloatArray, wb: FloatArray,
+    far: BoolArray | None, tight_m: FloatArray | None,
 ) -> tuple[GiveWay, FloatArray]:
-    """The give-way of the transit pairs ``ts``; each side's change size (a's sides, then b's)."""
+    """The give-way of the pairs ``ts``; each side's change size (a's sides, then b's).
+
+    ``far`` says which of them are away from both goals (the crowd is counted on those),
+    ``tight_m`` is each pair's tight distance where it is not mutual_yield_distance_m.
+    """
     m = a.shape[0]
     aa, bb = a.take(ts), b.take(ts)
     ya, yb = a_yields.take(ts), b_yields.take(ts)
@@ -339,7 +368,8 @@ def _give_way(
     v_other = take_rows(vel, other)
     rel_vel = take_rows(v_pref, me) - v_other
     # Clear of the mutual-yield distance too: a pass inside it would make both give way.
-    rad = np.maximum(r.take(tp), cfg.mutual_yield_distance_m) + cfg.yield_margin_m
+    tight_d = cfg.mutual_yield_distance_m if tight_m is None else tight_m.take(tp)
+    rad = np.maximum(r.take(tp), tight_d) + cfg.yield_margin_m
     horizon = cfg.yield_horizon_s
     c = true_rows(inside_obstacle(rel_pos, rel_vel, rad, horizon))
     change = np.zeros((n, 2))
@@ -361,8 +391,11 @@ def _give_way(
     rows = np.concatenate([aa, bb])
     # A UAV among several at once (a circle swap's converging ring) is pushed as before:
     # one-sided changes, each blind to the others, let the ring close up, and the full run's
-    # swaps finished 56 of 60 with them against 60 of 60 so (docs/tuning.md).
-    crowd = np.bincount(rows, minlength=n) >= CROWD_PAIRS
+    # swaps finished 56 of 60 with them against 60 of 60 so (docs/tuning.md). Only pairs
+    # away from the goals count: near them the UAVs are slowing down onto a grid of goals,
+    # and the change is what lets them thread it (companion.apf.settling).
+    count = rows if far is None else rows.take(true_rows(np.concatenate([far, far])))
+    crowd = np.bincount(count, minlength=n) >= CROWD_PAIRS
     # The classic push of the same pairs, flown instead where the change is refused.
     ca, cb = wa.take(ts), wb.take(ts)
     px, py = push_a[ts, 0], push_a[ts, 1]

@@ -26,7 +26,12 @@ from companion.config import PlannerConfig
 Constraint = tuple[IntArray, FloatArray, FloatArray]  # rows, unit normal to me, allowed m/s
 
 
-def slide(f: FloatArray, constraint: Constraint) -> FloatArray:
+# A UAV with this many allowances binding at once has its resultant scaled down to v_max
+# before the trims: they are summed, each blind to the others (docs/tuning.md).
+SLIDE_SEVERAL = 2
+
+
+def slide(f: FloatArray, constraint: Constraint, v_max: float | None) -> FloatArray:
     """``f`` with each closing component above its allowance taken off (m/s, ENU).
 
     The stopping-distance filter caps the speed along the heading, so a UAV whose resultant
@@ -34,7 +39,8 @@ def slide(f: FloatArray, constraint: Constraint) -> FloatArray:
     face each other for good (dense 159 in docs/benchmarks.md). Trimmed here first, the
     resultant keeps its part along the hazard: the UAV slides aside. The cap that follows in
     shape_velocity still bounds every approach, so this never lets a UAV closer than the filter
-    does.
+    does. ``v_max`` (m/s), if given, is the speed a UAV with SLIDE_SEVERAL allowances binding
+    is scaled down to first.
     """
     rows, nrm, allow = constraint
     fr = take_rows(f, rows)
@@ -43,6 +49,18 @@ def slide(f: FloatArray, constraint: Constraint) -> FloatArray:
     if not over.size:
         return f
     out = f.copy()
+    # A tight pair's push is capped at 100 m/s, not at what the vehicle flies: trimmed at
+    # that size by several allowances (m/s) at once, the sum of the trims can swing the
+    # resultant into a third hazard it may not close on at all (crowded 18), so there it is
+    # trimmed at v_max. One trim alone leaves the part along the hazard whole, as it should.
+    if v_max is not None:
+        several = true_rows(np.bincount(rows[over], minlength=f.shape[0]) >= SLIDE_SEVERAL)
+        if several.size:
+            out[several] = cap_norm(take_rows(f, several), v_max)
+            redo = true_rows(np.isin(rows, several))
+            fr[redo] = take_rows(out, rows[redo])
+            inward = -(fr[:, 0] * nrm[:, 0] + fr[:, 1] * nrm[:, 1])
+            over = true_rows(inward > allow)
     # Only the constraints that bind: usually a few of the many rows in range. Column by
     # column, each sum in the same order as one 2-D add.at (the same values, faster).
     r_over, excess = rows[over], inward[over] - allow[over]

@@ -46,6 +46,7 @@ class PlannerConfig:
     safety_filter: bool = True  # speed along the heading capped by the stopping distance
     safety_non_yielders: bool = True  # the filter holds non-yielders to the stopping room too
     safety_slide: bool = True  # the filter trims only the closing part: blocked UAVs slide aside
+    safety_slide_scaled: bool = True  # ... trimmed at v_max where several allowances bind at once
     safety_decel_mps2: float = 1.5  # braking assumed by the filter (below a: the vehicle lags)
     safety_margin_m: float = 3.0  # the filter stops this far outside a danger radius
     safety_lag_s: float = 1.0  # response lag of the vehicle's velocity loop the filter allows for
@@ -76,6 +77,8 @@ class PlannerConfig:
     global_guide: bool = True  # attraction towards the next visibility-graph route point in sight
     guide_margin_m: float = 20.0  # routes keep this far outside every danger disk and polygon
     settle_right_of_way: bool = True  # a UAV settling on its goal does not yield to one further out
+    goal_give_way: bool = True  # near the goals too: give-way, tight within r_u + margin, step aside
+    goal_tight_margin_m: float = 5.0  # ... the pair tight within r_u + this there
     overdue_after_s: float = 30.0  # no progress for this long: right of way (0 disables)
     overdue_release_m: float = 100.0  # ... until this much nearer than its best then
     # The third dimension (docs/tuning.md): keep these together.
@@ -155,6 +158,7 @@ def read_planner(r: Reader | None) -> PlannerConfig:
         safety_filter=r.boolean("safety_filter", d.safety_filter),
         safety_non_yielders=r.boolean("safety_non_yielders", d.safety_non_yielders),
         safety_slide=r.boolean("safety_slide", d.safety_slide),
+        safety_slide_scaled=r.boolean("safety_slide_scaled", d.safety_slide_scaled),
         safety_decel_mps2=r.number("safety_decel_mps2", d.safety_decel_mps2, lo=0.0, lo_open=True),
         safety_margin_m=r.number("safety_margin_m", d.safety_margin_m, lo=0.0),
         safety_lag_s=r.number("safety_lag_s", d.safety_lag_s, lo=0.0, hi=10.0),
@@ -204,6 +208,9 @@ def _guide_keys(r: Reader, p: PlannerConfig) -> PlannerConfig:
         global_guide=r.boolean("global_guide", p.global_guide),
         guide_margin_m=r.number("guide_margin_m", p.guide_margin_m, lo=0.0, hi=1000.0),
         settle_right_of_way=r.boolean("settle_right_of_way", p.settle_right_of_way),
+        goal_give_way=r.boolean("goal_give_way", p.goal_give_way),
+        goal_tight_margin_m=r.number("goal_tight_margin_m", p.goal_tight_margin_m, lo=0.0,
+                                     hi=1000.0),
         overdue_after_s=r.number("overdue_after_s", p.overdue_after_s, lo=0.0),
         overdue_release_m=r.number("overdue_release_m", p.overdue_release_m, lo=0.0),
     )
