@@ -18,7 +18,7 @@ from tests.harness import Stack
 pytestmark = pytest.mark.integration
 
 DANGER_M = 15.0
-YIELD_STEP_M = 2.5  # the yielder's side step in Fig. 5 is more than this (m)
+YIELD_STEP_M = 0.5  # the yielder's side step in Fig. 5 is more than this (m)
 
 
 def fig5_short(ports: list[int], tmp: Path) -> str:
@@ -49,10 +49,13 @@ def test_fig5_short_single_yield_no_danger(tmp_path: Path, stack: Stack) -> None
     assert np.min(np.linalg.norm(pa - pb, axis=1)) > DANGER_M
     # Only UAV 3 (shorter travelled distance) changed course: UAV 2 flew its straight line.
     airborne = a.enu[:, 2] > 5.0
-    assert np.max(np.abs(a.enu[airborne, 1])) < 2.0
+    drift = float(np.max(np.abs(a.enu[airborne, 1])))
+    assert drift < 2.0
     # UAV 3 gives way by the smallest change of its velocity that passes behind UAV 2:
-    # a side step of a few metres (3.1-3.3 m measured), beyond the 2 m the other keeps.
-    assert np.max(np.abs(b.enu[b.enu[:, 2] > 5.0, 0])) > YIELD_STEP_M
+    # a side step of about a metre (1.0 m measured; 3.1-3.3 m before goal_give_way, when
+    # the classic push acted within 2 r_g of the goals), many times what UAV 2 drifts.
+    step = float(np.max(np.abs(b.enu[b.enu[:, 2] > 5.0, 0])))
+    assert step > YIELD_STEP_M and step > 5.0 * drift, (step, drift)
     # The first yield decision is UAV 3's (in this short copy UAV 2 may briefly join a mutual
     # yield at close range, but its true track above stays on its line).
     first = first_yield(tmp_path / "flight.jsonl")

@@ -28,7 +28,7 @@ from tests.swarm_flight import Flight
 pytestmark = [pytest.mark.swarm, pytest.mark.integration]
 
 DANGER_M = 15.0
-YIELD_STEP_M = 2.5  # the yielder's side step in Fig. 5 is more than this (m)
+YIELD_STEP_M = 0.5  # the yielder's side step in Fig. 5 is more than this (m)
 
 # sysid: (start ENU, goal ENU, depart_after_s). As tests/test_daemon_stub.py's short Fig. 5:
 # UAV 3 departs later, has flown less at the crossing and yields; it starts outside UAV 2's
@@ -112,11 +112,14 @@ async def test_fig5_swarm_only_one_uav_yields(tmp_path: Path, broker: Mosquitto)
     # Each daemon knew the other only through the broker, yet only UAV 3 (shorter travelled
     # distance) changed course: UAV 2 flew its straight line.
     a = tracks[2]
-    assert np.max(np.abs(a.enu[a.enu[:, 2] > 5.0, 1])) < 2.0
+    drift = float(np.max(np.abs(a.enu[a.enu[:, 2] > 5.0, 1])))
+    assert drift < 2.0
     b = tracks[3]
     # UAV 3 gives way by the smallest change of its velocity that passes behind UAV 2:
-    # a side step of a few metres (3.1-3.3 m measured), beyond the 2 m the other keeps.
-    assert np.max(np.abs(b.enu[b.enu[:, 2] > 5.0, 0])) > YIELD_STEP_M
+    # a side step of about a metre (1.0 m measured; 3.1-3.3 m before goal_give_way, when
+    # the classic push acted within 2 r_g of the goals), many times what UAV 2 drifts.
+    step = float(np.max(np.abs(b.enu[b.enu[:, 2] > 5.0, 0])))
+    assert step > YIELD_STEP_M and step > 5.0 * drift, (step, drift)
     assert f.events(3, "yield") and not f.events(2, "yield")
 
 
