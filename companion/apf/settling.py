@@ -22,11 +22,12 @@ import numpy as np
 from companion.apf.arrays import EPS, BoolArray, FloatArray, IntArray, stack_xy, take_rows, where_rows
 
 # The part of the line between the pair kept in the step aside: the pair opens while the
-# settled UAV moves off the track (0.5: crowded seeds 0-39; docs/tuning.md shows the rest).
+# settled UAV moves off the track (0.5: every crowded seed 0-39 finished, against one locked
+# with 0; the perturbed and held-out figures of the default are in docs/tuning.md).
 ASIDE_LINE_WEIGHT = 0.5
 # A passer slower than this has no track to step off: the push stays along the line.
 ASIDE_MIN_SPEED_MPS = 1.0
-# Rows further from the passer's track than this fraction of the gap are already beside it.
+# Nearer the passer's track than this fraction of the gap, a settled UAV is dead ahead of it.
 ASIDE_ON_TRACK = 0.2
 
 
