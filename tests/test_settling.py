@@ -57,7 +57,9 @@ def test_settling_pairs_are_near_a_goal_and_both_unsettled() -> None:
     d_goal = np.array([150.0, 90.0, 300.0, 20.0])
     a = np.array([0, 0, 1, 2])
     b = np.array([2, 1, 3, 3])
-    assert near_goals_unsettled(d_goal, a, b, 100.0, None).tolist() == [False, True, True, True]
+    assert near_goals_unsettled(d_goal[a], d_goal[b], 100.0, None).tolist() == [False, True,
+                                                                             True, True]
     settled = np.array([False, False, False, True])
-    assert near_goals_unsettled(d_goal, a, b, 100.0, settled).tolist() == [False, True, False,
-                                                                            False]
+    either = settled[a] | settled[b]
+    assert near_goals_unsettled(d_goal[a], d_goal[b], 100.0, either).tolist() == [False, True,
+                                                                               False, False]

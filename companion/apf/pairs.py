@@ -159,15 +159,20 @@ def uav_forces(
     mag = uav_repulsion_magnitude(cfg, d, r)
     id_a, id_b = ids.take(a), ids.take(b)
     unit = unit_or_spread(delta, d, (id_a, id_b))
+    # Per side of each pair, taken once: the distance to the own goal (m) and settledness.
+    dg = None if d_goal is None else (d_goal.take(a), d_goal.take(b))
+    pair_settled: BoolArray | None = None
+    if settled is not None and settled.any():
+        pair_settled = settled.take(a) | settled.take(b)
 
     # Tight: too close already, or the closest approach at current velocities is inside
     # r_u and too soon for one UAV to clear alone.
     tight_m: FloatArray | None = None
     settle_r = GIVE_WAY_GOAL_RADII * cfg.goal_radius_m
-    if cfg.goal_give_way and d_goal is not None and cfg.mutual_yield_distance_m > 0.0:
+    if cfg.goal_give_way and dg is not None and cfg.mutual_yield_distance_m > 0.0:
         # Settling on goals perhaps 40 m apart, a pair is tight only within r plus a
         # margin (companion.apf.settling).
-        settling = near_goals_unsettled(d_goal, a, b, settle_r, settled)
+        settling = near_goals_unsettled(dg[0], dg[1], settle_r, pair_settled)
         if settling.any():
             tight_m = np.where(settling, np.minimum(r + cfg.goal_tight_margin_m,
                                                     cfg.mutual_yield_distance_m),
@@ -206,9 +211,6 @@ def uav_forces(
             b_yields |= tight
     movable = active
     both = None
-    pair_settled: BoolArray | None = None
-    if settled is not None and settled.any():
-        pair_settled = settled.take(a) | settled.take(b)
     if cfg.settle_right_of_way and pair_settled is not None and d_goal is not None:
         # Right of way among UAVs at their goals (docs/tuning.md): a UAV still coming to
         # its goal goes before one that has settled on its own (arrived there once), and
@@ -220,7 +222,8 @@ def uav_forces(
         assert settled is not None
         both = pair_settled & (movable | settled)[a] & (movable | settled)[b]
         if both.any():
-            dd = d_goal.take(a) - d_goal.take(b)
+            assert dg is not None
+            dd = dg[0] - dg[1]
             a_near = np.where(np.abs(dd) <= cfg.yield_tie_m, id_a < id_b, dd < 0.0)
             # Unsettled before settled; between settled ones, further from the goal first.
             a_gives = np.where(settled.take(a) & ~settled.take(b), True,
@@ -241,14 +244,14 @@ def uav_forces(
         # band t, not the band s sized for UAVs closing at speed.
         t_band = np.full(d.shape, cfg.obstacle_warning_band_m)
         mag = np.where(held, uav_repulsion_magnitude(cfg, d, r, t_band), mag)
-    if cfg.settling_band_m > 0.0 and d_goal is not None:
+    if cfg.settling_band_m > 0.0 and dg is not None:
         # Opt-in: a pair settling on goals (either within the settling radius of its goal,
         # where the give-way leaves them to these rules) repels within settling_band_m, not
         # s: s is sized for UAVs closing at cruise, and a grid of goals 40-55 m apart keeps
         # every arriving UAV inside the rings of all its neighbours (docs/tuning.md, "A
         # settling band"). Tight pairs keep their full push, and a pair with a holding UAV
         # its band t (above).
-        near_goals = ~tight & ((d_goal.take(a) <= settle_r) | (d_goal.take(b) <= settle_r))
+        near_goals = ~tight & ((dg[0] <= settle_r) | (dg[1] <= settle_r))
         if held is not None:
             near_goals &= ~held
         if near_goals.any():
@@ -315,11 +318,11 @@ def uav_forces(
         if pair_settled is not None:
             transit &= ~pair_settled
         far: BoolArray | None = None
-        if d_goal is not None:
+        if dg is not None:
             if not cfg.goal_give_way:
-                transit &= (d_goal.take(a) > settle_r) & (d_goal.take(b) > settle_r)
+                transit &= (dg[0] > settle_r) & (dg[1] > settle_r)
             crowd_r = CROWD_GOAL_RADII * cfg.goal_radius_m
-            far = (d_goal.take(a) > crowd_r) & (d_goal.take(b) > crowd_r)
+            far = (dg[0] > crowd_r) & (dg[1] > crowd_r)
         ts = true_rows(transit)
         if ts.size:
             give, g_size = _give_way(cfg, n, ts, a, b, delta, r, vel, v_pref, a_yields,

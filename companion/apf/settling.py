@@ -31,12 +31,16 @@ ASIDE_MIN_SPEED_MPS = 1.0
 ASIDE_ON_TRACK = 0.2
 
 
-def near_goals_unsettled(d_goal: FloatArray, a: IntArray, b: IntArray, radius_m: float,
-                         settled: BoolArray | None) -> BoolArray:
-    """Pairs either UAV of which is within ``radius_m`` of its goal, neither settled."""
-    out: BoolArray = (d_goal.take(a) <= radius_m) | (d_goal.take(b) <= radius_m)
-    if settled is not None:
-        out &= ~(settled.take(a) | settled.take(b))
+def near_goals_unsettled(d_goal_a: FloatArray, d_goal_b: FloatArray, radius_m: float,
+                         pair_settled: BoolArray | None) -> BoolArray:
+    """Pairs either UAV of which is within ``radius_m`` of its goal (m), neither settled.
+
+    ``d_goal_a`` and ``d_goal_b`` are each side's distance to its own goal, ``pair_settled``
+    where either side is settled (None: neither anywhere).
+    """
+    out: BoolArray = (d_goal_a <= radius_m) | (d_goal_b <= radius_m)
+    if pair_settled is not None:
+        out &= ~pair_settled
     return out
 
 
