@@ -118,6 +118,11 @@ __all__ = [
 
 ARRIVAL_HYSTERESIS = 2.0  # an arrived vehicle stays arrived within this many tolerances
 TRAFFIC_DESCEND_FLOOR_M = 5.0  # "descend" never aims lower than this above the origin
+# An obstacle's or aircraft's push weaker than this (m/s) does not veto a give-way turned
+# against it: at the edge of an obstacle's band (0.1-0.3 m/s) the veto put the yielder on
+# the classic push, capped at 100 m/s below about 50 m, and a crossing yielder backed off
+# 25 m. 1 m/s is the push about 22 m outside an obstacle at the default gains.
+GIVE_WAY_VETO_PUSH_MPS = 1.0
 
 
 def _rows(f: FleetInput, keep: BoolArray) -> FleetInput:
@@ -251,12 +256,16 @@ class Planner:
         """The UAV push with each give-way taken, unless it turns against an obstacle's push.
 
         A yield is a change of velocity towards the side that clears the other UAV; where
-        that side is into an obstacle's or an aircraft's push (``f_push``, m/s), the classic
-        repulsion of the same pairs is flown instead, which the obstacle's push and the
-        safety filter balance (a yield once steered a UAV into a protection volume); so is
-        it for a UAV in conflict with several at once (``GiveWay.crowd``).
+        that side is into an obstacle's or an aircraft's push (``f_push``, m/s) of at least
+        GIVE_WAY_VETO_PUSH_MPS, the classic repulsion of the same pairs is flown instead,
+        which the obstacle's push and the safety filter balance (a yield once steered a UAV
+        into a protection volume); so is it for a UAV in conflict with several at once
+        (``GiveWay.crowd``).
         """
-        against = (give.giving & (row_dot(give.change, f_push) < 0.0)) | give.crowd
+        against = give.giving & (row_dot(give.change, f_push) < 0.0)
+        if against.any():
+            against &= row_dot(f_push, f_push) >= GIVE_WAY_VETO_PUSH_MPS ** 2
+        against |= give.crowd
         if not against.any():
             out: FloatArray = f_u + give.change
             return out

@@ -3,15 +3,19 @@
 from __future__ import annotations
 
 import dataclasses
+from pathlib import Path
 
 import numpy as np
 import pytest
 from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
+from companion import planner as planner_module
 from companion.apf.giveway import inside_obstacle, smallest_change
-from companion.config import PlannerConfig
-from companion.planner import FleetInput, Obstacles, Planner
+from companion.config import PlannerConfig, load_config
+from companion.planner import GIVE_WAY_VETO_PUSH_MPS, FleetInput, Obstacles, Planner
+from companion.simulate import run_simulation
+from tests.test_fault_matrix_e2e import CROSSING
 
 CFG = PlannerConfig()
 CLASSIC = dataclasses.replace(CFG, velocity_yield=False)
@@ -129,13 +133,36 @@ def test_a_give_way_into_an_obstacle_push_is_refused_for_the_classic_push() -> N
     free = Planner(CFG).step(f, 0.1)
     assert not np.allclose(free.f_uav[0], Planner(CLASSIC).step(f, 0.1).f_uav[0])
     assert free.v_cmd[0, 1] > 0.0  # the give-way turns it north
-    # An obstacle north-east of the yielder pushes it south: the turn north is refused.
-    obstacles = Obstacles(np.array([[50.0, 45.0]]), np.array([20.0]))
+    # An obstacle north-east of the yielder, 17.5 m off its disk, pushes it south-west at
+    # 2.4 m/s: the turn north is refused.
+    obstacles = Obstacles(np.array([[25.0, 28.0]]), np.array([20.0]))
     out = Planner(CFG, obstacles).step(f, 0.1)
     classic = Planner(CLASSIC, obstacles).step(f, 0.1)
     assert out.f_obstacle[0, 1] < 0.0
+    assert np.linalg.norm(out.f_obstacle[0]) > GIVE_WAY_VETO_PUSH_MPS
     np.testing.assert_array_equal(out.f_uav, classic.f_uav)
     assert out.yielding.tolist() == [True, False]
+
+
+def test_an_obstacle_at_the_edge_of_its_band_does_not_veto_the_give_way() -> None:
+    # 47 m off its disk (band t = 50 m) it pushes at 0.01 m/s: the give-way stands. The veto
+    # used to fly the classic push here, 100 m/s at 50 m, and a crossing yielder backed off.
+    f = head_on([100.0, 300.0])
+    obstacles = Obstacles(np.array([[50.0, 45.0]]), np.array([20.0]))
+    out = Planner(CFG, obstacles).step(f, 0.1)
+    classic = Planner(CLASSIC, obstacles).step(f, 0.1)
+    assert 0.0 < np.linalg.norm(out.f_obstacle[0]) < 0.05
+    assert not np.allclose(out.f_uav[0], classic.f_uav[0])
+    assert out.v_cmd[0, 1] > 0.0  # the give-way's turn north, towards the obstacle's side
+    # The obstacle priority still takes off the part towards the obstacle (no UAV push
+    # into it), so the change is the free one less that part, never more towards it.
+    free = Planner(CFG).step(f, 0.1)
+    to_obs = np.array([50.0, 45.0]) / np.hypot(50.0, 45.0)
+    assert out.f_uav[0, :2] @ to_obs <= free.f_uav[0, :2] @ to_obs + 1e-9
+    with pytest.MonkeyPatch.context() as mp:  # a veto of any push: the classic push again
+        mp.setattr(planner_module, "GIVE_WAY_VETO_PUSH_MPS", 0.0)
+        vetoed = Planner(CFG, obstacles).step(f, 0.1)
+    np.testing.assert_array_equal(vetoed.f_uav, classic.f_uav)
 
 
 def test_the_yielder_returns_to_its_line_once_the_conflict_is_resolved() -> None:
@@ -159,3 +186,37 @@ def test_a_converging_ring_is_pushed_as_before_not_given_way_to() -> None:
     ring_cmd = Planner(CFG).step(f, 0.1).v_cmd
     classic = Planner(dataclasses.replace(CFG, velocity_yield=False)).step(f, 0.1).v_cmd
     np.testing.assert_array_equal(ring_cmd, classic)
+
+
+def late_crossing(tmp_path: Path, late_s: float, veto_mps: float | None = None) -> float:
+    """The fault-matrix crossing flown in simulation with UAV 2 ``late_s`` late: its duration."""
+    # UAV 2 starts late_s x v_max further back, already at the cruise height, as if it had
+    # taken off that much later; a 60 m yield tie makes UAV 1 the yielder in every flight.
+    back = -150.0 - CFG.max_speed_mps * late_s
+    text = (CROSSING.replace("east_m = 150.0, north_m = -150.0, up_m = 0.0",
+                             f"east_m = 150.0, north_m = {back}, up_m = 10.0")
+            .replace("up_m = 0.0 }", "up_m = 10.0 }"))
+    src = tmp_path / f"late-{late_s:g}.toml"
+    src.write_text(text + "\n[planner]\nyield_tie_m = 60.0\n\n[sim]\nduration_s = 200.0\n")
+    if veto_mps is None:
+        res = run_simulation(load_config(src))
+    else:
+        with pytest.MonkeyPatch.context() as mp:
+            mp.setattr(planner_module, "GIVE_WAY_VETO_PUSH_MPS", veto_mps)
+            res = run_simulation(load_config(src))
+    assert res.report["system"]["all_reached"] and res.report["system"]["danger_entries"] == 0
+    assert res.yielded.tolist() == [True, False]
+    return float(res.report["system"]["duration_s"])
+
+
+@pytest.mark.parametrize("late_s", [3.0, 4.0])
+def test_a_crossing_met_at_the_same_moment_costs_the_yielder_a_slowdown_not_a_retreat(
+        tmp_path: Path, late_s: float) -> None:
+    # Met at the same moment, the yielder slows and passes behind: 48.7 and 49.7 s against
+    # 45.8 s on time. The veto of any obstacle push, however weak (0.1 m/s at the edge of the
+    # band), flew the classic push of the pair instead, and it backed off 25 m: 54.1, 56.9 s.
+    on_time = late_crossing(tmp_path, 0.0)
+    assert on_time == pytest.approx(45.8, abs=0.5)
+    late = late_crossing(tmp_path, late_s)
+    assert late <= on_time + late_s + 1.5, (late, on_time)
+    assert late_crossing(tmp_path, late_s, veto_mps=0.0) > on_time + late_s + 4.0

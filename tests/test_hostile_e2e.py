@@ -33,11 +33,12 @@ TIME_RATIO_MAX = 1.2  # the issue's target: hostile flight time against the clea
 SAME_YIELDER = "\n[planner]\nyield_tie_m = 60.0\n"
 # The fault-matrix crossing has UAV 2 reach the crossing about 3 s before UAV 1 (which rounds
 # the obstacle); UAV 2 taking off 3-4 s late (a second ArduCopter take-off refusal on a loaded
-# machine) made them meet at the same moment, where the yielder slows to a stop and backs off
-# 25 m: one CI flight took 1.24x the clean one. Started 30 m nearer (about 3 s more lead), UAV 2
-# still crosses UAV 1's warning band and UAV 1 still yields, and a take-off offset of up to
-# 4-5 s either way moves UAV 1's flight by under 4 s (in-process simulation of the same
-# config with either start moved back: 42.9 s, and 41.8-46.8 s).
+# machine) made them meet at the same moment, where the yielder then stopped and backed off
+# 25 m: one CI flight took 1.24x the clean one. The give-way now slows instead
+# (tests/test_giveway.py), but 5 s late still costs the yielder about 5 s. Started 30 m nearer
+# (about 3 s more lead), UAV 2 still crosses UAV 1's warning band and UAV 1 still yields, and
+# a take-off offset of up to 5 s either way moves the flight by little more than the offset
+# itself (the same config in simulation, either start moved back: 43.9 s on time, 44.4-47.8 s).
 UAV2_START = "east_m = 150.0, north_m = -150.0, up_m = 0.0"
 UAV2_START_NEARER = "east_m = 150.0, north_m = -120.0, up_m = 0.0"
 HOSTILE_CROSSING = CROSSING.replace(UAV2_START, UAV2_START_NEARER)
