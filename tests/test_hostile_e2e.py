@@ -3,10 +3,10 @@
 `sitl-stub` and `companion run` talk through a relay that forwards both ways and injects
 300 hostile datagrams/s from each vehicle's address as the daemon sees it: random bytes,
 damaged and replayed real datagrams, valid frames with impossible values, 60 kB datagrams.
-The fault-matrix crossing (two UAVs, one obstacle) is flown clean, hostile with signing off
-and hostile with signing on, at once (one thread each). Judged on the stub's truth log: all
-arrive within 1.2x the clean flight's time, no danger entry, no traceback, and pymavlink
-writes nothing into the log.
+The fault-matrix crossing (two UAVs, one obstacle; UAV 2 starts 30 m nearer) is flown clean,
+hostile with signing off and hostile with signing on, at once (one thread each). Judged on the
+stub's truth log: all arrive within 1.2x the clean flight's time, no danger entry, no
+traceback, and pymavlink writes nothing into the log.
 """
 
 from __future__ import annotations
