@@ -31,7 +31,10 @@ PROTECT_V_M = 20.0
 MIN_ALT_M = 6.0  # the descend action's floor
 ADSB_RADIUS_M = 200.0
 ADSB_COUNT = 8  # per vehicle; ArduCopter reports each at most once a second
-WATCH_S = 75.0  # flown this long after take-off, then judged
+# Flown this long after take-off, then judged. The descend action needs one of ArduPilot's
+# random aircraft to bring its predicted volume onto vehicle 1: in one 75 s watch only 3
+# aircraft were threats and none did (drop 0 m; the rerun had 9). Longer, more do.
+WATCH_S = 120.0
 REPORT_SKEW_S = 2.0  # ArduCopter sends its list round robin, link by link (0.8 s a pass)
 POSITION_MATCH_M = 3.0  # a logged report is where ArduCopter said the aircraft was
 DESCENT_SEEN_M = 5.0  # the descend action aims below the volume (cruise holds within 1 m)
