@@ -24,6 +24,7 @@ from companion.apf.arrays import (
     IntArray,
     row_dot,
     row_norm,
+    stack_xy,
     take_rows,
     true_rows,
     where_rows,
@@ -269,7 +270,7 @@ class Planner:
         if not against.any():
             out: FloatArray = f_u + give.change
             return out
-        return f_u + where_rows(against, give.push(), give.change)
+        return f_u + where_rows(against, give.push(against), give.change)
 
     def _wait_for_traffic(
         self, f: FloatArray, f_u: FloatArray, f_o: FloatArray, f_t: FloatArray, p: FloatArray,
@@ -331,8 +332,9 @@ class Planner:
             np.zeros(n) if fleet.extra_radius_m is None else np.asarray(fleet.extra_radius_m)
         )
         hold = None if fleet.hold_s is None else np.asarray(fleet.hold_s, dtype=np.float64)
-        # Contiguous copies: numpy on strided (N, 2) views of (N, 3) rows is several times slower.
-        p, g = np.ascontiguousarray(pos[:, :2]), np.ascontiguousarray(goals[:, :2])
+        # Contiguous copies: numpy on strided (N, 2) views of (N, 3) rows is several times slower
+        # (and a copy column by column is several times faster than np.ascontiguousarray).
+        p, g = stack_xy(pos[:, 0], pos[:, 1]), stack_xy(goals[:, 0], goals[:, 1])
         to_g = g - p
         d_goal = row_norm(to_g)
         mem = self._mem
@@ -354,7 +356,7 @@ class Planner:
             mem.goal = goals.copy()
 
         tol = cfg.arrival_tolerance_m
-        vel_h = np.ascontiguousarray(vel[:, :2])
+        vel_h = stack_xy(vel[:, 0], vel[:, 1])
         # Arrival also needs the point where the vehicle would come to rest within the
         # tolerance: braking at the acceleration limit, as an arrived one does, after the
         # velocity loop's lag (safety_lag_s). One that reaches its goal at speed (the daemon
@@ -451,7 +453,7 @@ class Planner:
                 obs_best, obs_best_mag, extra, d_route,
             )
 
-        repelled = (row_norm(f_u) + row_norm(f_o)) > 0.0
+        repelled = (f_u[:, 0] != 0.0) | (f_u[:, 1] != 0.0) | (f_o[:, 0] != 0.0) | (f_o[:, 1] != 0.0)
         if waiting is not None:
             repelled |= waiting  # no speed floor: it slows to a hover
         # A holding UAV that steps aside for a settling one flies (filtered) instead of braking;
@@ -466,9 +468,11 @@ class Planner:
                  if cfg.safety_filter else None)
         if limit is not None and cfg.safety_slide:
             f = slide(f, limit, cfg.max_speed_mps if cfg.safety_slide_scaled else None)
-        prev_h = np.ascontiguousarray(mem.prev_cmd[:, :2])
+        prev_h = stack_xy(mem.prev_cmd[:, 0], mem.prev_cmd[:, 1])
         v_h = shape_velocity(cfg, f, d_route, prev_h, vel_h, mem.had_cmd, dt_s, repelled, limit)
-        v_h = where_rows(arrived & ~pushed, brake(cfg, prev_h, dt_s), v_h)
+        braking = arrived & ~pushed
+        if braking.any():
+            v_h = where_rows(braking, brake(cfg, prev_h, dt_s), v_h)
         # The altitude hold aims at the goal's height within the altitude limits.
         z_goal = np.minimum(np.maximum(goals[:, 2], cfg.min_altitude_m), cfg.max_altitude_m)
         if in_traffic is not None and in_traffic.any():

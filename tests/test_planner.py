@@ -369,6 +369,60 @@ def test_every_output_obeys_turn_accel_and_speed_limits(
     assert np.all(np.abs(out.v_cmd[:, 2]) <= CFG.max_climb_mps + 1e-9)
 
 
+def _shape_by_angles(cfg: PlannerConfig, f: np.ndarray, base: np.ndarray, dt: float,
+                     lo: np.ndarray) -> np.ndarray:
+    """Spec 1-3 with headings as angles: the clamp, the turn limit and the braking projection."""
+    speed = np.hypot(f[:, 0], f[:, 1])
+    h_des = np.arctan2(f[:, 1], f[:, 0])
+    h_prev = np.arctan2(base[:, 1], base[:, 0])
+    dh = (h_des - h_prev + math.pi) % (2.0 * math.pi) - math.pi
+    max_dh = cfg.max_turn_rad * dt
+    moving = np.hypot(base[:, 0], base[:, 1]) > 0.1
+    h = np.where(moving, h_prev + np.clip(dh, -max_dh, max_dh), h_des)
+    err = np.abs((h_des - h + math.pi) % (2.0 * math.pi) - math.pi)
+    lo = np.where(err > math.radians(cfg.brake_angle_deg), 0.0, lo)
+    s = np.minimum(np.maximum(speed * np.maximum(np.cos(err), 0.0), lo), cfg.max_speed_mps)
+    return np.stack([np.cos(h) * s, np.sin(h) * s], axis=-1)
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    f=hnp.arrays(np.float64, (6, 2), elements=st.floats(-40.0, 40.0)),
+    base=hnp.arrays(np.float64, (6, 2), elements=st.floats(-10.0, 10.0)),
+    far=hnp.arrays(np.bool_, (6,)),
+)
+def test_turn_limit_by_unit_vectors_is_the_spec_turn_by_angles(
+    f: np.ndarray, base: np.ndarray, far: np.ndarray
+) -> None:
+    # shape_velocity turns headings as unit vectors; the spec states the turn in angles.
+    # Before the acceleration limit (a huge one here) both give the same command.
+    from companion.apf.safety import shape_velocity
+
+    cfg = dataclasses.replace(CFG, max_accel_mps2=1e9)
+    dt = 0.1
+    d_goal = np.where(far, 500.0, 10.0)
+    n = f.shape[0]
+    got = shape_velocity(cfg, f, d_goal, base, base, np.ones(n, dtype=bool), dt,
+                         np.zeros(n, dtype=bool))
+    lo = np.where(d_goal <= cfg.goal_radius_m, 0.0, cfg.min_speed_mps)
+    want = _shape_by_angles(cfg, f, base, dt, lo)
+    # Where the resultant sits on the brake angle the two roundings may fall either side.
+    speed = np.hypot(f[:, 0], f[:, 1])
+    err_margin = np.abs(np.abs(np.arctan2(f[:, 1], f[:, 0]) - np.arctan2(base[:, 1], base[:, 0]))
+                        - math.radians(cfg.brake_angle_deg)) > 1e-6
+    ok = err_margin | (speed == 0.0)
+    np.testing.assert_allclose(got[ok], want[ok], atol=1e-9)
+
+
+def test_repulsion_with_one_radius_equals_the_per_pair_radii() -> None:
+    d = np.array([0.0, 10.0, 15.0, 15.5, 40.0, 114.9, 115.0, 200.0])
+    for form in ("corrected", "paper"):
+        cfg = dataclasses.replace(CFG, uav_repulsion_form=form)  # type: ignore[arg-type]
+        per_pair = uav_repulsion_magnitude(cfg, d, np.full(d.shape, cfg.danger_radius_m))
+        one = uav_repulsion_magnitude(cfg, d, cfg.danger_radius_m)
+        assert np.array_equal(one, per_pair)
+
+
 def test_speed_floor_holds_while_cruising_and_is_released_inside_goal_radius() -> None:
     planner = Planner(CFG)
     f = fleet([[0.0, 0.0]], [[1000.0, 0.0]], vel=np.array([[10.0, 0.0, 0.0]]))

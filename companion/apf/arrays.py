@@ -70,13 +70,18 @@ def where_rows(mask: BoolArray, x: FloatArray | float, y: FloatArray | float) ->
 
 def row_dot(u: FloatArray, v: FloatArray) -> FloatArray:
     """Row-wise dot product of two (M, 2) arrays (several times faster than einsum here)."""
-    out: FloatArray = u[:, 0] * v[:, 0] + u[:, 1] * v[:, 1]
+    # One product of the whole arrays, then the columns' sum: the same values as the
+    # column-by-column products, with one strided pass fewer.
+    prod = u * v
+    out: FloatArray = prod[:, 0] + prod[:, 1]
     return out
 
 
 def row_norm(v: FloatArray) -> FloatArray:
+    """Row-wise Euclidean length of an (M, 2) array (any other shape: along the last axis)."""
     if v.ndim == 2 and v.shape[1] == 2:
-        out: FloatArray = np.sqrt(row_dot(v, v))
+        out: FloatArray = row_dot(v, v)
+        np.sqrt(out, out=out)
     else:
         out = np.sqrt(np.einsum("...i,...i->...", v, v))
     return out
@@ -101,12 +106,12 @@ def argmax_per_row(
     keep = true_rows(w > 0.0)
     if not keep.size:
         return np.full(n, NO_TARGET, dtype=np.int64), top
-    rows, cols, w = rows[keep], cols[keep], w[keep]
+    rows, cols, w = rows.take(keep), cols.take(keep), w.take(keep)
     np.maximum.at(top, rows, w)
-    win = true_rows(w >= top[rows])
+    win = true_rows(w >= top.take(rows))
     # Among equal maxima pick the lowest col: deterministic whatever the pair order.
     choice = np.full(n, _NO_COL, dtype=np.int64)
-    np.minimum.at(choice, rows[win], cols[win])
+    np.minimum.at(choice, rows.take(win), cols.take(win))
     best: IntArray = np.where(choice == _NO_COL, NO_TARGET, choice)
     return best, top
 

@@ -15,6 +15,7 @@ from companion.apf.arrays import (
     rotate_rows,
     row_dot,
     row_norm,
+    stack_xy,
     take_rows,
     where_rows,
 )
@@ -56,15 +57,19 @@ def escape(
     ui = np.maximum(uav_best, 0)
     # Another UAV: the disk both danger radii span (it moves, so the tangent to its own
     # danger disk alone would graze it).
-    centre = where_rows(has_uav, take_rows(p, ui), 0.0)
-    radius = np.where(has_uav, UAV_ESCAPE_RADIUS_FACTOR * cfg.danger_radius_m + extra[ui],
+    # Column by column: np.where on (N,) columns is several times faster than on (N, 2) rows.
+    cx = np.where(has_uav, p[:, 0].take(ui), 0.0)
+    cy = np.where(has_uav, p[:, 1].take(ui), 0.0)
+    radius = np.where(has_uav, UAV_ESCAPE_RADIUS_FACTOR * cfg.danger_radius_m + extra.take(ui),
                       0.0)
     if geo.disk_r.size:
         # Circles are their own disks; a polygon's is its smallest enclosing circle.
         oi = np.maximum(obs_best, 0)
-        centre = where_rows(has_obs, take_rows(geo.disk_c, oi), centre)
-        radius = np.where(has_obs, geo.disk_r[oi], radius)
-    f_t = where_rows(has_obs, f_o, where_rows(has_uav, f_u, 0.0))
+        cx = np.where(has_obs, geo.disk_c[:, 0].take(oi), cx)
+        cy = np.where(has_obs, geo.disk_c[:, 1].take(oi), cy)
+        radius = np.where(has_obs, geo.disk_r.take(oi), radius)
+    f_t = stack_xy(np.where(has_obs, f_o[:, 0], np.where(has_uav, f_u[:, 0], 0.0)),
+                   np.where(has_obs, f_o[:, 1], np.where(has_uav, f_u[:, 1], 0.0)))
     tgt_code = np.where(has_obs, obs_best, np.where(has_uav, -2 - uav_best, NO_TARGET))
     has_t = (has_obs | has_uav) & active
     nt = row_norm(f_t)
@@ -85,7 +90,7 @@ def escape(
     mem.need_route |= stalled
 
     # Sticky side: keep it while the same target has not been passed.
-    to_t = centre - p
+    to_t = stack_xy(cx - p[:, 0], cy - p[:, 1])
     passed = row_dot(to_t, to_g) <= 0.0
     keep = (mem.side != 0) & (mem.target == tgt_code) & ~passed & has_t
     cross = to_t[:, 0] * to_g[:, 1] - to_t[:, 1] * to_g[:, 0]

@@ -12,7 +12,6 @@ from companion.apf.arrays import (
     FloatArray,
     IntArray,
     argmax_per_row,
-    row_dot,
     row_norm,
     take_rows,
     true_rows,
@@ -58,12 +57,13 @@ def obstacle_forces(
         delta = take_rows(p, i) - take_rows(obs.centers, k)
         d = row_norm(delta)
         near = true_rows(d <= geo.reach_o)
-        i, k, delta, d = i[near], k[near], take_rows(delta, near), d[near]
+        i, k, delta, d = i.take(near), k.take(near), take_rows(delta, near), d.take(near)
+        r_k = obs.radii.take(k)
         rows.append(i)
         codes.append(k)
-        clear.append(d - obs.radii[k])
+        clear.append(d - r_k)
         units.append(unit_or_spread(delta, d, k))
-        mags.append(obstacle_repulsion_magnitude(cfg, d, obs.radii[k]))
+        mags.append(obstacle_repulsion_magnitude(cfg, d, r_k))
     index = geo.index
     if index is not None and (cand.pi.size or cand.fr.size):
         # Polygons and the fence: the clearance to the boundary drives the clearance form
@@ -98,8 +98,10 @@ def obstacle_forces(
     has = best >= 0
     if has.any():
         # The unit of each vehicle's strongest pair (codes are unique per vehicle).
-        sel = true_rows(has[i] & (k == best[i]))
-        best_unit[i.take(sel)] = take_rows(unit, sel)
+        sel = true_rows(has.take(i) & (k == best.take(i)))
+        r_sel = i.take(sel)
+        best_unit[r_sel, 0] = unit[:, 0].take(sel)
+        best_unit[r_sel, 1] = unit[:, 1].take(sel)
     return f, best, best_mag, best_unit, (i, np.concatenate(clear), unit)
 
 
@@ -112,16 +114,18 @@ def push_off_obstacles(
     # the component of f_u into that obstacle is removed (a yielder must not be
     # herded into a danger disk by a non-yielding UAV behind it).
     has = true_rows(obs_best >= 0)
-    circ = obs_best[has] < geo.obstacles.m
-    oi = np.where(circ, obs_best[has], 0)
+    best = obs_best.take(has)
+    circ = best < geo.obstacles.m
+    oi = np.where(circ, best, 0)
     away = take_rows(p, has) - (take_rows(geo.obstacles.centers, oi) if geo.obstacles.m
                             else np.zeros((has.size, 2)))
-    nrm = unit_or_spread(away, row_norm(away), ids[has])
+    nrm = unit_or_spread(away, row_norm(away), ids.take(has))
     # A polygon's push direction is its boundary normal (the strongest pair's unit).
     nrm = where_rows(circ, nrm, take_rows(obs_best_unit, has))
-    into = np.minimum(row_dot(take_rows(f_u, has), nrm), 0.0)
-    f_u[has, 0] -= into * nrm[:, 0]
-    f_u[has, 1] -= into * nrm[:, 1]
+    fx, fy = f_u[:, 0].take(has), f_u[:, 1].take(has)
+    into = np.minimum(fx * nrm[:, 0] + fy * nrm[:, 1], 0.0)
+    f_u[has, 0] = fx - into * nrm[:, 0]
+    f_u[has, 1] = fy - into * nrm[:, 1]
 
 
 @dataclass(frozen=True)

@@ -62,16 +62,28 @@ class GiveWay:
     change: FloatArray  # summed smallest changes of velocity (m/s), added to the resultant
     giving: BoolArray  # rows with a change this tick
     crowd: BoolArray  # rows in transit pairs with several UAVs at once: the classic push
-    rows: IntArray  # the rows of push_x and push_y
-    push_x: FloatArray  # the classic push of each side of the pairs (m/s, east) ...
-    push_y: FloatArray  # ... and north
+    rows: IntArray  # each side's row: the a sides of the pairs ts, then their b sides
+    ts: IntArray  # the give-way's pairs among all pairs
+    push_a: FloatArray  # per pair (all pairs), the classic push's direction on row a
+    wa: FloatArray  # ... and its size on row a (m/s; b is pushed the opposite way by wb)
+    wb: FloatArray
 
-    def push(self) -> FloatArray:
-        """Per row, the classic push of the same pairs: flown where the change is refused."""
+    def push(self, where: BoolArray) -> FloatArray:
+        """The classic push of the same pairs on the rows ``where``: flown where the change is refused.
+
+        Rows outside ``where`` are zero: only the refused rows' sides are summed.
+        """
         n = self.change.shape[0]
         out = np.zeros((n, 2))
-        out[:, 0] = np.bincount(self.rows, weights=self.push_x, minlength=n)
-        out[:, 1] = np.bincount(self.rows, weights=self.push_y, minlength=n)
+        side = true_rows(where.take(self.rows))
+        k = self.ts.size
+        on_a = side < k
+        tp = self.ts.take(np.where(on_a, side, side - k))
+        w = np.where(on_a, self.wa.take(tp), -self.wb.take(tp))
+        r = self.rows.take(side)
+        # Column by column, each row's sides in the order of a 2-D sum (a's, then b's).
+        out[:, 0] = np.bincount(r, weights=self.push_a[:, 0].take(tp) * w, minlength=n)
+        out[:, 1] = np.bincount(r, weights=self.push_a[:, 1].take(tp) * w, minlength=n)
         return out
 
 
@@ -155,8 +167,10 @@ def uav_forces(
         level = true_rows(dz < cfg.vertical_danger_band_m + cfg.vertical_warning_band_m)
         if level.size < sel.size:
             sel, r, a, b = sel.take(level), r.take(level), a.take(level), b.take(level)
-    delta, d = take_rows(delta, sel), np.sqrt(d2[sel])
-    mag = uav_repulsion_magnitude(cfg, d, r)
+    delta, d = take_rows(delta, sel), np.sqrt(d2.take(sel))
+    # One danger radius for all pairs unless some vehicle is grown: scalar terms are cheaper.
+    r_one: FloatArray | float = r if extra.any() else cfg.danger_radius_m
+    mag = uav_repulsion_magnitude(cfg, d, r_one)
     id_a, id_b = ids.take(a), ids.take(b)
     unit = unit_or_spread(delta, d, (id_a, id_b))
     # Per side of each pair, taken once: the distance to the own goal (m) and settledness.
@@ -184,10 +198,11 @@ def uav_forces(
     t_cpa = -row_dot(delta, dv) / np.maximum(vv, EPS)
     miss = delta + scale_rows(dv, np.minimum(np.maximum(t_cpa, 0.0), PREDICT_HORIZON_S))
     if cfg.mutual_yield_time_s > 0.0:
-        tight |= (t_cpa > 0.0) & (t_cpa < cfg.mutual_yield_time_s) & (row_norm(miss) < r)
+        tight |= (t_cpa > 0.0) & (t_cpa < cfg.mutual_yield_time_s) & (row_dot(miss, miss) < r * r)
 
     # Algorithm 1: the UAV with the shorter travelled distance yields; ties (within
     # yield_tie_m) go to the lower system id; a vehicle that cannot act never yields.
+    act_a, act_b = active.take(a), active.take(b)
     ds = travelled.take(a) - travelled.take(b)
     tie = np.abs(ds) <= cfg.yield_tie_m
     a_first = np.where(tie, id_a < id_b, ds < 0.0)
@@ -204,8 +219,8 @@ def uav_forces(
         a_yields = a_first.copy()
         b_yields = ~a_first
         # If the chosen one cannot act (arrived, stale, pilot in control), the other must.
-        a_yields |= b_yields & ~active.take(b)
-        b_yields |= a_yields & ~active.take(a)
+        a_yields |= b_yields & ~act_b
+        b_yields |= a_yields & ~act_a
         if cfg.mutual_yield_distance_m > 0.0 or cfg.mutual_yield_time_s > 0.0:
             a_yields |= tight
             b_yields |= tight
@@ -234,8 +249,12 @@ def uav_forces(
             movable = active | settled
         else:
             both = None
-    a_yields &= movable.take(a)
-    b_yields &= movable.take(b)
+    if both is None:
+        a_yields &= act_a
+        b_yields &= act_b
+    else:
+        a_yields &= movable.take(a)
+        b_yields &= movable.take(b)
     if holding is not None and not holding.any():
         holding = None
     held = None if holding is None else holding.take(a) | holding.take(b)
@@ -314,7 +333,7 @@ def uav_forces(
         # Two UAVs not settled and not tight: the yielder's velocity change replaces the
         # push. Without goal_give_way, near a goal the settling rules decide (right of way,
         # goal fade): not a give-way.
-        transit = ~tight & active.take(a) & active.take(b)
+        transit = ~tight & act_a & act_b
         if pair_settled is not None:
             transit &= ~pair_settled
         far: BoolArray | None = None
@@ -331,10 +350,17 @@ def uav_forces(
             wa = np.where(transit, 0.0, wa)
             wb = np.where(transit, 0.0, wb)
     w = np.concatenate([wa, wb])
-    ux = np.ascontiguousarray(push_a[:, 0])
-    uy = np.ascontiguousarray(push_a[:, 1])
-    f[:, 0] = np.bincount(rows, weights=np.concatenate([ux * wa, -ux * wb]), minlength=n)
-    f[:, 1] = np.bincount(rows, weights=np.concatenate([uy * wa, -uy * wb]), minlength=n)
+    # Only the sides that push (w > 0; every weight is >= 0): in transit most carry none, and
+    # a zero adds nothing to a row's sum.
+    m = a.shape[0]
+    push = true_rows(w > 0.0)
+    if push.size:
+        on_b = push >= m
+        k = np.where(on_b, push - m, push)
+        wp = np.where(on_b, -w.take(push), w.take(push))
+        r_push = rows.take(push)
+        f[:, 0] = np.bincount(r_push, weights=push_a[:, 0].take(k) * wp, minlength=n)
+        f[:, 1] = np.bincount(r_push, weights=push_a[:, 1].take(k) * wp, minlength=n)
     if give is not None:
         # The give-way's size stands for its weight: it is the neighbour yielded to.
         w = w + g_size
@@ -399,13 +425,8 @@ def _give_way(
     # and the change is what lets them thread it (companion.apf.settling).
     count = rows if far is None else rows.take(true_rows(np.concatenate([far, far])))
     crowd = np.bincount(count, minlength=n) >= CROWD_PAIRS
-    # The classic push of the same pairs, flown instead where the change is refused.
-    ca, cb = wa.take(ts), wb.take(ts)
-    px, py = push_a[ts, 0], push_a[ts, 1]
-    # Column by column: numpy broadcasts (k, 1) against (k, 2) several times slower.
-    push_x = np.concatenate([px * ca, -px * cb])
-    push_y = np.concatenate([py * ca, -py * cb])
-    return GiveWay(change, giving, crowd, rows, push_x, push_y), size
+    # The classic push of the same pairs is summed only where the change is refused.
+    return GiveWay(change, giving, crowd, rows, ts, push_a, wa, wb), size
 
 
 def predictive_direction(

@@ -22,16 +22,21 @@ def attraction_toward(cfg: PlannerConfig, dg: FloatArray, d: FloatArray) -> Floa
 
 
 def uav_repulsion_magnitude(
-    cfg: PlannerConfig, d: FloatArray, r: FloatArray, band: FloatArray | None = None
+    cfg: PlannerConfig, d: FloatArray, r: FloatArray | float, band: FloatArray | None = None
 ) -> FloatArray:
-    """|f_ij| of [6] for centre distances d and danger radii r (R = r + s); capped, finite."""
+    """|f_ij| of [6] for centre distances d and danger radii r (R = r + s); capped, finite.
+
+    ``r`` may be one radius for all pairs (m): the terms in r and R alone are then scalars.
+    """
     R = r + (cfg.warning_band_m if band is None else band)
     D = d * d
     cap = cfg.max_repulsion_mps
+    num: FloatArray | float
     if cfg.uav_repulsion_form == "corrected":
         # f_ij = 4 k_r (R^2 - r^2)(R^2 - D) / (D - r^2)^3 * (p_i - p_j): Stipanovic et al.
         num = 4.0 * cfg.uav_repulsion_gain_m2ps * (R * R - r * r) * (R * R - D) * d
-        den = np.maximum(D - r * r, EPS) ** 3
+        x = np.maximum(D - r * r, EPS)
+        den = x * x * x  # not x ** 3: pow costs several times the two products
     else:
         # As printed: k_r (R^2 - r^2) / (d^3 - R^3), infinite at the OUTER edge d = R.
         num = cfg.uav_repulsion_gain_m2ps * (R * R - r * r)

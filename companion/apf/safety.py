@@ -26,6 +26,8 @@ from companion.config import PlannerConfig
 Constraint = tuple[IntArray, FloatArray, FloatArray]  # rows, unit normal to me, allowed m/s
 
 
+# Below this |f| (m/s) the heading is taken from the angle of f: its square may underflow.
+TINY_RESULTANT_MPS = 1e-150
 # A UAV with this many allowances binding at once has its resultant scaled down to v_max
 # before the trims: they are summed, each blind to the others (docs/tuning.md).
 SLIDE_SEVERAL = 2
@@ -57,13 +59,15 @@ def slide(f: FloatArray, constraint: Constraint, v_max: float | None) -> FloatAr
         several = true_rows(np.bincount(rows[over], minlength=f.shape[0]) >= SLIDE_SEVERAL)
         if several.size:
             out[several] = cap_norm(take_rows(f, several), v_max)
-            redo = true_rows(np.isin(rows, several))
+            is_several = np.zeros(f.shape[0], dtype=bool)
+            is_several[several] = True
+            redo = true_rows(is_several[rows])
             fr[redo] = take_rows(out, rows[redo])
             inward = -(fr[:, 0] * nrm[:, 0] + fr[:, 1] * nrm[:, 1])
             over = true_rows(inward > allow)
     # Only the constraints that bind: usually a few of the many rows in range. Column by
     # column, each sum in the same order as one 2-D add.at (the same values, faster).
-    r_over, excess = rows[over], inward[over] - allow[over]
+    r_over, excess = rows.take(over), inward.take(over) - allow.take(over)
     n_over = take_rows(nrm, over)
     np.add.at(out[:, 0], r_over, excess * n_over[:, 0])
     np.add.at(out[:, 1], r_over, excess * n_over[:, 1])
@@ -84,26 +88,45 @@ def shape_velocity(
     """Speed clamp, turn-rate limit phi*dt, then acceleration limit a*dt (spec, 1-4)."""
     # Vehicles we did not command last tick start from what they are doing now.
     base = where_rows(had_cmd, prev, vel)
-    speed = row_norm(f)
+    fx, fy, bx, by = f[:, 0], f[:, 1], base[:, 0], base[:, 1]
+    speed = np.sqrt(fx * fx + fy * fy)
+    s_prev = np.sqrt(bx * bx + by * by)
     lo = np.where(d_goal <= cfg.goal_radius_m, 0.0, cfg.min_speed_mps)
     if cfg.floor_in_free_flight_only:
         # Pushed by a neighbour or an obstacle, a multirotor may slow below v_min.
         lo = np.where(repelled, 0.0, lo)
-    h_des = np.arctan2(f[:, 1], f[:, 0])
-    s_prev = row_norm(base)
-    h_prev = np.arctan2(base[:, 1], base[:, 0])
-    dh = (h_des - h_prev + math.pi) % (2.0 * math.pi) - math.pi
-    max_dh = cfg.max_turn_rad * dt_s
+    # Headings as unit vectors, not angles: the same turn at a third of the cost (no atan2,
+    # cos or sin per row). Where |f| is zero or underflows, the angle decides as before
+    # (atan2(0, 0) = 0: east), on those rows only.
+    small = speed < TINY_RESULTANT_MPS
+    inv_f = 1.0 / np.where(small, 1.0, speed)
+    ux, uy = fx * inv_f, fy * inv_f
+    if small.any():
+        h_small = np.arctan2(fy[small], fx[small])
+        ux[small], uy[small] = np.cos(h_small), np.sin(h_small)
     moving = s_prev > 0.1
-    h = np.where(moving, h_prev + np.minimum(np.maximum(dh, -max_dh), max_dh), h_des)
+    inv_b = 1.0 / np.where(moving, s_prev, 1.0)
+    px, py = bx * inv_b, by * inv_b
+    max_dh = cfg.max_turn_rad * dt_s
+    hx, hy = ux, uy
+    if max_dh < math.pi:
+        # Beyond phi*dt off the present heading: turn phi*dt towards the resultant (of two
+        # exact opposites, clockwise, as the wrapped angle -pi did).
+        cos_dh = px * ux + py * uy
+        clamp = moving & (cos_dh < math.cos(max_dh))
+        if clamp.any():
+            sin_turn = np.where(px * uy - py * ux > 0.0, math.sin(max_dh), -math.sin(max_dh))
+            c = math.cos(max_dh)
+            hx = np.where(clamp, px * c - py * sin_turn, ux)
+            hy = np.where(clamp, px * sin_turn + py * c, uy)
     # A multirotor brakes rather than cruising on while it turns towards a resultant far
     # off its heading: the speed is |f| projected on the new heading, and the floor v_min
     # is released beyond brake_angle (a departure from the paper's fixed-wing-like range).
-    err = np.abs((h_des - h + math.pi) % (2.0 * math.pi) - math.pi)
-    proj = speed * np.maximum(np.cos(err), 0.0)
-    lo = np.where(err > math.radians(cfg.brake_angle_deg), 0.0, lo)
+    cos_err = ux * hx + uy * hy
+    proj = np.maximum(fx * hx + fy * hy, 0.0)
+    lo = np.where(cos_err < math.cos(math.radians(cfg.brake_angle_deg)), 0.0, lo)
     s_des = np.minimum(np.maximum(proj, lo), cfg.max_speed_mps)
-    hv = stack_xy(np.cos(h), np.sin(h))
+    hv = stack_xy(hx, hy)
     if limit is not None:
         s_des = np.minimum(s_des, speed_cap(hv, limit))
     cand = scale_rows(hv, s_des)
@@ -139,10 +162,10 @@ def speed_limits(
         lag = np.maximum(-(vi[:, 0] * nrm_o[:, 0] + vi[:, 1] * nrm_o[:, 1]), 0.0)
         clearance = clr - cfg.safety_margin_m - lag * cfg.safety_lag_s
         allow = stop_speed(clearance, dec, hold, i)
-        sel = true_rows((allow < cfg.max_speed_mps) & active[i])
-        rows.append(i[sel])
+        sel = true_rows((allow < cfg.max_speed_mps) & active.take(i))
+        rows.append(i.take(sel))
         nrms.append(take_rows(nrm_o, sel))
-        allows.append(allow[sel])
+        allows.append(allow.take(sel))
     if traffic_pairs is not None:
         # The predicted protection volume of an aircraft is kept out of as an obstacle's
         # danger disk is; its front end comes towards us at the aircraft's speed.
@@ -165,27 +188,26 @@ def speed_limits(
             (pr.b, pr.a, -1.0, pr.b_yields),
         )
         for me, other, sign, yields in sides:
-            sel = true_rows(yields & active[me])
+            act_me = active.take(me)
+            sel = true_rows(yields & act_me)
             nrm = sign * take_rows(pr.unit, sel)  # points from the other towards me
             # The other's own approach speed uses up part of the allowed closing speed.
-            vo = take_rows(vel, other[sel])
+            vo = take_rows(vel, other.take(sel))
             other_in = vo[:, 0] * nrm[:, 0] + vo[:, 1] * nrm[:, 1]
-            allow = np.maximum(share[sel] - np.maximum(other_in, 0.0), 0.0)
+            allow = np.maximum(share.take(sel) - np.maximum(other_in, 0.0), 0.0)
             bind = true_rows(allow < cfg.max_speed_mps)
-            rows.append(me[sel[bind]])
+            rows.append(me.take(sel.take(bind)))
             nrms.append(take_rows(nrm, bind))
-            allows.append(allow[bind])
+            allows.append(allow.take(bind))
             if cfg.safety_non_yielders:
                 # Algorithm 1 lets the non-yielder fly on as if the other were not there;
                 # as a last resort it is still held to the whole stopping room, so that a
                 # yielder that cannot get away (boxed in, slower) is not run into.
-                sel = true_rows(~yields & active[me])
-                nrm = sign * take_rows(pr.unit, sel)
-                allow = room[sel]
-                bind = true_rows(allow < cfg.max_speed_mps)
-                rows.append(me[sel[bind]])
-                nrms.append(take_rows(nrm, bind))
-                allows.append(allow[bind])
+                # Only the binding ones: most of the pairs in range are further apart.
+                sel = true_rows(~yields & act_me & (room < cfg.max_speed_mps))
+                rows.append(me.take(sel))
+                nrms.append(sign * take_rows(pr.unit, sel))
+                allows.append(room.take(sel))
     if not rows:
         return None
     return np.concatenate(rows), np.concatenate(nrms), np.concatenate(allows)
@@ -213,7 +235,7 @@ def speed_cap(heading: FloatArray, constraint: Constraint) -> FloatArray:
     h = take_rows(heading, rows)
     inward = -(h[:, 0] * nrm[:, 0] + h[:, 1] * nrm[:, 1])  # speed fraction towards it
     closing = true_rows(inward > 1e-6)
-    np.minimum.at(cap, rows[closing], allow[closing] / inward[closing])
+    np.minimum.at(cap, rows.take(closing), allow.take(closing) / inward.take(closing))
     return cap
 
 
