@@ -417,7 +417,7 @@ def test_turn_limit_by_unit_vectors_is_the_spec_turn_by_angles(
 def test_repulsion_with_one_radius_equals_the_per_pair_radii() -> None:
     d = np.array([0.0, 10.0, 15.0, 15.5, 40.0, 114.9, 115.0, 200.0])
     for form in ("corrected", "paper"):
-        cfg = dataclasses.replace(CFG, uav_repulsion_form=form)  # type: ignore[arg-type]
+        cfg = dataclasses.replace(CFG, uav_repulsion_form=form)
         per_pair = uav_repulsion_magnitude(cfg, d, np.full(d.shape, cfg.danger_radius_m))
         one = uav_repulsion_magnitude(cfg, d, cfg.danger_radius_m)
         assert np.array_equal(one, per_pair)
