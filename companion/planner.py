@@ -260,13 +260,11 @@ class Planner:
         that side is into an obstacle's or an aircraft's push (``f_push``, m/s) of at least
         GIVE_WAY_VETO_PUSH_MPS, the classic repulsion of the same pairs is flown instead,
         which the obstacle's push and the safety filter balance (a yield once steered a UAV
-        into a protection volume); so is it for a UAV in conflict with several at once
-        (``GiveWay.crowd``).
+        into a protection volume).
         """
         against = give.giving & (row_dot(give.change, f_push) < 0.0)
         if against.any():
             against &= row_dot(f_push, f_push) >= GIVE_WAY_VETO_PUSH_MPS ** 2
-        against |= give.crowd
         if not against.any():
             out: FloatArray = f_u + give.change
             return out

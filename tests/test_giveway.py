@@ -11,7 +11,8 @@ from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
 from companion import planner as planner_module
-from companion.apf.giveway import inside_obstacle, smallest_change
+from companion.apf import pairs as pairs_module
+from companion.apf.giveway import combined_change, inside_obstacle, smallest_change
 from companion.config import PlannerConfig, load_config
 from companion.planner import GIVE_WAY_VETO_PUSH_MPS, FleetInput, Obstacles, Planner
 from companion.simulate import run_simulation
@@ -174,18 +175,62 @@ def test_the_yielder_returns_to_its_line_once_the_conflict_is_resolved() -> None
     assert abs(out.v_cmd[0, 1]) < 1e-9
 
 
-def test_a_converging_ring_is_pushed_as_before_not_given_way_to() -> None:
+def test_one_change_for_several_meets_each_half_plane_not_their_sum() -> None:
+    # Row 0: one side, its own change exactly. Row 1: two at right angles, the corner (their
+    # sum too). Row 2: the same change twice, once (the sum doubles it). Row 3: opposed
+    # changes, a compromise (the sum cancels to nothing). Row 4: no side, nothing.
+    rows = np.array([0, 1, 1, 2, 2, 3, 3])
+    u = np.array([[0.3, -1.7], [2.0, 0.0], [0.0, 1.0], [1.5, 0.0], [1.5, 0.0],
+                  [1.0, 0.0], [-1.0, 0.2]])
+    out = combined_change(rows, u, 5)
+    np.testing.assert_array_equal(out[0], [0.3, -1.7])
+    np.testing.assert_allclose(out[1], [2.0, 1.0], atol=1e-12)
+    np.testing.assert_allclose(out[2], [1.5, 0.0], atol=1e-12)
+    assert np.hypot(*out[3]) > 0.5
+    np.testing.assert_array_equal(out[4], [0.0, 0.0])
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.lists(st.tuples(st.floats(-1.2, 1.2), st.floats(0.5, 5.0)), min_size=2, max_size=6))
+def test_changes_within_a_right_angle_are_all_met(sides: list[tuple[float, float]]) -> None:
+    # Half-planes whose normals lie within 90 degrees of each other always share points, and
+    # the projection reaches one (to a tenth of the smallest change) in GIVE_WAY_PASSES rounds.
+    ang = np.array([a for a, _ in sides]) * 0.5
+    size = np.array([s for _, s in sides])
+    u = np.stack([np.cos(ang), np.sin(ang)], axis=-1) * size[:, None]
+    out = combined_change(np.zeros(len(sides), dtype=np.int64), u, 1)
+    met = out[0] @ (u / size[:, None]).T
+    assert np.all(met >= size - 0.1 * size.min())
+
+
+def test_a_converging_ring_gives_way_with_one_change_per_uav() -> None:
     # Four UAVs 50 m from a common centre at 10 m/s, each bound 500 m through it: every one
     # is in three transit pairs at once (71 m and 100 m apart, 5 s from the centre: not yet
-    # tight), a crowd, so the classic push of those pairs is flown, as with velocity_yield off.
+    # tight). Each yielder's change meets its pairs' half-planes at once; the classic push
+    # of those pairs (velocity_yield off) is not what it flies.
     ring = [[50.0, 0.0], [0.0, 50.0], [-50.0, 0.0], [0.0, -50.0]]
     pos = [[x, y] for x, y in ring]
     vel = [[-x / 5.0, -y / 5.0] for x, y in ring]
     goals = [[-10.0 * x, -10.0 * y] for x, y in ring]
     f = fleet(pos, vel, goals, [10.0, 20.0, 30.0, 40.0])
-    ring_cmd = Planner(CFG).step(f, 0.1).v_cmd
-    classic = Planner(dataclasses.replace(CFG, velocity_yield=False)).step(f, 0.1).v_cmd
-    np.testing.assert_array_equal(ring_cmd, classic)
+    out = Planner(CFG).step(f, 0.1)
+    classic = Planner(dataclasses.replace(CFG, velocity_yield=False)).step(f, 0.1)
+    assert out.yielding.tolist() == [True, True, True, False]  # the longest flown passes
+    assert not np.allclose(out.v_cmd, classic.v_cmd)
+
+    def summed(rows: np.ndarray, u: np.ndarray, n: int) -> np.ndarray:
+        total = np.zeros((n, 2))
+        np.add.at(total, rows, u)
+        return total
+
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(pairs_module, "combined_change", summed)
+        added = Planner(CFG).step(f, 0.1)
+    # UAV 0 yields to all three, and two of its changes point much the same way: one change
+    # for both is 9.9 m/s, their sum 17.2 m/s. UAV 2 has a single change: the same either way.
+    size, size_added = np.hypot(*out.f_uav[0, :2]), np.hypot(*added.f_uav[0, :2])
+    assert size < 0.7 * size_added
+    np.testing.assert_array_equal(out.f_uav[2], added.f_uav[2])
 
 
 def late_crossing(tmp_path: Path, late_s: float, veto_mps: float | None = None) -> float:

@@ -8,19 +8,24 @@ change that puts the relative velocity on the obstacle's boundary (slowing down 
 the nearest way out, a turn where that is); outside it, nothing, so a yielder returns to its
 line as soon as the conflict is resolved. The construction is ORCA's (van den Berg et al.,
 2011, as in RVO2's computeNewVelocity), but only the UAV that yields under Algorithm 1 takes
-the change, in full; both take half only where both yield.
+the change, in full; both take half only where both yield. A UAV giving way to several at
+once takes one change meeting all their half-planes (combined_change), as ORCA's linear
+program does, rather than the sum of the changes.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from companion.apf.arrays import EPS, BoolArray, FloatArray, stack_xy
+from companion.apf.arrays import EPS, BoolArray, FloatArray, IntArray, stack_xy, take_rows, true_rows
 
 # The right leg passes "clearly ahead" of the other when its nearest point lies more than
 # this fraction of the radius along the other's direction of flight (0.3: tuned on head-on
 # and crossing seeds 0-5, circle seeds 0-5; docs/tuning.md shows the full run's other seeds).
 BEHIND_FRACTION = 0.3
+# Rounds of cyclic projection that combine one UAV's give-ways to several others (4: circle
+# swaps seeds 0-59 all finished with 4 and 8, one did not with 2; docs/tuning.md).
+GIVE_WAY_PASSES = 4
 
 
 def inside_obstacle(rel_pos: FloatArray, rel_vel: FloatArray, radius: FloatArray,
@@ -80,3 +85,43 @@ def smallest_change(rel_pos: FloatArray, rel_vel: FloatArray, radius: FloatArray
     ux = np.where(on_circle, k_circle * wx, ld * dx - vx)
     uy = np.where(on_circle, k_circle * wy, ld * dy - vy)
     return stack_xy(np.where(outside, ux, 0.0), np.where(outside, uy, 0.0))
+
+
+def combined_change(rows: IntArray, u: FloatArray, n: int,
+                    passes: int = GIVE_WAY_PASSES) -> FloatArray:
+    """Per row 0..n-1, a change x meeting every side's half-plane x . u/|u| >= |u| (m/s).
+
+    Each side's smallest change u puts the yielder on that pair's velocity obstacle's edge;
+    the half-plane beyond it clears the pair (ORCA's construction). A row with one side takes
+    u itself; with several, cyclic projection onto their half-planes (``passes`` rounds, in
+    the sides' order) moves towards a change meeting all, instead of their sum, which
+    overshoots where the sides agree and cancels where they oppose: summed, the changes of a
+    circle swap's converging ring let it close up (docs/tuning.md, "One change for several").
+    """
+    out = np.zeros((n, 2))
+    if not rows.size:
+        return out
+    order = np.argsort(rows, kind="stable")
+    rs, us = rows.take(order), take_rows(u, order)
+    first = np.searchsorted(rs, rs, side="left")
+    rank = np.arange(rs.size) - first
+    count = np.bincount(rs, minlength=n)
+    one = true_rows(count.take(rs) == 1)
+    # One side: its own change, exactly.
+    out[rs.take(one)] = take_rows(us, one)
+    many = true_rows((count.take(rs) > 1) & ((us[:, 0] != 0.0) | (us[:, 1] != 0.0)))
+    if not many.size:
+        return out
+    rm, um, km = rs.take(many), take_rows(us, many), rank.take(many)
+    size = np.sqrt(um[:, 0] * um[:, 0] + um[:, 1] * um[:, 1])
+    nx, ny = um[:, 0] / size, um[:, 1] / size
+    by_rank = [true_rows(km == k) for k in range(int(km.max()) + 1)]
+    for _ in range(passes):
+        for sel in by_rank:
+            r = rm.take(sel)
+            sx, sy = nx.take(sel), ny.take(sel)
+            short = size.take(sel) - (out[r, 0] * sx + out[r, 1] * sy)
+            short = np.maximum(short, 0.0)
+            out[r, 0] += short * sx
+            out[r, 1] += short * sy
+    return out

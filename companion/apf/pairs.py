@@ -22,7 +22,7 @@ from companion.apf.arrays import (
     unit_or_spread,
 )
 from companion.apf.data import Memory
-from companion.apf.giveway import inside_obstacle, smallest_change
+from companion.apf.giveway import combined_change, inside_obstacle, smallest_change
 from companion.apf.neighbours import Candidates
 from companion.apf.potentials import uav_repulsion_magnitude
 from companion.apf.settling import aside_direction, near_goals_unsettled
@@ -34,11 +34,6 @@ OVERDUE_TIE_S = 1.0  # overdue within this of each other: Algorithm 1 decides
 OVERDUE_GOAL_RADII = 2.0  # no UAV nearer its goal than this many r_g is raised overdue
 OVERDUE_PROGRESS_M = 1.0  # nearer than the best so far by this much is progress (overdue guard)
 GIVE_WAY_GOAL_RADII = 2.0  # within this many r_g of its goal a UAV is settling (goal_give_way)
-CROWD_PAIRS = 3  # a UAV in this many transit pairs at once is pushed, as before (a crowd)
-# Only pairs both of whose UAVs are further than this many r_g from their goals count in a
-# crowd: the converging ring of a small circle swap reaches within 2 r_g of the goals (circle
-# 28, radius 153 m), a grid of goals is settled within r_g (docs/tuning.md).
-CROWD_GOAL_RADII = 1.0
 
 
 @dataclass(frozen=True)
@@ -61,7 +56,6 @@ class GiveWay:
 
     change: FloatArray  # summed smallest changes of velocity (m/s), added to the resultant
     giving: BoolArray  # rows with a change this tick
-    crowd: BoolArray  # rows in transit pairs with several UAVs at once: the classic push
     rows: IntArray  # each side's row: the a sides of the pairs ts, then their b sides
     ts: IntArray  # the give-way's pairs among all pairs
     push_a: FloatArray  # per pair (all pairs), the classic push's direction on row a
@@ -336,17 +330,12 @@ def uav_forces(
         transit = ~tight & act_a & act_b
         if pair_settled is not None:
             transit &= ~pair_settled
-        far: BoolArray | None = None
-        if dg is not None:
-            if not cfg.goal_give_way:
-                transit &= (dg[0] > settle_r) & (dg[1] > settle_r)
-            crowd_r = CROWD_GOAL_RADII * cfg.goal_radius_m
-            far = (dg[0] > crowd_r) & (dg[1] > crowd_r)
+        if dg is not None and not cfg.goal_give_way:
+            transit &= (dg[0] > settle_r) & (dg[1] > settle_r)
         ts = true_rows(transit)
         if ts.size:
             give, g_size = _give_way(cfg, n, ts, a, b, delta, r, vel, v_pref, a_yields,
-                                     b_yields, push_a, wa, wb,
-                                     None if far is None else far.take(ts), tight_m)
+                                     b_yields, push_a, wa, wb, tight_m)
             wa = np.where(transit, 0.0, wa)
             wb = np.where(transit, 0.0, wb)
     w = np.concatenate([wa, wb])
@@ -374,11 +363,10 @@ def _give_way(
     cfg: PlannerConfig, n: int, ts: IntArray, a: IntArray, b: IntArray, delta: FloatArray,
     r: FloatArray, vel: FloatArray, v_pref: FloatArray, a_yields: BoolArray,
     b_yields: BoolArray, push_a: FloatArray, wa: FloatArray, wb: FloatArray,
-    far: BoolArray | None, tight_m: FloatArray | None,
+    tight_m: FloatArray | None,
 ) -> tuple[GiveWay, FloatArray]:
     """The give-way of the pairs ``ts``; each side's change size (a's sides, then b's).
 
-    ``far`` says which of them are away from both goals (the crowd is counted on those),
     ``tight_m`` is each pair's tight distance where it is not mutual_yield_distance_m.
     """
     m = a.shape[0]
@@ -413,20 +401,13 @@ def _give_way(
         u[:, 0] *= share
         u[:, 1] *= share
         mc = me.take(c)
-        change[:, 0] = np.bincount(mc, weights=u[:, 0], minlength=n)
-        change[:, 1] = np.bincount(mc, weights=u[:, 1], minlength=n)
+        # A UAV giving way to several at once takes one change that clears them all.
+        change = combined_change(mc, u, n)
         giving[mc] = True
         size[np.where(on_a.take(c), tp.take(c), m + tp.take(c))] = row_norm(u)
     rows = np.concatenate([aa, bb])
-    # A UAV among several at once (a circle swap's converging ring) is pushed as before:
-    # one-sided changes, each blind to the others, let the ring close up, and the full run's
-    # swaps finished 56 of 60 with them against 60 of 60 so (docs/tuning.md). Only pairs
-    # away from the goals count: near them the UAVs are slowing down onto a grid of goals,
-    # and the change is what lets them thread it (companion.apf.settling).
-    count = rows if far is None else rows.take(true_rows(np.concatenate([far, far])))
-    crowd = np.bincount(count, minlength=n) >= CROWD_PAIRS
     # The classic push of the same pairs is summed only where the change is refused.
-    return GiveWay(change, giving, crowd, rows, ts, push_a, wa, wb), size
+    return GiveWay(change, giving, rows, ts, push_a, wa, wb), size
 
 
 def predictive_direction(
