@@ -11,7 +11,7 @@ suite's 40 m goal grid (tests/test_simulate_geometry.py): the crowded seeds 0-5 
 goals moved 40 m apart, 240 s to settle.
 
 Run: ``.venv/bin/python -m benchmarks.perturb [--families crowded,crowded-40m] [--repeats 4]``
-``[--seeds N] [--offset-m 1e-6] [--workers 2]``
+``[--seeds N] [--first-seed S] [--offset-m 1e-6] [--workers 2]``
 """
 
 from __future__ import annotations
@@ -77,13 +77,20 @@ def fly(run: Run) -> Flight:
                   [x["time_to_goal_s"] for x in v if x["time_to_goal_s"] is not None])
 
 
-def runs(families: list[str], repeats: int, seeds: int | None, offset_m: float) -> list[Run]:
-    """Every (family, seed, repeat) to fly, in that order."""
+def runs(families: list[str], repeats: int, seeds: int | None, offset_m: float,
+         first_seed: int = 0) -> list[Run]:
+    """Every (family, seed, repeat) to fly, in that order.
+
+    From ``first_seed`` on: the full run's seeds by default, seeds it never flies (held out
+    from any tuning on it) with a ``first_seed`` at or beyond its count.
+    """
     out: list[Run] = []
     for fam in families:
         count = GRID_SEEDS if fam == GRID_FAMILY else FULL_COUNTS[fam]
-        count = count if seeds is None else min(seeds, count)
-        out.extend((fam, s, k, offset_m) for s in range(count) for k in range(repeats))
+        if seeds is not None:
+            count = seeds if first_seed else min(seeds, count)
+        out.extend((fam, first_seed + s, k, offset_m) for s in range(count)
+                   for k in range(repeats))
     return out
 
 
@@ -110,6 +117,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--families", default=f"crowded,{GRID_FAMILY}")
     ap.add_argument("--repeats", type=int, default=4, help="flights per seed (the first as built)")
     ap.add_argument("--seeds", type=int, default=None, help="at most this many seeds per family")
+    ap.add_argument("--first-seed", type=int, default=0,
+                    help="the first seed (60 for circle: the 60 after the full run's)")
     ap.add_argument("--offset-m", type=float, default=1e-6, help="standard deviation of the start offsets")
     ap.add_argument("--workers", type=int, default=2)
     args = ap.parse_args(argv)
@@ -120,7 +129,7 @@ def main(argv: list[str] | None = None) -> int:
               f"{', '.join((*FAMILIES, GRID_FAMILY))}" if unknown else
               "benchmarks.perturb: --repeats must be at least 1", file=sys.stderr)
         return 2
-    todo = runs(families, args.repeats, args.seeds, args.offset_m)
+    todo = runs(families, args.repeats, args.seeds, args.offset_m, args.first_seed)
     records: list[Flight] = []
     with Progress("perturb", len(todo), "flights") as prog:
         if args.workers <= 1:

@@ -18,6 +18,9 @@ def test_the_40_m_grid_is_the_suites_and_repeats_move_only_the_starts() -> None:
     todo = perturb.runs(["crowded", perturb.GRID_FAMILY], 3, None, 1e-6)
     assert len(todo) == 3 * (40 + perturb.GRID_SEEDS)
     assert [r[2] for r in todo[:3]] == [0, 1, 2]
+    # Held out: the 60 circle seeds after the full run's 60, once each.
+    held = perturb.runs(["circle"], 1, 60, 1e-6, first_seed=60)
+    assert [r[1] for r in held] == list(range(60, 120))
 
 
 def test_a_run_prints_one_row_per_family_with_its_unfinished_flights(
