@@ -54,7 +54,7 @@ class Pairs:
 class GiveWay:
     """Per row (N, 2): the velocity changes of the give-way, and the push they stand in for."""
 
-    change: FloatArray  # summed smallest changes of velocity (m/s), added to the resultant
+    change: FloatArray  # one change of velocity per row meeting its sides (m/s), added to f
     giving: BoolArray  # rows with a change this tick
     rows: IntArray  # each side's row: the a sides of the pairs ts, then their b sides
     ts: IntArray  # the give-way's pairs among all pairs
