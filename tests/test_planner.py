@@ -11,7 +11,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
-from companion.apf.safety import slide, speed_cap
+from companion.apf.safety import shape_velocity, slide, speed_cap
 from companion.config import PlannerConfig
 from companion.planner import (
     FleetInput,
@@ -396,8 +396,6 @@ def test_turn_limit_by_unit_vectors_is_the_spec_turn_by_angles(
 ) -> None:
     # shape_velocity turns headings as unit vectors; the spec states the turn in angles.
     # Before the acceleration limit (a huge one here) both give the same command.
-    from companion.apf.safety import shape_velocity
-
     cfg = dataclasses.replace(CFG, max_accel_mps2=1e9)
     dt = 0.1
     d_goal = np.where(far, 500.0, 10.0)

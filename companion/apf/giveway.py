@@ -105,11 +105,11 @@ def combined_change(rows: IntArray, u: FloatArray, n: int,
     rs, us = rows.take(order), take_rows(u, order)
     first = np.searchsorted(rs, rs, side="left")
     rank = np.arange(rs.size) - first
-    count = np.bincount(rs, minlength=n)
-    one = true_rows(count.take(rs) == 1)
+    sides = np.bincount(rs, minlength=n).take(rs)  # per side, how many its row has
+    one = true_rows(sides == 1)
     # One side: its own change, exactly.
     out[rs.take(one)] = take_rows(us, one)
-    many = true_rows((count.take(rs) > 1) & ((us[:, 0] != 0.0) | (us[:, 1] != 0.0)))
+    many = true_rows((sides > 1) & ((us[:, 0] != 0.0) | (us[:, 1] != 0.0)))
     if not many.size:
         return out
     rm, um, km = rs.take(many), take_rows(us, many), rank.take(many)
