@@ -46,7 +46,6 @@ from companion.apf.pairs import (
     OVERDUE_PROGRESS_M,
     OVERDUE_TIE_S,
     PREDICT_HORIZON_S,
-    PREDICT_MIN_REL_SPEED_MPS,
     GiveWay,
     overdue_times,
     uav_forces,
@@ -60,6 +59,7 @@ from companion.apf.potentials import (
     uav_potential,
     uav_repulsion_magnitude,
 )
+from companion.apf.push import PREDICT_MIN_REL_SPEED_MPS
 from companion.apf.routes import (
     GUIDE_CAPTURE_M,
     GUIDE_EDGES_PER_UPDATE,

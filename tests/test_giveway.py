@@ -13,6 +13,7 @@ from hypothesis import strategies as st
 from companion import planner as planner_module
 from companion.apf import pairs as pairs_module
 from companion.apf.giveway import combined_change, inside_obstacle, smallest_change
+from companion.apf.neighbours import Candidates
 from companion.config import PlannerConfig, load_config
 from companion.planner import GIVE_WAY_VETO_PUSH_MPS, FleetInput, Obstacles, Planner
 from companion.simulate import run_simulation
@@ -265,3 +266,42 @@ def test_a_crossing_met_at_the_same_moment_costs_the_yielder_a_slowdown_not_a_re
     late = late_crossing(tmp_path, late_s)
     assert late <= on_time + late_s + 1.5, (late, on_time)
     assert late_crossing(tmp_path, late_s, veto_mps=0.0) > on_time + late_s + 4.0
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(0, 2**32 - 1))
+def test_the_refused_push_is_the_classic_push_of_the_same_pairs(seed: int) -> None:
+    # 30 UAVs in 400 m, some on their goals, some holding or settled: what GiveWay.push
+    # flies for every row, added to the push of the pairs not giving way, is the push
+    # of all pairs without the give-way (summed in another order: to rounding).
+    rng = np.random.default_rng(seed)
+    n = 30
+    p = rng.uniform(0.0, 400.0, (n, 2))
+    vel = rng.uniform(-10.0, 10.0, (n, 2))
+    goals = p + rng.uniform(-300.0, 300.0, (n, 2))
+    goals[:6] = p[:6] + rng.uniform(-10.0, 10.0, (6, 2))
+    d_goal = np.hypot(*(goals - p).T)
+    to_goal = (goals - p) / np.maximum(d_goal, 1e-9)[:, None]
+    ids = np.arange(1, n + 1, dtype=np.int64)
+    a, b = (x.astype(np.int64) for x in np.triu_indices(n, 1))
+    z0 = np.zeros(0, dtype=np.int64)
+    cand = Candidates(ids, p.copy(), 1e9, a, b, 0.0, z0, z0, False)
+    active = rng.uniform(size=n) > 0.1
+    holding = np.zeros(n, dtype=bool)
+    holding[:2] = True
+    settled = np.zeros(n, dtype=bool)
+    settled[2:4] = True
+    args = (cand, p, ids, rng.uniform(0.0, 1000.0, n), active, np.zeros(n), vel, d_goal,
+            holding, settled, np.full(n, 20.0), None, 10.0 * to_goal)
+    f_on, _, _, _, give = pairs_module.uav_forces(CFG, *args)
+    f_off, _, _, _, none = pairs_module.uav_forces(CLASSIC, *args)
+    assert none is None
+    if give is None:
+        np.testing.assert_array_equal(f_on, f_off)
+        return
+    everywhere = give.push(np.ones(n, dtype=bool))
+    np.testing.assert_allclose(f_on + everywhere, f_off, rtol=1e-9, atol=1e-9)
+    # Only the rows asked for: the others' push is zero.
+    half = np.arange(n) % 2 == 0
+    np.testing.assert_array_equal(give.push(half)[~half], 0.0)
+    np.testing.assert_allclose(give.push(half)[half], everywhere[half], rtol=1e-12, atol=1e-12)

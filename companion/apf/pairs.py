@@ -16,7 +16,6 @@ from companion.apf.arrays import (
     row_dot,
     row_norm,
     scale_rows,
-    stack_xy,
     take_rows,
     true_rows,
     unit_or_spread,
@@ -24,12 +23,11 @@ from companion.apf.arrays import (
 from companion.apf.data import Memory
 from companion.apf.giveway import combined_change, inside_obstacle, smallest_change
 from companion.apf.neighbours import Candidates
-from companion.apf.potentials import uav_repulsion_magnitude
-from companion.apf.settling import aside_direction, near_goals_unsettled
+from companion.apf.push import ClassicPush
+from companion.apf.settling import near_goals_unsettled
 from companion.config import PlannerConfig
 
 PREDICT_HORIZON_S = 10.0  # closest approaches further ahead than this are taken at 10 s
-PREDICT_MIN_REL_SPEED_MPS = 0.5  # below this relative speed the pair is treated as static
 OVERDUE_TIE_S = 1.0  # overdue within this of each other: Algorithm 1 decides
 OVERDUE_GOAL_RADII = 2.0  # no UAV nearer its goal than this many r_g is raised overdue
 OVERDUE_PROGRESS_M = 1.0  # nearer than the best so far by this much is progress (overdue guard)
@@ -58,9 +56,7 @@ class GiveWay:
     giving: BoolArray  # rows with a change this tick
     rows: IntArray  # each side's row: the a sides of the pairs ts, then their b sides
     ts: IntArray  # the give-way's pairs among all pairs
-    push_a: FloatArray  # per pair (all pairs), the classic push's direction on row a
-    wa: FloatArray  # ... and its size on row a (m/s; b is pushed the opposite way by wb)
-    wb: FloatArray
+    classic: ClassicPush  # the classic push of every pair, computed for the pairs asked for
 
     def push(self, where: BoolArray) -> FloatArray:
         """The classic push of the same pairs on the rows ``where``: flown where the change is refused.
@@ -73,11 +69,12 @@ class GiveWay:
         k = self.ts.size
         on_a = side < k
         tp = self.ts.take(np.where(on_a, side, side - k))
-        w = np.where(on_a, self.wa.take(tp), -self.wb.take(tp))
+        push_a, wa, wb = self.classic.at(tp)
+        w = np.where(on_a, wa, -wb)
         r = self.rows.take(side)
         # Column by column, each row's sides in the order of a 2-D sum (a's, then b's).
-        out[:, 0] = np.bincount(r, weights=self.push_a[:, 0].take(tp) * w, minlength=n)
-        out[:, 1] = np.bincount(r, weights=self.push_a[:, 1].take(tp) * w, minlength=n)
+        out[:, 0] = np.bincount(r, weights=push_a[:, 0] * w, minlength=n)
+        out[:, 1] = np.bincount(r, weights=push_a[:, 1] * w, minlength=n)
         return out
 
 
@@ -162,9 +159,6 @@ def uav_forces(
         if level.size < sel.size:
             sel, r, a, b = sel.take(level), r.take(level), a.take(level), b.take(level)
     delta, d = take_rows(delta, sel), np.sqrt(d2.take(sel))
-    # One danger radius for all pairs unless some vehicle is grown: scalar terms are cheaper.
-    r_one: FloatArray | float = r if extra.any() else cfg.danger_radius_m
-    mag = uav_repulsion_magnitude(cfg, d, r_one)
     id_a, id_b = ids.take(a), ids.take(b)
     unit = unit_or_spread(delta, d, (id_a, id_b))
     # Per side of each pair, taken once: the distance to the own goal (m) and settledness.
@@ -251,78 +245,13 @@ def uav_forces(
         b_yields &= movable.take(b)
     if holding is not None and not holding.any():
         holding = None
-    held = None if holding is None else holding.take(a) | holding.take(b)
-    if held is not None and held.any():
-        # A UAV holding on its goal is a static obstacle: its warning ring is the obstacle
-        # band t, not the band s sized for UAVs closing at speed.
-        t_band = np.full(d.shape, cfg.obstacle_warning_band_m)
-        mag = np.where(held, uav_repulsion_magnitude(cfg, d, r, t_band), mag)
-    if cfg.settling_band_m > 0.0 and dg is not None:
-        # Opt-in: a pair settling on goals (either within the settling radius of its goal,
-        # where the give-way leaves them to these rules) repels within settling_band_m, not
-        # s: s is sized for UAVs closing at cruise, and a grid of goals 40-55 m apart keeps
-        # every arriving UAV inside the rings of all its neighbours (docs/tuning.md, "A
-        # settling band"). Tight pairs keep their full push, and a pair with a holding UAV
-        # its band t (above).
-        near_goals = ~tight & ((dg[0] <= settle_r) | (dg[1] <= settle_r))
-        if held is not None:
-            near_goals &= ~held
-        if near_goals.any():
-            narrow = uav_repulsion_magnitude(cfg, d, r, np.full(d.shape, cfg.settling_band_m))
-            mag = np.where(near_goals, narrow, mag)
-    mag_a = mag_b = mag
-    if cfg.goal_fade and d_goal is not None:
-        # Near its own goal a UAV's repulsion fades (x (d_g / r_g)^2), so it can settle on a
-        # goal beside a holding UAV; never when the pair is tight.
-        fade = np.minimum(1.0, d_goal / cfg.goal_radius_m) ** 2
-        if holding is not None:
-            # A UAV holding on its goal does not move: inside its own goal radius a UAV
-            # only keeps the tight distance from it (the safety filter does the rest).
-            near = d_goal <= cfg.goal_radius_m
-            fade_ab = np.where(holding.take(b) & near.take(a), 0.0, fade.take(a))
-            fade_ba = np.where(holding.take(a) & near.take(b), 0.0, fade.take(b))
-        else:
-            fade_ab, fade_ba = fade.take(a), fade.take(b)
-        mag_a = np.where(tight, mag, mag * fade_ab)
-        mag_b = np.where(tight, mag, mag * fade_ba)
-        if both is not None:
-            # Right of way decides: the UAV stepping aside is pushed in full within the
-            # tight distance (R = mutual_yield_distance_m), however near its goal it is.
-            band = np.full(d.shape, max(cfg.mutual_yield_distance_m - cfg.danger_radius_m, 0.0))
-            aside = uav_repulsion_magnitude(cfg, d, r, band)
-            mag_a = np.where(both, aside, mag_a)
-            mag_b = np.where(both, aside, mag_b)
     closing = np.maximum(-row_dot(dv, unit), 0.0)
     pairs = Pairs(a, b, unit, d, r, a_yields, b_yields, closing)
-    push_a = unit
-    if cfg.goal_give_way and both is not None:
-        # A settled UAV steps off the track of the UAV it gives way to, not ahead along it.
-        assert settled is not None
-        sa, sb = settled.take(a), settled.take(b)
-        push_a = aside_direction(unit, vel, a, b, sa, both & (sa ^ sb))
-    if cfg.predictive_repulsion:
-        # Algorithm 1's choice passes behind the other; when both yield, the other is
-        # pushed the opposite way (ahead), so the two never both brake into an orbit.
-        # Once tight, the quickest separation is straight apart; a pair that is not
-        # closing keeps the push along the line between them.
-        sel = true_rows(
-            ~tight & (t_cpa > 0.0) & (vv > PREDICT_MIN_REL_SPEED_MPS**2))
-        if sel.size:
-            first = a_first.take(sel)
-            passer = np.where(first, 1.0, -1.0)
-            v_other = take_rows(vel, np.where(first, b.take(sel), a.take(sel)))
-            behind = predictive_direction(cfg, take_rows(dv, sel), vv.take(sel), take_rows(miss, sel),
-                                                passer, v_other)
-            push_a = push_a.copy()
-            push_a[sel, 0] = passer * behind[:, 0]
-            push_a[sel, 1] = passer * behind[:, 1]
-    # Each pair acts on both rows: a pushed along push_a, b the opposite way, each with
-    # its own magnitude and only if it yields.
-    wa = mag_a * a_yields
-    wb = mag_b * b_yields
-    rows = np.concatenate([a, b])
-    cols = np.concatenate([b, a])
-    give: GiveWay | None = None
+    classic = ClassicPush(cfg, a, b, unit, d, r, bool(extra.any()), tight, a_yields, b_yields,
+                          a_first, vel, dv, vv, t_cpa, miss, d_goal, settle_r, holding, settled,
+                          both)
+    m = a.shape[0]
+    transit: BoolArray | None = None
     if cfg.velocity_yield and v_pref is not None:
         # Two UAVs not settled and not tight: the yielder's velocity change replaces the
         # push. Without goal_give_way, near a goal the settling rules decide (right of way,
@@ -332,27 +261,36 @@ def uav_forces(
             transit &= ~pair_settled
         if dg is not None and not cfg.goal_give_way:
             transit &= (dg[0] > settle_r) & (dg[1] > settle_r)
+    # The push of the pairs not giving way by a change; a give-way's pairs carry none here
+    # (GiveWay.push has theirs where the change is refused).
+    own = np.arange(m) if transit is None else true_rows(~transit)
+    push_o, wa_o, wb_o = classic.at(own)
+    wa, wb = np.zeros(m), np.zeros(m)
+    wa[own], wb[own] = wa_o, wb_o
+    # Only the sides that push (w > 0; every weight is >= 0): in transit most carry none, and
+    # a zero adds nothing to a row's sum. Each row's sides in the order a's, then b's.
+    w_o = np.concatenate([wa_o, wb_o])
+    push = true_rows(w_o > 0.0)
+    if push.size:
+        mo = own.shape[0]
+        on_b = push >= mo
+        k = np.where(on_b, push - mo, push)
+        wp = np.where(on_b, -w_o.take(push), w_o.take(push))
+        r_push = np.concatenate([a.take(own), b.take(own)]).take(push)
+        f[:, 0] = np.bincount(r_push, weights=push_o[:, 0].take(k) * wp, minlength=n)
+        f[:, 1] = np.bincount(r_push, weights=push_o[:, 1].take(k) * wp, minlength=n)
+    rows = np.concatenate([a, b])
+    cols = np.concatenate([b, a])
+    w = np.concatenate([wa, wb])
+    give: GiveWay | None = None
+    if transit is not None:
         ts = true_rows(transit)
         if ts.size:
+            assert v_pref is not None
             give, g_size = _give_way(cfg, n, ts, a, b, delta, r, vel, v_pref, a_yields,
-                                     b_yields, push_a, wa, wb, tight_m)
-            wa = np.where(transit, 0.0, wa)
-            wb = np.where(transit, 0.0, wb)
-    w = np.concatenate([wa, wb])
-    # Only the sides that push (w > 0; every weight is >= 0): in transit most carry none, and
-    # a zero adds nothing to a row's sum.
-    m = a.shape[0]
-    push = true_rows(w > 0.0)
-    if push.size:
-        on_b = push >= m
-        k = np.where(on_b, push - m, push)
-        wp = np.where(on_b, -w.take(push), w.take(push))
-        r_push = rows.take(push)
-        f[:, 0] = np.bincount(r_push, weights=push_a[:, 0].take(k) * wp, minlength=n)
-        f[:, 1] = np.bincount(r_push, weights=push_a[:, 1].take(k) * wp, minlength=n)
-    if give is not None:
-        # The give-way's size stands for its weight: it is the neighbour yielded to.
-        w = w + g_size
+                                     b_yields, classic, tight_m)
+            # The give-way's size stands for its weight: it is the neighbour yielded to.
+            w = w + g_size
     yielding[rows.take(true_rows(w > 0.0))] = True
     # Strongest applied neighbour per vehicle (for the head-on escape).
     best, _ = argmax_per_row(rows, cols, w, n)
@@ -362,8 +300,7 @@ def uav_forces(
 def _give_way(
     cfg: PlannerConfig, n: int, ts: IntArray, a: IntArray, b: IntArray, delta: FloatArray,
     r: FloatArray, vel: FloatArray, v_pref: FloatArray, a_yields: BoolArray,
-    b_yields: BoolArray, push_a: FloatArray, wa: FloatArray, wb: FloatArray,
-    tight_m: FloatArray | None,
+    b_yields: BoolArray, classic: ClassicPush, tight_m: FloatArray | None,
 ) -> tuple[GiveWay, FloatArray]:
     """The give-way of the pairs ``ts``; each side's change size (a's sides, then b's).
 
@@ -407,33 +344,5 @@ def _give_way(
         size[np.where(on_a.take(c), tp.take(c), m + tp.take(c))] = row_norm(u)
     rows = np.concatenate([aa, bb])
     # The classic push of the same pairs is summed only where the change is refused.
-    return GiveWay(change, giving, rows, ts, push_a, wa, wb), size
+    return GiveWay(change, giving, rows, ts, classic), size
 
-
-def predictive_direction(
-    cfg: PlannerConfig,
-    dv: FloatArray,
-    vv: FloatArray,
-    miss: FloatArray,
-    passer: FloatArray,
-    v_other: FloatArray,
-) -> FloatArray:
-    """Push direction for the passer of each closing pair: the predicted miss at closest approach.
-
-    A yielder pushed along the line between the pair now is herded along by a crossing
-    neighbour; pushed along the predicted miss vector it opens the miss instead, and on
-    an exact collision course it passes behind the other (or to the right, head-on).
-    ``passer`` is +1 where row a passes (b -> a frame) and -1 where row b does.
-    """
-    # Column by column: numpy broadcasts (k, 1) against (k, 2) several times slower.
-    q = np.sqrt(np.maximum(vv, EPS))
-    rel_x = passer * dv[:, 0] / q
-    rel_y = passer * dv[:, 1] / q
-    # right of the passer's relative motion: (rel_y, -rel_x)
-    # Of the two perpendiculars take the one against the other's velocity (behind it).
-    behind = -(rel_y * v_other[:, 0] + -rel_x * v_other[:, 1])
-    side = np.where(np.abs(behind) > 1e-6, np.sign(behind), 1.0)
-    blend_x = passer * miss[:, 0] + side * rel_y * cfg.danger_radius_m
-    blend_y = passer * miss[:, 1] + side * -rel_x * cfg.danger_radius_m
-    norm = np.maximum(np.sqrt(blend_x * blend_x + blend_y * blend_y), EPS)
-    return stack_xy(blend_x / norm, blend_y / norm)
