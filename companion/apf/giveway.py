@@ -101,27 +101,35 @@ def combined_change(rows: IntArray, u: FloatArray, n: int,
     out = np.zeros((n, 2))
     if not rows.size:
         return out
-    order = np.argsort(rows, kind="stable")
-    rs, us = rows.take(order), take_rows(u, order)
-    first = np.searchsorted(rs, rs, side="left")
-    rank = np.arange(rs.size) - first
-    sides = np.bincount(rs, minlength=n).take(rs)  # per side, how many its row has
-    one = true_rows(sides == 1)
+    one = np.bincount(rows, minlength=n).take(rows) == 1  # per side: its row has no other
     # One side: its own change, exactly.
-    out[rs.take(one)] = take_rows(us, one)
-    many = true_rows((sides > 1) & ((us[:, 0] != 0.0) | (us[:, 1] != 0.0)))
+    lone = true_rows(one)
+    out[rows.take(lone)] = take_rows(u, lone)
+    many = true_rows(~one & ((u[:, 0] != 0.0) | (u[:, 1] != 0.0)))
     if not many.size:
         return out
-    rm, um, km = rs.take(many), take_rows(us, many), rank.take(many)
-    size = np.sqrt(um[:, 0] * um[:, 0] + um[:, 1] * um[:, 1])
-    nx, ny = um[:, 0] / size, um[:, 1] / size
-    by_rank = [true_rows(km == k) for k in range(int(km.max()) + 1)]
+    # The rows with most sides first, each row's sides in their order: the rows with a k-th
+    # side are then the first m_k, and each round works on slices, not gathers.
+    rm = rows.take(many)
+    count = np.bincount(rm, minlength=n)
+    order = many.take(np.lexsort((rm, -count.take(rm))))
+    rs, us = rows.take(order), take_rows(u, order)
+    start = np.ones(rs.size, dtype=bool)
+    start[1:] = rs[1:] != rs[:-1]
+    heads = true_rows(start)
+    rank = np.arange(rs.size) - np.repeat(heads, np.diff(np.append(heads, rs.size)))
+    size = np.sqrt(us[:, 0] * us[:, 0] + us[:, 1] * us[:, 1])
+    nx, ny = us[:, 0] / size, us[:, 1] / size
+    ox, oy = np.zeros(heads.size), np.zeros(heads.size)
+    by_rank = [true_rows(rank == k) for k in range(int(rank.max()) + 1)]
+    sides = [(sel.size, nx.take(sel), ny.take(sel), size.take(sel)) for sel in by_rank]
     for _ in range(passes):
-        for sel in by_rank:
-            r = rm.take(sel)
-            sx, sy = nx.take(sel), ny.take(sel)
-            short = size.take(sel) - (out[r, 0] * sx + out[r, 1] * sy)
-            short = np.maximum(short, 0.0)
-            out[r, 0] += short * sx
-            out[r, 1] += short * sy
+        for m, sx, sy, sz in sides:
+            short = sz - (ox[:m] * sx + oy[:m] * sy)
+            np.maximum(short, 0.0, out=short)
+            ox[:m] += short * sx
+            oy[:m] += short * sy
+    rows_many = rs.take(heads)
+    out[rows_many, 0] = ox
+    out[rows_many, 1] = oy
     return out
