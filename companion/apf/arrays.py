@@ -12,6 +12,7 @@ BoolArray = NDArray[np.bool_]
 EPS = 1e-9
 _GOLDEN_ANGLE_RAD = 2.399963229728653  # spreads coincident pairs deterministically by id
 NO_TARGET = -1
+SPREAD_BELOW_M = 1e-6  # points nearer than this are coincident: unit_or_spread spreads them
 _NO_COL = np.iinfo(np.int64).max
 
 # The small helpers below call ndarray methods directly: at the planner's array sizes the
@@ -124,7 +125,7 @@ def unit_or_spread(
     ``ids`` may be a pair of id arrays: the lower of the two is used (a UAV pair's spread).
     """
     unit = div_rows(delta, np.maximum(dist, EPS))
-    tiny = dist < 1e-6
+    tiny = dist < SPREAD_BELOW_M
     if tiny.any():
         tid = np.minimum(ids[0][tiny], ids[1][tiny]) if isinstance(ids, tuple) else ids[tiny]
         ang = tid.astype(np.float64) * _GOLDEN_ANGLE_RAD

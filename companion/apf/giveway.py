@@ -28,7 +28,7 @@ BEHIND_FRACTION = 0.3
 GIVE_WAY_PASSES = 4
 
 
-def inside_obstacle(rel_pos: FloatArray, rel_vel: FloatArray, radius: FloatArray,
+def inside_obstacle(rel_pos: FloatArray, rel_vel: FloatArray, radius: FloatArray | float,
                     horizon_s: float) -> BoolArray:
     """True where relative velocity ``rel_vel`` brings the pair within ``radius`` in the horizon.
 
@@ -43,7 +43,7 @@ def inside_obstacle(rel_pos: FloatArray, rel_vel: FloatArray, radius: FloatArray
     return out
 
 
-def smallest_change(rel_pos: FloatArray, rel_vel: FloatArray, radius: FloatArray,
+def smallest_change(rel_pos: FloatArray, rel_vel: FloatArray, radius: FloatArray | float,
                     horizon_s: float, v_other: FloatArray) -> FloatArray:
     """The change u of ``rel_vel`` (m/s) that puts it on the truncated velocity obstacle's edge.
 

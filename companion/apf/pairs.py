@@ -9,10 +9,12 @@ import numpy as np
 from companion.apf.arrays import (
     EPS,
     NO_TARGET,
+    SPREAD_BELOW_M,
     BoolArray,
     FloatArray,
     IntArray,
     argmax_per_row,
+    div_rows,
     row_dot,
     row_norm,
     scale_rows,
@@ -24,7 +26,6 @@ from companion.apf.data import Memory
 from companion.apf.giveway import combined_change, inside_obstacle, smallest_change
 from companion.apf.neighbours import Candidates
 from companion.apf.push import ClassicPush
-from companion.apf.settling import near_goals_unsettled
 from companion.config import PlannerConfig
 
 PREDICT_HORIZON_S = 10.0  # closest approaches further ahead than this are taken at 10 s
@@ -153,16 +154,27 @@ def uav_forces(
         sel = true_rows(d2 <= lim_s * lim_s)
         r = np.full(sel.shape[0], cfg.danger_radius_m)
     a, b = a.take(sel), b.take(sel)
-    if z is not None and sel.size:
+    band_z = cfg.vertical_danger_band_m + cfg.vertical_warning_band_m
+    # Every pair level when the whole fleet is within the band in height (one flight level).
+    if z is not None and sel.size and float(z.max()) - float(z.min()) >= band_z:
         dz = np.abs(z.take(a) - z.take(b))
-        level = true_rows(dz < cfg.vertical_danger_band_m + cfg.vertical_warning_band_m)
+        level = true_rows(dz < band_z)
         if level.size < sel.size:
             sel, r, a, b = sel.take(level), r.take(level), a.take(level), b.take(level)
     delta, d = take_rows(delta, sel), np.sqrt(d2.take(sel))
-    id_a, id_b = ids.take(a), ids.take(b)
-    unit = unit_or_spread(delta, d, (id_a, id_b))
-    # Per side of each pair, taken once: the distance to the own goal (m) and settledness.
-    dg = None if d_goal is None else (d_goal.take(a), d_goal.take(b))
+    # Which of each pair has the lower id: with ids rising along the rows, the lower row.
+    if n > 1 and bool((ids[1:] > ids[:-1]).all()) and not bool((d < SPREAD_BELOW_M).any()):
+        lower_a = a < b
+        unit = div_rows(delta, np.maximum(d, EPS))
+    else:
+        id_a, id_b = ids.take(a), ids.take(b)
+        lower_a = id_a < id_b
+        unit = unit_or_spread(delta, d, (id_a, id_b))
+    # Per row, within 2 r_g of its goal (settling): per pair only where some row is.
+    settle_r = GIVE_WAY_GOAL_RADII * cfg.goal_radius_m
+    near_goal = None if d_goal is None else d_goal <= settle_r
+    if near_goal is not None and not near_goal.any():
+        near_goal = None
     pair_settled: BoolArray | None = None
     if settled is not None and settled.any():
         pair_settled = settled.take(a) | settled.take(b)
@@ -170,11 +182,12 @@ def uav_forces(
     # Tight: too close already, or the closest approach at current velocities is inside
     # r_u and too soon for one UAV to clear alone.
     tight_m: FloatArray | None = None
-    settle_r = GIVE_WAY_GOAL_RADII * cfg.goal_radius_m
-    if cfg.goal_give_way and dg is not None and cfg.mutual_yield_distance_m > 0.0:
+    if cfg.goal_give_way and near_goal is not None and cfg.mutual_yield_distance_m > 0.0:
         # Settling on goals perhaps 40 m apart, a pair is tight only within r plus a
         # margin (companion.apf.settling).
-        settling = near_goals_unsettled(dg[0], dg[1], settle_r, pair_settled)
+        settling = near_goal.take(a) | near_goal.take(b)
+        if pair_settled is not None:
+            settling &= ~pair_settled
         if settling.any():
             tight_m = np.where(settling, np.minimum(r + cfg.goal_tight_margin_m,
                                                     cfg.mutual_yield_distance_m),
@@ -193,7 +206,7 @@ def uav_forces(
     act_a, act_b = active.take(a), active.take(b)
     ds = travelled.take(a) - travelled.take(b)
     tie = np.abs(ds) <= cfg.yield_tie_m
-    a_first = np.where(tie, id_a < id_b, ds < 0.0)
+    a_first = np.where(tie, lower_a, ds < 0.0)
     if overdue is not None:
         # An overdue UAV goes before one that is not, and of two the one overdue longer
         # (Algorithm 1 decides between equals: within OVERDUE_TIE_S).
@@ -225,9 +238,9 @@ def uav_forces(
         assert settled is not None
         both = pair_settled & (movable | settled)[a] & (movable | settled)[b]
         if both.any():
-            assert dg is not None
-            dd = dg[0] - dg[1]
-            a_near = np.where(np.abs(dd) <= cfg.yield_tie_m, id_a < id_b, dd < 0.0)
+            assert d_goal is not None
+            dd = d_goal.take(a) - d_goal.take(b)
+            a_near = np.where(np.abs(dd) <= cfg.yield_tie_m, lower_a, dd < 0.0)
             # Unsettled before settled; between settled ones, further from the goal first.
             a_gives = np.where(settled.take(a) & ~settled.take(b), True,
                                np.where(settled.take(b) & ~settled.take(a), False, a_near))
@@ -259,8 +272,9 @@ def uav_forces(
         transit = ~tight & act_a & act_b
         if pair_settled is not None:
             transit &= ~pair_settled
-        if dg is not None and not cfg.goal_give_way:
-            transit &= (dg[0] > settle_r) & (dg[1] > settle_r)
+        if d_goal is not None and not cfg.goal_give_way:
+            far = d_goal > settle_r
+            transit &= far.take(a) & far.take(b)
     # The push of the pairs not giving way by a change; a give-way's pairs carry none here
     # (GiveWay.push has theirs where the change is refused).
     own = np.arange(m) if transit is None else true_rows(~transit)
@@ -322,8 +336,13 @@ def _give_way(
     v_other = take_rows(vel, other)
     rel_vel = take_rows(v_pref, me) - v_other
     # Clear of the mutual-yield distance too: a pass inside it would make both give way.
-    tight_d = cfg.mutual_yield_distance_m if tight_m is None else tight_m.take(tp)
-    rad = np.maximum(r.take(tp), tight_d) + cfg.yield_margin_m
+    rad: FloatArray | float
+    if tight_m is None and not classic.grown:
+        # One danger radius and one tight distance for all: one clearance radius (m).
+        rad = max(cfg.danger_radius_m, cfg.mutual_yield_distance_m) + cfg.yield_margin_m
+    else:
+        tight_d = cfg.mutual_yield_distance_m if tight_m is None else tight_m.take(tp)
+        rad = np.maximum(r.take(tp), tight_d) + cfg.yield_margin_m
     horizon = cfg.yield_horizon_s
     c = true_rows(inside_obstacle(rel_pos, rel_vel, rad, horizon))
     change = np.zeros((n, 2))
@@ -333,7 +352,8 @@ def _give_way(
         pc = pair.take(c)
         # Both yield: each takes half, as in ORCA; one yields: it takes the whole change.
         share = np.where(ya.take(pc) & yb.take(pc), 0.5, 1.0)
-        u = smallest_change(take_rows(rel_pos, c), take_rows(rel_vel, c), rad.take(c), horizon,
+        u = smallest_change(take_rows(rel_pos, c), take_rows(rel_vel, c),
+                            rad if isinstance(rad, float) else rad.take(c), horizon,
                             take_rows(v_other, c))
         u[:, 0] *= share
         u[:, 1] *= share
