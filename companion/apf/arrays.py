@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+from typing import TypeVar
+
 import numpy as np
 from numpy.typing import NDArray
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
 BoolArray = NDArray[np.bool_]
+Arr = TypeVar("Arr", FloatArray, IntArray, BoolArray)
 
 EPS = 1e-9
 _GOLDEN_ANGLE_RAD = 2.399963229728653  # spreads coincident pairs deterministically by id
@@ -28,6 +31,14 @@ def take_rows(v: FloatArray, rows: IntArray) -> FloatArray:
 def true_rows(mask: BoolArray) -> IntArray:
     """Indices where a 1-D boolean array is true."""
     out: IntArray = mask.nonzero()[0]
+    return out
+
+
+def join(parts: list[Arr]) -> Arr:
+    """The parts end to end: the one part itself (no copy) when there is only one."""
+    if len(parts) == 1:
+        return parts[0]
+    out: Arr = np.concatenate(parts)
     return out
 
 

@@ -12,6 +12,7 @@ from companion.apf.arrays import (
     FloatArray,
     IntArray,
     argmax_per_row,
+    join,
     row_norm,
     take_rows,
     true_rows,
@@ -83,10 +84,7 @@ def obstacle_forces(
         mags.append(clearance_repulsion_magnitude(cfg, c_all))
     if not rows:
         return f, best, best_mag, best_unit, None
-    i = np.concatenate(rows)
-    k = np.concatenate(codes)
-    unit = np.concatenate(units)
-    mag = np.concatenate(mags)
+    i, k, unit, mag = join(rows), join(codes), join(units), join(mags)
     for c in range(2):
         f[:, c] = np.bincount(i, weights=unit[:, c] * mag, minlength=n)
     fence_code = obs.m + (index.n_polygons if index is not None else 0)
@@ -102,7 +100,7 @@ def obstacle_forces(
         r_sel = i.take(sel)
         best_unit[r_sel, 0] = unit[:, 0].take(sel)
         best_unit[r_sel, 1] = unit[:, 1].take(sel)
-    return f, best, best_mag, best_unit, (i, np.concatenate(clear), unit)
+    return f, best, best_mag, best_unit, (i, join(clear), unit)
 
 
 def push_off_obstacles(

@@ -12,6 +12,7 @@ from companion.apf.arrays import (
     FloatArray,
     IntArray,
     cap_norm,
+    join,
     row_norm,
     scale_rows,
     stack_xy,
@@ -210,7 +211,7 @@ def speed_limits(
                 allows.append(room.take(sel))
     if not rows:
         return None
-    return np.concatenate(rows), np.concatenate(nrms), np.concatenate(allows)
+    return join(rows), join(nrms), join(allows)
 
 
 def stop_speed(gap: FloatArray, dec: float, hold: FloatArray | None, *rows: IntArray) -> FloatArray:
