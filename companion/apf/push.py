@@ -92,9 +92,11 @@ class ClassicPush:
             mag_a = np.where(tight, mag, mag * fade_ab)
             mag_b = np.where(tight, mag, mag * fade_ba)
             if both is not None:
-                # Right of way decides: the UAV stepping aside is pushed in full within the
-                # tight distance (R = mutual_yield_distance_m), however near its goal it is.
-                band = np.full(d.shape, max(cfg.mutual_yield_distance_m - cfg.danger_radius_m, 0.0))
+                # Right of way decides: the UAV stepping aside is pushed in full within
+                # R = aside_distance_m, however near its goal it is. R stays above the safety
+                # filter's stop (r_u + safety_margin_m), which holds a passer there: a band
+                # ending at the stop would never push, and the grid would lock.
+                band = np.full(d.shape, max(cfg.aside_distance_m - cfg.danger_radius_m, 0.0))
                 aside = uav_repulsion_magnitude(cfg, d, r, band)
                 mag_a = np.where(both, aside, mag_a)
                 mag_b = np.where(both, aside, mag_b)

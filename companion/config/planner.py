@@ -77,6 +77,7 @@ class PlannerConfig:
     global_guide: bool = True  # attraction towards the next visibility-graph route point in sight
     guide_margin_m: float = 20.0  # routes keep this far outside every danger disk and polygon
     settle_right_of_way: bool = True  # a UAV settling on its goal does not yield to one further out
+    aside_distance_m: float = 30.0  # ... and the settled UAV steps aside from a passer within this
     goal_give_way: bool = True  # near the goals too: give-way, tight within r_u + margin, step aside
     goal_tight_margin_m: float = 5.0  # ... the pair tight within r_u + this there
     overdue_after_s: float = 30.0  # no progress for this long: right of way (0 disables)
@@ -208,6 +209,7 @@ def _guide_keys(r: Reader, p: PlannerConfig) -> PlannerConfig:
         global_guide=r.boolean("global_guide", p.global_guide),
         guide_margin_m=r.number("guide_margin_m", p.guide_margin_m, lo=0.0, hi=1000.0),
         settle_right_of_way=r.boolean("settle_right_of_way", p.settle_right_of_way),
+        aside_distance_m=r.number("aside_distance_m", p.aside_distance_m, lo=0.0, hi=1000.0),
         goal_give_way=r.boolean("goal_give_way", p.goal_give_way),
         goal_tight_margin_m=r.number("goal_tight_margin_m", p.goal_tight_margin_m, lo=0.0,
                                      hi=1000.0),
