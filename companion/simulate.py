@@ -39,10 +39,12 @@ def apply_variant(cfg: PlannerConfig, variant: str) -> PlannerConfig:
         return cfg
     if variant == "classic":
         # The planner before the give-way: every yielder pushed by the repulsion of [5]-[6],
-        # the classic push near the goals, the slide at full size.
+        # the classic push near the goals, the slide at full size, both yielding within 30 m
+        # and the filter stopping 3 m outside r_u (its tight distance and margin then).
         return dataclasses.replace(cfg, velocity_yield=False, traffic_wait=False,
                                    traffic_timed=False, goal_give_way=False,
-                                   safety_slide_scaled=False)
+                                   safety_slide_scaled=False, mutual_yield_distance_m=30.0,
+                                   safety_margin_m=3.0, aside_distance_m=30.0)
     if variant == "no-guide":
         return dataclasses.replace(cfg, global_guide=False)
     if variant == "symmetric":

@@ -169,9 +169,13 @@ def test_algorithm1_tie_goes_to_lower_id_whatever_the_order(ids: list[int]) -> N
 
 
 def test_mutual_yield_when_tight_and_symmetric_baseline() -> None:
-    f = fleet([[0.0, 0.0], [25.0, 0.0]], [[0.0, 900.0], [25.0, -900.0]],
+    # 18 m apart, inside the tight distance (20 m): both yield; at 25 m only Algorithm 1's.
+    f = fleet([[0.0, 0.0], [18.0, 0.0]], [[0.0, 900.0], [18.0, -900.0]],
               travelled_m=np.array([100.0, 300.0]))
     assert Planner(CFG).step(f, 0.1).yielding.tolist() == [True, True]
+    wider = fleet([[0.0, 0.0], [25.0, 0.0]], [[0.0, 900.0], [25.0, -900.0]],
+                  travelled_m=np.array([100.0, 300.0]))
+    assert Planner(CFG).step(wider, 0.1).yielding.tolist() == [True, False]
     off = dataclasses.replace(CFG, mutual_yield_distance_m=0.0, mutual_yield_time_s=0.0)
     assert Planner(off).step(f, 0.1).yielding.tolist() == [True, False]
     _, f2 = crossing([100.0, 300.0])

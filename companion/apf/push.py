@@ -19,6 +19,7 @@ from companion.apf.settling import aside_direction
 from companion.config import PlannerConfig
 
 PREDICT_MIN_REL_SPEED_MPS = 0.5  # below this relative speed the pair is treated as static
+ASIDE_PAST_STOP_M = 0.5  # the step aside reaches at least this far beyond the filter's stop (m)
 
 
 @dataclass(frozen=True)
@@ -93,10 +94,12 @@ class ClassicPush:
             mag_b = np.where(tight, mag, mag * fade_ba)
             if both is not None:
                 # Right of way decides: the UAV stepping aside is pushed in full within
-                # R = aside_distance_m, however near its goal it is. R stays above the safety
-                # filter's stop (r_u + safety_margin_m), which holds a passer there: a band
-                # ending at the stop would never push, and the grid would lock.
-                band = np.full(d.shape, max(cfg.aside_distance_m - cfg.danger_radius_m, 0.0))
+                # R = aside_distance_m, however near its goal it is. R reaches past the safety
+                # filter's stop (r + safety_margin_m), which holds a passer there: a band
+                # ending at the stop would never push, and a grid of goals locked (20 m with
+                # the stop at 20 m left 10 of the 40 crowded grids unfinished).
+                reach = np.maximum(cfg.aside_distance_m, r + cfg.safety_margin_m + ASIDE_PAST_STOP_M)
+                band = reach - r
                 aside = uav_repulsion_magnitude(cfg, d, r, band)
                 mag_a = np.where(both, aside, mag_a)
                 mag_b = np.where(both, aside, mag_b)

@@ -36,7 +36,7 @@ class PlannerConfig:
     uav_repulsion_form: UavRepulsionForm = "corrected"  # [5]-[6] as Stipanovic, or as printed
     yield_rule: YieldRule = "shorter-path"
     yield_tie_m: float = 1.0  # |s_i - s_j| below this is a tie: the lower system id yields
-    mutual_yield_distance_m: float = 30.0  # below this both UAVs yield (0 disables)
+    mutual_yield_distance_m: float = 20.0  # below this both UAVs yield (0 disables)
     mutual_yield_time_s: float = 4.0  # closest approach inside r_u sooner than this: both yield
     goal_fade: bool = True  # repulsion fades near the own goal (not when tight)
     settling_band_m: float = 0.0  # UAV warning band of a pair settling on goals (0: s, the default)
@@ -48,11 +48,11 @@ class PlannerConfig:
     safety_slide: bool = True  # the filter trims only the closing part: blocked UAVs slide aside
     safety_slide_scaled: bool = True  # ... trimmed at v_max where several allowances bind at once
     safety_decel_mps2: float = 1.5  # braking assumed by the filter (below a: the vehicle lags)
-    safety_margin_m: float = 3.0  # the filter stops this far outside a danger radius
+    safety_margin_m: float = 6.0  # the filter stops this far outside a danger radius
     safety_lag_s: float = 1.0  # response lag of the vehicle's velocity loop the filter allows for
     # Giving way (docs/tuning.md): keep these together.
     velocity_yield: bool = True  # in transit the yielder takes the smallest velocity change
-    yield_margin_m: float = 5.0  # ... that keeps the pair this far outside the tight distance
+    yield_margin_m: float = 15.0  # ... that keeps the pair this far outside the tight distance
     yield_horizon_s: float = 10.0  # ... over conflicts this far ahead
     # A UAV whose line crosses an aircraft's predicted volume waits at its edge for the
     # aircraft to pass, where that is sooner than flying round it (docs/tuning.md).
@@ -77,7 +77,7 @@ class PlannerConfig:
     global_guide: bool = True  # attraction towards the next visibility-graph route point in sight
     guide_margin_m: float = 20.0  # routes keep this far outside every danger disk and polygon
     settle_right_of_way: bool = True  # a UAV settling on its goal does not yield to one further out
-    aside_distance_m: float = 30.0  # ... and the settled UAV steps aside from a passer within this
+    aside_distance_m: float = 21.5  # ... and the settled UAV steps aside from a passer within this
     goal_give_way: bool = True  # near the goals too: give-way, tight within r_u + margin, step aside
     goal_tight_margin_m: float = 5.0  # ... the pair tight within r_u + this there
     overdue_after_s: float = 30.0  # no progress for this long: right of way (0 disables)
