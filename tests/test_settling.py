@@ -2,12 +2,17 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
 import pytest
 
+from companion.apf.neighbours import Candidates
+from companion.apf.pairs import uav_forces
+from companion.apf.push import ASIDE_PAST_STOP_M
 from companion.apf.settling import aside_direction, near_goals_unsettled
+from companion.config import PlannerConfig
 
 A = np.array([0])
 B = np.array([1])
@@ -57,9 +62,38 @@ def test_settling_pairs_are_near_a_goal_and_both_unsettled() -> None:
     d_goal = np.array([150.0, 90.0, 300.0, 20.0])
     a = np.array([0, 0, 1, 2])
     b = np.array([2, 1, 3, 3])
-    assert near_goals_unsettled(d_goal[a], d_goal[b], 100.0, None).tolist() == [False, True,
-                                                                             True, True]
+    near = d_goal <= 100.0
+    assert near_goals_unsettled(near, a, b, None).tolist() == [False, True, True, True]
     settled = np.array([False, False, False, True])
     either = settled[a] | settled[b]
-    assert near_goals_unsettled(d_goal[a], d_goal[b], 100.0, either).tolist() == [False, True,
-                                                                               False, False]
+    assert near_goals_unsettled(near, a, b, either).tolist() == [False, True, False, False]
+
+
+def _step_aside_push(cfg: PlannerConfig, gap_m: float) -> np.ndarray:
+    """The push on a settled UAV (row 0, on its goal) of a passer ``gap_m`` away still coming."""
+    p = np.array([[0.0, 0.0], [-gap_m, 0.0]])
+    vel = np.array([[0.0, 0.0], [2.0, 0.0]])
+    d_goal = np.array([0.0, 60.0])
+    z0 = np.zeros(0, dtype=np.int64)
+    cand = Candidates(np.array([1, 2]), p.copy(), 1e9, np.array([0]), np.array([1]), 0.0, z0, z0,
+                      False)
+    settled = np.array([True, False])
+    f, *_ = uav_forces(cfg, cand, p, np.array([1, 2]), np.zeros(2), np.ones(2, dtype=bool),
+                       np.zeros(2), vel, d_goal, np.zeros(2, dtype=bool), settled,
+                       np.zeros(2), None, vel)
+    return f[0]
+
+
+def test_the_step_aside_reaches_past_the_safety_filters_stop() -> None:
+    # The filter holds the passer r + safety_margin_m = 21 m off: a step aside ending at
+    # aside_distance_m = 20 m would never push there, so it reaches 0.5 m past the stop.
+    cfg = dataclasses.replace(PlannerConfig(), aside_distance_m=20.0, safety_margin_m=6.0)
+    assert np.linalg.norm(_step_aside_push(cfg, 21.2)) > 0.0
+    assert np.all(_step_aside_push(cfg, 21.6) == 0.0)
+    # With the stop inside aside_distance_m the key alone decides.
+    near_stop = dataclasses.replace(cfg, safety_margin_m=3.0)
+    assert np.all(_step_aside_push(near_stop, 21.2) == 0.0)
+    assert np.linalg.norm(_step_aside_push(near_stop, 19.8)) > 0.0
+    # The defaults: 21.5 m, the filter's stop (21 m) plus 0.5 m.
+    assert PlannerConfig().aside_distance_m == pytest.approx(
+        PlannerConfig().danger_radius_m + PlannerConfig().safety_margin_m + ASIDE_PAST_STOP_M)

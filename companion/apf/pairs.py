@@ -26,6 +26,7 @@ from companion.apf.data import Memory
 from companion.apf.giveway import combined_change, inside_obstacle, smallest_change
 from companion.apf.neighbours import Candidates
 from companion.apf.push import ClassicPush
+from companion.apf.settling import near_goals_unsettled
 from companion.config import PlannerConfig
 
 PREDICT_HORIZON_S = 10.0  # closest approaches further ahead than this are taken at 10 s
@@ -185,9 +186,7 @@ def uav_forces(
     if cfg.goal_give_way and near_goal is not None and cfg.mutual_yield_distance_m > 0.0:
         # Settling on goals perhaps 40 m apart, a pair is tight only within r plus a
         # margin (companion.apf.settling).
-        settling = near_goal.take(a) | near_goal.take(b)
-        if pair_settled is not None:
-            settling &= ~pair_settled
+        settling = near_goals_unsettled(near_goal, a, b, pair_settled)
         if settling.any():
             tight_m = np.where(settling, np.minimum(r + cfg.goal_tight_margin_m,
                                                     cfg.mutual_yield_distance_m),

@@ -31,14 +31,13 @@ ASIDE_MIN_SPEED_MPS = 1.0
 ASIDE_ON_TRACK = 0.2
 
 
-def near_goals_unsettled(d_goal_a: FloatArray, d_goal_b: FloatArray, radius_m: float,
+def near_goals_unsettled(near_goal: BoolArray, a: IntArray, b: IntArray,
                          pair_settled: BoolArray | None) -> BoolArray:
-    """Pairs either UAV of which is within ``radius_m`` of its goal (m), neither settled.
+    """Pairs (rows a, b) either UAV of which is near its goal (``near_goal`` per row), neither settled.
 
-    ``d_goal_a`` and ``d_goal_b`` are each side's distance to its own goal, ``pair_settled``
-    where either side is settled (None: neither anywhere).
+    ``pair_settled`` is where either side is settled (None: neither anywhere).
     """
-    out: BoolArray = (d_goal_a <= radius_m) | (d_goal_b <= radius_m)
+    out: BoolArray = near_goal.take(a) | near_goal.take(b)
     if pair_settled is not None:
         out &= ~pair_settled
     return out
