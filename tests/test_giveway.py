@@ -98,7 +98,7 @@ def fleet(pos: list[list[float]], vel: list[list[float]], goals: list[list[float
 
 
 def head_on(travelled: list[float], ids: list[int] | None = None) -> FleetInput:
-    # 110 m apart at 10 m/s each: a conflict 5.5 s ahead, not yet tight (4 s, 30 m).
+    # 110 m apart at 10 m/s each: a conflict 5.5 s ahead, not yet tight (4 s, 20 m).
     return fleet([[0.0, 0.0], [110.0, 0.0]], [[10.0, 0.0], [-10.0, 0.0]],
                  [[900.0, 0.0], [-900.0, 0.0]], travelled, ids)
 

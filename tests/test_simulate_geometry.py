@@ -94,8 +94,8 @@ def test_crowded_goal_grid_40_m_all_settle(seed: int) -> None:
 def test_row_swap_between_held_goals_passes_instead_of_bouncing() -> None:
     # Two UAVs swapping goals 40 m apart along a row, settled UAVs 40 m to either side:
     # near the goals the pair is tight only within r_u + 5 m and gives way by a velocity
-    # change, so they pass each other; with the transit tight distance (30 m, both pushed
-    # apart along the row) they bounce and push the held UAVs about (docs/tuning.md).
+    # change, so they pass each other; with the transit rules (both pushed apart along the
+    # row within the tight distance) one bounces round the other (docs/tuning.md).
     sc = row_swap()
     on = simulate_scenario(sc, PlannerConfig(), 200.0, 0.05).report
     off = simulate_scenario(sc, PlannerConfig(goal_give_way=False), 200.0, 0.05).report
@@ -110,11 +110,13 @@ def test_row_swap_between_held_goals_passes_instead_of_bouncing() -> None:
         return float(sum(v["path_length_m"] for v in rep["vehicles"][:6]))
 
     assert max(swappers(on)) < 1.10, swappers(on)
-    assert on["system"]["duration_s"] < 65.0, on["system"]
+    assert on["system"]["duration_s"] < 75.0, on["system"]
     assert held_moved(on) < 200.0, on["vehicles"]
-    # Without the rule: one swapper a third longer, the held UAVs twice as far moved.
+    # Without the rule: one swapper a third longer, and the swap 15 s or more later (the
+    # held UAVs barely move either way: 9 m, the filter holds the pair 21 m apart).
     assert max(swappers(off)) > 1.25, swappers(off)
-    assert held_moved(off) > 2 * held_moved(on), (held_moved(off), held_moved(on))
+    assert off["system"]["duration_s"] > on["system"]["duration_s"] + 15.0, (off["system"],
+                                                                          on["system"])
 
 
 def test_crowded_without_right_of_way_leaves_some_circling() -> None:

@@ -26,7 +26,7 @@ PX4_HOLD = (4 << 16) | (3 << 24)  # AUTO (4), sub mode LOITER (3): "Hold"
 
 
 YIELD_TIE_M = 1.0  # the planner's yield_tie_m
-MUTUAL_YIELD_M = 30.0  # its mutual_yield_distance_m: closer than this both give way
+MUTUAL_YIELD_M = 30.0  # both give way only closer than this (mutual_yield_distance_m is 20 m)
 
 
 def algorithm1_violations(steps: list[dict[str, Any]]) -> list[tuple[float, list[float]]]:
