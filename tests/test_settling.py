@@ -81,7 +81,8 @@ def _step_aside_push(cfg: PlannerConfig, gap_m: float) -> np.ndarray:
     f, *_ = uav_forces(cfg, cand, p, np.array([1, 2]), np.zeros(2), np.ones(2, dtype=bool),
                        np.zeros(2), vel, d_goal, np.zeros(2, dtype=bool), settled,
                        np.zeros(2), None, vel)
-    return f[0]
+    out: np.ndarray = f[0]
+    return out
 
 
 def test_the_step_aside_reaches_past_the_safety_filters_stop() -> None:
