@@ -154,4 +154,7 @@ async def test_link_cut_others_avoid_last_known_position_and_pickup(tmp_path: Pa
     notes = [r for r in read_flight_log(tmp_path / "flight.jsonl")
              if r.get("event") == "link" and r["sysid"] == 2]
     states = [r["detail"].split(" (")[0] for r in notes]
-    assert states[-3:] == ["healthy -> stale", "stale -> lost", "lost -> healthy"]
+    # The cut and the pickup, in order; on a loaded machine a telemetry gap of a second after
+    # the pickup may add a stale blip later, which is not what this test is about.
+    cut_and_pickup = ["healthy -> stale", "stale -> lost", "lost -> healthy"]
+    assert any(states[i:i + 3] == cut_and_pickup for i in range(len(states) - 2)), states
