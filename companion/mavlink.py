@@ -278,8 +278,12 @@ class MavlinkPeer:
 
     # Incoming
 
-    def receive(self, data: bytes) -> list[Event]:
-        """Feed received bytes; return the events decoded from them (rejections are counted)."""
+    def receive(self, data: bytes, *, datagram: bool = False) -> list[Event]:
+        """Feed received bytes; return the events decoded from them (rejections are counted).
+
+        ``datagram``: ``data`` is one whole UDP datagram, so nothing of it carries over to the
+        next (a serial or TCP stream keeps an unfinished frame for the bytes that follow).
+        """
         events: list[Event] = []
         c = self.counters
         sp = self.splitter
@@ -327,6 +331,8 @@ class MavlinkPeer:
             if ev is not None:
                 c.decoded += 1
                 events.append(ev)
+        if datagram:
+            sp.end_datagram()
         return events
 
     def set_time(self, unix_s: float) -> None:

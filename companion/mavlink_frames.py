@@ -154,6 +154,17 @@ class FrameSplitter:
         """A wanted frame failed its CRC: rescan from its second byte (it may be garbage)."""
         self._pos = frame.offset + 1
 
+    def end_datagram(self) -> None:
+        """A datagram is over: drop what is left of it (counted as garbage).
+
+        UDP carries whole frames, so an unfinished frame at a datagram's end is garbage: kept,
+        a random datagram's stray start marker and length would swallow the real datagrams
+        after it (a third of the heartbeats, with 90 random datagrams a second on the link).
+        """
+        self.counters.garbage_bytes += len(self._buf) - self._pos
+        self._buf.clear()
+        self._pos = 0
+
 def _payload_end(fr: Frame) -> int:
     """Where a whole frame's payload ends (its CRC starts)."""
     return len(fr.data) - CRC_LEN - (SIGNATURE_LEN if fr.signed else 0)

@@ -139,7 +139,7 @@ class LinkCore:
         if not self._admit(key, now):
             return []
         before = self.counters.wanted
-        events = peer.receive(data)
+        events = peer.receive(data, datagram=self._datagrams)
         self._charge(key, self.counters.wanted - before)
         if not events:
             return []

@@ -119,6 +119,20 @@ def test_unknown_id_is_counted_not_fatal() -> None:
     assert p.counters.unknown_id == 1
 
 
+def test_a_datagram_s_unfinished_frame_does_not_swallow_the_next_datagram() -> None:
+    # Random bytes ending in a start marker and a header of an unknown id claiming 200 bytes:
+    # in a stream it waits for the bytes that follow; a datagram's end is the frame's end.
+    stray = b"\x17\x99" + bytes([0xFD, 200, 0, 0, 0, 3, 1, 0x40, 0xC3, 0x0F])
+    for datagram, heard in ((True, [expected_stream()[0]]), (False, [])):
+        p = MavlinkPeer()
+        assert p.receive(stray, datagram=datagram) == []
+        assert p.receive(HB_V2_GUIDED_ARMED, datagram=datagram) == heard
+        assert p.counters.garbage_bytes == (2 + 10 if datagram else 2)
+    p = MavlinkPeer()  # a frame split over two reads of a stream is still one frame
+    assert p.receive(HB_V2_GUIDED_ARMED[:7]) == []
+    assert p.receive(HB_V2_GUIDED_ARMED[7:]) == [expected_stream()[0]]
+
+
 def test_unknown_incompat_flag_is_skipped() -> None:
     odd = bytearray(HB_V2_GUIDED_ARMED)
     odd[2] = 0x80

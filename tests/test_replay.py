@@ -214,6 +214,32 @@ def test_replayed_heartbeats_and_positions_leave_the_vehicle_as_it_is() -> None:
     assert v.fixes - fixes == 600
 
 
+def test_random_datagrams_between_the_live_ones_hide_none_of_them() -> None:
+    """Nine random datagrams (1-299 bytes, stray start markers) for each live one: all heard.
+
+    A datagram's unfinished frame used to wait for the next datagram's bytes and swallow them:
+    a third of the live heartbeats went missing, and with them the replay defence's contrast.
+    """
+    fleet, link = one_vehicle()
+    ap = Autopilot()
+    rng = random.Random(7)
+    v = fleet.vehicles[1]
+    beats = 0
+    for k in range(600):
+        now = 0.1 * k
+        data = ap.position(1_000 + 100 * k)
+        if k % 10 == 0:
+            data += ap.heartbeat()
+            beats += 1
+        feed(fleet, link, data, now)
+        assert v.pos is not None and v.pos.time_boot_ms == 1_000 + 100 * k
+        for _ in range(9):
+            feed(fleet, link, rng.randbytes(rng.randint(1, 299)), now + 0.005)
+    assert v.fixes == 600 and v.armed and v.mode == "GUIDED"
+    assert link.counters.decoded == 600 + beats
+    assert link.counters.garbage_bytes > 0
+
+
 # --- Input budget -----------------------------------------------------------------------------
 
 
