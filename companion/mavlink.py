@@ -281,13 +281,13 @@ class MavlinkPeer:
     def receive(self, data: bytes, *, datagram: bool = False) -> list[Event]:
         """Feed received bytes; return the events decoded from them (rejections are counted).
 
-        ``datagram``: ``data`` is one whole UDP datagram, so nothing of it carries over to the
-        next (a serial or TCP stream keeps an unfinished frame for the bytes that follow).
+        ``datagram``: ``data`` is one whole UDP datagram (FrameSplitter.feed: a frame begun in
+        an earlier one must prove itself by its checksum).
         """
         events: list[Event] = []
         c = self.counters
         sp = self.splitter
-        sp.feed(data)
+        sp.feed(data, datagram=datagram)
         key = self.signing.key if self.signing is not None else None
         required = self.signing is not None and self.signing.required
         while (fr := sp.next_frame()) is not None:
@@ -331,8 +331,6 @@ class MavlinkPeer:
             if ev is not None:
                 c.decoded += 1
                 events.append(ev)
-        if datagram:
-            sp.end_datagram()
         return events
 
     def set_time(self, unix_s: float) -> None:

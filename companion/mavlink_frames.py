@@ -81,17 +81,34 @@ class FrameSplitter:
         self.counters = counters or LinkCounters()
         self._buf = bytearray()
         self._pos = 0
+        # Where datagrams began that arrived with an unfinished frame pending (buffer offsets).
+        self._marks: list[int] = []
 
-    def feed(self, data: bytes) -> None:
-        """Append received bytes (frames are taken out with ``next_frame``)."""
+    def feed(self, data: bytes, *, datagram: bool = False) -> None:
+        """Append received bytes (frames are taken out with ``next_frame``).
+
+        ``datagram``: ``data`` is one whole datagram. A frame begun in an earlier datagram is
+        then taken only if its checksum is right (a serial-to-UDP bridge may split frames);
+        otherwise it was a stray start marker and the scan goes on where this datagram began,
+        so it cannot swallow the real datagrams after it.
+        """
         self.counters.bytes_in += len(data)
         if self._pos:
             del self._buf[: self._pos]
+            self._marks = [m - self._pos for m in self._marks if m > self._pos]
             self._pos = 0
+        if datagram and self._buf:
+            if _opens_with_a_frame(data):  # the datagram is whole frames: nothing spans into it
+                self.counters.garbage_bytes += len(self._buf)
+                self._buf.clear()
+                self._marks.clear()
+            else:
+                self._marks.append(len(self._buf))
         self._buf += data
         if len(self._buf) > MAX_BUFFER_BYTES:
             self.counters.garbage_bytes += len(self._buf)
             self._buf.clear()
+            self._marks.clear()
 
     def next_frame(self) -> Frame | None:
         """Return the next complete wanted frame, or None until more bytes arrive."""
@@ -136,6 +153,12 @@ class FrameSplitter:
                     sysid = buf[i + 3]
                     compid = buf[i + 4]
                     msgid = buf[i + 5]
+                if self._marks and self._marks[0] < i + total:
+                    mark = self._spanned(i, total, msgid)
+                    if mark is not None:
+                        c.garbage_bytes += mark - i
+                        i = mark
+                        continue
                 c.frames += 1
                 start = i
                 i += total
@@ -150,20 +173,47 @@ class FrameSplitter:
         finally:
             self._pos = i
 
+    def _spanned(self, i: int, total: int, msgid: int) -> int | None:
+        """Where to go on if the frame at ``i`` runs into a later datagram and is not real.
+
+        None: it ends within its own datagram, or its checksum is right.
+        """
+        marks = self._marks
+        while marks and marks[0] <= i:
+            del marks[0]  # datagrams begun before this frame: it does not run into them
+        if not marks or marks[0] >= i + total:
+            return None
+        info = mavlink.mavlink_map.get(msgid)
+        sig = SIGNATURE_LEN if self._buf[i] == STX_V2 and self._buf[i + 2] & IFLAG_SIGNED else 0
+        fr = Frame(msgid, 0, 0, bool(sig), bytes(self._buf[i:i + total]), i)
+        if info is not None and frame_crc_ok(fr, info.crc_extra):
+            return None
+        return marks[0]
+
     def reject(self, frame: Frame) -> None:
         """A wanted frame failed its CRC: rescan from its second byte (it may be garbage)."""
         self._pos = frame.offset + 1
 
-    def end_datagram(self) -> None:
-        """A datagram is over: drop what is left of it (counted as garbage).
 
-        UDP carries whole frames, so an unfinished frame at a datagram's end is garbage: kept,
-        a random datagram's stray start marker and length would swallow the real datagrams
-        after it (a third of the heartbeats, with 90 random datagrams a second on the link).
-        """
-        self.counters.garbage_bytes += len(self._buf) - self._pos
-        self._buf.clear()
-        self._pos = 0
+def _opens_with_a_frame(data: bytes) -> bool:
+    """True if ``data`` starts with a whole MAVLink frame of a known id whose checksum is right."""
+    if len(data) < HEADER_LEN_V1 + CRC_LEN or data[0] not in (STX_V1, STX_V2):
+        return False
+    if data[0] == STX_V2:
+        if len(data) < HEADER_LEN_V2 + CRC_LEN or data[2] & ~IFLAG_SIGNED:
+            return False
+        sig = SIGNATURE_LEN if data[2] & IFLAG_SIGNED else 0
+        total = HEADER_LEN_V2 + data[1] + CRC_LEN + sig
+        msgid = data[7] | (data[8] << 8) | (data[9] << 16)
+    else:
+        sig = 0
+        total = HEADER_LEN_V1 + data[1] + CRC_LEN
+        msgid = data[5]
+    info = mavlink.mavlink_map.get(msgid)
+    if info is None or len(data) < total:
+        return False
+    return frame_crc_ok(Frame(msgid, 0, 0, bool(sig), bytes(data[:total]), 0), info.crc_extra)
+
 
 def _payload_end(fr: Frame) -> int:
     """Where a whole frame's payload ends (its CRC starts)."""

@@ -157,6 +157,17 @@ def test_hostile_datagrams_never_crash_and_every_frame_is_counted(dgrams: list[b
     assert c.bytes_in == sum(map(len, [*VALID[:2], *dgrams]))
 
 
+@settings(SETTINGS, max_examples=1000)
+@given(st.lists(datagram, min_size=1, max_size=8))
+def test_after_any_hostile_datagrams_the_next_real_one_is_heard_whole(dgrams: list[bytes]) -> None:
+    peer = mc.MavlinkPeer()
+    for d in dgrams:
+        peer.receive(d, datagram=True)
+    real = fg.frame_v2(0, fg.heartbeat_payload(4), 1, 1) + VALID[1]
+    got = peer.receive(real, datagram=True)
+    assert [type(e) for e in got] == [mc.Heartbeat, mc.GlobalPosition], got
+
+
 @SETTINGS
 @given(st.lists(st.tuples(st.integers(0, 2**32 - 1), st.integers(-50_000, 50_000)),
                 min_size=2, max_size=12))

@@ -119,18 +119,32 @@ def test_unknown_id_is_counted_not_fatal() -> None:
     assert p.counters.unknown_id == 1
 
 
-def test_a_datagram_s_unfinished_frame_does_not_swallow_the_next_datagram() -> None:
-    # Random bytes ending in a start marker and a header of an unknown id claiming 200 bytes:
-    # in a stream it waits for the bytes that follow; a datagram's end is the frame's end.
+def test_a_stray_start_marker_does_not_swallow_the_next_datagram() -> None:
+    # Random bytes ending in a start marker and a header of an unknown id claiming 200 bytes.
     stray = b"\x17\x99" + bytes([0xFD, 200, 0, 0, 0, 3, 1, 0x40, 0xC3, 0x0F])
-    for datagram, heard in ((True, [expected_stream()[0]]), (False, [])):
+    hb = expected_stream()[0]
+    p = MavlinkPeer()  # the next datagram opens with a whole frame: the stray one is over
+    assert p.receive(stray, datagram=True) == []
+    assert p.receive(HB_V2_GUIDED_ARMED, datagram=True) == [hb]
+    assert p.counters.garbage_bytes == 12
+    p = MavlinkPeer()  # ... and when it does not, the stray frame is refused at its checksum
+    assert p.receive(stray, datagram=True) == []
+    assert p.receive(b"\x00" + HB_V2_GUIDED_ARMED, datagram=True) == []  # 22 of 212 bytes
+    assert p.receive(bytes(190) + HB_V2_GUIDED_ARMED, datagram=True) == [hb, hb]
+    p = MavlinkPeer()  # a byte stream waits for the stray frame's 200 bytes and loses the beat
+    assert p.receive(stray) == [] and p.receive(HB_V2_GUIDED_ARMED) == []
+
+
+@pytest.mark.parametrize("cut", [1, 7, 10, 15, 20])
+def test_a_frame_split_over_datagrams_is_one_frame(cut: int) -> None:
+    # A serial-to-UDP bridge cuts the byte stream anywhere.
+    for datagram in (True, False):
         p = MavlinkPeer()
-        assert p.receive(stray, datagram=datagram) == []
-        assert p.receive(HB_V2_GUIDED_ARMED, datagram=datagram) == heard
-        assert p.counters.garbage_bytes == (2 + 10 if datagram else 2)
-    p = MavlinkPeer()  # a frame split over two reads of a stream is still one frame
-    assert p.receive(HB_V2_GUIDED_ARMED[:7]) == []
-    assert p.receive(HB_V2_GUIDED_ARMED[7:]) == [expected_stream()[0]]
+        assert p.receive(GPI_V2 + HB_V2_GUIDED_ARMED[:cut], datagram=datagram) \
+            == [expected_stream()[1]]
+        assert p.receive(HB_V2_GUIDED_ARMED[cut:] + GPI_V2, datagram=datagram) \
+            == [expected_stream()[0], expected_stream()[1]]
+        assert p.counters.garbage_bytes == 0
 
 
 def test_unknown_incompat_flag_is_skipped() -> None:
