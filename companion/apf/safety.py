@@ -62,9 +62,10 @@ def slide(f: FloatArray, constraint: Constraint, v_max: float | None) -> FloatAr
             out[several] = cap_norm(take_rows(f, several), v_max)
             is_several = np.zeros(f.shape[0], dtype=bool)
             is_several[several] = True
-            redo = true_rows(is_several[rows])
-            fr[redo] = take_rows(out, rows[redo])
-            inward = -(fr[:, 0] * nrm[:, 0] + fr[:, 1] * nrm[:, 1])
+            # Only the constraints of the rows scaled down change.
+            redo = true_rows(is_several.take(rows))
+            fr_r, nrm_r = take_rows(out, rows.take(redo)), take_rows(nrm, redo)
+            inward[redo] = -(fr_r[:, 0] * nrm_r[:, 0] + fr_r[:, 1] * nrm_r[:, 1])
             over = true_rows(inward > allow)
     # Only the constraints that bind: usually a few of the many rows in range. Column by
     # column, each sum in the same order as one 2-D add.at (the same values, faster).
