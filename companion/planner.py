@@ -22,6 +22,7 @@ from companion.apf.arrays import (
     BoolArray,
     FloatArray,
     IntArray,
+    any_true,
     row_dot,
     row_norm,
     stack_xy,
@@ -263,9 +264,9 @@ class Planner:
         into a protection volume).
         """
         against = give.giving & (row_dot(give.change, f_push) < 0.0)
-        if against.any():
+        if any_true(against):
             against &= row_dot(f_push, f_push) >= GIVE_WAY_VETO_PUSH_MPS ** 2
-        if not against.any():
+        if not any_true(against):
             out: FloatArray = f_u + give.change
             return out
         return f_u + where_rows(against, give.push(against), give.change)
@@ -285,7 +286,7 @@ class Planner:
         waits, clear = traffic_waits(self.cfg, self.traffic_cfg, self._traffic, p, to_t, z,
                                     course, got)
         waits &= active
-        if not waits.any():
+        if not any_true(waits):
             return f, None
         near = (clear < 0.5 * self.traffic_cfg.warning_band_m)[:, None]
         held = f_o - np.where(near, 0.0, f_t) + f_u
@@ -306,7 +307,7 @@ class Planner:
         has &= ctrl
         if self.traffic_cfg.action == "hold" and in_traffic is not None:
             has &= ~in_traffic
-        if not has.any():
+        if not any_true(has):
             return None
         to_e = e - p
         return has, to_e, row_norm(to_e)
@@ -340,7 +341,7 @@ class Planner:
         moved_goal = np.zeros(n, dtype=bool)
         if not np.array_equal(mem.goal, goals):
             moved_goal = row_norm(mem.goal - goals) > EPS
-        if moved_goal.any():
+        if any_true(moved_goal):
             mem.arrived[moved_goal] = False
             mem.side[moved_goal] = 0
             mem.need_route[moved_goal] = True
@@ -362,7 +363,7 @@ class Planner:
         # and hold there; not arrived, the attraction brings it back.
         at_goal = d_goal <= tol
         speed_h = row_norm(vel_h)
-        if at_goal.any():
+        if any_true(at_goal):
             ahead_s = cfg.safety_lag_s + speed_h / (2.0 * cfg.max_accel_mps2)
             rest = to_g - vel_h * ahead_s[:, None]
             at_goal &= row_dot(rest, rest) <= tol * tol
@@ -373,7 +374,7 @@ class Planner:
         # Global guide: aim at the route point in sight; [4] with the remaining route length
         # as d_g, so intermediate points are passed at cruise speed.
         to_t, d_route = to_g, d_goal
-        routed = true_rows(mem.has_wp & active) if mem.has_wp.any() else None
+        routed = true_rows(mem.has_wp & active) if any_true(mem.has_wp) else None
         if routed is not None and routed.size:
             to_t, d_route = to_g.copy(), d_goal.copy()
             to_t[routed] = take_rows(mem.wp, routed) - take_rows(p, routed)
@@ -414,7 +415,7 @@ class Planner:
                 free = timed_clear(cfg, self.traffic_cfg, self._traffic, p, pos[:, 2], to_t, vel_h,
                                    lp)
                 free &= (f_t[:, 0] != 0.0) | (f_t[:, 1] != 0.0)
-                if free.any():
+                if any_true(free):
                     f_t = np.where(free[:, None], 0.0, f_t)
                     traffic_pairs = drop_rows(traffic_pairs, free)
             f_o = f_o + f_t  # reported with the obstacles' push: traffic is a moving obstacle
@@ -469,11 +470,11 @@ class Planner:
         prev_h = stack_xy(mem.prev_cmd[:, 0], mem.prev_cmd[:, 1])
         v_h = shape_velocity(cfg, f, d_route, prev_h, vel_h, mem.had_cmd, dt_s, repelled, limit)
         braking = arrived & ~pushed
-        if braking.any():
+        if any_true(braking):
             v_h = where_rows(braking, brake(cfg, prev_h, dt_s), v_h)
         # The altitude hold aims at the goal's height within the altitude limits.
         z_goal = np.minimum(np.maximum(goals[:, 2], cfg.min_altitude_m), cfg.max_altitude_m)
-        if in_traffic is not None and in_traffic.any():
+        if in_traffic is not None and any_true(in_traffic):
             # Inside an aircraft's predicted protection volume: the configured way out.
             if self.traffic_cfg.action == "hold":
                 v_h = np.where(in_traffic[:, None], brake(cfg, prev_h, dt_s), v_h)
@@ -496,7 +497,7 @@ class Planner:
 
         # Stall window for Algorithm 2's third trigger.
         due = self._t - mem.window_t0 >= cfg.stall_window_s
-        if due.any():
+        if any_true(due):
             mem.window_t0[due] = self._t
             mem.window_dist[due] = d_route[due]
 

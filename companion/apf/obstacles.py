@@ -11,6 +11,7 @@ from companion.apf.arrays import (
     BoolArray,
     FloatArray,
     IntArray,
+    any_true,
     argmax_per_row,
     join,
     row_norm,
@@ -94,7 +95,7 @@ def obstacle_forces(
     else:
         best, best_mag = argmax_per_row(i[target], k[target], mag[target], n)
     has = best >= 0
-    if has.any():
+    if any_true(has):
         # The unit of each vehicle's strongest pair (codes are unique per vehicle).
         sel = true_rows(has.take(i) & (k == best.take(i)))
         r_sel = i.take(sel)

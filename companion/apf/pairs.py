@@ -13,6 +13,7 @@ from companion.apf.arrays import (
     BoolArray,
     FloatArray,
     IntArray,
+    any_true,
     argmax_per_row,
     div_rows,
     row_dot,
@@ -99,15 +100,15 @@ def overdue_times(
     # Not near the goal: there the right of way at the goals decides (settle_right_of_way).
     raise_ = (active & ~mem.overdue & (t - mem.best_t >= cfg.overdue_after_s)
               & (d_route > OVERDUE_GOAL_RADII * cfg.goal_radius_m))
-    if raise_.any():
+    if any_true(raise_):
         mem.overdue[raise_] = True
         mem.release_d[raise_] = mem.best_d[raise_] - cfg.overdue_release_m
         mem.overdue_t[raise_] = t
     released = mem.overdue & ~(active & (d_route > mem.release_d))
-    if released.any():
+    if any_true(released):
         mem.overdue[released] = False
         mem.best_t[released] = t
-    if not mem.overdue.any():
+    if not any_true(mem.overdue):
         return None
     out: FloatArray = np.where(mem.overdue, t - mem.overdue_t + cfg.overdue_after_s, 0.0)
     return out
@@ -145,7 +146,7 @@ def uav_forces(
     a, b = cand.a, cand.b
     delta = take_rows(p, a) - take_rows(p, b)
     d2 = delta[:, 0] * delta[:, 0] + delta[:, 1] * delta[:, 1]
-    if extra.any():
+    if any_true(extra):
         r = cfg.danger_radius_m + np.maximum(extra.take(a), extra.take(b))
         lim = np.minimum(r + cfg.warning_band_m, cfg.communication_range_m)
         sel = true_rows(d2 <= lim * lim)
@@ -164,7 +165,7 @@ def uav_forces(
             sel, r, a, b = sel.take(level), r.take(level), a.take(level), b.take(level)
     delta, d = take_rows(delta, sel), np.sqrt(d2.take(sel))
     # Which of each pair has the lower id: with ids rising along the rows, the lower row.
-    if n > 1 and bool((ids[1:] > ids[:-1]).all()) and not bool((d < SPREAD_BELOW_M).any()):
+    if n > 1 and bool((ids[1:] > ids[:-1]).all()) and not any_true(d < SPREAD_BELOW_M):
         lower_a = a < b
         unit = div_rows(delta, np.maximum(d, EPS))
     else:
@@ -174,10 +175,10 @@ def uav_forces(
     # Per row, within 2 r_g of its goal (settling): per pair only where some row is.
     settle_r = GIVE_WAY_GOAL_RADII * cfg.goal_radius_m
     near_goal = None if d_goal is None else d_goal <= settle_r
-    if near_goal is not None and not near_goal.any():
+    if near_goal is not None and not any_true(near_goal):
         near_goal = None
     pair_settled: BoolArray | None = None
-    if settled is not None and settled.any():
+    if settled is not None and any_true(settled):
         pair_settled = settled.take(a) | settled.take(b)
 
     # Tight: too close already, or the closest approach at current velocities is inside
@@ -187,7 +188,7 @@ def uav_forces(
         # Settling on goals perhaps 40 m apart, a pair is tight only within r plus a
         # margin (companion.apf.settling).
         settling = near_goals_unsettled(near_goal, a, b, pair_settled)
-        if settling.any():
+        if any_true(settling):
             tight_m = np.where(settling, np.minimum(r + cfg.goal_tight_margin_m,
                                                     cfg.mutual_yield_distance_m),
                                cfg.mutual_yield_distance_m)
@@ -236,7 +237,7 @@ def uav_forces(
         # left to fly always makes progress: a grid of goals fills up instead of locking.
         assert settled is not None
         both = pair_settled & (movable | settled)[a] & (movable | settled)[b]
-        if both.any():
+        if any_true(both):
             assert d_goal is not None
             dd = d_goal.take(a) - d_goal.take(b)
             a_near = np.where(np.abs(dd) <= cfg.yield_tie_m, lower_a, dd < 0.0)
@@ -255,11 +256,11 @@ def uav_forces(
     else:
         a_yields &= movable.take(a)
         b_yields &= movable.take(b)
-    if holding is not None and not holding.any():
+    if holding is not None and not any_true(holding):
         holding = None
     closing = np.maximum(-row_dot(dv, unit), 0.0)
     pairs = Pairs(a, b, unit, d, r, a_yields, b_yields, closing)
-    classic = ClassicPush(cfg, a, b, unit, d, r, bool(extra.any()), tight, a_yields, b_yields,
+    classic = ClassicPush(cfg, a, b, unit, d, r, any_true(extra), tight, a_yields, b_yields,
                           a_first, vel, dv, vv, t_cpa, miss, d_goal, settle_r, holding, settled,
                           both)
     m = a.shape[0]

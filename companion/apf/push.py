@@ -13,7 +13,16 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from companion.apf.arrays import EPS, BoolArray, FloatArray, IntArray, stack_xy, take_rows, true_rows
+from companion.apf.arrays import (
+    EPS,
+    BoolArray,
+    FloatArray,
+    IntArray,
+    any_true,
+    stack_xy,
+    take_rows,
+    true_rows,
+)
 from companion.apf.potentials import uav_repulsion_magnitude
 from companion.apf.settling import aside_direction
 from companion.config import PlannerConfig
@@ -57,7 +66,7 @@ class ClassicPush:
         # One danger radius for all pairs unless some vehicle is grown: scalar terms are cheaper.
         mag = uav_repulsion_magnitude(cfg, d, r if self.grown else cfg.danger_radius_m)
         held = None if self.holding is None else self.holding.take(a) | self.holding.take(b)
-        if held is not None and held.any():
+        if held is not None and any_true(held):
             # A UAV holding on its goal is a static obstacle: its warning ring is the obstacle
             # band t, not the band s sized for UAVs closing at speed.
             t_band = np.full(d.shape, cfg.obstacle_warning_band_m)
@@ -73,7 +82,7 @@ class ClassicPush:
                                    | (self.d_goal.take(b) <= self.settle_r))
             if held is not None:
                 near_goals &= ~held
-            if near_goals.any():
+            if any_true(near_goals):
                 narrow = uav_repulsion_magnitude(cfg, d, r, np.full(d.shape, cfg.settling_band_m))
                 mag = np.where(near_goals, narrow, mag)
         both = None if self.both is None else self.both.take(idx)

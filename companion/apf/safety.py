@@ -11,6 +11,7 @@ from companion.apf.arrays import (
     BoolArray,
     FloatArray,
     IntArray,
+    any_true,
     cap_norm,
     join,
     row_norm,
@@ -103,7 +104,7 @@ def shape_velocity(
     small = speed < TINY_RESULTANT_MPS
     inv_f = 1.0 / np.where(small, 1.0, speed)
     ux, uy = fx * inv_f, fy * inv_f
-    if small.any():
+    if any_true(small):
         h_small = np.arctan2(fy[small], fx[small])
         ux[small], uy[small] = np.cos(h_small), np.sin(h_small)
     moving = s_prev > 0.1
@@ -116,7 +117,7 @@ def shape_velocity(
         # exact opposites, clockwise, as the wrapped angle -pi did).
         cos_dh = px * ux + py * uy
         clamp = moving & (cos_dh < math.cos(max_dh))
-        if clamp.any():
+        if any_true(clamp):
             sin_turn = np.where(px * uy - py * ux > 0.0, math.sin(max_dh), -math.sin(max_dh))
             c = math.cos(max_dh)
             hx = np.where(clamp, px * c - py * sin_turn, ux)
