@@ -112,23 +112,42 @@ def combined_change(rows: IntArray, u: FloatArray, n: int,
     # side are then the first m_k, and each round works on slices, not gathers.
     rm = rows.take(many)
     count = np.bincount(rm, minlength=n)
-    order = many.take(np.lexsort((rm, -count.take(rm))))
+    # One stable sort on (most sides first, then row): each row's sides keep their order.
+    order = many.take(np.argsort(rm - count.take(rm) * n, kind="stable"))
     rs, us = rows.take(order), take_rows(u, order)
     start = np.ones(rs.size, dtype=bool)
     start[1:] = rs[1:] != rs[:-1]
     heads = true_rows(start)
-    rank = np.arange(rs.size) - np.repeat(heads, np.diff(np.append(heads, rs.size)))
+    at = np.arange(rs.size)
+    rank = at - np.maximum.accumulate(np.where(start, at, 0))
     size = np.sqrt(us[:, 0] * us[:, 0] + us[:, 1] * us[:, 1])
     nx, ny = us[:, 0] / size, us[:, 1] / size
     ox, oy = np.zeros(heads.size), np.zeros(heads.size)
-    by_rank = [true_rows(rank == k) for k in range(int(rank.max()) + 1)]
-    sides = [(sel.size, nx.take(sel), ny.take(sel), size.take(sel)) for sel in by_rank]
+    # The sides by rank, each rank's in row order: the rows with a k-th side are the first m_k.
+    by_rank = np.argsort(rank, kind="stable")
+    ends = np.cumsum(np.bincount(rank)).tolist()
+    # Per rank: views of the first m_k rows' change and two scratch arrays, so that a round
+    # is nine ufunc calls on them and nothing else (at N = 1000 the calls are the cost).
+    sides = []
+    lo = 0
+    for hi in ends:
+        sel = by_rank[lo:hi]
+        sides.append((ox[:hi - lo], oy[:hi - lo], nx.take(sel), ny.take(sel), size.take(sel),
+                      np.empty(hi - lo), np.empty(hi - lo)))
+        lo = hi
+    mul, add, sub, top = np.multiply, np.add, np.subtract, np.maximum
     for _ in range(passes):
-        for m, sx, sy, sz in sides:
-            short = sz - (ox[:m] * sx + oy[:m] * sy)
-            np.maximum(short, 0.0, out=short)
-            ox[:m] += short * sx
-            oy[:m] += short * sy
+        for vx, vy, sx, sy, sz, short, tmp in sides:
+            # short = max(sz - (o . s), 0); o += short s: the same operations in the same order.
+            mul(vx, sx, out=short)
+            mul(vy, sy, out=tmp)
+            add(short, tmp, out=short)
+            sub(sz, short, out=short)
+            top(short, 0.0, out=short)
+            mul(short, sx, out=tmp)
+            add(vx, tmp, out=vx)
+            mul(short, sy, out=tmp)
+            add(vy, tmp, out=vy)
     rows_many = rs.take(heads)
     out[rows_many, 0] = ox
     out[rows_many, 1] = oy
