@@ -183,12 +183,9 @@ class FrameSplitter:
             del marks[0]  # datagrams begun before this frame: it does not run into them
         if not marks or marks[0] >= i + total:
             return None
-        info = mavlink.mavlink_map.get(msgid)
-        sig = SIGNATURE_LEN if self._buf[i] == STX_V2 and self._buf[i + 2] & IFLAG_SIGNED else 0
-        fr = Frame(msgid, 0, 0, bool(sig), bytes(self._buf[i:i + total]), i)
-        if info is not None and frame_crc_ok(fr, info.crc_extra):
-            return None
-        return marks[0]
+        signed = self._buf[i] == STX_V2 and bool(self._buf[i + 2] & IFLAG_SIGNED)
+        return None if _known_and_checked(msgid, signed, bytes(self._buf[i:i + total])) \
+            else marks[0]
 
     def reject(self, frame: Frame) -> None:
         """A wanted frame failed its CRC: rescan from its second byte (it may be garbage)."""
@@ -202,17 +199,20 @@ def _opens_with_a_frame(data: bytes) -> bool:
     if data[0] == STX_V2:
         if len(data) < HEADER_LEN_V2 + CRC_LEN or data[2] & ~IFLAG_SIGNED:
             return False
-        sig = SIGNATURE_LEN if data[2] & IFLAG_SIGNED else 0
-        total = HEADER_LEN_V2 + data[1] + CRC_LEN + sig
+        signed = bool(data[2] & IFLAG_SIGNED)
+        total = HEADER_LEN_V2 + data[1] + CRC_LEN + (SIGNATURE_LEN if signed else 0)
         msgid = data[7] | (data[8] << 8) | (data[9] << 16)
     else:
-        sig = 0
+        signed = False
         total = HEADER_LEN_V1 + data[1] + CRC_LEN
         msgid = data[5]
+    return len(data) >= total and _known_and_checked(msgid, signed, bytes(data[:total]))
+
+
+def _known_and_checked(msgid: int, signed: bool, data: bytes) -> bool:
+    """True if a whole frame's id is in the dialect and its checksum is right."""
     info = mavlink.mavlink_map.get(msgid)
-    if info is None or len(data) < total:
-        return False
-    return frame_crc_ok(Frame(msgid, 0, 0, bool(sig), bytes(data[:total]), 0), info.crc_extra)
+    return info is not None and frame_crc_ok(Frame(msgid, 0, 0, signed, data, 0), info.crc_extra)
 
 
 def _payload_end(fr: Frame) -> int:
